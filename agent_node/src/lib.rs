@@ -1,0 +1,1 @@
+//! Agent core: plant with fault injection and the delay compensator

@@ -1,0 +1,1 @@
+//! Controller core: consensus fault-tolerant control with prediction

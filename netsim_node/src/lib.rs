@@ -1,0 +1,1 @@
+//! Network relay core: seeded per-link delay, loss, bursts, reordering, duplication

@@ -1,0 +1,1 @@
+//! Observer core: state and fault estimator, adaptive event trigger

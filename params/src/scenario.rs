@@ -1,0 +1,1065 @@
+//! The scenario: a ROS 2 parameter file turned into typed, checked structs.
+//!
+//! Every check the model needs is made here, once; the cores trust what
+//! they are given (STYLE.md, rule 3). See `docs/params.md` for the list of
+//! parameters.
+
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::error::{did_you_mean, ParamError};
+use crate::linalg;
+use crate::reader::Reader;
+use crate::rosparams::{ParamFile, ParamMap, ParamValue};
+
+/// Parameters that nodes read at run time, beside the scenario. They are
+/// accepted in scenario files and ignored by the scenario itself.
+pub const RUNTIME_PARAMS: &[&str] = &[
+    "use_sim_time",
+    "mode",
+    "period_ms",
+    "agent",
+    "role",
+    "start_delay_ms",
+    "diagnostics_period_ms",
+    "expected_nodes",
+    "record_topics",
+    "record_regex",
+    "output_dir",
+];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    /// State dimension.
+    pub n: usize,
+    /// Input dimension.
+    pub m: usize,
+    /// Output dimension.
+    pub p: usize,
+    /// Actuator-fault dimension.
+    pub qa: usize,
+    /// Sensor-fault dimension.
+    pub qs: usize,
+    /// Number of followers N (agents are 0 = leader, 1..=N).
+    pub followers: usize,
+}
+
+impl Dims {
+    pub fn agents(&self) -> usize {
+        self.followers + 1
+    }
+    /// The one padded dimension the step loop works in (see `model`).
+    pub fn max_dim(&self) -> usize {
+        self.n.max(self.m).max(self.p).max(self.qa).max(self.qs)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TriggerLaw {
+    /// Eqs. (10)-(12) exactly: the held-value error.
+    Paper,
+    /// The receivers' model prediction stands in for the held value.
+    Predictive,
+    /// Fire every step (the baseline).
+    Periodic,
+}
+
+impl TriggerLaw {
+    pub const NAMES: [&'static str; 3] = ["paper", "predictive", "periodic"];
+    pub fn parse(s: &str) -> Option<TriggerLaw> {
+        match s {
+            "paper" => Some(TriggerLaw::Paper),
+            "predictive" => Some(TriggerLaw::Predictive),
+            "periodic" => Some(TriggerLaw::Periodic),
+            _ => None,
+        }
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            TriggerLaw::Paper => "paper",
+            TriggerLaw::Predictive => "predictive",
+            TriggerLaw::Periodic => "periodic",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TriggerParams {
+    pub law: TriggerLaw,
+    /// Forgetting factor of eq. (12).
+    pub lambda: f64,
+    /// Error gain of eq. (12).
+    pub mu: f64,
+    /// Euler step of eq. (12).
+    pub h: f64,
+    /// sigma(0).
+    pub sigma0: f64,
+    /// Absolute floor of the threshold (0 = the paper's law).
+    pub eps: f64,
+    /// Steps without a transmission, with e != 0, after which a stall is
+    /// reported (0 = never).
+    pub stall_steps: u64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum DelayDist {
+    /// tau uniform in 1..=tau_bar.
+    Uniform,
+    /// tau = the given value, always.
+    Fixed(u32),
+    /// P(tau = i + 1) = weights[i] / sum(weights), i in 0..tau_bar.
+    Pmf(Vec<f64>),
+}
+
+/// Gilbert-Elliott burst loss: a two-state Markov chain per link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Burst {
+    /// P(good -> bad) per packet.
+    pub p_good_bad: f64,
+    /// P(bad -> good) per packet.
+    pub p_bad_good: f64,
+    /// Loss probability in the good state.
+    pub loss_good: f64,
+    /// Loss probability in the bad state.
+    pub loss_bad: f64,
+}
+
+impl Burst {
+    /// Stationary loss rate.
+    pub fn mean_loss(&self) -> f64 {
+        let s = self.p_good_bad + self.p_bad_good;
+        if s == 0.0 {
+            return self.loss_good;
+        }
+        let pi_bad = self.p_good_bad / s;
+        pi_bad * self.loss_bad + (1.0 - pi_bad) * self.loss_good
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum LossModel {
+    Bernoulli(f64),
+    GilbertElliott(Burst),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelParams {
+    pub delay: DelayDist,
+    pub loss: LossModel,
+    /// P(a packet is held back to tau_bar, so later ones can overtake it).
+    pub reorder: f64,
+    /// P(a packet is delivered twice, the copy with its own delay).
+    pub duplicate: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkParams {
+    /// Largest delay, in steps (Assumption 3); delays are in 1..=tau_bar.
+    pub tau_bar: u32,
+    pub seed: u64,
+    /// Observer -> controller packets.
+    pub sensor: ChannelParams,
+    /// Controller -> agent control sequences.
+    pub actuator: ChannelParams,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    Actuator,
+    Sensor,
+}
+
+impl FaultKind {
+    pub fn name(&self) -> &'static str {
+        match self {
+            FaultKind::Actuator => "actuator",
+            FaultKind::Sensor => "sensor",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultShape {
+    /// a
+    Step,
+    /// a (k - onset)
+    Ramp,
+    /// a sin(w (k - onset) + phase)
+    Sine,
+    /// a while (k - onset) mod period < duty * period, else 0
+    Square,
+    /// a (1 - exp(-(k - onset) / tau)): an incipient fault
+    Exponential,
+    /// a * N(0, 1), seeded per (seed, agent, component, k)
+    Noise,
+}
+
+impl FaultShape {
+    pub const NAMES: [&'static str; 6] = ["step", "ramp", "sine", "square", "exponential", "noise"];
+    pub fn parse(s: &str) -> Option<FaultShape> {
+        Some(match s {
+            "step" => FaultShape::Step,
+            "ramp" => FaultShape::Ramp,
+            "sine" => FaultShape::Sine,
+            "square" => FaultShape::Square,
+            "exponential" => FaultShape::Exponential,
+            "noise" => FaultShape::Noise,
+            _ => return None,
+        })
+    }
+    pub fn name(&self) -> &'static str {
+        FaultShape::NAMES[*self as usize]
+    }
+}
+
+/// One additive fault signal on one component of an agent's f_a or f_s.
+/// Its value at step k is `offset + shape(k)` for onset <= k < end, else 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fault {
+    pub name: String,
+    pub agent: usize,
+    pub kind: FaultKind,
+    pub component: usize,
+    pub shape: FaultShape,
+    pub onset: u64,
+    /// First step without the fault; None = to the end of the run.
+    pub end: Option<u64>,
+    pub amplitude: f64,
+    /// rad / step (sine).
+    pub frequency: f64,
+    pub phase: f64,
+    pub offset: f64,
+    /// steps (square).
+    pub period: u64,
+    pub duty: f64,
+    /// steps (exponential).
+    pub tau: f64,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControlOptions {
+    /// Followers add + B^+ E f_a_hat_0 (the leader's fault estimate).
+    pub feedforward: bool,
+    /// The controller predicts sources forward (eqs. 35-36); off = eq. (13) on held values.
+    pub prediction: bool,
+    /// The agent applies U[min(k - k*, tau_bar)] (eq. 18); off = U[0].
+    pub delay_compensation: bool,
+    /// The controller subtracts B^+ E f_a_hat_i; off = no fault tolerance.
+    pub ftc: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CouplingMode {
+    Auto,
+    Fixed(f64),
+}
+
+/// Spectral radii computed at load time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Radii {
+    /// rho(Abar - Lbar Cbar), eq. (31).
+    pub observer: f64,
+    /// rho(A - B K).
+    pub controller: f64,
+    /// rho(I (x) A - c L_s (x) B K) at the c used.
+    pub consensus: f64,
+    /// The same at c = 1 (the paper as printed).
+    pub consensus_c1: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    pub name: String,
+    pub dims: Dims,
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub c_mat: DMatrix<f64>,
+    pub e: DMatrix<f64>,
+    pub f: DMatrix<f64>,
+    pub k_gain: DMatrix<f64>,
+    /// Observer gain L (n x p), eq. (5).
+    pub l_obs: DMatrix<f64>,
+    /// Observer gain H (qa x p), eq. (7).
+    pub h_gain: DMatrix<f64>,
+    /// M1 = -(F^T F)^-1 F^T (qs x p).
+    pub m1: DMatrix<f64>,
+    /// M2 (qs x p), eq. (6).
+    pub m2: DMatrix<f64>,
+    /// B^+ E (m x qa).
+    pub b_pinv_e: DMatrix<f64>,
+    /// Followers' adjacency a_ij (N x N).
+    pub adjacency: DMatrix<f64>,
+    /// Pinning gains g_i (N).
+    pub pinning: Vec<f64>,
+    /// L_s = L + diag(g).
+    pub l_s: DMatrix<f64>,
+    pub coupling_mode: CouplingMode,
+    /// The coupling gain c used.
+    pub coupling: f64,
+    /// Trigger parameters per agent (index 0 = leader).
+    pub trigger: Vec<TriggerParams>,
+    pub network: NetworkParams,
+    pub control: ControlOptions,
+    pub faults: Vec<Fault>,
+    /// Initial states per agent.
+    pub x0: Vec<DVector<f64>>,
+    pub x_hat0: Vec<DVector<f64>>,
+    pub f_a_hat0: Vec<DVector<f64>>,
+    pub steps: u64,
+    /// Tracking metrics "after settling" use k >= settle_step.
+    pub settle_step: u64,
+    /// Seconds of sim time per step (stamps, /clock, realtime period).
+    pub sample_time: f64,
+    pub allow_unstable: bool,
+    pub radii: Radii,
+}
+
+fn mat(r: &Reader, name: &str, rows: usize, cols: usize, why: &str) -> Result<DMatrix<f64>, ParamError> {
+    let v = r.f64_array(name, (rows * cols, why))?;
+    Ok(DMatrix::from_row_slice(rows, cols, &v))
+}
+
+fn err(name: &str, msg: String) -> ParamError {
+    ParamError::new(name, msg)
+}
+
+/// Abar of eq. (31) for one agent: [[A, E, 0], [0, I, 0], [M1 C A, M1 C E, 0]].
+pub fn abar(a: &DMatrix<f64>, c: &DMatrix<f64>, e: &DMatrix<f64>, m1: &DMatrix<f64>) -> DMatrix<f64> {
+    let (n, qa, qs) = (a.nrows(), e.ncols(), m1.nrows());
+    let mut m = DMatrix::zeros(n + qa + qs, n + qa + qs);
+    m.view_mut((0, 0), (n, n)).copy_from(a);
+    m.view_mut((0, n), (n, qa)).copy_from(e);
+    m.view_mut((n, n), (qa, qa)).fill_with_identity();
+    m.view_mut((n + qa, 0), (qs, n)).copy_from(&(m1 * c * a));
+    m.view_mut((n + qa, n), (qs, qa)).copy_from(&(m1 * c * e));
+    m
+}
+
+/// Cbar of eq. (31): [C, 0, F].
+pub fn cbar(c: &DMatrix<f64>, f: &DMatrix<f64>, qa: usize) -> DMatrix<f64> {
+    let (p, n, qs) = (c.nrows(), c.ncols(), f.ncols());
+    let mut m = DMatrix::zeros(p, n + qa + qs);
+    m.view_mut((0, 0), (p, n)).copy_from(c);
+    m.view_mut((0, n + qa), (p, qs)).copy_from(f);
+    m
+}
+
+/// rho(I (x) A - c L_s (x) B K), computed blockwise from the eigenvalues of
+/// the symmetric L_s: max over them of rho(A - c lambda B K).
+pub fn consensus_radius(a: &DMatrix<f64>, bk: &DMatrix<f64>, ls_eigs: &[f64], c: f64) -> f64 {
+    ls_eigs
+        .iter()
+        .map(|&l| linalg::spectral_radius(&(a - bk * (c * l))))
+        .fold(0.0, f64::max)
+}
+
+fn unique_eigs(ls: &DMatrix<f64>) -> Vec<f64> {
+    let mut e: Vec<f64> = ls.clone().symmetric_eigenvalues().iter().copied().collect();
+    e.sort_by(|a, b| a.total_cmp(b));
+    let mut out: Vec<f64> = Vec::new();
+    for x in e {
+        if out.last().is_none_or(|&l| (x - l).abs() > 1e-9 * x.abs().max(1.0)) {
+            out.push(x);
+        }
+    }
+    out
+}
+
+/// The c in (0, 1] (grid of step 0.001) that minimises the consensus radius.
+pub fn best_coupling(a: &DMatrix<f64>, bk: &DMatrix<f64>, ls_eigs: &[f64]) -> (f64, f64) {
+    let mut best = (1.0, consensus_radius(a, bk, ls_eigs, 1.0));
+    for i in 1..1000 {
+        let c = i as f64 / 1000.0;
+        let r = consensus_radius(a, bk, ls_eigs, c);
+        if r < best.1 {
+            best = (c, r);
+        }
+    }
+    best
+}
+
+fn read_channel(r: &Reader, prefix: &str, base: Option<&ChannelParams>, tau_bar: u32) -> Result<ChannelParams, ParamError> {
+    let name = |s: &str| format!("{prefix}.{s}");
+    // A channel section overrides the shared `network.*` defaults.
+    let delay_kind = match (r.string_opt(&name("delay"))?, base) {
+        (None, Some(b)) => Some(b.delay.clone()),
+        (s, _) => {
+            let s = s.unwrap_or("uniform");
+            match s {
+                "uniform" => Some(DelayDist::Uniform),
+                "fixed" => {
+                    let v = r.usize_min(&name("delay_fixed"), None, 1)?;
+                    if v > tau_bar as usize {
+                        return Err(err(
+                            &name("delay_fixed"),
+                            format!("value {v} exceeds network.tau_bar = {tau_bar}; delays are in 1..=tau_bar"),
+                        ));
+                    }
+                    Some(DelayDist::Fixed(v as u32))
+                }
+                "pmf" => {
+                    let w = r.f64_array(
+                        &name("delay_pmf"),
+                        (tau_bar as usize, "one weight per delay 1..=tau_bar"),
+                    )?;
+                    if w.iter().any(|&x| x < 0.0) || w.iter().sum::<f64>() <= 0.0 {
+                        return Err(err(
+                            &name("delay_pmf"),
+                            format!("weights {w:?} must be >= 0 with a positive sum"),
+                        ));
+                    }
+                    Some(DelayDist::Pmf(w))
+                }
+                other => {
+                    let hint = did_you_mean(other, ["uniform", "fixed", "pmf"])
+                        .map(|h| format!(" (did you mean '{h}'?)"))
+                        .unwrap_or_default();
+                    return Err(err(
+                        &name("delay"),
+                        format!("value '{other}' is not one of uniform, fixed, pmf{hint}"),
+                    ));
+                }
+            }
+        }
+    };
+    // Names read only to be accepted when the delay kind does not use them.
+    r.allow(&name("delay_fixed"));
+    r.allow(&name("delay_pmf"));
+    let delay = delay_kind.expect("set above");
+
+    let default_model = match base.map(|b| &b.loss) {
+        Some(LossModel::GilbertElliott(_)) => "gilbert_elliott",
+        _ => "bernoulli",
+    };
+    let model = r.choice(&name("loss_model"), default_model, &["bernoulli", "gilbert_elliott"])?;
+    let loss = match model {
+        "bernoulli" => {
+            let d = match base.map(|b| &b.loss) {
+                Some(LossModel::Bernoulli(p)) => *p,
+                _ => 0.0,
+            };
+            LossModel::Bernoulli(r.prob(&name("loss"), d)?)
+        }
+        _ => {
+            let d = match base.map(|b| &b.loss) {
+                Some(LossModel::GilbertElliott(g)) => g.clone(),
+                _ => Burst {
+                    p_good_bad: 0.0,
+                    p_bad_good: 1.0,
+                    loss_good: 0.0,
+                    loss_bad: 1.0,
+                },
+            };
+            LossModel::GilbertElliott(Burst {
+                p_good_bad: r.prob(&name("burst.p_good_bad"), d.p_good_bad)?,
+                p_bad_good: r.prob(&name("burst.p_bad_good"), d.p_bad_good)?,
+                loss_good: r.prob(&name("burst.loss_good"), d.loss_good)?,
+                loss_bad: r.prob(&name("burst.loss_bad"), d.loss_bad)?,
+            })
+        }
+    };
+    if model == "bernoulli" {
+        for k in ["burst.p_good_bad", "burst.p_bad_good", "burst.loss_good", "burst.loss_bad"] {
+            if r.has(&name(k)) {
+                return Err(err(
+                    &name(k),
+                    format!("is set but {prefix}.loss_model is 'bernoulli'; set it to 'gilbert_elliott'"),
+                ));
+            }
+        }
+    } else if r.has(&name("loss")) {
+        return Err(err(
+            &name("loss"),
+            format!("is set but {prefix}.loss_model is 'gilbert_elliott'; give burst.* instead"),
+        ));
+    }
+    Ok(ChannelParams {
+        delay,
+        loss,
+        reorder: r.prob(&name("reorder"), base.map_or(0.0, |b| b.reorder))?,
+        duplicate: r.prob(&name("duplicate"), base.map_or(0.0, |b| b.duplicate))?,
+    })
+}
+
+fn read_trigger(r: &Reader, base: Option<&TriggerParams>) -> Result<TriggerParams, ParamError> {
+    let law_s = r.choice(
+        "trigger.law",
+        base.map_or("paper", |b| b.law.name()),
+        &TriggerLaw::NAMES,
+    )?;
+    let positive = |name: &str, v: f64| -> Result<f64, ParamError> {
+        if v <= 0.0 {
+            Err(err(name, format!("value {v} must be > 0")))
+        } else {
+            Ok(v)
+        }
+    };
+    let nonneg = |name: &str, v: f64| -> Result<f64, ParamError> {
+        if v < 0.0 {
+            Err(err(name, format!("value {v} must be >= 0")))
+        } else {
+            Ok(v)
+        }
+    };
+    Ok(TriggerParams {
+        law: TriggerLaw::parse(law_s).expect("checked"),
+        lambda: positive("trigger.lambda", r.f64("trigger.lambda", base.map_or(1.0, |b| b.lambda))?)?,
+        mu: positive("trigger.mu", r.f64("trigger.mu", base.map_or(1.0, |b| b.mu))?)?,
+        h: positive("trigger.h", r.f64("trigger.h", base.map_or(1.0, |b| b.h))?)?,
+        sigma0: nonneg("trigger.sigma0", r.f64("trigger.sigma0", base.map_or(0.5, |b| b.sigma0))?)?,
+        eps: nonneg("trigger.eps", r.f64("trigger.eps", base.map_or(0.0, |b| b.eps))?)?,
+        stall_steps: r.usize_min("trigger.stall_steps", Some(base.map_or(50, |b| b.stall_steps as usize)), 0)? as u64,
+    })
+}
+
+const FAULT_FIELDS: &[&str] = &[
+    "agent", "kind", "component", "shape", "onset", "end", "amplitude", "frequency", "phase",
+    "offset", "period", "duty", "tau", "seed",
+];
+
+fn read_fault(r: &Reader, fname: &str, dims: &Dims) -> Result<Fault, ParamError> {
+    let name = |s: &str| format!("faults.{fname}.{s}");
+    for f in FAULT_FIELDS {
+        r.allow(&name(f));
+    }
+    let agent = r.usize_min(&name("agent"), None, 0)?;
+    if agent > dims.followers {
+        return Err(err(
+            &name("agent"),
+            format!(
+                "value {agent} names no agent; agents are 0 (leader) to {} (followers)",
+                dims.followers
+            ),
+        ));
+    }
+    let kind = match r.choice(&name("kind"), "", &["actuator", "sensor"]) {
+        Ok("actuator") => FaultKind::Actuator,
+        Ok(_) => FaultKind::Sensor,
+        Err(e) if !r.has(&name("kind")) => {
+            let _ = e;
+            return Err(err(&name("kind"), "is missing; expected actuator or sensor".into()));
+        }
+        Err(e) => return Err(e),
+    };
+    let width = match kind {
+        FaultKind::Actuator => dims.qa,
+        FaultKind::Sensor => dims.qs,
+    };
+    let component = r.usize_min(&name("component"), Some(0), 0)?;
+    if component >= width {
+        return Err(err(
+            &name("component"),
+            format!(
+                "value {component} is out of range; a {} fault has components 0..{} (system.{} = {width})",
+                kind.name(),
+                width - 1,
+                if kind == FaultKind::Actuator { "qa" } else { "qs" }
+            ),
+        ));
+    }
+    let shape_s = r.choice(&name("shape"), "step", &FaultShape::NAMES)?;
+    let shape = FaultShape::parse(shape_s).expect("checked");
+    let onset = r.usize_min(&name("onset"), Some(0), 0)? as u64;
+    let end = match r.i64_opt(&name("end"))? {
+        None | Some(-1) => None,
+        Some(e) if e > onset as i64 => Some(e as u64),
+        Some(e) => {
+            return Err(err(
+                &name("end"),
+                format!("value {e} must be > onset ({onset}), or -1 for no end"),
+            ))
+        }
+    };
+    let period = r.usize_min(&name("period"), Some(20), 1)? as u64;
+    let duty = r.prob(&name("duty"), 0.5)?;
+    let tau = r.f64(&name("tau"), 10.0)?;
+    if tau <= 0.0 {
+        return Err(err(&name("tau"), format!("value {tau} must be > 0")));
+    }
+    Ok(Fault {
+        name: fname.to_string(),
+        agent,
+        kind,
+        component,
+        shape,
+        onset,
+        end,
+        amplitude: r.f64(&name("amplitude"), 1.0)?,
+        frequency: r.f64(&name("frequency"), 0.1)?,
+        phase: r.f64(&name("phase"), 0.0)?,
+        offset: r.f64(&name("offset"), 0.0)?,
+        period,
+        duty,
+        tau,
+        seed: r.usize_min(&name("seed"), Some(0), 0)? as u64,
+    })
+}
+
+impl Scenario {
+    /// Loads a scenario file, with `-p` overrides applied over every section.
+    pub fn load(path: &Path, overrides: &ParamMap) -> Result<Scenario, ParamError> {
+        let file = ParamFile::load(path)?;
+        Scenario::from_file(&file, overrides)
+    }
+
+    /// Builds the scenario from a parsed file: the `/**` sections give the
+    /// graph-wide parameters; sections for one node may set that node's
+    /// trigger parameters (`/follower_2/observer: ... trigger.eps`) and
+    /// run-time parameters, and may repeat graph-wide ones only unchanged.
+    pub fn from_file(file: &ParamFile, overrides: &ParamMap) -> Result<Scenario, ParamError> {
+        let mut global = file.global();
+        for (k, v) in overrides {
+            global.insert(k.clone(), v.clone());
+        }
+        let (mut sc, known) = Scenario::from_map_known(&global)?;
+        for s in &file.sections {
+            if s.pattern == "/**" {
+                continue;
+            }
+            for (k, v) in &s.params {
+                let shown = format!("{} (in section {})", k, s.pattern);
+                if k.starts_with("trigger.") || RUNTIME_PARAMS.contains(&k.as_str()) {
+                    if !known.contains(k) && !RUNTIME_PARAMS.contains(&k.as_str()) {
+                        let hint = did_you_mean(k, known.iter().map(|s| s.as_str()))
+                            .map(|h| format!("; did you mean '{h}'?"))
+                            .unwrap_or_default();
+                        return Err(err(&shown, format!("is not a known parameter{hint}")));
+                    }
+                    continue;
+                }
+                if !known.contains(k) {
+                    let hint = did_you_mean(k, known.iter().map(|s| s.as_str()))
+                        .map(|h| format!("; did you mean '{h}'?"))
+                        .unwrap_or_default();
+                    return Err(err(&shown, format!("is not a known parameter{hint}")));
+                }
+                if global.get(k) != Some(v) {
+                    return Err(err(
+                        &shown,
+                        format!("is graph-wide: value {v} differs from the `/**` value; set it under `/**`"),
+                    ));
+                }
+            }
+        }
+        // Per-agent trigger parameters.
+        for i in 0..sc.dims.agents() {
+            let fqn = format!("{}/observer", agent_namespace(i));
+            let mut m = file.resolve(&fqn);
+            for (k, v) in overrides {
+                m.insert(k.clone(), v.clone());
+            }
+            let r = Reader::new(&m);
+            sc.trigger[i] = read_trigger(&r, None)?;
+        }
+        Ok(sc)
+    }
+
+    /// Builds the scenario from one flat parameter map.
+    pub fn from_map(map: &ParamMap) -> Result<Scenario, ParamError> {
+        Scenario::from_map_known(map).map(|(s, _)| s)
+    }
+
+    fn from_map_known(map: &ParamMap) -> Result<(Scenario, std::collections::BTreeSet<String>), ParamError> {
+        let r = Reader::new(map);
+        for p in RUNTIME_PARAMS {
+            r.allow(p);
+        }
+        let name = r.string_opt("name")?.unwrap_or("scenario").to_string();
+        r.allow("description");
+        let steps = r.usize_min("steps", Some(300), 1)? as u64;
+        let sample_time = r.f64("sample_time", 0.01)?;
+        if sample_time <= 0.0 {
+            return Err(err("sample_time", format!("value {sample_time} must be > 0 (seconds per step)")));
+        }
+        let allow_unstable = r.bool("allow_unstable", false)?;
+
+        // System (eq. 3).
+        let n = r.usize_min("system.n", None, 1)?;
+        let m = r.usize_min("system.m", None, 1)?;
+        let p = r.usize_min("system.p", None, 1)?;
+        let qa = r.usize_min("system.qa", None, 1)?;
+        let qs = r.usize_min("system.qs", None, 1)?;
+        let a = mat(&r, "system.A", n, n, &format!("n x n = {n} x {n}, row-major"))?;
+        let b = mat(&r, "system.B", n, m, &format!("n x m = {n} x {m}, row-major"))?;
+        let c_mat = mat(&r, "system.C", p, n, &format!("p x n = {p} x {n}, row-major"))?;
+        let e = mat(&r, "system.E", n, qa, &format!("n x qa = {n} x {qa}, row-major"))?;
+        let f = mat(&r, "system.F", p, qs, &format!("p x qs = {p} x {qs}, row-major"))?;
+        if qs > p || linalg::rank(&f) < qs {
+            return Err(err(
+                "system.F",
+                format!(
+                    "has rank {} but must have full column rank qs = {qs} (M1 = -(F^T F)^-1 F^T needs it)",
+                    linalg::rank(&f)
+                ),
+            ));
+        }
+        let ftf = f.transpose() * &f;
+        let m1 = -(ftf.try_inverse().expect("full column rank checked") * f.transpose());
+        let b_pinv = linalg::pinv(&b);
+        let resid = (DMatrix::identity(n, n) - &b * &b_pinv) * &e;
+        if resid.amax() > 1e-9 * e.amax().max(1.0) {
+            return Err(err(
+                "system.E",
+                format!(
+                    "is not in the range of B: |(I - B B^+) E| = {:.3e}; the fault-tolerant term -B^+ E f_a needs (I - B B^+) E = 0",
+                    resid.amax()
+                ),
+            ));
+        }
+        let b_pinv_e = &b_pinv * &e;
+
+        // Topology.
+        let nf = r.usize_min("topology.followers", None, 1)?;
+        let nn = format!("followers x followers = {nf} x {nf}, row-major");
+        let adjacency = match (r.has("topology.adjacency"), r.has("topology.laplacian")) {
+            (true, true) => {
+                return Err(err(
+                    "topology.laplacian",
+                    "and topology.adjacency are both given; give one".into(),
+                ))
+            }
+            (false, false) => {
+                return Err(err(
+                    "topology.adjacency",
+                    "is missing; give topology.adjacency or topology.laplacian".into(),
+                ))
+            }
+            (true, false) => {
+                let adj = mat(&r, "topology.adjacency", nf, nf, &nn)?;
+                for i in 0..nf {
+                    if adj[(i, i)] != 0.0 {
+                        return Err(err(
+                            "topology.adjacency",
+                            format!("diagonal entry ({i}, {i}) is {}; expected 0 (no self-loops)", adj[(i, i)]),
+                        ));
+                    }
+                }
+                adj
+            }
+            (false, true) => {
+                let lap = mat(&r, "topology.laplacian", nf, nf, &nn)?;
+                let mut adj = -lap.clone();
+                for i in 0..nf {
+                    adj[(i, i)] = 0.0;
+                    let row: f64 = lap.row(i).sum();
+                    if row.abs() > 1e-9 * lap.amax().max(1.0) {
+                        return Err(err(
+                            "topology.laplacian",
+                            format!("row {i} sums to {row}; a Laplacian's rows sum to 0"),
+                        ));
+                    }
+                }
+                adj
+            }
+        };
+        let topo_name = if r.has("topology.laplacian") { "topology.laplacian" } else { "topology.adjacency" };
+        if linalg::asymmetry(&adjacency) > 0.0 {
+            return Err(err(
+                topo_name,
+                format!(
+                    "is not symmetric (largest |a_ij - a_ji| = {}); the topology must be undirected (Assumption 4)",
+                    linalg::asymmetry(&adjacency)
+                ),
+            ));
+        }
+        if let Some(((i, j), v)) = adjacency.iter().enumerate().map(|(k, v)| ((k % nf, k / nf), *v)).find(|(_, v)| *v < 0.0) {
+            return Err(err(
+                topo_name,
+                format!("edge weight a_{}{} = {v} is negative; weights must be >= 0", i + 1, j + 1),
+            ));
+        }
+        let pinning = r.f64_array("topology.pinning", (nf, "one gain g_i per follower"))?;
+        if let Some((i, g)) = pinning.iter().enumerate().find(|(_, g)| **g < 0.0) {
+            return Err(err("topology.pinning", format!("g_{} = {g} is negative; pinning gains are >= 0", i + 1)));
+        }
+        let unreachable = linalg::unreachable_followers(&adjacency, &pinning);
+        if !unreachable.is_empty() {
+            let names: Vec<String> = unreachable.iter().map(|i| format!("follower_{}", i + 1)).collect();
+            return Err(err(
+                "topology.pinning",
+                format!(
+                    "leaves {} unreachable from the leader; every follower needs a path from a pinned follower",
+                    names.join(", ")
+                ),
+            ));
+        }
+        let mut l_s = -adjacency.clone();
+        for i in 0..nf {
+            l_s[(i, i)] = adjacency.row(i).sum() + pinning[i];
+        }
+
+        // Gains.
+        let k_gain = mat(&r, "gains.K", m, n, &format!("m x n = {m} x {n}, row-major"))?;
+        let (l_obs, h_gain, m2) = if r.has("gains.Lbar") {
+            for k in ["gains.L", "gains.H", "gains.M2"] {
+                if r.has(k) {
+                    return Err(err(k, "and gains.Lbar are both given; give Lbar or L, H, M2".into()));
+                }
+            }
+            let rows = n + qa + qs;
+            let lbar = mat(&r, "gains.Lbar", rows, p, &format!("(n + qa + qs) x p = {rows} x {p}, rows L, H, M2, row-major"))?;
+            (
+                lbar.rows(0, n).into_owned(),
+                lbar.rows(n, qa).into_owned(),
+                lbar.rows(n + qa, qs).into_owned(),
+            )
+        } else {
+            (
+                mat(&r, "gains.L", n, p, &format!("n x p = {n} x {p}"))?,
+                mat(&r, "gains.H", qa, p, &format!("qa x p = {qa} x {p}"))?,
+                mat(&r, "gains.M2", qs, p, &format!("qs x p = {qs} x {p}"))?,
+            )
+        };
+        let lbar_name = if r.has("gains.Lbar") { "gains.Lbar" } else { "gains.L" };
+
+        // Observability of (Abar, Cbar), the pair eq. (31) needs.
+        let abar_m = abar(&a, &c_mat, &e, &m1);
+        let cbar_m = cbar(&c_mat, &f, qa);
+        let dim = n + qa + qs;
+        let orank = linalg::observability_rank(&abar_m, &cbar_m);
+        if orank < dim {
+            return Err(err(
+                "system.C",
+                format!(
+                    "(Abar, Cbar) of eq. (31) is not observable: rank {orank} of {dim}; state and faults cannot all be estimated (check C, F and E)"
+                ),
+            ));
+        }
+        let mut lbar = DMatrix::zeros(dim, p);
+        lbar.rows_mut(0, n).copy_from(&l_obs);
+        lbar.rows_mut(n, qa).copy_from(&h_gain);
+        lbar.rows_mut(n + qa, qs).copy_from(&m2);
+        let rho_obs = linalg::spectral_radius(&(&abar_m - &lbar * &cbar_m));
+        let bk = &b * &k_gain;
+        let rho_ctl = linalg::spectral_radius(&(&a - &bk));
+        let eigs = unique_eigs(&l_s);
+        let coupling_mode = match r.string_opt("gains.coupling") {
+            Ok(Some("auto")) | Ok(None) => CouplingMode::Auto,
+            Ok(Some(other)) => {
+                return Err(err(
+                    "gains.coupling",
+                    format!("value '{other}' is neither 'auto' nor a number > 0"),
+                ))
+            }
+            Err(_) => {
+                let c = r.f64_req("gains.coupling")?;
+                if c <= 0.0 {
+                    return Err(err("gains.coupling", format!("value {c} must be > 0, or 'auto'")));
+                }
+                CouplingMode::Fixed(c)
+            }
+        };
+        let (coupling, rho_cons) = match coupling_mode {
+            CouplingMode::Auto => best_coupling(&a, &bk, &eigs),
+            CouplingMode::Fixed(c) => (c, consensus_radius(&a, &bk, &eigs, c)),
+        };
+        let rho_c1 = consensus_radius(&a, &bk, &eigs, 1.0);
+        let radii = Radii {
+            observer: rho_obs,
+            controller: rho_ctl,
+            consensus: rho_cons,
+            consensus_c1: rho_c1,
+        };
+        if !allow_unstable {
+            if rho_obs >= 1.0 {
+                return Err(err(
+                    lbar_name,
+                    format!("gives spectral radius rho(Abar - Lbar Cbar) = {rho_obs:.4} >= 1: the observer diverges (set allow_unstable: true to run it anyway)"),
+                ));
+            }
+            if rho_ctl >= 1.0 {
+                return Err(err(
+                    "gains.K",
+                    format!("gives spectral radius rho(A - B K) = {rho_ctl:.4} >= 1 (set allow_unstable: true to run it anyway)"),
+                ));
+            }
+            if rho_cons >= 1.0 {
+                return Err(err(
+                    "gains.coupling",
+                    format!(
+                        "c = {coupling} gives consensus spectral radius rho(I (x) A - c L_s (x) B K) = {rho_cons:.4} >= 1: the closed loop diverges (use 'auto', or set allow_unstable: true)"
+                    ),
+                ));
+            }
+        }
+
+        // Trigger, network, control options.
+        let trigger0 = read_trigger(&r, None)?;
+        let tau_bar_i = r.i64_opt("network.tau_bar")?.unwrap_or(1);
+        if tau_bar_i < 1 {
+            return Err(err(
+                "network.tau_bar",
+                format!("value {tau_bar_i} must be >= 1 (delays are integers >= 1, Assumption 3)"),
+            ));
+        }
+        if tau_bar_i > 1000 {
+            return Err(err("network.tau_bar", format!("value {tau_bar_i} is too large; expected <= 1000")));
+        }
+        let tau_bar = tau_bar_i as u32;
+        let seed_i = r.i64_opt("network.seed")?.unwrap_or(1);
+        if seed_i < 0 {
+            return Err(err("network.seed", format!("value {seed_i} must be >= 0")));
+        }
+        let shared = read_channel(&r, "network", None, tau_bar)?;
+        let sensor = read_channel(&r, "network.sensor", Some(&shared), tau_bar)?;
+        let actuator = read_channel(&r, "network.actuator", Some(&shared), tau_bar)?;
+        let network = NetworkParams {
+            tau_bar,
+            seed: seed_i as u64,
+            sensor,
+            actuator,
+        };
+        let control = ControlOptions {
+            feedforward: r.bool("control.feedforward", false)?,
+            prediction: r.bool("control.prediction", true)?,
+            delay_compensation: r.bool("control.delay_compensation", true)?,
+            ftc: r.bool("control.ftc", true)?,
+        };
+
+        let dims = Dims { n, m, p, qa, qs, followers: nf };
+        let agents = nf + 1;
+        let per_agent = |name: &str, w: usize, what: &str| -> Result<Option<Vec<DVector<f64>>>, ParamError> {
+            Ok(r
+                .f64_array_opt(
+                    name,
+                    Some((agents * w, &format!("(followers + 1) x {what} = {agents} x {w}, row-major, leader first"))),
+                )?
+                .map(|v| v.chunks(w).map(DVector::from_column_slice).collect()))
+        };
+        let x0 = per_agent("initial.x", n, "n")?.ok_or_else(|| {
+            err(
+                "initial.x",
+                format!("is missing; expected {} numbers (followers + 1) x n, leader first", agents * n),
+            )
+        })?;
+        let x_hat0 = per_agent("initial.x_hat", n, "n")?.unwrap_or_else(|| vec![DVector::zeros(n); agents]);
+        let f_a_hat0 = per_agent("initial.f_a_hat", qa, "qa")?.unwrap_or_else(|| vec![DVector::zeros(qa); agents]);
+
+        let mut faults = Vec::new();
+        for fname in r.children("faults") {
+            faults.push(read_fault(&r, &fname, &dims)?);
+        }
+        let settle_default = steps.saturating_sub(50).min(steps * 5 / 6);
+        let settle_step = r.usize_min("settle_step", Some(settle_default as usize), 0)? as u64;
+        if settle_step >= steps {
+            return Err(err(
+                "settle_step",
+                format!("value {settle_step} must be < steps ({steps})"),
+            ));
+        }
+        r.finish()?;
+        let known = r.known_names();
+        Ok((
+            Scenario {
+                name,
+                dims,
+                a,
+                b,
+                c_mat,
+                e,
+                f,
+                k_gain,
+                l_obs,
+                h_gain,
+                m1,
+                m2,
+                b_pinv_e,
+                adjacency,
+                pinning,
+                l_s,
+                coupling_mode,
+                coupling,
+                trigger: vec![trigger0; agents],
+                network,
+                control,
+                faults,
+                x0,
+                x_hat0,
+                f_a_hat0,
+                steps,
+                settle_step,
+                sample_time,
+                allow_unstable,
+                radii,
+            },
+            known,
+        ))
+    }
+
+    /// Followers j with a_ij > 0, for follower i (1-based agent ids).
+    pub fn neighbours(&self, i: usize) -> Vec<usize> {
+        (1..=self.dims.followers)
+            .filter(|&j| j != i && self.adjacency[(i - 1, j - 1)] > 0.0)
+            .collect()
+    }
+
+    /// The agents whose packets the controller of follower i uses: itself,
+    /// its neighbours, and the leader if pinned (or if feed-forward is on).
+    pub fn sources(&self, i: usize) -> Vec<usize> {
+        let mut s = Vec::new();
+        if self.pinning[i - 1] > 0.0 || self.control.feedforward {
+            s.push(0);
+        }
+        for j in 1..=self.dims.followers {
+            if j == i || self.adjacency[(i - 1, j - 1)] > 0.0 {
+                s.push(j);
+            }
+        }
+        s
+    }
+
+    /// The controllers (follower ids) that receive agent j's packets.
+    pub fn subscribers(&self, j: usize) -> Vec<usize> {
+        (1..=self.dims.followers)
+            .filter(|&i| self.sources(i).contains(&j))
+            .collect()
+    }
+
+    /// One-line description of the c used, for logs.
+    pub fn coupling_note(&self) -> String {
+        match self.coupling_mode {
+            CouplingMode::Auto => format!(
+                "coupling c = {} chosen automatically: consensus spectral radius {:.4} (c = 1, the paper as printed, gives {:.4})",
+                self.coupling, self.radii.consensus, self.radii.consensus_c1
+            ),
+            CouplingMode::Fixed(c) => format!(
+                "coupling c = {c} (fixed): consensus spectral radius {:.4}",
+                self.radii.consensus
+            ),
+        }
+    }
+}
+
+/// The ROS namespace of agent i: `/leader` or `/follower_<i>`.
+pub fn agent_namespace(i: usize) -> String {
+    if i == 0 {
+        "/leader".to_string()
+    } else {
+        format!("/follower_{i}")
+    }
+}
+
+/// The frame id / name of agent i: `leader` or `follower_<i>`.
+pub fn agent_name(i: usize) -> String {
+    agent_namespace(i)[1..].to_string()
+}
+
+/// Parses `-p name:=value` items into a map.
+pub fn parse_overrides<'a>(items: impl IntoIterator<Item = &'a str>) -> Result<ParamMap, ParamError> {
+    let mut out = ParamMap::new();
+    for item in items {
+        let Some((name, value)) = item.split_once(":=") else {
+            return Err(err(
+                item,
+                "is not of the form name:=value (as in `-p trigger.eps:=0.01`)".into(),
+            ));
+        };
+        if name.is_empty() {
+            return Err(err(item, "has an empty parameter name".into()));
+        }
+        out.insert(name.to_string(), ParamValue::parse_cli(name, value)?);
+    }
+    Ok(out)
+}

@@ -1,0 +1,1 @@
+//! The reference lockstep simulation composing the node cores

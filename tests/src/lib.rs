@@ -1,0 +1,1 @@
+//! Integration tests of ftc-mas live in `tests/tests/`; this library holds their shared helpers.
