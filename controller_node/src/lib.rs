@@ -1,1 +1,325 @@
-//! Controller core: consensus fault-tolerant control with prediction
+//! The controller's core: the consensus fault-tolerant control law of
+//! eqs. (13)-(14) and (41) with the coupling gain c, and the model
+//! predictor of eqs. (35)-(36) that turns delayed, event-triggered packets
+//! into a control sequence U = [u(k|k), ..., u(k + tau_bar | k)]. Pure.
+
+use ftc_params::{Model, Scenario, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+
+/// A trigger packet D(k) = (agent, k, x_hat(k), f_a_hat(k), u(k)).
+#[derive(Debug, Clone, Copy)]
+pub struct PacketRef<'a, D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub agent: usize,
+    pub stamp: u64,
+    pub x_hat: &'a Vect<D>,
+    pub f_a_hat: &'a Vect<D>,
+    pub u: &'a Vect<D>,
+}
+
+/// What the controller did with an arriving packet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Receive {
+    Accepted,
+    /// Older than the one held for that source (eqs. 15-16): ignored.
+    Stale,
+    /// The same stamp again: ignored.
+    Duplicate,
+    /// Not a source of this controller.
+    UnknownSource,
+    /// Stamped at or after the current step (delays are >= 1): refused.
+    FromFuture,
+}
+
+#[derive(Debug, Clone)]
+struct Source<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    agent: usize,
+    /// a_ij for a neighbour, g_i for the leader, 0 for the agent itself.
+    weight: f64,
+    stamp: Option<u64>,
+    x_hat: Vect<D>,
+    f_a_hat: Vect<D>,
+    u: Vect<D>,
+    /// The prediction x_bar, advanced during a computation.
+    x_bar: Vect<D>,
+}
+
+/// Options of the control law (MODEL.md; the ablations of the figures).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LawOptions {
+    pub coupling: f64,
+    pub prediction: bool,
+    pub ftc: bool,
+    pub feedforward: bool,
+}
+
+/// The controller of one follower.
+#[derive(Debug, Clone)]
+pub struct Controller<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    /// The follower's agent id (1..=N).
+    pub me: usize,
+    pub opts: LawOptions,
+    sources: Vec<Source<D>>,
+    me_idx: usize,
+    leader_idx: Option<usize>,
+    fresh: bool,
+    seq: Vec<Vect<D>>,
+    xi: Vect<D>,
+    diff: Vect<D>,
+    phi: Vect<D>,
+    tmp: Vect<D>,
+    /// Sequences computed so far.
+    pub computed: u64,
+}
+
+impl<D: Dim + Copy> Controller<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    /// The controller of follower `me` in scenario `sc`.
+    pub fn new(sc: &Scenario, model: &Model<D>, me: usize) -> Controller<D> {
+        assert!(me >= 1 && me <= sc.dims.followers);
+        let sources: Vec<Source<D>> = sc
+            .sources(me)
+            .into_iter()
+            .map(|j| Source {
+                agent: j,
+                weight: if j == 0 {
+                    sc.pinning[me - 1]
+                } else if j == me {
+                    0.0
+                } else {
+                    sc.adjacency[(me - 1, j - 1)]
+                },
+                stamp: None,
+                x_hat: model.zeros(),
+                f_a_hat: model.zeros(),
+                u: model.zeros(),
+                x_bar: model.zeros(),
+            })
+            .collect();
+        let me_idx = sources.iter().position(|s| s.agent == me).expect("own agent is a source");
+        let leader_idx = sources.iter().position(|s| s.agent == 0);
+        Controller {
+            me,
+            opts: LawOptions {
+                coupling: sc.coupling,
+                prediction: sc.control.prediction,
+                ftc: sc.control.ftc,
+                feedforward: sc.control.feedforward,
+            },
+            sources,
+            me_idx,
+            leader_idx,
+            fresh: false,
+            seq: (0..=model.tau_bar).map(|_| model.zeros()).collect(),
+            xi: model.zeros(),
+            diff: model.zeros(),
+            phi: model.zeros(),
+            tmp: model.zeros(),
+            computed: 0,
+        }
+    }
+
+    /// The agents whose packets this controller uses, in the order it sums them.
+    pub fn source_agents(&self) -> impl Iterator<Item = usize> + '_ {
+        self.sources.iter().map(|s| s.agent)
+    }
+
+    /// The stamp held for `agent`, if any.
+    pub fn held_stamp(&self, agent: usize) -> Option<u64> {
+        self.sources.iter().find(|s| s.agent == agent).and_then(|s| s.stamp)
+    }
+
+    /// A packet arrives while the controller is at step `now`.
+    pub fn receive(&mut self, now: u64, pkt: PacketRef<'_, D>) -> Receive {
+        let Some(src) = self.sources.iter_mut().find(|s| s.agent == pkt.agent) else {
+            return Receive::UnknownSource;
+        };
+        if pkt.stamp >= now {
+            return Receive::FromFuture;
+        }
+        match src.stamp {
+            Some(s) if s == pkt.stamp => return Receive::Duplicate,
+            Some(s) if s > pkt.stamp => return Receive::Stale,
+            _ => {}
+        }
+        src.stamp = Some(pkt.stamp);
+        src.x_hat.copy_from(pkt.x_hat);
+        src.f_a_hat.copy_from(pkt.f_a_hat);
+        src.u.copy_from(pkt.u);
+        self.fresh = true;
+        Receive::Accepted
+    }
+
+    /// Has every source sent at least one packet?
+    pub fn ready(&self) -> bool {
+        self.sources.iter().all(|s| s.stamp.is_some())
+    }
+
+    /// At step k: if a packet arrived since the last computation and every
+    /// source is known, computes U stamped k (length tau_bar + 1).
+    pub fn step(&mut self, model: &Model<D>, k: u64) -> Option<&[Vect<D>]> {
+        if !self.fresh || !self.ready() {
+            return None;
+        }
+        self.fresh = false;
+        self.compute(model, k);
+        self.computed += 1;
+        Some(&self.seq)
+    }
+
+    /// The last sequence computed.
+    pub fn sequence(&self) -> &[Vect<D>] {
+        &self.seq
+    }
+
+    fn compute(&mut self, model: &Model<D>, k: u64) {
+        let pred = self.opts.prediction;
+        // Bring every source from its stamp to step k (eqs. 35-36: f_a held,
+        // the source's u held at the value in its packet).
+        for s in &mut self.sources {
+            s.x_bar.copy_from(&s.x_hat);
+            if pred {
+                let stamp = s.stamp.expect("ready");
+                for _ in stamp..k {
+                    model.advance(&mut self.tmp, &s.x_bar, &s.u, &s.f_a_hat);
+                    std::mem::swap(&mut s.x_bar, &mut self.tmp);
+                }
+            }
+        }
+        let horizon = if pred { self.seq.len() } else { 1 };
+        for h in 0..horizon {
+            // phi_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0)   (eq. 14)
+            self.xi.copy_from(&self.sources[self.me_idx].x_bar);
+            self.phi.fill(0.0);
+            for (idx, s) in self.sources.iter().enumerate() {
+                if idx == self.me_idx || s.weight == 0.0 {
+                    continue;
+                }
+                self.diff.copy_from(&self.xi);
+                self.diff -= &s.x_bar;
+                self.phi.axpy(s.weight, &self.diff, 1.0);
+            }
+            // u_i = -c K phi_i - B^+ E f_a_hat_i (+ B^+ E f_a_hat_0)   (eqs. 13, 41)
+            let u = &mut self.seq[h];
+            u.gemv(-self.opts.coupling, &model.k_gain, &self.phi, 0.0);
+            if self.opts.ftc {
+                u.gemv(-1.0, &model.b_pinv_e, &self.sources[self.me_idx].f_a_hat, 1.0);
+            }
+            if self.opts.feedforward {
+                if let Some(l) = self.leader_idx {
+                    u.gemv(1.0, &model.b_pinv_e, &self.sources[l].f_a_hat, 1.0);
+                }
+            }
+            if pred && h + 1 < horizon {
+                // Advance the predictions one step: the own agent with the
+                // control just computed, the others with their held u.
+                for (idx, s) in self.sources.iter_mut().enumerate() {
+                    let u_s = if idx == self.me_idx { &self.seq[h] } else { &s.u };
+                    model.advance(&mut self.tmp, &s.x_bar, u_s, &s.f_a_hat);
+                    std::mem::swap(&mut s.x_bar, &mut self.tmp);
+                }
+            }
+        }
+        if !pred {
+            // Eq. (13) on held values: the same u for every delay.
+            let (first, rest) = self.seq.split_at_mut(1);
+            for u in rest {
+                u.copy_from(&first[0]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ftc_params::ParamMap;
+    use nalgebra::{Const, Vector2};
+
+    fn paper() -> (Scenario, Model<Const<2>>) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        let sc = Scenario::load(&path, &ParamMap::new()).unwrap();
+        let m = Model::new(&sc, Const::<2>);
+        (sc, m)
+    }
+
+    fn pkt<'a>(agent: usize, stamp: u64, x: &'a Vector2<f64>, z: &'a Vector2<f64>) -> PacketRef<'a, Const<2>> {
+        PacketRef { agent, stamp, x_hat: x, f_a_hat: z, u: z }
+    }
+
+    #[test]
+    fn waits_for_every_source_then_computes_once_per_news() {
+        let (sc, model) = paper();
+        // Follower 1: leader (pinned), itself, followers 2 and 3.
+        let mut c = Controller::new(&sc, &model, 1);
+        assert_eq!(c.source_agents().collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+        let z = Vector2::zeros();
+        let x = Vector2::new(1.0, 0.0);
+        assert_eq!(c.receive(5, pkt(4, 1, &x, &z)), Receive::UnknownSource);
+        assert_eq!(c.receive(5, pkt(0, 5, &x, &z)), Receive::FromFuture);
+        for j in 0..3 {
+            assert_eq!(c.receive(5, pkt(j, 1, &x, &z)), Receive::Accepted);
+        }
+        assert!(c.step(&model, 5).is_none(), "source 3 still unknown");
+        assert_eq!(c.receive(5, pkt(3, 2, &x, &z)), Receive::Accepted);
+        assert_eq!(c.receive(5, pkt(3, 2, &x, &z)), Receive::Duplicate);
+        assert_eq!(c.receive(5, pkt(3, 1, &x, &z)), Receive::Stale);
+        assert!(c.step(&model, 5).is_some());
+        assert!(c.step(&model, 6).is_none(), "nothing new");
+    }
+
+    #[test]
+    fn without_prediction_it_is_eq_13_on_held_values() {
+        let (mut sc, model) = paper();
+        sc.control.prediction = false;
+        let mut c = Controller::new(&sc, &model, 4);
+        // Follower 4: itself and follower 2 (a_42 = 1), not pinned.
+        let x4 = Vector2::new(1.0, 2.0);
+        let x2 = Vector2::new(0.5, -1.0);
+        let fa4 = Vector2::new(0.3, 0.0);
+        let z = Vector2::zeros();
+        c.receive(9, PacketRef { agent: 4, stamp: 3, x_hat: &x4, f_a_hat: &fa4, u: &z });
+        c.receive(9, pkt(2, 7, &x2, &z));
+        let seq = c.step(&model, 9).unwrap().to_vec();
+        let phi = x4 - x2;
+        let k = &sc.k_gain;
+        let want = -sc.coupling * (k[(0, 0)] * phi[0] + k[(0, 1)] * phi[1]) - sc.b_pinv_e[(0, 0)] * 0.3;
+        assert!((seq[0][0] - want).abs() < 1e-12);
+        assert!(seq.iter().all(|u| u == &seq[0]));
+        assert_eq!(seq.len(), 4);
+    }
+
+    #[test]
+    fn prediction_matches_a_hand_rollout() {
+        let (sc, model) = paper();
+        let mut c = Controller::new(&sc, &model, 4);
+        let x4 = Vector2::new(1.0, 2.0);
+        let x2 = Vector2::new(0.5, -1.0);
+        let u2 = Vector2::new(0.2, 0.0);
+        let z = Vector2::zeros();
+        c.receive(4, PacketRef { agent: 4, stamp: 3, x_hat: &x4, f_a_hat: &z, u: &z });
+        c.receive(4, PacketRef { agent: 2, stamp: 2, x_hat: &x2, f_a_hat: &z, u: &u2 });
+        let seq = c.step(&model, 4).unwrap().to_vec();
+        // By hand: bring both to k = 4, then roll the horizon.
+        let adv = |x: Vector2<f64>, u: Vector2<f64>| model.a * x + model.b * u;
+        let mut a4 = adv(x4, z);
+        let mut a2 = adv(adv(x2, u2), u2);
+        for u in &seq {
+            let want = -sc.coupling * (model.k_gain * (a4 - a2));
+            assert!((u - want).norm() < 1e-12, "{u} vs {want}");
+            a4 = adv(a4, *u);
+            a2 = adv(a2, u2);
+        }
+    }
+}

@@ -1,1 +1,349 @@
-//! Observer core: state and fault estimator, adaptive event trigger
+//! The observer's core: the state and fault estimator of eqs. (5)-(8) and
+//! the adaptive event trigger of eqs. (10)-(12). Pure: no DDS, no clock.
+//!
+//! [`Observer::step`] follows MODEL.md's order exactly: with y(k) and the
+//! u(k) applied, it completes the estimate of step k and prepares k + 1.
+//! [`Trigger::step`] then decides on that estimate whether to transmit.
+
+use ftc_params::{Model, TriggerLaw, TriggerParams, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+
+/// The estimate of one step.
+#[derive(Debug, Clone)]
+pub struct Estimate<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub x_hat: Vect<D>,
+    pub f_a_hat: Vect<D>,
+    pub f_s_hat: Vect<D>,
+    /// delta(k) = y(k) - C x_hat(k) - F f_s_hat(k).
+    pub residual: Vect<D>,
+}
+
+/// The fault observer of eqs. (5)-(8).
+#[derive(Debug, Clone)]
+pub struct Observer<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    est: Estimate<D>,
+    /// V(k) of eq. (6).
+    v: Vect<D>,
+    x_next: Vect<D>,
+    f_a_next: Vect<D>,
+    v_next: Vect<D>,
+    p: Vect<D>,
+    steps: u64,
+}
+
+impl<D: Dim + Copy> Observer<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    pub fn new(model: &Model<D>, x_hat0: &nalgebra::DVector<f64>, f_a_hat0: &nalgebra::DVector<f64>) -> Observer<D> {
+        let x_hat = ftc_params::model::pad_vec(x_hat0, model.d);
+        let f_a_hat = ftc_params::model::pad_vec(f_a_hat0, model.d);
+        Observer {
+            est: Estimate {
+                x_hat: x_hat.clone(),
+                f_a_hat: f_a_hat.clone(),
+                f_s_hat: model.zeros(),
+                residual: model.zeros(),
+            },
+            v: model.zeros(),
+            x_next: x_hat,
+            f_a_next: f_a_hat,
+            v_next: model.zeros(),
+            p: model.zeros(),
+            steps: 0,
+        }
+    }
+
+    /// The estimate of the last step run.
+    pub fn estimate(&self) -> &Estimate<D> {
+        &self.est
+    }
+
+    /// How many steps have run.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// One step, with y(k) and the control u(k) applied at k.
+    #[inline]
+    pub fn step(&mut self, model: &Model<D>, y: &Vect<D>, u: &Vect<D>) -> &Estimate<D> {
+        // The prediction made last step becomes the estimate of this one.
+        std::mem::swap(&mut self.est.x_hat, &mut self.x_next);
+        std::mem::swap(&mut self.est.f_a_hat, &mut self.f_a_next);
+        std::mem::swap(&mut self.v, &mut self.v_next);
+        let e = &mut self.est;
+        // 1. f_s_hat(k) = V(k) - M1 y(k)   (eq. 8); f_s_hat(0) = 0
+        if self.steps == 0 {
+            e.f_s_hat.fill(0.0);
+        } else {
+            e.f_s_hat.copy_from(&self.v);
+            e.f_s_hat.gemv(-1.0, &model.m1, y, 1.0);
+        }
+        // 3. delta(k) = y(k) - C x_hat(k) - F f_s_hat(k)
+        e.residual.copy_from(y);
+        e.residual.gemv(-1.0, &model.c_mat, &e.x_hat, 1.0);
+        e.residual.gemv(-1.0, &model.f, &e.f_s_hat, 1.0);
+        // 4. p(k) = A x_hat(k) + B u(k) + E f_a_hat(k)
+        model.advance(&mut self.p, &e.x_hat, u, &e.f_a_hat);
+        // x_hat(k+1) = p(k) + L delta(k)   (eq. 5)
+        self.x_next.copy_from(&self.p);
+        self.x_next.gemv(1.0, &model.l_obs, &e.residual, 1.0);
+        // V(k+1) = M1 C p(k) + M2 delta(k)   (eq. 6)
+        self.v_next.gemv(1.0, &model.m1_c, &self.p, 0.0);
+        self.v_next.gemv(1.0, &model.m2, &e.residual, 1.0);
+        // f_a_hat(k+1) = f_a_hat(k) + H delta(k)   (eq. 7)
+        self.f_a_next.copy_from(&e.f_a_hat);
+        self.f_a_next.gemv(1.0, &model.h_gain, &e.residual, 1.0);
+        self.steps += 1;
+        &self.est
+    }
+}
+
+/// What the trigger decided at one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriggerStatus {
+    pub fired: bool,
+    /// ||e(k)||, before the reset a firing causes.
+    pub err_norm: f64,
+    /// sigma(k) ||x_hat(k)|| + eps.
+    pub threshold: f64,
+    /// sigma(k), the value the test used.
+    pub sigma: f64,
+    /// Steps since the last transmission (0 when fired).
+    pub silent_steps: u64,
+    /// This step starts a stall: silent for `stall_steps` with ||e|| > eps.
+    pub stall_started: bool,
+}
+
+/// The adaptive event trigger of eqs. (10)-(12), with the three laws.
+#[derive(Debug, Clone)]
+pub struct Trigger<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub params: TriggerParams,
+    sigma: f64,
+    /// x_hat(k_t) (law `paper`) or the prediction x_bar(k | k_t) (`predictive`).
+    reference: Vect<D>,
+    /// u(k_t) and f_a_hat(k_t) of the last packet, held by the predictor.
+    u_t: Vect<D>,
+    f_a_t: Vect<D>,
+    e: Vect<D>,
+    tmp: Vect<D>,
+    last_fire: Option<u64>,
+    in_stall: bool,
+    /// Transmissions so far.
+    pub transmissions: u64,
+    /// Stalls detected so far.
+    pub stalls: u64,
+}
+
+impl<D: Dim + Copy> Trigger<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    pub fn new(model: &Model<D>, params: TriggerParams) -> Trigger<D> {
+        Trigger {
+            sigma: params.sigma0,
+            params,
+            reference: model.zeros(),
+            u_t: model.zeros(),
+            f_a_t: model.zeros(),
+            e: model.zeros(),
+            tmp: model.zeros(),
+            last_fire: None,
+            in_stall: false,
+            transmissions: 0,
+            stalls: 0,
+        }
+    }
+
+    /// The step of the last transmission.
+    pub fn last_fire(&self) -> Option<u64> {
+        self.last_fire
+    }
+
+    /// Decides, at step k, on the estimate of step k and the u(k) applied.
+    #[inline]
+    pub fn step(&mut self, model: &Model<D>, k: u64, est: &Estimate<D>, u: &Vect<D>) -> TriggerStatus {
+        let first = self.last_fire.is_none();
+        if !first && self.params.law == TriggerLaw::Predictive {
+            // x_bar(k | k_t) = A x_bar(k-1 | k_t) + B u(k_t) + E f_a_hat(k_t)   (eqs. 35-36)
+            model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
+            std::mem::swap(&mut self.reference, &mut self.tmp);
+        }
+        // e(k) = x_hat(k_t) - x_hat(k)   (eq. 10), or x_bar(k | k_t) - x_hat(k)
+        let err_norm = if first {
+            0.0
+        } else {
+            self.e.copy_from(&self.reference);
+            self.e -= &est.x_hat;
+            self.e.norm()
+        };
+        let sigma = self.sigma;
+        let threshold = sigma * est.x_hat.norm() + self.params.eps;
+        // eq. (11), with the absolute floor eps
+        let fired = first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold;
+        // sigma(k+1) = sigma(k) + h (-lambda sigma(k) + mu ||e(k)||)   (eq. 12, Euler)
+        self.sigma = sigma + self.params.h * (-self.params.lambda * sigma + self.params.mu * err_norm);
+        let silent_steps;
+        let mut stall_started = false;
+        if fired {
+            self.reference.copy_from(&est.x_hat);
+            self.u_t.copy_from(u);
+            self.f_a_t.copy_from(&est.f_a_hat);
+            self.last_fire = Some(k);
+            self.transmissions += 1;
+            self.in_stall = false;
+            silent_steps = 0;
+        } else {
+            silent_steps = k - self.last_fire.unwrap_or(k);
+            if self.params.stall_steps > 0
+                && !self.in_stall
+                && silent_steps >= self.params.stall_steps
+                && err_norm > self.params.eps + 1e-6
+            {
+                self.in_stall = true;
+                self.stalls += 1;
+                stall_started = true;
+            }
+        }
+        TriggerStatus {
+            fired,
+            err_norm,
+            threshold,
+            sigma,
+            silent_steps,
+            stall_started,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ftc_params::{ParamMap, Scenario};
+    use nalgebra::{Const, Vector2};
+
+    fn paper() -> (Scenario, Model<Const<2>>) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        let sc = Scenario::load(&path, &ParamMap::new()).unwrap();
+        let m = Model::new(&sc, Const::<2>);
+        (sc, m)
+    }
+
+    #[test]
+    fn first_observer_steps_by_hand() {
+        let (sc, model) = paper();
+        let mut obs = Observer::new(&model, &sc.x_hat0[0], &sc.f_a_hat0[0]);
+        let y0 = Vector2::new(0.9, 0.2);
+        let u0 = Vector2::new(0.5, 0.0);
+        let e = obs.step(&model, &y0, &u0).clone();
+        // Step 0: x_hat = 0, f_a_hat = 0, f_s_hat = 0, delta = y.
+        assert_eq!(e.x_hat, Vector2::zeros());
+        assert_eq!(e.f_s_hat, Vector2::zeros());
+        assert_eq!(e.residual, y0);
+        // p = B u = [0.05, 0.45]; x_hat(1) = p + L y; V(1) = M1 C p + M2 y; f_a_hat(1) = H y.
+        let (l, h, m2) = (&sc.l_obs, &sc.h_gain, &sc.m2);
+        let p = [0.05, 0.45];
+        let x1 = [
+            p[0] + l[(0, 0)] * 0.9 + l[(0, 1)] * 0.2,
+            p[1] + l[(1, 0)] * 0.9 + l[(1, 1)] * 0.2,
+        ];
+        let fa1 = h[(0, 0)] * 0.9 + h[(0, 1)] * 0.2;
+        // M1 C = [0, -1] C = [0, -0.2]
+        let v1 = -0.2 * p[1] + m2[(0, 0)] * 0.9 + m2[(0, 1)] * 0.2;
+        let y1 = Vector2::new(1.0, 0.5);
+        let e1 = obs.step(&model, &y1, &u0).clone();
+        assert!((e1.x_hat[0] - x1[0]).abs() < 1e-15 && (e1.x_hat[1] - x1[1]).abs() < 1e-15);
+        assert!((e1.f_a_hat[0] - fa1).abs() < 1e-15);
+        // f_s_hat(1) = V(1) - M1 y(1) = V(1) + y1[1]
+        assert!((e1.f_s_hat[0] - (v1 + 0.5)).abs() < 1e-15, "{} vs {}", e1.f_s_hat[0], v1 + 0.5);
+        // delta(1) = y(1) - C x_hat(1) - F f_s_hat(1)
+        let d0 = 1.0 - (0.1 * x1[0] + 0.8 * x1[1]);
+        let d1 = 0.5 - 0.2 * x1[1] - (v1 + 0.5);
+        assert!((e1.residual[0] - d0).abs() < 1e-14 && (e1.residual[1] - d1).abs() < 1e-14);
+        assert_eq!(obs.steps(), 2);
+    }
+
+    fn est(x: [f64; 2]) -> Estimate<Const<2>> {
+        Estimate {
+            x_hat: Vector2::new(x[0], x[1]),
+            f_a_hat: Vector2::zeros(),
+            f_s_hat: Vector2::zeros(),
+            residual: Vector2::zeros(),
+        }
+    }
+
+    #[test]
+    fn paper_law_fires_on_first_step_and_on_threshold() {
+        let (sc, model) = paper();
+        let mut p = sc.trigger[1].clone();
+        p.sigma0 = 0.1;
+        p.eps = 0.0;
+        let mut t = Trigger::new(&model, p);
+        let u = Vector2::zeros();
+        let s0 = t.step(&model, 0, &est([1.0, 0.0]), &u);
+        assert!(s0.fired && s0.err_norm == 0.0 && s0.sigma == 0.1);
+        // sigma(1) = 0.1 + 1 (-0.1 + 0) = 0
+        let s1 = t.step(&model, 1, &est([1.0, 0.0]), &u);
+        assert_eq!(s1.sigma, 0.0);
+        // e = 0 >= 0 * 1 + 0: fires (the law's edge case at sigma = 0).
+        assert!(s1.fired);
+        let mut p2 = sc.trigger[1].clone();
+        p2.sigma0 = 0.5;
+        p2.h = 0.5;
+        let mut t2 = Trigger::new(&model, p2);
+        t2.step(&model, 0, &est([1.0, 0.0]), &u);
+        // sigma(1) = 0.5 + 0.5 (-0.5 + 0) = 0.25;
+        // ||e|| = 0.3 < 0.25 * ||x_hat|| = 0.25 * 1.3 = 0.325: silent
+        let s = t2.step(&model, 1, &est([1.3, 0.0]), &u);
+        assert!(!s.fired, "{s:?}");
+        assert!((s.err_norm - 0.3).abs() < 1e-15 && (s.threshold - 0.325).abs() < 1e-15);
+        // sigma(2) = 0.25 + 0.5 (-0.25 + 0.3) = 0.275
+        let s = t2.step(&model, 2, &est([2.0, 0.0]), &u);
+        assert!((s.sigma - 0.275).abs() < 1e-15, "{s:?}");
+        // ||e|| = 1.0 >= 0.275 * 2 = 0.55: fires
+        assert!(s.fired);
+        assert_eq!(t2.transmissions, 2);
+    }
+
+    #[test]
+    fn predictive_law_uses_the_model_prediction() {
+        let (sc, model) = paper();
+        let mut p = sc.trigger[1].clone();
+        p.law = TriggerLaw::Predictive;
+        p.eps = 1e-9;
+        p.sigma0 = 0.0;
+        p.mu = 1e-12;
+        let mut t = Trigger::new(&model, p);
+        let u = Vector2::new(0.5, 0.0);
+        let x0 = Vector2::new(1.0, -1.0);
+        assert!(t.step(&model, 0, &est([x0[0], x0[1]]), &u).fired);
+        // If the estimate follows the nominal model exactly, nothing fires.
+        let mut x = x0;
+        for k in 1..10 {
+            x = model.a * x + model.b * u;
+            let s = t.step(&model, k, &est([x[0], x[1]]), &u);
+            assert!(!s.fired, "step {k}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn periodic_law_always_fires() {
+        let (sc, model) = paper();
+        let mut p = sc.trigger[1].clone();
+        p.law = TriggerLaw::Periodic;
+        let mut t = Trigger::new(&model, p);
+        for k in 0..5 {
+            assert!(t.step(&model, k, &est([1.0, 1.0]), &Vector2::zeros()).fired);
+        }
+    }
+}
