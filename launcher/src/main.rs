@@ -1,1 +1,167 @@
-fn main() {}
+//! `ftc`: run, benchmark (and, in later commands, launch and plot) ftc-mas
+//! scenarios. Exit codes: 0 success, 1 run-time failure (I/O), 2 bad
+//! input (usage, scenario, parameters).
+
+mod bench;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use ftc_params::{parse_overrides, ParamError, ParamFile, ParamMap, ParamValue, Scenario};
+
+#[derive(Parser)]
+#[command(name = "ftc", version, about = "Event-triggered, fault-tolerant, delay-compensated consensus control (ftc-mas)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a scenario in-process, in lockstep (the reference simulation).
+    Sim(SimArgs),
+    /// Benchmark the reference simulation on a ring of followers.
+    Bench(bench::BenchArgs),
+    /// Check a scenario file and print what loading computed.
+    Check(CheckArgs),
+}
+
+/// Options shared by every command that loads a scenario.
+#[derive(Args, Clone, Debug)]
+pub struct ScenarioArgs {
+    /// The scenario: a ROS 2 parameter file (see docs/params.md).
+    pub scenario: PathBuf,
+    /// Override the number of steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Ablation: no fault-tolerant term -B^+ E f_a_hat.
+    #[arg(long)]
+    pub no_ftc: bool,
+    /// Ablation: the agent applies U[0] instead of U[min(k - k*, tau_bar)].
+    #[arg(long)]
+    pub no_delay_comp: bool,
+    /// Ablation: the controller uses held values (eq. 13) without prediction.
+    #[arg(long)]
+    pub no_prediction: bool,
+    /// Trigger law for every agent: periodic, paper or predictive.
+    #[arg(long, value_parser = ["periodic", "paper", "predictive"])]
+    pub trigger: Option<String>,
+    /// Override any scenario parameter: -p name:=value (repeatable).
+    #[arg(short = 'p', long = "param", value_name = "NAME:=VALUE")]
+    pub params: Vec<String>,
+}
+
+impl ScenarioArgs {
+    /// The `-p` overrides plus the ablation flags, as parameters.
+    pub fn overrides(&self) -> Result<ParamMap, ParamError> {
+        let mut o = parse_overrides(self.params.iter().map(|s| s.as_str()))?;
+        if let Some(s) = self.steps {
+            o.insert("steps".into(), ParamValue::Integer(s as i64));
+        }
+        if self.no_ftc {
+            o.insert("control.ftc".into(), ParamValue::Bool(false));
+        }
+        if self.no_delay_comp {
+            o.insert("control.delay_compensation".into(), ParamValue::Bool(false));
+        }
+        if self.no_prediction {
+            o.insert("control.prediction".into(), ParamValue::Bool(false));
+        }
+        if let Some(t) = &self.trigger {
+            o.insert("trigger.law".into(), ParamValue::String(t.clone()));
+        }
+        Ok(o)
+    }
+
+    pub fn load(&self) -> Result<Scenario, ParamError> {
+        let file = ParamFile::load(&self.scenario)?;
+        Scenario::from_file(&file, &self.overrides()?)
+    }
+}
+
+#[derive(Args)]
+struct SimArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Output directory (trajectory.csv, packets.csv, summary.json).
+    #[arg(long)]
+    out: PathBuf,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct CheckArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+}
+
+fn fail_input(e: impl std::fmt::Display) -> ExitCode {
+    eprintln!("error: {e}");
+    ExitCode::from(2)
+}
+
+fn cmd_sim(a: SimArgs) -> ExitCode {
+    let sc = match a.scenario.load() {
+        Ok(s) => s,
+        Err(e) => return fail_input(e),
+    };
+    if !a.quiet {
+        eprintln!("{}", sc.coupling_note());
+    }
+    let mut rec = ftc_sim::output::CsvRecorder::new(&sc.dims);
+    let summary = ftc_sim::run(&sc, &mut rec);
+    if !a.quiet {
+        for (k, agent, silent, err) in &rec.stalls {
+            eprintln!(
+                "warning: step {k}: {} has not transmitted for {silent} steps while ||e|| = {err:.4} > eps: the trigger has stalled",
+                ftc_params::agent_name(*agent)
+            );
+        }
+    }
+    if let Err(e) = rec.write(&a.out, &summary) {
+        eprintln!("error: cannot write {}: {e}", a.out.display());
+        return ExitCode::from(1);
+    }
+    if !a.quiet {
+        print!("{}", summary.table());
+        println!("wrote {}/trajectory.csv, packets.csv, summary.json", a.out.display());
+    }
+    ExitCode::SUCCESS
+}
+
+fn cmd_check(a: CheckArgs) -> ExitCode {
+    match a.scenario.load() {
+        Ok(sc) => {
+            println!(
+                "{}: ok; {} followers, n = {}, m = {}, p = {}, qa = {}, qs = {}, tau_bar = {}",
+                sc.name, sc.dims.followers, sc.dims.n, sc.dims.m, sc.dims.p, sc.dims.qa, sc.dims.qs, sc.network.tau_bar
+            );
+            println!(
+                "spectral radii: observer {:.4}, A - BK {:.4}, consensus {:.4}",
+                sc.radii.observer, sc.radii.controller, sc.radii.consensus
+            );
+            println!("{}", sc.coupling_note());
+            ExitCode::SUCCESS
+        }
+        Err(e) => fail_input(e),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match cli.cmd {
+        Cmd::Sim(a) => cmd_sim(a),
+        Cmd::Bench(a) => bench::run(a),
+        Cmd::Check(a) => cmd_check(a),
+    }
+}

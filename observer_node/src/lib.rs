@@ -190,7 +190,9 @@ where
         let sigma = self.sigma;
         let threshold = sigma * est.x_hat.norm() + self.params.eps;
         // eq. (11), with the absolute floor eps
-        let fired = first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold;
+        let heartbeat = self.params.max_silence > 0
+            && self.last_fire.is_some_and(|t| k - t >= self.params.max_silence);
+        let fired = first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold || heartbeat;
         // sigma(k+1) = sigma(k) + h (-lambda sigma(k) + mu ||e(k)||)   (eq. 12, Euler)
         self.sigma = sigma + self.params.h * (-self.params.lambda * sigma + self.params.mu * err_norm);
         let silent_steps;

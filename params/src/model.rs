@@ -108,9 +108,7 @@ pub trait DimVisitor {
     type Output;
     fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> Self::Output
     where
-        DefaultAllocator: Allocator<D, D> + Allocator<D>,
-        <DefaultAllocator as Allocator<D, D>>::Buffer<f64>: Send + Sync,
-        <DefaultAllocator as Allocator<D>>::Buffer<f64>: Send + Sync;
+        DefaultAllocator: Allocator<D, D> + Allocator<D>;
 }
 
 /// The padded dimension used for systems whose largest dimension is `max_dim`.

@@ -100,6 +100,9 @@ pub struct TriggerParams {
     /// Steps without a transmission, with e != 0, after which a stall is
     /// reported (0 = never).
     pub stall_steps: u64,
+    /// Fire anyway after this many silent steps (a heartbeat; 0 = off, the
+    /// paper's law). Not in the paper: the suite's guard against stalls.
+    pub max_silence: u64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -511,6 +514,7 @@ fn read_trigger(r: &Reader, base: Option<&TriggerParams>) -> Result<TriggerParam
         sigma0: nonneg("trigger.sigma0", r.f64("trigger.sigma0", base.map_or(0.5, |b| b.sigma0))?)?,
         eps: nonneg("trigger.eps", r.f64("trigger.eps", base.map_or(0.0, |b| b.eps))?)?,
         stall_steps: r.usize_min("trigger.stall_steps", Some(base.map_or(50, |b| b.stall_steps as usize)), 0)? as u64,
+        max_silence: r.usize_min("trigger.max_silence", Some(base.map_or(0, |b| b.max_silence as usize)), 0)? as u64,
     })
 }
 

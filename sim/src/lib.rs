@@ -1,1 +1,369 @@
-//! The reference lockstep simulation composing the node cores
+//! The reference simulation: MODEL.md's "Step of the whole system", in
+//! lockstep, in one process, composing the very cores the ROS nodes wrap
+//! (agent, observer, controller, relay). The result depends only on the
+//! scenario and its seed.
+//!
+//! At step k: the relay delivers what is due at k; each agent chooses
+//! u(k) and emits y(k); each observer completes its estimate of k, runs
+//! its trigger and sends packets; each controller reads what has arrived
+//! and sends control sequences; the agents apply x(k+1).
+
+pub mod output;
+pub mod ring;
+pub mod summary;
+
+use agent_node::{DelayCompensator, FaultSet, Offer, Plant};
+use controller_node::{Controller, PacketRef, Receive};
+use ftc_params::{DimVisitor, Model, Scenario, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+use netsim_node::{Channel, Fate, Link, Wheel};
+use observer_node::{Observer, Trigger, TriggerStatus};
+
+pub use summary::{Metrics, Summary};
+
+/// One agent's values at one step, real dimensions only.
+#[derive(Debug, Clone, Copy)]
+pub struct Row<'a> {
+    pub step: u64,
+    pub agent: usize,
+    pub x: &'a [f64],
+    pub y: &'a [f64],
+    pub u: &'a [f64],
+    pub x_hat: &'a [f64],
+    pub f_a: &'a [f64],
+    pub f_a_hat: &'a [f64],
+    pub f_s: &'a [f64],
+    pub f_s_hat: &'a [f64],
+    pub triggered: bool,
+    pub sigma: f64,
+    pub err_norm: f64,
+}
+
+/// A packet handed to the relay.
+#[derive(Debug, Clone, Copy)]
+pub struct PacketEvent {
+    pub step: u64,
+    pub channel: Channel,
+    pub from: usize,
+    pub to: usize,
+    pub fate: Fate,
+}
+
+/// Receives what a run produces, as it goes.
+pub trait Recorder {
+    fn row(&mut self, _row: &Row<'_>) {}
+    fn packet(&mut self, _p: &PacketEvent) {}
+    /// An agent has been silent for `trigger.stall_steps` with ||e|| > eps.
+    fn stall(&mut self, _step: u64, _agent: usize, _silent_steps: u64, _err_norm: f64) {}
+}
+
+/// Records nothing (benchmarks).
+pub struct NoRecorder;
+impl Recorder for NoRecorder {}
+
+/// Counts of what receivers did with arrivals.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ArrivalCounts {
+    pub accepted: u64,
+    pub stale: u64,
+    pub duplicate: u64,
+    pub refused: u64,
+}
+
+struct PacketSlot<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    stamp: u64,
+    x_hat: Vect<D>,
+    f_a_hat: Vect<D>,
+    u: Vect<D>,
+}
+
+struct ControlSlot<D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    stamp: u64,
+    seq: Vec<Vect<D>>,
+}
+
+/// The whole system at one padded dimension D.
+pub struct Sim<D: Dim>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    pub model: Model<D>,
+    n_agents: usize,
+    dims: ftc_params::Dims,
+    plants: Vec<Plant<D>>,
+    comps: Vec<DelayCompensator<D>>,
+    observers: Vec<Observer<D>>,
+    triggers: Vec<Trigger<D>>,
+    controllers: Vec<Controller<D>>,
+    us: Vec<Vect<D>>,
+    status: Vec<TriggerStatus>,
+    pub sensor_links: Vec<Link>,
+    sensor_out: Vec<Vec<usize>>,
+    pub actuator_links: Vec<Link>,
+    sensor_wheel: Wheel<(u32, u64)>,
+    actuator_wheel: Wheel<(u32, u64)>,
+    packet_ring: Vec<Vec<PacketSlot<D>>>,
+    control_ring: Vec<Vec<ControlSlot<D>>>,
+    ring: u64,
+    diff: Vect<D>,
+    k: u64,
+    pub metrics: Metrics,
+    pub sensor_arrivals: ArrivalCounts,
+    pub actuator_arrivals: ArrivalCounts,
+    pub control_packets: u64,
+}
+
+fn count_receive(c: &mut ArrivalCounts, r: Receive) {
+    match r {
+        Receive::Accepted => c.accepted += 1,
+        Receive::Stale => c.stale += 1,
+        Receive::Duplicate => c.duplicate += 1,
+        Receive::UnknownSource | Receive::FromFuture => c.refused += 1,
+    }
+}
+
+fn count_offer(c: &mut ArrivalCounts, r: Offer) {
+    match r {
+        Offer::Accepted => c.accepted += 1,
+        Offer::Stale => c.stale += 1,
+        Offer::Duplicate => c.duplicate += 1,
+        Offer::FromFuture | Offer::WrongLength => c.refused += 1,
+    }
+}
+
+impl<D: Dim + Copy> Sim<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    pub fn new(sc: &Scenario, d: D) -> Sim<D> {
+        let model = Model::new(sc, d);
+        let na = sc.dims.agents();
+        let tau_bar = sc.network.tau_bar;
+        let seed = sc.network.seed;
+        let plants = (0..na).map(|i| Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i))).collect();
+        let comps = (0..na).map(|_| DelayCompensator::new(&model, sc.control.delay_compensation)).collect();
+        let observers = (0..na).map(|i| Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i])).collect();
+        let triggers = (0..na).map(|i| Trigger::new(&model, sc.trigger[i].clone())).collect();
+        let controllers = (1..na).map(|i| Controller::new(sc, &model, i)).collect();
+        let mut sensor_links = Vec::new();
+        let mut sensor_out = vec![Vec::new(); na];
+        for (j, out) in sensor_out.iter_mut().enumerate() {
+            for i in sc.subscribers(j) {
+                out.push(sensor_links.len());
+                sensor_links.push(Link::new(Channel::Sensor, j, i, &sc.network.sensor, tau_bar, seed));
+            }
+        }
+        let actuator_links = (1..na)
+            .map(|i| Link::new(Channel::Actuator, i, i, &sc.network.actuator, tau_bar, seed))
+            .collect();
+        let ring = tau_bar as u64 + 1;
+        let packet_ring = (0..na)
+            .map(|_| {
+                (0..ring)
+                    .map(|_| PacketSlot { stamp: u64::MAX, x_hat: model.zeros(), f_a_hat: model.zeros(), u: model.zeros() })
+                    .collect()
+            })
+            .collect();
+        let control_ring = (1..na)
+            .map(|_| {
+                (0..ring)
+                    .map(|_| ControlSlot { stamp: u64::MAX, seq: (0..ring).map(|_| model.zeros()).collect() })
+                    .collect()
+            })
+            .collect();
+        let us = (0..na).map(|_| model.zeros()).collect();
+        let status = vec![
+            TriggerStatus { fired: false, err_norm: 0.0, threshold: 0.0, sigma: 0.0, silent_steps: 0, stall_started: false };
+            na
+        ];
+        Sim {
+            diff: model.zeros(),
+            model,
+            n_agents: na,
+            dims: sc.dims,
+            plants,
+            comps,
+            observers,
+            triggers,
+            controllers,
+            us,
+            status,
+            sensor_links,
+            sensor_out,
+            actuator_links,
+            sensor_wheel: Wheel::new(tau_bar),
+            actuator_wheel: Wheel::new(tau_bar),
+            packet_ring,
+            control_ring,
+            ring,
+            k: 0,
+            metrics: Metrics::new(sc),
+            sensor_arrivals: ArrivalCounts::default(),
+            actuator_arrivals: ArrivalCounts::default(),
+            control_packets: 0,
+        }
+    }
+
+    /// The next step to run.
+    pub fn step_index(&self) -> u64 {
+        self.k
+    }
+
+    pub fn triggers(&self) -> &[Trigger<D>] {
+        &self.triggers
+    }
+
+    /// Runs one step of the whole system.
+    pub fn step<R: Recorder>(&mut self, rec: &mut R) {
+        let k = self.k;
+        let model = &self.model;
+        let ring = self.ring;
+        // 1. The relay delivers what is due at k.
+        for (link, stamp) in self.sensor_wheel.due(k) {
+            let l = &self.sensor_links[link as usize];
+            let slot = &self.packet_ring[l.from][(stamp % ring) as usize];
+            debug_assert_eq!(slot.stamp, stamp);
+            let r = self.controllers[l.to - 1].receive(
+                k,
+                PacketRef { agent: l.from, stamp, x_hat: &slot.x_hat, f_a_hat: &slot.f_a_hat, u: &slot.u },
+            );
+            count_receive(&mut self.sensor_arrivals, r);
+        }
+        for (i, stamp) in self.actuator_wheel.due(k) {
+            let slot = &self.control_ring[i as usize - 1][(stamp % ring) as usize];
+            debug_assert_eq!(slot.stamp, stamp);
+            let r = self.comps[i as usize].offer(k, stamp, &slot.seq);
+            count_offer(&mut self.actuator_arrivals, r);
+        }
+        // 2. Each agent chooses u(k) and emits y(k).
+        for i in 0..self.n_agents {
+            if i == 0 {
+                self.us[0].fill(0.0);
+            } else {
+                self.comps[i].control(k, &mut self.us[i]);
+            }
+            self.plants[i].output(model, k);
+        }
+        // 3. Each observer estimates step k, runs its trigger, sends packets.
+        for i in 0..self.n_agents {
+            let est = self.observers[i].step(model, &self.plants[i].y, &self.us[i]);
+            let st = self.triggers[i].step(model, k, est, &self.us[i]);
+            self.status[i] = st;
+            if st.stall_started {
+                rec.stall(k, i, st.silent_steps, st.err_norm);
+            }
+            if st.fired {
+                let slot = &mut self.packet_ring[i][(k % ring) as usize];
+                slot.stamp = k;
+                slot.x_hat.copy_from(&est.x_hat);
+                slot.f_a_hat.copy_from(&est.f_a_hat);
+                slot.u.copy_from(&self.us[i]);
+                for &li in &self.sensor_out[i] {
+                    let link = &mut self.sensor_links[li];
+                    let fate = link.transmit();
+                    rec.packet(&PacketEvent { step: k, channel: Channel::Sensor, from: i, to: link.to, fate });
+                    for d in fate.delays() {
+                        self.sensor_wheel.schedule(k, d, (li as u32, k));
+                    }
+                }
+            }
+        }
+        // 4. Each controller reads what has arrived and sends its sequence.
+        for c in 0..self.controllers.len() {
+            if let Some(seq) = self.controllers[c].step(model, k) {
+                let slot = &mut self.control_ring[c][(k % ring) as usize];
+                slot.stamp = k;
+                for (dst, src) in slot.seq.iter_mut().zip(seq) {
+                    dst.copy_from(src);
+                }
+                self.control_packets += 1;
+                let fate = self.actuator_links[c].transmit();
+                rec.packet(&PacketEvent { step: k, channel: Channel::Actuator, from: c + 1, to: c + 1, fate });
+                for d in fate.delays() {
+                    self.actuator_wheel.schedule(k, d, (c as u32 + 1, k));
+                }
+            }
+        }
+        // 5. Record, then x(k+1).
+        let dm = self.dims;
+        for i in 0..self.n_agents {
+            let p = &self.plants[i];
+            let est = self.observers[i].estimate();
+            let st = &self.status[i];
+            rec.row(&Row {
+                step: k,
+                agent: i,
+                x: &p.x.as_slice()[..dm.n],
+                y: &p.y.as_slice()[..dm.p],
+                u: &self.us[i].as_slice()[..dm.m],
+                x_hat: &est.x_hat.as_slice()[..dm.n],
+                f_a: &p.f_a.as_slice()[..dm.qa],
+                f_a_hat: &est.f_a_hat.as_slice()[..dm.qa],
+                f_s: &p.f_s.as_slice()[..dm.qs],
+                f_s_hat: &est.f_s_hat.as_slice()[..dm.qs],
+                triggered: st.fired,
+                sigma: st.sigma,
+                err_norm: st.err_norm,
+            });
+            let track = if i == 0 {
+                0.0
+            } else {
+                self.diff.copy_from(&p.x);
+                self.diff -= &self.plants[0].x;
+                self.diff.norm()
+            };
+            self.metrics.observe(k, i, track, &p.f_a, &p.f_s, &est.f_a_hat, &est.f_s_hat);
+        }
+        for i in 0..self.n_agents {
+            self.plants[i].advance(model, &self.us[i]);
+        }
+        self.k += 1;
+    }
+
+    /// The summary of the run so far.
+    pub fn summary(&self, sc: &Scenario) -> Summary {
+        Summary::build(sc, self)
+    }
+}
+
+/// Runs a whole scenario (`steps` of it) and returns the summary.
+pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Summary {
+    struct V<'a, R> {
+        sc: &'a Scenario,
+        rec: &'a mut R,
+    }
+    impl<R: Recorder> DimVisitor for V<'_, R> {
+        type Output = Summary;
+        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> Summary
+        where
+            DefaultAllocator: Allocator<D, D> + Allocator<D>,
+        {
+            let mut sim = Sim::new(self.sc, d);
+            for _ in 0..self.sc.steps {
+                sim.step(self.rec);
+            }
+            sim.summary(self.sc)
+        }
+    }
+    ftc_params::dispatch(sc.dims.max_dim(), V { sc, rec })
+}
+
+// Accessors the summary needs.
+impl<D: Dim + Copy> Sim<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    pub(crate) fn trigger_counts(&self) -> Vec<(u64, u64)> {
+        self.triggers.iter().map(|t| (t.transmissions, t.stalls)).collect()
+    }
+    pub(crate) fn steps_run(&self) -> u64 {
+        self.k
+    }
+}

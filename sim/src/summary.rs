@@ -1,0 +1,409 @@
+//! What a run measured: transmissions, tracking errors, fault-estimate
+//! errors, per-link network statistics, the spectral radii and the c used.
+//! Built from the step loop's accumulators (no history is kept).
+
+use ftc_params::{CouplingMode, FaultKind, Scenario, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+use serde::Serialize;
+
+use crate::{ArrivalCounts, Sim};
+
+/// Fault-estimate errors "settled" are taken from this many steps after onset.
+pub const FAULT_SETTLE_STEPS: u64 = 20;
+
+#[derive(Debug, Clone, Default)]
+struct Acc {
+    sumsq: f64,
+    count: u64,
+    max: f64,
+    last: f64,
+}
+
+impl Acc {
+    #[inline]
+    fn add(&mut self, v: f64) {
+        self.sumsq += v * v;
+        self.count += 1;
+        // NaN propagates into max so a diverged run is not reported as fine.
+        if v > self.max || v.is_nan() {
+            self.max = v;
+        }
+        self.last = v;
+    }
+    fn rms(&self) -> Option<f64> {
+        (self.count > 0).then(|| (self.sumsq / self.count as f64).sqrt())
+    }
+    fn max(&self) -> Option<f64> {
+        (self.count > 0).then_some(self.max)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct FaultAcc {
+    agent: usize,
+    kind: FaultKind,
+    component: usize,
+    onset: u64,
+    end: Option<u64>,
+    all: Acc,
+    settled: Acc,
+}
+
+/// Running accumulators, fed once per agent per step.
+#[derive(Debug, Clone)]
+pub struct Metrics {
+    settle_step: u64,
+    track: Vec<Acc>,
+    track_settled: Vec<Acc>,
+    faults: Vec<FaultAcc>,
+}
+
+impl Metrics {
+    pub fn new(sc: &Scenario) -> Metrics {
+        let na = sc.dims.agents();
+        Metrics {
+            settle_step: sc.settle_step,
+            track: vec![Acc::default(); na],
+            track_settled: vec![Acc::default(); na],
+            faults: sc
+                .faults
+                .iter()
+                .map(|f| FaultAcc {
+                    agent: f.agent,
+                    kind: f.kind,
+                    component: f.component,
+                    onset: f.onset,
+                    end: f.end,
+                    all: Acc::default(),
+                    settled: Acc::default(),
+                })
+                .collect(),
+        }
+    }
+
+    /// One agent at step k: its tracking error ||x_i - x_0|| and its faults.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub fn observe<D: Dim>(
+        &mut self,
+        k: u64,
+        agent: usize,
+        track: f64,
+        f_a: &Vect<D>,
+        f_s: &Vect<D>,
+        f_a_hat: &Vect<D>,
+        f_s_hat: &Vect<D>,
+    ) where
+        DefaultAllocator: Allocator<D>,
+    {
+        if agent > 0 {
+            self.track[agent].add(track);
+            if k >= self.settle_step {
+                self.track_settled[agent].add(track);
+            }
+        }
+        for f in &mut self.faults {
+            if f.agent != agent || k < f.onset || f.end.is_some_and(|e| k >= e) {
+                continue;
+            }
+            let err = match f.kind {
+                FaultKind::Actuator => (f_a_hat[f.component] - f_a[f.component]).abs(),
+                FaultKind::Sensor => (f_s_hat[f.component] - f_s[f.component]).abs(),
+            };
+            f.all.add(err);
+            if k >= f.onset + FAULT_SETTLE_STEPS {
+                f.settled.add(err);
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Options {
+    pub feedforward: bool,
+    pub prediction: bool,
+    pub delay_compensation: bool,
+    pub ftc: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RadiiOut {
+    pub observer: f64,
+    pub controller: f64,
+    pub consensus: f64,
+    pub consensus_at_c_1: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Overall {
+    pub follower_transmissions: u64,
+    pub follower_steps: u64,
+    /// follower_transmissions / follower_steps.
+    pub transmission_rate: f64,
+    pub leader_transmissions: u64,
+    pub control_packets: u64,
+    pub control_rate: f64,
+    pub rms_tracking_error: Option<f64>,
+    pub max_tracking_error: Option<f64>,
+    pub rms_tracking_error_settled: Option<f64>,
+    pub max_tracking_error_settled: Option<f64>,
+    pub dropped_packets: u64,
+    pub duplicated_packets: u64,
+    pub stalls: u64,
+    pub sensor_arrivals: ArrivalCounts,
+    pub actuator_arrivals: ArrivalCounts,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentSummary {
+    pub agent: usize,
+    pub name: String,
+    pub trigger_law: String,
+    pub transmissions: u64,
+    pub transmission_rate: f64,
+    pub stalls: u64,
+    pub rms_tracking_error: Option<f64>,
+    pub max_tracking_error: Option<f64>,
+    pub rms_tracking_error_settled: Option<f64>,
+    pub max_tracking_error_settled: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultSummary {
+    pub name: String,
+    pub agent: usize,
+    pub kind: String,
+    pub component: usize,
+    pub shape: String,
+    pub onset: u64,
+    pub end: Option<u64>,
+    /// |f_hat - f| over onset <= k < end.
+    pub rms_error: Option<f64>,
+    pub max_error: Option<f64>,
+    /// The same from onset + FAULT_SETTLE_STEPS.
+    pub rms_error_settled: Option<f64>,
+    pub max_error_settled: Option<f64>,
+    /// At the last step of the window.
+    pub final_error: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LinkSummary {
+    pub channel: String,
+    pub from: usize,
+    pub to: usize,
+    pub sent: u64,
+    pub dropped: u64,
+    pub duplicated: u64,
+    pub reordered: u64,
+    /// delay_histogram[tau] = copies delivered after tau steps.
+    pub delay_histogram: Vec<u64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub steps: u64,
+    pub agents: usize,
+    pub followers: usize,
+    pub settle_step: u64,
+    pub fault_settle_steps: u64,
+    pub tau_bar: u32,
+    pub seed: u64,
+    pub options: Options,
+    pub coupling: f64,
+    pub coupling_mode: String,
+    pub spectral_radii: RadiiOut,
+    pub overall: Overall,
+    pub per_agent: Vec<AgentSummary>,
+    pub faults: Vec<FaultSummary>,
+    pub links: Vec<LinkSummary>,
+}
+
+impl Summary {
+    pub(crate) fn build<D: Dim + Copy>(sc: &Scenario, sim: &Sim<D>) -> Summary
+    where
+        DefaultAllocator: Allocator<D, D> + Allocator<D>,
+    {
+        let m = &sim.metrics;
+        let steps = sim.steps_run();
+        let counts = sim.trigger_counts();
+        let rate = |n: u64, d: u64| if d == 0 { 0.0 } else { n as f64 / d as f64 };
+        let per_agent: Vec<AgentSummary> = (0..sc.dims.agents())
+            .map(|i| AgentSummary {
+                agent: i,
+                name: ftc_params::agent_name(i),
+                trigger_law: sc.trigger[i].law.name().to_string(),
+                transmissions: counts[i].0,
+                transmission_rate: rate(counts[i].0, steps),
+                stalls: counts[i].1,
+                rms_tracking_error: m.track[i].rms(),
+                max_tracking_error: m.track[i].max(),
+                rms_tracking_error_settled: m.track_settled[i].rms(),
+                max_tracking_error_settled: m.track_settled[i].max(),
+            })
+            .collect();
+        let pool = |accs: &[Acc]| -> (Option<f64>, Option<f64>) {
+            let mut all = Acc::default();
+            for a in &accs[1..] {
+                all.sumsq += a.sumsq;
+                all.count += a.count;
+                if a.count > 0 && (a.max > all.max || a.max.is_nan()) {
+                    all.max = a.max;
+                }
+            }
+            (all.rms(), all.max())
+        };
+        let (rms_all, max_all) = pool(&m.track);
+        let (rms_set, max_set) = pool(&m.track_settled);
+        let links: Vec<LinkSummary> = sim
+            .sensor_links
+            .iter()
+            .chain(&sim.actuator_links)
+            .map(|l| LinkSummary {
+                channel: l.channel.name().to_string(),
+                from: l.from,
+                to: l.to,
+                sent: l.stats.sent,
+                dropped: l.stats.dropped,
+                duplicated: l.stats.duplicated,
+                reordered: l.stats.reordered,
+                delay_histogram: l.stats.delay_histogram.clone(),
+            })
+            .collect();
+        let follower_tx: u64 = counts[1..].iter().map(|c| c.0).sum();
+        let follower_steps = steps * sc.dims.followers as u64;
+        Summary {
+            scenario: sc.name.clone(),
+            steps,
+            agents: sc.dims.agents(),
+            followers: sc.dims.followers,
+            settle_step: sc.settle_step,
+            fault_settle_steps: FAULT_SETTLE_STEPS,
+            tau_bar: sc.network.tau_bar,
+            seed: sc.network.seed,
+            options: Options {
+                feedforward: sc.control.feedforward,
+                prediction: sc.control.prediction,
+                delay_compensation: sc.control.delay_compensation,
+                ftc: sc.control.ftc,
+            },
+            coupling: sc.coupling,
+            coupling_mode: match sc.coupling_mode {
+                CouplingMode::Auto => "auto".into(),
+                CouplingMode::Fixed(_) => "fixed".into(),
+            },
+            spectral_radii: RadiiOut {
+                observer: sc.radii.observer,
+                controller: sc.radii.controller,
+                consensus: sc.radii.consensus,
+                consensus_at_c_1: sc.radii.consensus_c1,
+            },
+            overall: Overall {
+                follower_transmissions: follower_tx,
+                follower_steps,
+                transmission_rate: rate(follower_tx, follower_steps),
+                leader_transmissions: counts[0].0,
+                control_packets: sim.control_packets,
+                control_rate: rate(sim.control_packets, follower_steps),
+                rms_tracking_error: rms_all,
+                max_tracking_error: max_all,
+                rms_tracking_error_settled: rms_set,
+                max_tracking_error_settled: max_set,
+                dropped_packets: links.iter().map(|l| l.dropped).sum(),
+                duplicated_packets: links.iter().map(|l| l.duplicated).sum(),
+                stalls: counts.iter().map(|c| c.1).sum(),
+                sensor_arrivals: sim.sensor_arrivals.clone(),
+                actuator_arrivals: sim.actuator_arrivals.clone(),
+            },
+            per_agent,
+            faults: sc
+                .faults
+                .iter()
+                .zip(&m.faults)
+                .map(|(f, a)| FaultSummary {
+                    name: f.name.clone(),
+                    agent: a.agent,
+                    kind: a.kind.name().to_string(),
+                    component: a.component,
+                    shape: f.shape.name().to_string(),
+                    onset: a.onset,
+                    end: a.end,
+                    rms_error: a.all.rms(),
+                    max_error: a.all.max(),
+                    rms_error_settled: a.settled.rms(),
+                    max_error_settled: a.settled.max(),
+                    final_error: (a.all.count > 0).then_some(a.all.last),
+                })
+                .collect(),
+            links,
+        }
+    }
+
+    /// A short human-readable table.
+    pub fn table(&self) -> String {
+        let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
+        let mut s = String::new();
+        s += &format!(
+            "scenario {}: {} steps, {} followers, c = {} ({}), radii: observer {:.4}, A-BK {:.4}, consensus {:.4} (c = 1: {:.4})\n",
+            self.scenario,
+            self.steps,
+            self.followers,
+            self.coupling,
+            self.coupling_mode,
+            self.spectral_radii.observer,
+            self.spectral_radii.controller,
+            self.spectral_radii.consensus,
+            self.spectral_radii.consensus_at_c_1
+        );
+        s += "agent        law         tx   rate    rms err  max err  max err k>=settle  stalls\n";
+        for a in &self.per_agent {
+            s += &format!(
+                "{:<12} {:<10} {:>4} {:>6.1}%  {:>8} {:>8} {:>8}           {}\n",
+                a.name,
+                a.trigger_law,
+                a.transmissions,
+                100.0 * a.transmission_rate,
+                f(a.rms_tracking_error),
+                f(a.max_tracking_error),
+                f(a.max_tracking_error_settled),
+                a.stalls
+            );
+        }
+        let o = &self.overall;
+        s += &format!(
+            "followers: {} transmissions in {} follower-steps ({:.1}%), {} control packets, {} dropped; tracking error rms {} max {}, after k >= {}: max {}\n",
+            o.follower_transmissions,
+            o.follower_steps,
+            100.0 * o.transmission_rate,
+            o.control_packets,
+            o.dropped_packets,
+            f(o.rms_tracking_error),
+            f(o.max_tracking_error),
+            self.settle_step,
+            f(o.max_tracking_error_settled)
+        );
+        for fs in &self.faults {
+            s += &format!(
+                "fault {} ({} {} on {}, from k = {}): estimate error rms {}, after {} steps max {}, final {}\n",
+                fs.name,
+                fs.shape,
+                fs.kind,
+                ftc_params::agent_name(fs.agent),
+                fs.onset,
+                f(fs.rms_error),
+                self.fault_settle_steps,
+                f(fs.max_error_settled),
+                f(fs.final_error)
+            );
+        }
+        if o.stalls > 0 {
+            s += &format!(
+                "warning: {} trigger stall(s): an agent stayed silent with ||e|| above eps (see docs/model.md, 'Why the paper law stalls')\n",
+                o.stalls
+            );
+        }
+        s
+    }
+}
