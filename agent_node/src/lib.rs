@@ -34,7 +34,11 @@ pub fn fault_value(f: &Fault, k: u64) -> f64 {
                 FaultKind::Actuator => 1,
                 FaultKind::Sensor => 2,
             };
-            f.amplitude * normal_at(stream_seed(f.seed, &[f.agent as u64, kind, f.component as u64, k]))
+            f.amplitude
+                * normal_at(stream_seed(
+                    f.seed,
+                    &[f.agent as u64, kind, f.component as u64, k],
+                ))
         }
     };
     f.offset + shape
@@ -121,7 +125,7 @@ where
     #[inline]
     pub fn advance(&mut self, model: &Model<D>, u: &Vect<D>) {
         model.advance(&mut self.next, &self.x, u, &self.f_a);
-        std::mem::swap(&mut self.x, &mut self.next);
+        self.x.copy_from(&self.next);
     }
 }
 
@@ -237,11 +241,16 @@ mod tests {
     fn fault_shapes() {
         assert_eq!(fault_value(&fault(FaultShape::Step, 100, None), 99), 0.0);
         assert_eq!(fault_value(&fault(FaultShape::Step, 100, None), 100), 2.0);
-        assert_eq!(fault_value(&fault(FaultShape::Step, 100, Some(110)), 110), 0.0);
+        assert_eq!(
+            fault_value(&fault(FaultShape::Step, 100, Some(110)), 110),
+            0.0
+        );
         assert_eq!(fault_value(&fault(FaultShape::Ramp, 60, None), 70), 20.0);
         let s = fault_value(&fault(FaultShape::Sine, 120, None), 125);
         assert!((s - 2.0 * 1.0f64.sin()).abs() < 1e-15);
-        let sq: Vec<f64> = (0..8).map(|k| fault_value(&fault(FaultShape::Square, 0, None), k)).collect();
+        let sq: Vec<f64> = (0..8)
+            .map(|k| fault_value(&fault(FaultShape::Square, 0, None), k))
+            .collect();
         assert_eq!(sq, vec![2.0, 2.0, 0.0, 0.0, 2.0, 2.0, 0.0, 0.0]);
         let ex = fault_value(&fault(FaultShape::Exponential, 0, None), 10);
         assert!((ex - 2.0 * (1.0 - (-1.0f64).exp())).abs() < 1e-15);

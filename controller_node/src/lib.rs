@@ -107,7 +107,10 @@ where
                 x_bar: model.zeros(),
             })
             .collect();
-        let me_idx = sources.iter().position(|s| s.agent == me).expect("own agent is a source");
+        let me_idx = sources
+            .iter()
+            .position(|s| s.agent == me)
+            .expect("own agent is a source");
         let leader_idx = sources.iter().position(|s| s.agent == 0);
         Controller {
             me,
@@ -137,7 +140,10 @@ where
 
     /// The stamp held for `agent`, if any.
     pub fn held_stamp(&self, agent: usize) -> Option<u64> {
-        self.sources.iter().find(|s| s.agent == agent).and_then(|s| s.stamp)
+        self.sources
+            .iter()
+            .find(|s| s.agent == agent)
+            .and_then(|s| s.stamp)
     }
 
     /// A packet arrives while the controller is at step `now`.
@@ -193,7 +199,7 @@ where
                 let stamp = s.stamp.expect("ready");
                 for _ in stamp..k {
                     model.advance(&mut self.tmp, &s.x_bar, &s.u, &s.f_a_hat);
-                    std::mem::swap(&mut s.x_bar, &mut self.tmp);
+                    s.x_bar.copy_from(&self.tmp);
                 }
             }
         }
@@ -214,7 +220,12 @@ where
             let u = &mut self.seq[h];
             u.gemv(-self.opts.coupling, &model.k_gain, &self.phi, 0.0);
             if self.opts.ftc {
-                u.gemv(-1.0, &model.b_pinv_e, &self.sources[self.me_idx].f_a_hat, 1.0);
+                u.gemv(
+                    -1.0,
+                    &model.b_pinv_e,
+                    &self.sources[self.me_idx].f_a_hat,
+                    1.0,
+                );
             }
             if self.opts.feedforward {
                 if let Some(l) = self.leader_idx {
@@ -225,9 +236,13 @@ where
                 // Advance the predictions one step: the own agent with the
                 // control just computed, the others with their held u.
                 for (idx, s) in self.sources.iter_mut().enumerate() {
-                    let u_s = if idx == self.me_idx { &self.seq[h] } else { &s.u };
+                    let u_s = if idx == self.me_idx {
+                        &self.seq[h]
+                    } else {
+                        &s.u
+                    };
                     model.advance(&mut self.tmp, &s.x_bar, u_s, &s.f_a_hat);
-                    std::mem::swap(&mut s.x_bar, &mut self.tmp);
+                    s.x_bar.copy_from(&self.tmp);
                 }
             }
         }
@@ -254,8 +269,19 @@ mod tests {
         (sc, m)
     }
 
-    fn pkt<'a>(agent: usize, stamp: u64, x: &'a Vector2<f64>, z: &'a Vector2<f64>) -> PacketRef<'a, Const<2>> {
-        PacketRef { agent, stamp, x_hat: x, f_a_hat: z, u: z }
+    fn pkt<'a>(
+        agent: usize,
+        stamp: u64,
+        x: &'a Vector2<f64>,
+        z: &'a Vector2<f64>,
+    ) -> PacketRef<'a, Const<2>> {
+        PacketRef {
+            agent,
+            stamp,
+            x_hat: x,
+            f_a_hat: z,
+            u: z,
+        }
     }
 
     #[test]
@@ -289,12 +315,22 @@ mod tests {
         let x2 = Vector2::new(0.5, -1.0);
         let fa4 = Vector2::new(0.3, 0.0);
         let z = Vector2::zeros();
-        c.receive(9, PacketRef { agent: 4, stamp: 3, x_hat: &x4, f_a_hat: &fa4, u: &z });
+        c.receive(
+            9,
+            PacketRef {
+                agent: 4,
+                stamp: 3,
+                x_hat: &x4,
+                f_a_hat: &fa4,
+                u: &z,
+            },
+        );
         c.receive(9, pkt(2, 7, &x2, &z));
         let seq = c.step(&model, 9).unwrap().to_vec();
         let phi = x4 - x2;
         let k = &sc.k_gain;
-        let want = -sc.coupling * (k[(0, 0)] * phi[0] + k[(0, 1)] * phi[1]) - sc.b_pinv_e[(0, 0)] * 0.3;
+        let want =
+            -sc.coupling * (k[(0, 0)] * phi[0] + k[(0, 1)] * phi[1]) - sc.b_pinv_e[(0, 0)] * 0.3;
         assert!((seq[0][0] - want).abs() < 1e-12);
         assert!(seq.iter().all(|u| u == &seq[0]));
         assert_eq!(seq.len(), 4);
@@ -308,8 +344,26 @@ mod tests {
         let x2 = Vector2::new(0.5, -1.0);
         let u2 = Vector2::new(0.2, 0.0);
         let z = Vector2::zeros();
-        c.receive(4, PacketRef { agent: 4, stamp: 3, x_hat: &x4, f_a_hat: &z, u: &z });
-        c.receive(4, PacketRef { agent: 2, stamp: 2, x_hat: &x2, f_a_hat: &z, u: &u2 });
+        c.receive(
+            4,
+            PacketRef {
+                agent: 4,
+                stamp: 3,
+                x_hat: &x4,
+                f_a_hat: &z,
+                u: &z,
+            },
+        );
+        c.receive(
+            4,
+            PacketRef {
+                agent: 2,
+                stamp: 2,
+                x_hat: &x2,
+                f_a_hat: &z,
+                u: &u2,
+            },
+        );
         let seq = c.step(&model, 4).unwrap().to_vec();
         // By hand: bring both to k = 4, then roll the horizon.
         let adv = |x: Vector2<f64>, u: Vector2<f64>| model.a * x + model.b * u;

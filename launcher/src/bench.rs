@@ -17,7 +17,8 @@ pub struct BenchArgs {
     /// Runs; the median is reported.
     #[arg(long, default_value_t = 5)]
     repeat: usize,
-    /// Write the ring scenario to this file (for the numpy baseline) and exit.
+    /// Write the ring scenario, validated, as JSON to this file (for the
+    /// numpy baseline) and exit.
     #[arg(long)]
     write_scenario: Option<std::path::PathBuf>,
 }
@@ -27,13 +28,6 @@ pub fn run(a: BenchArgs) -> ExitCode {
         eprintln!("error: --followers must be >= 2");
         return ExitCode::from(2);
     }
-    if let Some(path) = &a.write_scenario {
-        if let Err(e) = std::fs::write(path, ftc_sim::ring::ring_yaml(a.followers, a.steps)) {
-            eprintln!("error: cannot write {}: {e}", path.display());
-            return ExitCode::from(1);
-        }
-        return ExitCode::SUCCESS;
-    }
     let t0 = Instant::now();
     let sc = match ftc_sim::ring::ring_scenario(a.followers, a.steps) {
         Ok(s) => s,
@@ -42,6 +36,15 @@ pub fn run(a: BenchArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Some(path) = &a.write_scenario {
+        let text =
+            serde_json::to_string_pretty(&ftc_sim::export::scenario_json(&sc)).expect("json");
+        if let Err(e) = std::fs::write(path, text) {
+            eprintln!("error: cannot write {}: {e}", path.display());
+            return ExitCode::from(1);
+        }
+        return ExitCode::SUCCESS;
+    }
     eprintln!(
         "ring of {} followers, {} steps, set-up (validation) {:.2} s; {}",
         a.followers,
@@ -53,9 +56,12 @@ pub fn run(a: BenchArgs) -> ExitCode {
     let mut rates = Vec::new();
     let mut rate_tx = 0.0;
     for _ in 0..a.repeat.max(1) {
+        let mut sim = ftc_sim::build(&sc, ftc_sim::NoRecorder);
+        // Only the step loop is timed; building the agents is set-up.
         let t = Instant::now();
-        let summary = ftc_sim::run(&sc, &mut ftc_sim::NoRecorder);
+        sim.run_steps(a.steps);
         let dt = t.elapsed().as_secs_f64();
+        let summary = sim.summary();
         rates.push(agent_steps / dt);
         rate_tx = summary.overall.transmission_rate;
     }

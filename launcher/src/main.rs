@@ -11,7 +11,11 @@ use clap::{Args, Parser, Subcommand};
 use ftc_params::{parse_overrides, ParamError, ParamFile, ParamMap, ParamValue, Scenario};
 
 #[derive(Parser)]
-#[command(name = "ftc", version, about = "Event-triggered, fault-tolerant, delay-compensated consensus control (ftc-mas)")]
+#[command(
+    name = "ftc",
+    version,
+    about = "Event-triggered, fault-tolerant, delay-compensated consensus control (ftc-mas)"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -25,6 +29,25 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// Check a scenario file and print what loading computed.
     Check(CheckArgs),
+    /// Write a validated scenario as JSON (matrices, c, M1, B^+ E, ...).
+    Export(ExportArgs),
+    /// Design gains K and Lbar (LQR and its dual) for a file's system.* matrices.
+    Design(DesignArgs),
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Output file (JSON).
+    #[arg(long)]
+    json: PathBuf,
+}
+
+#[derive(Args)]
+struct DesignArgs {
+    /// A parameter file with system.n, m, p, qa, qs and system.A, B, C, E, F.
+    file: PathBuf,
 }
 
 /// Options shared by every command that loads a scenario.
@@ -127,7 +150,10 @@ fn cmd_sim(a: SimArgs) -> ExitCode {
     }
     if !a.quiet {
         print!("{}", summary.table());
-        println!("wrote {}/trajectory.csv, packets.csv, summary.json", a.out.display());
+        println!(
+            "wrote {}/trajectory.csv, packets.csv, summary.json",
+            a.out.display()
+        );
     }
     ExitCode::SUCCESS
 }
@@ -137,7 +163,14 @@ fn cmd_check(a: CheckArgs) -> ExitCode {
         Ok(sc) => {
             println!(
                 "{}: ok; {} followers, n = {}, m = {}, p = {}, qa = {}, qs = {}, tau_bar = {}",
-                sc.name, sc.dims.followers, sc.dims.n, sc.dims.m, sc.dims.p, sc.dims.qa, sc.dims.qs, sc.network.tau_bar
+                sc.name,
+                sc.dims.followers,
+                sc.dims.n,
+                sc.dims.m,
+                sc.dims.p,
+                sc.dims.qa,
+                sc.dims.qs,
+                sc.network.tau_bar
             );
             println!(
                 "spectral radii: observer {:.4}, A - BK {:.4}, consensus {:.4}",
@@ -150,7 +183,35 @@ fn cmd_check(a: CheckArgs) -> ExitCode {
     }
 }
 
+fn cmd_design(a: DesignArgs) -> ExitCode {
+    let map = match ParamFile::load(&a.file) {
+        Ok(f) => f.global(),
+        Err(e) => return fail_input(e),
+    };
+    match ftc_params::design::design_from_map(&map) {
+        Ok(d) => {
+            let flat = |m: &nalgebra::DMatrix<f64>| {
+                let v: Vec<String> = m.transpose().iter().map(|x| format!("{x:.6}")).collect();
+                format!("[{}]", v.join(", "))
+            };
+            println!(
+                "# LQR (Q = I, R = I): rho(A - B K) = {:.4}",
+                d.controller_radius
+            );
+            println!("K: {}", flat(&d.k_gain));
+            println!(
+                "# dual LQR on (Abar, Cbar) of eq. (31): rho(Abar - Lbar Cbar) = {:.4}",
+                d.observer_radius
+            );
+            println!("Lbar: {}", flat(&d.lbar));
+            ExitCode::SUCCESS
+        }
+        Err(e) => fail_input(e),
+    }
+}
+
 fn main() -> ExitCode {
+    ftc_params::fpu::flush_subnormals_to_zero();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -163,5 +224,20 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => cmd_sim(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Check(a) => cmd_check(a),
+        Cmd::Design(a) => cmd_design(a),
+        Cmd::Export(a) => match a.scenario.load() {
+            Ok(sc) => {
+                let text = serde_json::to_string_pretty(&ftc_sim::export::scenario_json(&sc))
+                    .expect("json");
+                match std::fs::write(&a.json, text + "\n") {
+                    Ok(()) => ExitCode::SUCCESS,
+                    Err(e) => {
+                        eprintln!("error: cannot write {}: {e}", a.json.display());
+                        ExitCode::from(1)
+                    }
+                }
+            }
+            Err(e) => fail_input(e),
+        },
     }
 }

@@ -75,7 +75,14 @@ pub struct Link {
 }
 
 impl Link {
-    pub fn new(channel: Channel, from: usize, to: usize, params: &ChannelParams, tau_bar: u32, seed: u64) -> Link {
+    pub fn new(
+        channel: Channel,
+        from: usize,
+        to: usize,
+        params: &ChannelParams,
+        tau_bar: u32,
+        seed: u64,
+    ) -> Link {
         let ch = match channel {
             Channel::Sensor => 1,
             Channel::Actuator => 2,
@@ -123,7 +130,11 @@ impl Link {
             DelayDist::Uniform => 1 + ((u * self.tau_bar as f64) as u32).min(self.tau_bar - 1),
             DelayDist::Fixed(t) => *t,
             DelayDist::Pmf(_) => {
-                let i = self.cdf.iter().position(|&c| u < c).unwrap_or(self.cdf.len() - 1);
+                let i = self
+                    .cdf
+                    .iter()
+                    .position(|&c| u < c)
+                    .unwrap_or(self.cdf.len() - 1);
                 i as u32 + 1
             }
         }
@@ -141,13 +152,20 @@ impl Link {
         let lost = match &self.params.loss {
             LossModel::Bernoulli(p) => u_loss < *p,
             LossModel::GilbertElliott(g) => {
-                self.bad = if self.bad { u_state >= g.p_bad_good } else { u_state < g.p_good_bad };
+                self.bad = if self.bad {
+                    u_state >= g.p_bad_good
+                } else {
+                    u_state < g.p_good_bad
+                };
                 u_loss < if self.bad { g.loss_bad } else { g.loss_good }
             }
         };
         if lost {
             self.stats.dropped += 1;
-            return Fate { first: None, copy: None };
+            return Fate {
+                first: None,
+                copy: None,
+            };
         }
         let mut first = self.delay(u_delay);
         if u_reorder < self.params.reorder {
@@ -160,7 +178,10 @@ impl Link {
         } else {
             None
         };
-        let fate = Fate { first: Some(first), copy };
+        let fate = Fate {
+            first: Some(first),
+            copy,
+        };
         for d in fate.delays() {
             self.stats.delay_histogram[d as usize] += 1;
         }
@@ -210,12 +231,24 @@ mod tests {
     use ftc_params::Burst;
 
     fn chan(delay: DelayDist, loss: LossModel) -> ChannelParams {
-        ChannelParams { delay, loss, reorder: 0.0, duplicate: 0.0 }
+        ChannelParams {
+            delay,
+            loss,
+            reorder: 0.0,
+            duplicate: 0.0,
+        }
     }
 
     #[test]
     fn uniform_delays_cover_one_to_tau_bar_evenly() {
-        let mut l = Link::new(Channel::Sensor, 0, 1, &chan(DelayDist::Uniform, LossModel::Bernoulli(0.0)), 3, 1);
+        let mut l = Link::new(
+            Channel::Sensor,
+            0,
+            1,
+            &chan(DelayDist::Uniform, LossModel::Bernoulli(0.0)),
+            3,
+            1,
+        );
         let n = 60_000;
         for _ in 0..n {
             let f = l.transmit();
@@ -232,7 +265,14 @@ mod tests {
 
     #[test]
     fn bernoulli_loss_rate() {
-        let mut l = Link::new(Channel::Sensor, 2, 1, &chan(DelayDist::Fixed(2), LossModel::Bernoulli(0.2)), 3, 9);
+        let mut l = Link::new(
+            Channel::Sensor,
+            2,
+            1,
+            &chan(DelayDist::Fixed(2), LossModel::Bernoulli(0.2)),
+            3,
+            9,
+        );
         let n = 50_000;
         for _ in 0..n {
             if let Some(d) = l.transmit().first {
@@ -246,9 +286,21 @@ mod tests {
 
     #[test]
     fn gilbert_elliott_mean_loss_and_burst_length() {
-        let g = Burst { p_good_bad: 0.05, p_bad_good: 0.25, loss_good: 0.0, loss_bad: 1.0 };
+        let g = Burst {
+            p_good_bad: 0.05,
+            p_bad_good: 0.25,
+            loss_good: 0.0,
+            loss_bad: 1.0,
+        };
         let want = g.mean_loss();
-        let mut l = Link::new(Channel::Actuator, 1, 1, &chan(DelayDist::Uniform, LossModel::GilbertElliott(g)), 2, 4);
+        let mut l = Link::new(
+            Channel::Actuator,
+            1,
+            1,
+            &chan(DelayDist::Uniform, LossModel::GilbertElliott(g)),
+            2,
+            4,
+        );
         let n = 200_000;
         let mut bursts = 0u64;
         let mut prev_lost = false;
@@ -268,7 +320,10 @@ mod tests {
 
     #[test]
     fn pmf_reorder_and_duplicates() {
-        let mut p = chan(DelayDist::Pmf(vec![1.0, 0.0, 3.0]), LossModel::Bernoulli(0.0));
+        let mut p = chan(
+            DelayDist::Pmf(vec![1.0, 0.0, 3.0]),
+            LossModel::Bernoulli(0.0),
+        );
         p.duplicate = 0.1;
         p.reorder = 0.05;
         let mut l = Link::new(Channel::Sensor, 0, 3, &p, 3, 2);
@@ -286,7 +341,10 @@ mod tests {
         assert!((reo - 0.05).abs() < 0.004, "{reo}");
         // P(delay 1) = 0.25 * (1 - 0.05) for first copies, 0.25 for duplicates.
         let want1 = 0.25 * 0.95 * n as f64 + 0.25 * l.stats.duplicated as f64;
-        assert!((h[1] as f64 - want1).abs() < 5.0 * want1.sqrt() + 50.0, "{h:?}");
+        assert!(
+            (h[1] as f64 - want1).abs() < 5.0 * want1.sqrt() + 50.0,
+            "{h:?}"
+        );
     }
 
     #[test]
@@ -304,7 +362,9 @@ mod tests {
             }
         }
         let mut other = Link::new(Channel::Sensor, 0, 2, &a, 5, 11);
-        let same = (0..100).filter(|_| other.transmit() == la.transmit()).count();
+        let same = (0..100)
+            .filter(|_| other.transmit() == la.transmit())
+            .count();
         assert!(same < 60, "links must have their own streams");
     }
 

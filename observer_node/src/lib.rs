@@ -42,7 +42,11 @@ impl<D: Dim + Copy> Observer<D>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    pub fn new(model: &Model<D>, x_hat0: &nalgebra::DVector<f64>, f_a_hat0: &nalgebra::DVector<f64>) -> Observer<D> {
+    pub fn new(
+        model: &Model<D>,
+        x_hat0: &nalgebra::DVector<f64>,
+        f_a_hat0: &nalgebra::DVector<f64>,
+    ) -> Observer<D> {
         let x_hat = ftc_params::model::pad_vec(x_hat0, model.d);
         let f_a_hat = ftc_params::model::pad_vec(f_a_hat0, model.d);
         Observer {
@@ -72,12 +76,12 @@ where
     }
 
     /// One step, with y(k) and the control u(k) applied at k.
-    #[inline]
+    #[inline(always)]
     pub fn step(&mut self, model: &Model<D>, y: &Vect<D>, u: &Vect<D>) -> &Estimate<D> {
         // The prediction made last step becomes the estimate of this one.
-        std::mem::swap(&mut self.est.x_hat, &mut self.x_next);
-        std::mem::swap(&mut self.est.f_a_hat, &mut self.f_a_next);
-        std::mem::swap(&mut self.v, &mut self.v_next);
+        self.est.x_hat.copy_from(&self.x_next);
+        self.est.f_a_hat.copy_from(&self.f_a_next);
+        self.v.copy_from(&self.v_next);
         let e = &mut self.est;
         // 1. f_s_hat(k) = V(k) - M1 y(k)   (eq. 8); f_s_hat(0) = 0
         if self.steps == 0 {
@@ -135,7 +139,6 @@ where
     /// u(k_t) and f_a_hat(k_t) of the last packet, held by the predictor.
     u_t: Vect<D>,
     f_a_t: Vect<D>,
-    e: Vect<D>,
     tmp: Vect<D>,
     last_fire: Option<u64>,
     in_stall: bool,
@@ -156,7 +159,6 @@ where
             reference: model.zeros(),
             u_t: model.zeros(),
             f_a_t: model.zeros(),
-            e: model.zeros(),
             tmp: model.zeros(),
             last_fire: None,
             in_stall: false,
@@ -172,29 +174,37 @@ where
 
     /// Decides, at step k, on the estimate of step k and the u(k) applied.
     #[inline]
-    pub fn step(&mut self, model: &Model<D>, k: u64, est: &Estimate<D>, u: &Vect<D>) -> TriggerStatus {
+    pub fn step(
+        &mut self,
+        model: &Model<D>,
+        k: u64,
+        est: &Estimate<D>,
+        u: &Vect<D>,
+    ) -> TriggerStatus {
         let first = self.last_fire.is_none();
         if !first && self.params.law == TriggerLaw::Predictive {
             // x_bar(k | k_t) = A x_bar(k-1 | k_t) + B u(k_t) + E f_a_hat(k_t)   (eqs. 35-36)
             model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
-            std::mem::swap(&mut self.reference, &mut self.tmp);
+            self.reference.copy_from(&self.tmp);
         }
         // e(k) = x_hat(k_t) - x_hat(k)   (eq. 10), or x_bar(k | k_t) - x_hat(k)
         let err_norm = if first {
             0.0
         } else {
-            self.e.copy_from(&self.reference);
-            self.e -= &est.x_hat;
-            self.e.norm()
+            self.reference.metric_distance(&est.x_hat)
         };
         let sigma = self.sigma;
         let threshold = sigma * est.x_hat.norm() + self.params.eps;
         // eq. (11), with the absolute floor eps
         let heartbeat = self.params.max_silence > 0
-            && self.last_fire.is_some_and(|t| k - t >= self.params.max_silence);
-        let fired = first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold || heartbeat;
+            && self
+                .last_fire
+                .is_some_and(|t| k - t >= self.params.max_silence);
+        let fired =
+            first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold || heartbeat;
         // sigma(k+1) = sigma(k) + h (-lambda sigma(k) + mu ||e(k)||)   (eq. 12, Euler)
-        self.sigma = sigma + self.params.h * (-self.params.lambda * sigma + self.params.mu * err_norm);
+        self.sigma =
+            sigma + self.params.h * (-self.params.lambda * sigma + self.params.mu * err_norm);
         let silent_steps;
         let mut stall_started = false;
         if fired {
@@ -267,7 +277,12 @@ mod tests {
         assert!((e1.x_hat[0] - x1[0]).abs() < 1e-15 && (e1.x_hat[1] - x1[1]).abs() < 1e-15);
         assert!((e1.f_a_hat[0] - fa1).abs() < 1e-15);
         // f_s_hat(1) = V(1) - M1 y(1) = V(1) + y1[1]
-        assert!((e1.f_s_hat[0] - (v1 + 0.5)).abs() < 1e-15, "{} vs {}", e1.f_s_hat[0], v1 + 0.5);
+        assert!(
+            (e1.f_s_hat[0] - (v1 + 0.5)).abs() < 1e-15,
+            "{} vs {}",
+            e1.f_s_hat[0],
+            v1 + 0.5
+        );
         // delta(1) = y(1) - C x_hat(1) - F f_s_hat(1)
         let d0 = 1.0 - (0.1 * x1[0] + 0.8 * x1[1]);
         let d1 = 0.5 - 0.2 * x1[1] - (v1 + 0.5);

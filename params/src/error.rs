@@ -69,7 +69,10 @@ mod tests {
     fn distances() {
         assert_eq!(levenshtein("kitten", "sitting"), 3);
         assert_eq!(levenshtein("", "ab"), 2);
-        assert_eq!(did_you_mean("trigger.lamda", ["trigger.lambda", "trigger.mu"]), Some("trigger.lambda"));
+        assert_eq!(
+            did_you_mean("trigger.lamda", ["trigger.lambda", "trigger.mu"]),
+            Some("trigger.lambda")
+        );
         assert_eq!(did_you_mean("zzzzzz", ["trigger.lambda"]), None);
     }
 }

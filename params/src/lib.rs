@@ -7,7 +7,9 @@
 //! refuses, with an error naming the parameter, its value and what was
 //! expected, anything the model cannot run (see `Scenario::from_map`).
 
+pub mod design;
 pub mod error;
+pub mod fpu;
 pub mod linalg;
 pub mod model;
 pub mod reader;

@@ -89,7 +89,10 @@ mod tests {
     fn radius_and_rank() {
         let a = DMatrix::from_row_slice(2, 2, &[0.2, 0.3, 0.6, 0.5]);
         assert!((spectral_radius(&a) - 0.8).abs() < 1e-12);
-        assert_eq!(rank(&DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 4.0])), 1);
+        assert_eq!(
+            rank(&DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 4.0])),
+            1
+        );
         let b = DMatrix::from_row_slice(2, 1, &[0.1, 0.9]);
         let bp = pinv(&b);
         assert!(((&bp * &b)[(0, 0)] - 1.0).abs() < 1e-12);

@@ -68,7 +68,10 @@ where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     pub fn new(sc: &Scenario, d: D) -> Model<D> {
-        assert!(d.value() >= sc.dims.max_dim(), "padding dimension too small");
+        assert!(
+            d.value() >= sc.dims.max_dim(),
+            "padding dimension too small"
+        );
         Model {
             dims: sc.dims,
             d,

@@ -56,7 +56,10 @@ impl<'a> Reader<'a> {
         if x.is_finite() {
             Ok(x)
         } else {
-            Err(err(name, format!("value {x} is not finite; expected a finite number")))
+            Err(err(
+                name,
+                format!("value {x} is not finite; expected a finite number"),
+            ))
         }
     }
 
@@ -117,7 +120,12 @@ impl<'a> Reader<'a> {
     }
 
     /// A non-negative integer, at least `min`.
-    pub fn usize_min(&self, name: &str, default: Option<usize>, min: usize) -> Result<usize, ParamError> {
+    pub fn usize_min(
+        &self,
+        name: &str,
+        default: Option<usize>,
+        min: usize,
+    ) -> Result<usize, ParamError> {
         let v = match self.i64_opt(name)? {
             Some(v) => v,
             None => match default {
@@ -131,7 +139,10 @@ impl<'a> Reader<'a> {
             },
         };
         if v < min as i64 {
-            return Err(err(name, format!("value {v} is too small; expected an integer >= {min}")));
+            return Err(err(
+                name,
+                format!("value {v} is too small; expected an integer >= {min}"),
+            ));
         }
         Ok(v as usize)
     }
@@ -159,7 +170,12 @@ impl<'a> Reader<'a> {
     }
 
     /// One of a fixed set of words.
-    pub fn choice<'c>(&self, name: &str, default: &'c str, options: &[&'c str]) -> Result<&'c str, ParamError> {
+    pub fn choice<'c>(
+        &self,
+        name: &str,
+        default: &'c str,
+        options: &[&'c str],
+    ) -> Result<&'c str, ParamError> {
         let s = self.string_opt(name)?.unwrap_or(default);
         options.iter().copied().find(|o| *o == s).ok_or_else(|| {
             let hint = did_you_mean(s, options.iter().copied())
@@ -188,7 +204,10 @@ impl<'a> Reader<'a> {
             Some(v) => {
                 return Err(err(
                     name,
-                    format!("value {v} is a {}; expected an array of numbers", v.type_name()),
+                    format!(
+                        "value {v} is a {}; expected an array of numbers",
+                        v.type_name()
+                    ),
                 ))
             }
         };
@@ -215,7 +234,10 @@ impl<'a> Reader<'a> {
         self.f64_array_opt(name, Some(expect))?.ok_or_else(|| {
             err(
                 name,
-                format!("is missing; expected an array of {} numbers ({})", expect.0, expect.1),
+                format!(
+                    "is missing; expected an array of {} numbers ({})",
+                    expect.0, expect.1
+                ),
             )
         })
     }

@@ -41,9 +41,8 @@ impl ParamValue {
 
     /// Parses the value part of `-p name:=value` the way ROS 2 does: as YAML.
     pub fn parse_cli(name: &str, text: &str) -> Result<ParamValue, ParamError> {
-        let yaml: serde_yaml::Value = serde_yaml::from_str(text).map_err(|e| {
-            ParamError::new(name, format!("value '{text}' is not valid YAML: {e}"))
-        })?;
+        let yaml: serde_yaml::Value = serde_yaml::from_str(text)
+            .map_err(|e| ParamError::new(name, format!("value '{text}' is not valid YAML: {e}")))?;
         match yaml {
             // `-p name:=` gives an empty string in ROS 2.
             serde_yaml::Value::Null => Ok(ParamValue::String(String::new())),
@@ -203,11 +202,7 @@ fn from_yaml(name: &str, v: &serde_yaml::Value) -> Result<ParamValue, ParamError
     }
 }
 
-fn flatten(
-    prefix: &str,
-    map: &serde_yaml::Mapping,
-    out: &mut ParamMap,
-) -> Result<(), ParamError> {
+fn flatten(prefix: &str, map: &serde_yaml::Mapping, out: &mut ParamMap) -> Result<(), ParamError> {
     for (k, v) in map {
         let key = match k {
             serde_yaml::Value::String(s) => s.clone(),
@@ -444,8 +439,14 @@ mod tests {
             "t",
         )
         .unwrap();
-        assert_eq!(f.resolve("/follower_1/observer")["a"], ParamValue::Integer(2));
-        assert_eq!(f.resolve("/follower_2/observer")["a"], ParamValue::Integer(1));
+        assert_eq!(
+            f.resolve("/follower_1/observer")["a"],
+            ParamValue::Integer(2)
+        );
+        assert_eq!(
+            f.resolve("/follower_2/observer")["a"],
+            ParamValue::Integer(1)
+        );
     }
 
     #[test]
@@ -455,8 +456,14 @@ mod tests {
         assert!(!node_pattern_matches("/*/observer", "/a/b/observer"));
         assert!(node_pattern_matches("/**/observer", "/a/b/observer"));
         assert!(node_pattern_matches("observer", "/follower_3/observer"));
-        assert!(node_pattern_matches("/follower_*/controller", "/follower_12/controller"));
-        assert!(!node_pattern_matches("/follower_*/controller", "/leader/controller"));
+        assert!(node_pattern_matches(
+            "/follower_*/controller",
+            "/follower_12/controller"
+        ));
+        assert!(!node_pattern_matches(
+            "/follower_*/controller",
+            "/leader/controller"
+        ));
     }
 
     #[test]
@@ -471,9 +478,18 @@ mod tests {
 
     #[test]
     fn cli_values_are_yaml() {
-        assert_eq!(ParamValue::parse_cli("x", "3").unwrap(), ParamValue::Integer(3));
-        assert_eq!(ParamValue::parse_cli("x", "3.5").unwrap(), ParamValue::Double(3.5));
-        assert_eq!(ParamValue::parse_cli("x", "true").unwrap(), ParamValue::Bool(true));
+        assert_eq!(
+            ParamValue::parse_cli("x", "3").unwrap(),
+            ParamValue::Integer(3)
+        );
+        assert_eq!(
+            ParamValue::parse_cli("x", "3.5").unwrap(),
+            ParamValue::Double(3.5)
+        );
+        assert_eq!(
+            ParamValue::parse_cli("x", "true").unwrap(),
+            ParamValue::Bool(true)
+        );
         assert_eq!(
             ParamValue::parse_cli("x", "[1.0, 2]").unwrap(),
             ParamValue::DoubleArray(vec![1.0, 2.0])

@@ -319,7 +319,13 @@ pub struct Scenario {
     pub radii: Radii,
 }
 
-fn mat(r: &Reader, name: &str, rows: usize, cols: usize, why: &str) -> Result<DMatrix<f64>, ParamError> {
+pub(crate) fn mat(
+    r: &Reader,
+    name: &str,
+    rows: usize,
+    cols: usize,
+    why: &str,
+) -> Result<DMatrix<f64>, ParamError> {
     let v = r.f64_array(name, (rows * cols, why))?;
     Ok(DMatrix::from_row_slice(rows, cols, &v))
 }
@@ -329,7 +335,12 @@ fn err(name: &str, msg: String) -> ParamError {
 }
 
 /// Abar of eq. (31) for one agent: [[A, E, 0], [0, I, 0], [M1 C A, M1 C E, 0]].
-pub fn abar(a: &DMatrix<f64>, c: &DMatrix<f64>, e: &DMatrix<f64>, m1: &DMatrix<f64>) -> DMatrix<f64> {
+pub fn abar(
+    a: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    m1: &DMatrix<f64>,
+) -> DMatrix<f64> {
     let (n, qa, qs) = (a.nrows(), e.ncols(), m1.nrows());
     let mut m = DMatrix::zeros(n + qa + qs, n + qa + qs);
     m.view_mut((0, 0), (n, n)).copy_from(a);
@@ -363,7 +374,10 @@ fn unique_eigs(ls: &DMatrix<f64>) -> Vec<f64> {
     e.sort_by(|a, b| a.total_cmp(b));
     let mut out: Vec<f64> = Vec::new();
     for x in e {
-        if out.last().is_none_or(|&l| (x - l).abs() > 1e-9 * x.abs().max(1.0)) {
+        if out
+            .last()
+            .is_none_or(|&l| (x - l).abs() > 1e-9 * x.abs().max(1.0))
+        {
             out.push(x);
         }
     }
@@ -383,7 +397,12 @@ pub fn best_coupling(a: &DMatrix<f64>, bk: &DMatrix<f64>, ls_eigs: &[f64]) -> (f
     best
 }
 
-fn read_channel(r: &Reader, prefix: &str, base: Option<&ChannelParams>, tau_bar: u32) -> Result<ChannelParams, ParamError> {
+fn read_channel(
+    r: &Reader,
+    prefix: &str,
+    base: Option<&ChannelParams>,
+    tau_bar: u32,
+) -> Result<ChannelParams, ParamError> {
     let name = |s: &str| format!("{prefix}.{s}");
     // A channel section overrides the shared `network.*` defaults.
     let delay_kind = match (r.string_opt(&name("delay"))?, base) {
@@ -436,7 +455,11 @@ fn read_channel(r: &Reader, prefix: &str, base: Option<&ChannelParams>, tau_bar:
         Some(LossModel::GilbertElliott(_)) => "gilbert_elliott",
         _ => "bernoulli",
     };
-    let model = r.choice(&name("loss_model"), default_model, &["bernoulli", "gilbert_elliott"])?;
+    let model = r.choice(
+        &name("loss_model"),
+        default_model,
+        &["bernoulli", "gilbert_elliott"],
+    )?;
     let loss = match model {
         "bernoulli" => {
             let d = match base.map(|b| &b.loss) {
@@ -464,7 +487,12 @@ fn read_channel(r: &Reader, prefix: &str, base: Option<&ChannelParams>, tau_bar:
         }
     };
     if model == "bernoulli" {
-        for k in ["burst.p_good_bad", "burst.p_bad_good", "burst.loss_good", "burst.loss_bad"] {
+        for k in [
+            "burst.p_good_bad",
+            "burst.p_bad_good",
+            "burst.loss_good",
+            "burst.loss_bad",
+        ] {
             if r.has(&name(k)) {
                 return Err(err(
                     &name(k),
@@ -508,19 +536,51 @@ fn read_trigger(r: &Reader, base: Option<&TriggerParams>) -> Result<TriggerParam
     };
     Ok(TriggerParams {
         law: TriggerLaw::parse(law_s).expect("checked"),
-        lambda: positive("trigger.lambda", r.f64("trigger.lambda", base.map_or(1.0, |b| b.lambda))?)?,
-        mu: positive("trigger.mu", r.f64("trigger.mu", base.map_or(1.0, |b| b.mu))?)?,
+        lambda: positive(
+            "trigger.lambda",
+            r.f64("trigger.lambda", base.map_or(1.0, |b| b.lambda))?,
+        )?,
+        mu: positive(
+            "trigger.mu",
+            r.f64("trigger.mu", base.map_or(1.0, |b| b.mu))?,
+        )?,
         h: positive("trigger.h", r.f64("trigger.h", base.map_or(1.0, |b| b.h))?)?,
-        sigma0: nonneg("trigger.sigma0", r.f64("trigger.sigma0", base.map_or(0.5, |b| b.sigma0))?)?,
-        eps: nonneg("trigger.eps", r.f64("trigger.eps", base.map_or(0.0, |b| b.eps))?)?,
-        stall_steps: r.usize_min("trigger.stall_steps", Some(base.map_or(50, |b| b.stall_steps as usize)), 0)? as u64,
-        max_silence: r.usize_min("trigger.max_silence", Some(base.map_or(0, |b| b.max_silence as usize)), 0)? as u64,
+        sigma0: nonneg(
+            "trigger.sigma0",
+            r.f64("trigger.sigma0", base.map_or(0.5, |b| b.sigma0))?,
+        )?,
+        eps: nonneg(
+            "trigger.eps",
+            r.f64("trigger.eps", base.map_or(0.0, |b| b.eps))?,
+        )?,
+        stall_steps: r.usize_min(
+            "trigger.stall_steps",
+            Some(base.map_or(50, |b| b.stall_steps as usize)),
+            0,
+        )? as u64,
+        max_silence: r.usize_min(
+            "trigger.max_silence",
+            Some(base.map_or(0, |b| b.max_silence as usize)),
+            0,
+        )? as u64,
     })
 }
 
 const FAULT_FIELDS: &[&str] = &[
-    "agent", "kind", "component", "shape", "onset", "end", "amplitude", "frequency", "phase",
-    "offset", "period", "duty", "tau", "seed",
+    "agent",
+    "kind",
+    "component",
+    "shape",
+    "onset",
+    "end",
+    "amplitude",
+    "frequency",
+    "phase",
+    "offset",
+    "period",
+    "duty",
+    "tau",
+    "seed",
 ];
 
 fn read_fault(r: &Reader, fname: &str, dims: &Dims) -> Result<Fault, ParamError> {
@@ -543,7 +603,10 @@ fn read_fault(r: &Reader, fname: &str, dims: &Dims) -> Result<Fault, ParamError>
         Ok(_) => FaultKind::Sensor,
         Err(e) if !r.has(&name("kind")) => {
             let _ = e;
-            return Err(err(&name("kind"), "is missing; expected actuator or sensor".into()));
+            return Err(err(
+                &name("kind"),
+                "is missing; expected actuator or sensor".into(),
+            ));
         }
         Err(e) => return Err(e),
     };
@@ -665,7 +728,9 @@ impl Scenario {
         Scenario::from_map_known(map).map(|(s, _)| s)
     }
 
-    fn from_map_known(map: &ParamMap) -> Result<(Scenario, std::collections::BTreeSet<String>), ParamError> {
+    fn from_map_known(
+        map: &ParamMap,
+    ) -> Result<(Scenario, std::collections::BTreeSet<String>), ParamError> {
         let r = Reader::new(map);
         for p in RUNTIME_PARAMS {
             r.allow(p);
@@ -675,7 +740,10 @@ impl Scenario {
         let steps = r.usize_min("steps", Some(300), 1)? as u64;
         let sample_time = r.f64("sample_time", 0.01)?;
         if sample_time <= 0.0 {
-            return Err(err("sample_time", format!("value {sample_time} must be > 0 (seconds per step)")));
+            return Err(err(
+                "sample_time",
+                format!("value {sample_time} must be > 0 (seconds per step)"),
+            ));
         }
         let allow_unstable = r.bool("allow_unstable", false)?;
 
@@ -685,11 +753,41 @@ impl Scenario {
         let p = r.usize_min("system.p", None, 1)?;
         let qa = r.usize_min("system.qa", None, 1)?;
         let qs = r.usize_min("system.qs", None, 1)?;
-        let a = mat(&r, "system.A", n, n, &format!("n x n = {n} x {n}, row-major"))?;
-        let b = mat(&r, "system.B", n, m, &format!("n x m = {n} x {m}, row-major"))?;
-        let c_mat = mat(&r, "system.C", p, n, &format!("p x n = {p} x {n}, row-major"))?;
-        let e = mat(&r, "system.E", n, qa, &format!("n x qa = {n} x {qa}, row-major"))?;
-        let f = mat(&r, "system.F", p, qs, &format!("p x qs = {p} x {qs}, row-major"))?;
+        let a = mat(
+            &r,
+            "system.A",
+            n,
+            n,
+            &format!("n x n = {n} x {n}, row-major"),
+        )?;
+        let b = mat(
+            &r,
+            "system.B",
+            n,
+            m,
+            &format!("n x m = {n} x {m}, row-major"),
+        )?;
+        let c_mat = mat(
+            &r,
+            "system.C",
+            p,
+            n,
+            &format!("p x n = {p} x {n}, row-major"),
+        )?;
+        let e = mat(
+            &r,
+            "system.E",
+            n,
+            qa,
+            &format!("n x qa = {n} x {qa}, row-major"),
+        )?;
+        let f = mat(
+            &r,
+            "system.F",
+            p,
+            qs,
+            &format!("p x qs = {p} x {qs}, row-major"),
+        )?;
         if qs > p || linalg::rank(&f) < qs {
             return Err(err(
                 "system.F",
@@ -736,7 +834,10 @@ impl Scenario {
                     if adj[(i, i)] != 0.0 {
                         return Err(err(
                             "topology.adjacency",
-                            format!("diagonal entry ({i}, {i}) is {}; expected 0 (no self-loops)", adj[(i, i)]),
+                            format!(
+                                "diagonal entry ({i}, {i}) is {}; expected 0 (no self-loops)",
+                                adj[(i, i)]
+                            ),
                         ));
                     }
                 }
@@ -758,7 +859,11 @@ impl Scenario {
                 adj
             }
         };
-        let topo_name = if r.has("topology.laplacian") { "topology.laplacian" } else { "topology.adjacency" };
+        let topo_name = if r.has("topology.laplacian") {
+            "topology.laplacian"
+        } else {
+            "topology.adjacency"
+        };
         if linalg::asymmetry(&adjacency) > 0.0 {
             return Err(err(
                 topo_name,
@@ -768,19 +873,34 @@ impl Scenario {
                 ),
             ));
         }
-        if let Some(((i, j), v)) = adjacency.iter().enumerate().map(|(k, v)| ((k % nf, k / nf), *v)).find(|(_, v)| *v < 0.0) {
+        if let Some(((i, j), v)) = adjacency
+            .iter()
+            .enumerate()
+            .map(|(k, v)| ((k % nf, k / nf), *v))
+            .find(|(_, v)| *v < 0.0)
+        {
             return Err(err(
                 topo_name,
-                format!("edge weight a_{}{} = {v} is negative; weights must be >= 0", i + 1, j + 1),
+                format!(
+                    "edge weight a_{}{} = {v} is negative; weights must be >= 0",
+                    i + 1,
+                    j + 1
+                ),
             ));
         }
         let pinning = r.f64_array("topology.pinning", (nf, "one gain g_i per follower"))?;
         if let Some((i, g)) = pinning.iter().enumerate().find(|(_, g)| **g < 0.0) {
-            return Err(err("topology.pinning", format!("g_{} = {g} is negative; pinning gains are >= 0", i + 1)));
+            return Err(err(
+                "topology.pinning",
+                format!("g_{} = {g} is negative; pinning gains are >= 0", i + 1),
+            ));
         }
         let unreachable = linalg::unreachable_followers(&adjacency, &pinning);
         if !unreachable.is_empty() {
-            let names: Vec<String> = unreachable.iter().map(|i| format!("follower_{}", i + 1)).collect();
+            let names: Vec<String> = unreachable
+                .iter()
+                .map(|i| format!("follower_{}", i + 1))
+                .collect();
             return Err(err(
                 "topology.pinning",
                 format!(
@@ -795,15 +915,30 @@ impl Scenario {
         }
 
         // Gains.
-        let k_gain = mat(&r, "gains.K", m, n, &format!("m x n = {m} x {n}, row-major"))?;
+        let k_gain = mat(
+            &r,
+            "gains.K",
+            m,
+            n,
+            &format!("m x n = {m} x {n}, row-major"),
+        )?;
         let (l_obs, h_gain, m2) = if r.has("gains.Lbar") {
             for k in ["gains.L", "gains.H", "gains.M2"] {
                 if r.has(k) {
-                    return Err(err(k, "and gains.Lbar are both given; give Lbar or L, H, M2".into()));
+                    return Err(err(
+                        k,
+                        "and gains.Lbar are both given; give Lbar or L, H, M2".into(),
+                    ));
                 }
             }
             let rows = n + qa + qs;
-            let lbar = mat(&r, "gains.Lbar", rows, p, &format!("(n + qa + qs) x p = {rows} x {p}, rows L, H, M2, row-major"))?;
+            let lbar = mat(
+                &r,
+                "gains.Lbar",
+                rows,
+                p,
+                &format!("(n + qa + qs) x p = {rows} x {p}, rows L, H, M2, row-major"),
+            )?;
             (
                 lbar.rows(0, n).into_owned(),
                 lbar.rows(n, qa).into_owned(),
@@ -816,7 +951,11 @@ impl Scenario {
                 mat(&r, "gains.M2", qs, p, &format!("qs x p = {qs} x {p}"))?,
             )
         };
-        let lbar_name = if r.has("gains.Lbar") { "gains.Lbar" } else { "gains.L" };
+        let lbar_name = if r.has("gains.Lbar") {
+            "gains.Lbar"
+        } else {
+            "gains.L"
+        };
 
         // Observability of (Abar, Cbar), the pair eq. (31) needs.
         let abar_m = abar(&a, &c_mat, &e, &m1);
@@ -850,7 +989,10 @@ impl Scenario {
             Err(_) => {
                 let c = r.f64_req("gains.coupling")?;
                 if c <= 0.0 {
-                    return Err(err("gains.coupling", format!("value {c} must be > 0, or 'auto'")));
+                    return Err(err(
+                        "gains.coupling",
+                        format!("value {c} must be > 0, or 'auto'"),
+                    ));
                 }
                 CouplingMode::Fixed(c)
             }
@@ -899,7 +1041,10 @@ impl Scenario {
             ));
         }
         if tau_bar_i > 1000 {
-            return Err(err("network.tau_bar", format!("value {tau_bar_i} is too large; expected <= 1000")));
+            return Err(err(
+                "network.tau_bar",
+                format!("value {tau_bar_i} is too large; expected <= 1000"),
+            ));
         }
         let tau_bar = tau_bar_i as u32;
         let seed_i = r.i64_opt("network.seed")?.unwrap_or(1);
@@ -922,24 +1067,41 @@ impl Scenario {
             ftc: r.bool("control.ftc", true)?,
         };
 
-        let dims = Dims { n, m, p, qa, qs, followers: nf };
+        let dims = Dims {
+            n,
+            m,
+            p,
+            qa,
+            qs,
+            followers: nf,
+        };
         let agents = nf + 1;
-        let per_agent = |name: &str, w: usize, what: &str| -> Result<Option<Vec<DVector<f64>>>, ParamError> {
-            Ok(r
-                .f64_array_opt(
-                    name,
-                    Some((agents * w, &format!("(followers + 1) x {what} = {agents} x {w}, row-major, leader first"))),
-                )?
-                .map(|v| v.chunks(w).map(DVector::from_column_slice).collect()))
+        let per_agent = |name: &str,
+                         w: usize,
+                         what: &str|
+         -> Result<Option<Vec<DVector<f64>>>, ParamError> {
+            Ok(r.f64_array_opt(
+                name,
+                Some((
+                    agents * w,
+                    &format!("(followers + 1) x {what} = {agents} x {w}, row-major, leader first"),
+                )),
+            )?
+            .map(|v| v.chunks(w).map(DVector::from_column_slice).collect()))
         };
         let x0 = per_agent("initial.x", n, "n")?.ok_or_else(|| {
             err(
                 "initial.x",
-                format!("is missing; expected {} numbers (followers + 1) x n, leader first", agents * n),
+                format!(
+                    "is missing; expected {} numbers (followers + 1) x n, leader first",
+                    agents * n
+                ),
             )
         })?;
-        let x_hat0 = per_agent("initial.x_hat", n, "n")?.unwrap_or_else(|| vec![DVector::zeros(n); agents]);
-        let f_a_hat0 = per_agent("initial.f_a_hat", qa, "qa")?.unwrap_or_else(|| vec![DVector::zeros(qa); agents]);
+        let x_hat0 =
+            per_agent("initial.x_hat", n, "n")?.unwrap_or_else(|| vec![DVector::zeros(n); agents]);
+        let f_a_hat0 = per_agent("initial.f_a_hat", qa, "qa")?
+            .unwrap_or_else(|| vec![DVector::zeros(qa); agents]);
 
         let mut faults = Vec::new();
         for fname in r.children("faults") {
@@ -1016,9 +1178,18 @@ impl Scenario {
 
     /// The controllers (follower ids) that receive agent j's packets.
     pub fn subscribers(&self, j: usize) -> Vec<usize> {
-        (1..=self.dims.followers)
-            .filter(|&i| self.sources(i).contains(&j))
-            .collect()
+        self.subscriber_lists().swap_remove(j)
+    }
+
+    /// `subscribers(j)` for every agent j, in one pass.
+    pub fn subscriber_lists(&self) -> Vec<Vec<usize>> {
+        let mut out = vec![Vec::new(); self.dims.agents()];
+        for i in 1..=self.dims.followers {
+            for j in self.sources(i) {
+                out[j].push(i);
+            }
+        }
+        out
     }
 
     /// One-line description of the c used, for logs.
@@ -1051,7 +1222,9 @@ pub fn agent_name(i: usize) -> String {
 }
 
 /// Parses `-p name:=value` items into a map.
-pub fn parse_overrides<'a>(items: impl IntoIterator<Item = &'a str>) -> Result<ParamMap, ParamError> {
+pub fn parse_overrides<'a>(
+    items: impl IntoIterator<Item = &'a str>,
+) -> Result<ParamMap, ParamError> {
     let mut out = ParamMap::new();
     for item in items {
         let Some((name, value)) = item.split_once(":=") else {

@@ -11,7 +11,10 @@ fn paper() -> Scenario {
 }
 
 fn sorted_moduli(m: &DMatrix<f64>) -> Vec<(f64, f64)> {
-    let mut v: Vec<(f64, f64)> = linalg::eigenvalues(m).iter().map(|z| (z.re, z.im)).collect();
+    let mut v: Vec<(f64, f64)> = linalg::eigenvalues(m)
+        .iter()
+        .map(|z| (z.re, z.im))
+        .collect();
     v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
     v
 }
@@ -36,8 +39,14 @@ fn observer_poles_are_the_papers() {
 fn controller_poles_are_the_papers() {
     let sc = paper();
     let eig = sorted_moduli(&(&sc.a - &sc.b * &sc.k_gain));
-    assert!((eig[0].0 - 0.4).abs() < 1e-4 && (eig[0].1 + 0.2).abs() < 1e-4, "{eig:?}");
-    assert!((eig[1].0 - 0.4).abs() < 1e-4 && (eig[1].1 - 0.2).abs() < 1e-4, "{eig:?}");
+    assert!(
+        (eig[0].0 - 0.4).abs() < 1e-4 && (eig[0].1 + 0.2).abs() < 1e-4,
+        "{eig:?}"
+    );
+    assert!(
+        (eig[1].0 - 0.4).abs() < 1e-4 && (eig[1].1 - 0.2).abs() < 1e-4,
+        "{eig:?}"
+    );
 }
 
 #[test]
@@ -68,7 +77,11 @@ fn plain_augmented_pair_has_the_unstable_pole() {
 #[test]
 fn consensus_radii_and_auto_coupling() {
     let sc = paper();
-    assert!((sc.radii.consensus_c1 - 1.044).abs() < 1e-3, "{:?}", sc.radii);
+    assert!(
+        (sc.radii.consensus_c1 - 1.044).abs() < 1e-3,
+        "{:?}",
+        sc.radii
+    );
     assert!((sc.coupling - 0.58).abs() < 0.01, "{}", sc.coupling);
     assert!((sc.radii.consensus - 0.776).abs() < 1e-3, "{:?}", sc.radii);
     // The blockwise radius equals the radius of the full Kronecker matrix.

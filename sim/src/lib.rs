@@ -8,6 +8,7 @@
 //! its trigger and sends packets; each controller reads what has arrived
 //! and sends control sequences; the agents apply x(k+1).
 
+pub mod export;
 pub mod output;
 pub mod ring;
 pub mod summary;
@@ -18,7 +19,7 @@ use ftc_params::{DimVisitor, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 use netsim_node::{Channel, Fate, Link, Wheel};
-use observer_node::{Observer, Trigger, TriggerStatus};
+use observer_node::{Observer, Trigger};
 
 pub use summary::{Metrics, Summary};
 
@@ -103,7 +104,7 @@ where
     triggers: Vec<Trigger<D>>,
     controllers: Vec<Controller<D>>,
     us: Vec<Vect<D>>,
-    status: Vec<TriggerStatus>,
+    x_leader: Vect<D>,
     pub sensor_links: Vec<Link>,
     sensor_out: Vec<Vec<usize>>,
     pub actuator_links: Vec<Link>,
@@ -112,7 +113,6 @@ where
     packet_ring: Vec<Vec<PacketSlot<D>>>,
     control_ring: Vec<Vec<ControlSlot<D>>>,
     ring: u64,
-    diff: Vect<D>,
     k: u64,
     pub metrics: Metrics,
     pub sensor_arrivals: ArrivalCounts,
@@ -147,17 +147,33 @@ where
         let na = sc.dims.agents();
         let tau_bar = sc.network.tau_bar;
         let seed = sc.network.seed;
-        let plants = (0..na).map(|i| Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i))).collect();
-        let comps = (0..na).map(|_| DelayCompensator::new(&model, sc.control.delay_compensation)).collect();
-        let observers = (0..na).map(|i| Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i])).collect();
-        let triggers = (0..na).map(|i| Trigger::new(&model, sc.trigger[i].clone())).collect();
+        let plants = (0..na)
+            .map(|i| Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i)))
+            .collect();
+        let comps = (0..na)
+            .map(|_| DelayCompensator::new(&model, sc.control.delay_compensation))
+            .collect();
+        let observers = (0..na)
+            .map(|i| Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i]))
+            .collect();
+        let triggers = (0..na)
+            .map(|i| Trigger::new(&model, sc.trigger[i].clone()))
+            .collect();
         let controllers = (1..na).map(|i| Controller::new(sc, &model, i)).collect();
         let mut sensor_links = Vec::new();
         let mut sensor_out = vec![Vec::new(); na];
+        let subscribers = sc.subscriber_lists();
         for (j, out) in sensor_out.iter_mut().enumerate() {
-            for i in sc.subscribers(j) {
+            for &i in &subscribers[j] {
                 out.push(sensor_links.len());
-                sensor_links.push(Link::new(Channel::Sensor, j, i, &sc.network.sensor, tau_bar, seed));
+                sensor_links.push(Link::new(
+                    Channel::Sensor,
+                    j,
+                    i,
+                    &sc.network.sensor,
+                    tau_bar,
+                    seed,
+                ));
             }
         }
         let actuator_links = (1..na)
@@ -167,24 +183,28 @@ where
         let packet_ring = (0..na)
             .map(|_| {
                 (0..ring)
-                    .map(|_| PacketSlot { stamp: u64::MAX, x_hat: model.zeros(), f_a_hat: model.zeros(), u: model.zeros() })
+                    .map(|_| PacketSlot {
+                        stamp: u64::MAX,
+                        x_hat: model.zeros(),
+                        f_a_hat: model.zeros(),
+                        u: model.zeros(),
+                    })
                     .collect()
             })
             .collect();
         let control_ring = (1..na)
             .map(|_| {
                 (0..ring)
-                    .map(|_| ControlSlot { stamp: u64::MAX, seq: (0..ring).map(|_| model.zeros()).collect() })
+                    .map(|_| ControlSlot {
+                        stamp: u64::MAX,
+                        seq: (0..ring).map(|_| model.zeros()).collect(),
+                    })
                     .collect()
             })
             .collect();
         let us = (0..na).map(|_| model.zeros()).collect();
-        let status = vec![
-            TriggerStatus { fired: false, err_norm: 0.0, threshold: 0.0, sigma: 0.0, silent_steps: 0, stall_started: false };
-            na
-        ];
         Sim {
-            diff: model.zeros(),
+            x_leader: model.zeros(),
             model,
             n_agents: na,
             dims: sc.dims,
@@ -194,7 +214,6 @@ where
             triggers,
             controllers,
             us,
-            status,
             sensor_links,
             sensor_out,
             actuator_links,
@@ -232,7 +251,13 @@ where
             debug_assert_eq!(slot.stamp, stamp);
             let r = self.controllers[l.to - 1].receive(
                 k,
-                PacketRef { agent: l.from, stamp, x_hat: &slot.x_hat, f_a_hat: &slot.f_a_hat, u: &slot.u },
+                PacketRef {
+                    agent: l.from,
+                    stamp,
+                    x_hat: &slot.x_hat,
+                    f_a_hat: &slot.f_a_hat,
+                    u: &slot.u,
+                },
             );
             count_receive(&mut self.sensor_arrivals, r);
         }
@@ -242,20 +267,24 @@ where
             let r = self.comps[i as usize].offer(k, stamp, &slot.seq);
             count_offer(&mut self.actuator_arrivals, r);
         }
-        // 2. Each agent chooses u(k) and emits y(k).
+        // The leader's x(k), for the tracking errors after it has advanced.
+        self.x_leader.copy_from(&self.plants[0].x);
+        // Phases 2-5 for each agent in turn. Within a step nothing one agent
+        // does reaches another (every packet sent at k is due at k + 1 or
+        // later, and each link has its own random stream), so this is the
+        // order of MODEL.md's phases, agent by agent, with better locality.
+        let dm = self.dims;
         for i in 0..self.n_agents {
+            // 2. The agent chooses u(k) and emits y(k).
             if i == 0 {
                 self.us[0].fill(0.0);
             } else {
                 self.comps[i].control(k, &mut self.us[i]);
             }
             self.plants[i].output(model, k);
-        }
-        // 3. Each observer estimates step k, runs its trigger, sends packets.
-        for i in 0..self.n_agents {
+            // 3. Its observer estimates step k, runs the trigger, sends.
             let est = self.observers[i].step(model, &self.plants[i].y, &self.us[i]);
             let st = self.triggers[i].step(model, k, est, &self.us[i]);
-            self.status[i] = st;
             if st.stall_started {
                 rec.stall(k, i, st.silent_steps, st.err_norm);
             }
@@ -268,35 +297,43 @@ where
                 for &li in &self.sensor_out[i] {
                     let link = &mut self.sensor_links[li];
                     let fate = link.transmit();
-                    rec.packet(&PacketEvent { step: k, channel: Channel::Sensor, from: i, to: link.to, fate });
+                    rec.packet(&PacketEvent {
+                        step: k,
+                        channel: Channel::Sensor,
+                        from: i,
+                        to: link.to,
+                        fate,
+                    });
                     for d in fate.delays() {
                         self.sensor_wheel.schedule(k, d, (li as u32, k));
                     }
                 }
             }
-        }
-        // 4. Each controller reads what has arrived and sends its sequence.
-        for c in 0..self.controllers.len() {
-            if let Some(seq) = self.controllers[c].step(model, k) {
-                let slot = &mut self.control_ring[c][(k % ring) as usize];
-                slot.stamp = k;
-                for (dst, src) in slot.seq.iter_mut().zip(seq) {
-                    dst.copy_from(src);
-                }
-                self.control_packets += 1;
-                let fate = self.actuator_links[c].transmit();
-                rec.packet(&PacketEvent { step: k, channel: Channel::Actuator, from: c + 1, to: c + 1, fate });
-                for d in fate.delays() {
-                    self.actuator_wheel.schedule(k, d, (c as u32 + 1, k));
+            // 4. Its controller reads what has arrived and sends its sequence.
+            if i > 0 {
+                let c = i - 1;
+                if let Some(seq) = self.controllers[c].step(model, k) {
+                    let slot = &mut self.control_ring[c][(k % ring) as usize];
+                    slot.stamp = k;
+                    for (dst, src) in slot.seq.iter_mut().zip(seq) {
+                        dst.copy_from(src);
+                    }
+                    self.control_packets += 1;
+                    let fate = self.actuator_links[c].transmit();
+                    rec.packet(&PacketEvent {
+                        step: k,
+                        channel: Channel::Actuator,
+                        from: i,
+                        to: i,
+                        fate,
+                    });
+                    for d in fate.delays() {
+                        self.actuator_wheel.schedule(k, d, (i as u32, k));
+                    }
                 }
             }
-        }
-        // 5. Record, then x(k+1).
-        let dm = self.dims;
-        for i in 0..self.n_agents {
+            // 5. Record, then x(k+1).
             let p = &self.plants[i];
-            let est = self.observers[i].estimate();
-            let st = &self.status[i];
             rec.row(&Row {
                 step: k,
                 agent: i,
@@ -315,13 +352,10 @@ where
             let track = if i == 0 {
                 0.0
             } else {
-                self.diff.copy_from(&p.x);
-                self.diff -= &self.plants[0].x;
-                self.diff.norm()
+                p.x.metric_distance(&self.x_leader)
             };
-            self.metrics.observe(k, i, track, &p.f_a, &p.f_s, &est.f_a_hat, &est.f_s_hat);
-        }
-        for i in 0..self.n_agents {
+            self.metrics
+                .observe(k, i, track, &p.f_a, &p.f_s, &est.f_a_hat, &est.f_s_hat);
             self.plants[i].advance(model, &self.us[i]);
         }
         self.k += 1;
@@ -333,26 +367,84 @@ where
     }
 }
 
-/// Runs a whole scenario (`steps` of it) and returns the summary.
-pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Summary {
+/// A simulation at whatever padded dimension its scenario needs.
+pub trait Stepper {
+    /// Runs one step.
+    fn step(&mut self);
+    /// Runs `n` steps.
+    fn run_steps(&mut self, n: u64) {
+        for _ in 0..n {
+            self.step();
+        }
+    }
+    fn summary(&self) -> Summary;
+}
+
+struct Boxed<'a, D: Dim, R>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    sim: Sim<D>,
+    sc: &'a Scenario,
+    rec: R,
+}
+
+impl<D: Dim + Copy, R: Recorder> Stepper for Boxed<'_, D, R>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    fn step(&mut self) {
+        self.sim.step(&mut self.rec);
+    }
+    fn run_steps(&mut self, n: u64) {
+        for _ in 0..n {
+            self.sim.step(&mut self.rec);
+        }
+    }
+    fn summary(&self) -> Summary {
+        self.sim.summary(self.sc)
+    }
+}
+
+/// Builds the simulation of `sc`, recording into `rec`.
+pub fn build<'a, R: Recorder + 'a>(sc: &'a Scenario, rec: R) -> Box<dyn Stepper + 'a> {
     struct V<'a, R> {
         sc: &'a Scenario,
-        rec: &'a mut R,
+        rec: R,
     }
-    impl<R: Recorder> DimVisitor for V<'_, R> {
-        type Output = Summary;
-        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> Summary
+    impl<'a, R: Recorder + 'a> DimVisitor for V<'a, R> {
+        type Output = Box<dyn Stepper + 'a>;
+        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> Self::Output
         where
             DefaultAllocator: Allocator<D, D> + Allocator<D>,
         {
-            let mut sim = Sim::new(self.sc, d);
-            for _ in 0..self.sc.steps {
-                sim.step(self.rec);
-            }
-            sim.summary(self.sc)
+            Box::new(Boxed {
+                sim: Sim::new(self.sc, d),
+                sc: self.sc,
+                rec: self.rec,
+            })
         }
     }
     ftc_params::dispatch(sc.dims.max_dim(), V { sc, rec })
+}
+
+/// Runs a whole scenario (`steps` of it) and returns the summary.
+pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Summary {
+    let mut sim = build(sc, rec);
+    sim.run_steps(sc.steps);
+    sim.summary()
+}
+
+impl<R: Recorder + ?Sized> Recorder for &mut R {
+    fn row(&mut self, row: &Row<'_>) {
+        (**self).row(row)
+    }
+    fn packet(&mut self, p: &PacketEvent) {
+        (**self).packet(p)
+    }
+    fn stall(&mut self, step: u64, agent: usize, silent: u64, err: f64) {
+        (**self).stall(step, agent, silent, err)
+    }
 }
 
 // Accessors the summary needs.
@@ -361,7 +453,10 @@ where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     pub(crate) fn trigger_counts(&self) -> Vec<(u64, u64)> {
-        self.triggers.iter().map(|t| (t.transmissions, t.stalls)).collect()
+        self.triggers
+            .iter()
+            .map(|t| (t.transmissions, t.stalls))
+            .collect()
     }
     pub(crate) fn steps_run(&self) -> u64 {
         self.k

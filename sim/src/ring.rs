@@ -9,7 +9,9 @@ use ftc_params::{ParamError, ParamFile, ParamMap, ParamValue, Scenario};
 /// file by `ftc bench --write-scenario`, for the numpy baseline).
 pub fn ring_params(followers: usize, steps: u64) -> ParamMap {
     let base = include_str!("ring_base.yaml");
-    let mut m = ParamFile::parse(base, "ring_base.yaml").expect("ring_base.yaml parses").global();
+    let mut m = ParamFile::parse(base, "ring_base.yaml")
+        .expect("ring_base.yaml parses")
+        .global();
     let n = followers;
     let mut adj = vec![0.0; n * n];
     for i in 0..n {

@@ -57,12 +57,19 @@ pub struct Metrics {
     track: Vec<Acc>,
     track_settled: Vec<Acc>,
     faults: Vec<FaultAcc>,
+    /// Indices into `faults`, per agent.
+    by_agent: Vec<Vec<usize>>,
 }
 
 impl Metrics {
     pub fn new(sc: &Scenario) -> Metrics {
         let na = sc.dims.agents();
+        let mut by_agent = vec![Vec::new(); na];
+        for (i, f) in sc.faults.iter().enumerate() {
+            by_agent[f.agent].push(i);
+        }
         Metrics {
+            by_agent,
             settle_step: sc.settle_step,
             track: vec![Acc::default(); na],
             track_settled: vec![Acc::default(); na],
@@ -103,8 +110,9 @@ impl Metrics {
                 self.track_settled[agent].add(track);
             }
         }
-        for f in &mut self.faults {
-            if f.agent != agent || k < f.onset || f.end.is_some_and(|e| k >= e) {
+        for &fi in &self.by_agent[agent] {
+            let f = &mut self.faults[fi];
+            if k < f.onset || f.end.is_some_and(|e| k >= e) {
                 continue;
             }
             let err = match f.kind {
