@@ -1,0 +1,189 @@
+//! The `ftc` command line: outputs, exit codes, overrides.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn ftc() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ftc"))
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ftc-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn sim_writes_outputs_and_same_seed_gives_same_bytes() {
+    let (a, b) = (tmp("a"), tmp("b"));
+    for d in [&a, &b] {
+        let out = ftc()
+            .arg("sim")
+            .arg(repo().join("params/paper.yaml"))
+            .arg("--out")
+            .arg(d)
+            .arg("-q")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    for f in ["trajectory.csv", "summary.json", "packets.csv"] {
+        let x = std::fs::read(a.join(f)).unwrap();
+        assert!(!x.is_empty());
+        assert_eq!(
+            x,
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between identical runs"
+        );
+    }
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"], 300);
+    assert!((summary["coupling"].as_f64().unwrap() - 0.582).abs() < 1e-9);
+    let csv = std::fs::read_to_string(a.join("trajectory.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 300 * 5);
+}
+
+#[test]
+fn steps_flag_and_overrides_apply() {
+    let d = tmp("steps");
+    let out = ftc()
+        .args(["sim"])
+        .arg(repo().join("params/paper.yaml"))
+        .args([
+            "--steps",
+            "40",
+            "--trigger",
+            "periodic",
+            "-p",
+            "network.tau_bar:=1",
+            "-q",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["steps"], 40);
+    assert_eq!(s["tau_bar"], 1);
+    assert_eq!(s["per_agent"][1]["trigger_law"], "periodic");
+}
+
+#[test]
+fn every_invalid_file_exits_2_with_one_line_naming_the_parameter() {
+    let dir = repo().join("params/invalid");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let want = text
+            .lines()
+            .find_map(|l| l.strip_prefix("# expect-param: "))
+            .unwrap();
+        let want = if want == "FILE" {
+            path.display().to_string()
+        } else {
+            want.to_string()
+        };
+        let out = ftc()
+            .arg("sim")
+            .arg(&path)
+            .arg("--out")
+            .arg(tmp("invalid"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{}: {err}", path.display());
+        assert!(
+            err.contains(&format!("parameter '{want}'")),
+            "{}: {err}",
+            path.display()
+        );
+        assert_eq!(
+            err.trim_end().lines().count(),
+            1,
+            "{}: {err}",
+            path.display()
+        );
+        assert!(!err.contains("panicked"));
+        n += 1;
+    }
+    assert!(n >= 30);
+}
+
+#[test]
+fn bad_arguments_exit_2() {
+    let paper = repo().join("params/paper.yaml");
+    for args in [
+        vec!["sim", "--out", "/tmp/x"],
+        vec![
+            "sim",
+            paper.to_str().unwrap(),
+            "--out",
+            "/tmp/x",
+            "-p",
+            "nonsense",
+        ],
+        vec![
+            "sim",
+            paper.to_str().unwrap(),
+            "--out",
+            "/tmp/x",
+            "-p",
+            "trigger.eps:=abc",
+        ],
+        vec![
+            "sim",
+            paper.to_str().unwrap(),
+            "--out",
+            "/tmp/x",
+            "--trigger",
+            "sometimes",
+        ],
+        vec![
+            "sim",
+            paper.to_str().unwrap(),
+            "--out",
+            "/tmp/x",
+            "--frobnicate",
+        ],
+        vec!["sim", "/nonexistent.yaml", "--out", "/tmp/x"],
+    ] {
+        let out = ftc().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn check_reports_radii_and_c() {
+    let out = ftc()
+        .arg("check")
+        .arg(repo().join("params/paper.yaml"))
+        .output()
+        .unwrap();
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success());
+    assert!(
+        s.contains("consensus 0.7760") && s.contains("c = 0.582"),
+        "{s}"
+    );
+}

@@ -1,0 +1,2 @@
+# expect-param: FILE
+# expect-message: empty
