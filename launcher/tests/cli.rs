@@ -187,3 +187,122 @@ fn check_reports_radii_and_c() {
         "{s}"
     );
 }
+
+/// Runs the independent pure-Python recomputation (tests/python/check_trajectory.py)
+/// on a run of `scenario` with `extra` arguments.
+fn independent_check(scenario: &str, extra: &[&str]) {
+    let dir = tmp(&format!(
+        "check-{scenario}-{}",
+        extra.join("_").replace(['/', ':', '='], "-")
+    ));
+    let path = repo().join("params").join(format!("{scenario}.yaml"));
+    let sim = ftc()
+        .arg("sim")
+        .arg(&path)
+        .args(extra)
+        .arg("-q")
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let json = dir.join("scenario.json");
+    let exp = ftc()
+        .arg("export")
+        .arg(&path)
+        .args(extra.iter().filter(|a| !a.starts_with("-q")))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        exp.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exp.stderr)
+    );
+    let out = Command::new("python3")
+        .arg(repo().join("tests/python/check_trajectory.py"))
+        .arg("--scenario")
+        .arg(&json)
+        .arg("--trajectory")
+        .arg(dir.join("trajectory.csv"))
+        .output()
+        .expect("python3 runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{scenario} {extra:?}: {text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for check in ["plant", "output", "faults", "observer", "trigger"] {
+        assert!(text.contains(&format!("{check}:")), "{text}");
+    }
+}
+
+#[test]
+fn independent_recomputation_agrees() {
+    independent_check("paper", &[]);
+    independent_check(
+        "paper",
+        &["--trigger", "predictive", "-p", "control.feedforward:=true"],
+    );
+    independent_check("paper_tuned", &[]);
+    independent_check("paper_tuned", &["--trigger", "periodic"]);
+    independent_check("paper_as_printed", &[]);
+    independent_check("general", &[]);
+    independent_check(
+        "general",
+        &["--trigger", "paper", "-p", "trigger.max_silence:=9"],
+    );
+}
+
+#[test]
+fn independent_recomputation_catches_a_corrupted_value() {
+    let dir = tmp("corrupt");
+    let path = repo().join("params/paper.yaml");
+    assert!(ftc()
+        .arg("sim")
+        .arg(&path)
+        .arg("-q")
+        .arg("--out")
+        .arg(&dir)
+        .status()
+        .unwrap()
+        .success());
+    assert!(ftc()
+        .arg("export")
+        .arg(&path)
+        .arg("--json")
+        .arg(dir.join("s.json"))
+        .status()
+        .unwrap()
+        .success());
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    // Change x_hat_0 of agent 2 at step 100 by 1e-6.
+    let mut lines: Vec<String> = csv.lines().map(String::from).collect();
+    let row = 1 + 100 * 5 + 2;
+    let mut cells: Vec<String> = lines[row].split(',').map(String::from).collect();
+    let v: f64 = cells[8].parse().unwrap();
+    cells[8] = format!("{:?}", v + 1e-6);
+    lines[row] = cells.join(",");
+    std::fs::write(dir.join("bad.csv"), lines.join("\n") + "\n").unwrap();
+    let out = Command::new("python3")
+        .arg(repo().join("tests/python/check_trajectory.py"))
+        .arg("--scenario")
+        .arg(dir.join("s.json"))
+        .arg("--trajectory")
+        .arg(dir.join("bad.csv"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("step 100"));
+}

@@ -35,10 +35,15 @@ pub fn scenario_json(sc: &Scenario) -> Value {
         "adjacency": m(&sc.adjacency),
         "pinning": sc.pinning,
         "coupling": sc.coupling,
+        // Top-level trigger keys are follower 1's (the common case: one law for all).
         "trigger": {
             "law": t.law.name(), "lambda": t.lambda, "mu": t.mu, "h": t.h, "sigma0": t.sigma0, "eps": t.eps,
             "max_silence": t.max_silence,
             "per_agent_law": sc.trigger.iter().map(|x| x.law.name()).collect::<Vec<_>>(),
+            "per_agent": sc.trigger.iter().map(|t| json!({
+                "law": t.law.name(), "lambda": t.lambda, "mu": t.mu, "h": t.h, "sigma0": t.sigma0,
+                "eps": t.eps, "max_silence": t.max_silence, "stall_steps": t.stall_steps,
+            })).collect::<Vec<_>>(),
         },
         "network": {"tau_bar": net.tau_bar, "seed": net.seed, "sensor": chan(&net.sensor), "actuator": chan(&net.actuator)},
         "control": {

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The project's test command (README "Tests"); CI runs exactly this.
+# Formatting and lints, then every test of the workspace.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy (all targets, warnings are errors)"
+cargo clippy --workspace --all-targets -- -D warnings
+echo "== cargo test (release build: the DDS tests need the speed)"
+cargo test --workspace --release
+echo "== all tests passed"
