@@ -50,6 +50,84 @@ NOISE_REFUSAL = (
 
 
 # --------------------------------------------------------------------------
+# Arithmetic in the Rust order
+# --------------------------------------------------------------------------
+# The Rust cores use nalgebra's gemv, which adds one column at a time:
+# y = a_0 x_0 + y, y = a_1 x_1 + y, ... (no FMA). Doing the same here (one
+# broadcast multiply-add per column, vectorised over agents) instead of a
+# BLAS matmul gives the same rounding, so --check can demand near bit-
+# equality even where the closed loop amplifies rounding (a trigger test
+# sitting on its threshold). Vectors are rows: x has shape (..., dim).
+
+
+def cols(M: np.ndarray) -> list[np.ndarray]:
+    """The columns of M, each as a contiguous row to broadcast."""
+    return [np.ascontiguousarray(M[:, j]) for j in range(M.shape[1])]
+
+
+def mv(x: np.ndarray, mc: list[np.ndarray]) -> np.ndarray:
+    """M x for every row x (gemv with alpha = 1, beta = 0)."""
+    out = x[..., 0:1] * mc[0]
+    for j in range(1, len(mc)):
+        out += x[..., j:j + 1] * mc[j]
+    return out
+
+
+def mv_add(out: np.ndarray, x: np.ndarray, mc: list[np.ndarray]) -> np.ndarray:
+    """out + M x, column by column (gemv with alpha = 1, beta = 1), in place."""
+    for j in range(len(mc)):
+        out += x[..., j:j + 1] * mc[j]
+    return out
+
+
+def mv_sub(out: np.ndarray, x: np.ndarray, mc: list[np.ndarray]) -> np.ndarray:
+    """out - M x, column by column (gemv with alpha = -1, beta = 1), in place."""
+    for j in range(len(mc)):
+        out -= x[..., j:j + 1] * mc[j]
+    return out
+
+
+def padded_dim(max_dim: int) -> int:
+    """ftc_params::model::padded_dim: the Rust vectors' padded length."""
+    return 2 if max_dim <= 2 else 4 if max_dim <= 4 else 8 if max_dim <= 8 else max_dim
+
+
+def norm_rows(x: np.ndarray, D: int) -> np.ndarray:
+    """||x|| per row as nalgebra's norm() sums it at padded length D
+    (zero padding; dot products of length 2 and 4 are special-cased)."""
+    n = x.shape[1]
+    sq = [x[:, i] * x[:, i] for i in range(n)]
+    z = np.zeros(x.shape[0])
+    sq += [z] * (D - n)
+    if D == 2:
+        s = sq[0] + sq[1]
+    elif D == 4:
+        s = (sq[0] + sq[2]) + (sq[1] + sq[3])
+    else:  # blocks of 8 with 8 accumulators, then the rest in order
+        s = z.copy()
+        i = 0
+        while D - i >= 8:
+            b = sq[i:i + 8]
+            s = s + (b[0] + b[4])
+            s = s + (b[1] + b[5])
+            s = s + (b[2] + b[6])
+            s = s + (b[3] + b[7])
+            i += 8
+        for t in sq[i:]:
+            s = s + t
+    return np.sqrt(s)
+
+
+def dist_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """||a - b|| per row (nalgebra's metric_distance: squares summed in order)."""
+    d = a - b
+    s = d[:, 0] * d[:, 0]
+    for i in range(1, d.shape[1]):
+        s += d[:, i] * d[:, i]
+    return np.sqrt(s)
+
+
+# --------------------------------------------------------------------------
 # Scenario
 # --------------------------------------------------------------------------
 
@@ -234,8 +312,9 @@ class NumpySim:
     Layouts (Na = N + 1 agents, agent 0 the leader; R = tau_bar + 1):
       plant/observer/trigger state   (Na, dim)
       packets sent, per agent        ring (R, Na, dim), slot k mod R
-      controllers' sources           dense (N, S): controller i-1, slot s; a
-                                     slot is also the sensor link j -> i
+      controllers' sources           dense (N, S): controller of follower
+                                     c + 1, slot s, in the Rust source order;
+                                     a slot is also the sensor link j -> i
                                      (padding slots: weight 0, never fed)
       sensor packets in flight       (R, N*S) stamps, slot (k + d) mod R
       control sequences              ring (R, N, R, m); in flight (R, N)
@@ -248,13 +327,22 @@ class NumpySim:
         R = tb + 1
         self.R = R
         self.k = 0
-        # Transposed matrices: row-vector layout, x (Na, n) @ A.T.
-        self.At, self.Bt, self.Ct, self.Et, self.Ft = sc.A.T.copy(), sc.B.T.copy(), sc.C.T.copy(), sc.E.T.copy(), sc.F.T.copy()
-        self.Kt, self.Lt, self.Ht = sc.K.T.copy(), sc.L.T.copy(), sc.H.T.copy()
-        self.M1t, self.M2t = sc.M1.T.copy(), sc.M2.T.copy()
-        self.M1Ct = (sc.M1 @ sc.C).T.copy()
-        self.BpEt = sc.BpE.T.copy()
-        self.neg_c = -sc.coupling
+        self.D = padded_dim(max(n, m, p, qa, qs))
+        # Matrices as column lists (see mv).
+        self.Ac, self.Bc, self.Cc, self.Ec, self.Fc = (cols(M) for M in (sc.A, sc.B, sc.C, sc.E, sc.F))
+        self.Lc, self.Hc, self.M1c, self.M2c = (cols(M) for M in (sc.L, sc.H, sc.M1, sc.M2))
+        # M1 C as the Rust loader computes it (a sum over p per entry).
+        m1c = np.zeros((qs, n))
+        for i in range(qs):
+            for j in range(n):
+                acc = 0.0
+                for t in range(p):
+                    acc += sc.M1[i, t] * sc.C[t, j]
+                m1c[i, j] = acc
+        self.M1Cc = cols(m1c)
+        self.BpEc = cols(sc.BpE)
+        # gemv(-c, K, phi, 0) multiplies (-c K_ij) phi_j.
+        self.negcKc = cols((-sc.coupling) * sc.K)
 
         # Plant (eq. 3).
         self.x = sc.x0.copy()
@@ -262,7 +350,7 @@ class NumpySim:
         self.u = np.zeros((na, m))
         self.f_a = np.zeros((na, qa))
         self.f_s = np.zeros((na, qs))
-        # Faults: few, handled as scalars.
+        # Faults: few, evaluated as Python scalars.
         self.faults = []
         for f in sc.faults:
             self.faults.append(
@@ -284,22 +372,24 @@ class NumpySim:
             )
         self.fault_cells = sorted({(f[1], f[2], f[3]) for f in self.faults})
 
-        # Delay compensator (eqs. 15-18), followers 1..N at rows 1..N.
+        # Delay compensator (eqs. 15-18); rows 1..N are the followers.
         self.comp_stamp = np.full(na, -1, dtype=np.int64)
         self.comp_seq = np.zeros((na, R, m))
         self.all_comp = False
+        self.f_rows = np.arange(1, N + 1)
 
-        # Observer (eqs. 5-8): the predictions for the next step.
+        # Observer (eqs. 5-8): what it predicted for the next step.
         self.xh_next = sc.x_hat0.copy()
         self.fah_next = sc.f_a_hat0.copy()
         self.v_next = np.zeros((na, qs))
-        self.xh = self.xh_next.copy()
-        self.fah = self.fah_next.copy()
+        self.xh = self.xh_next
+        self.fah = self.fah_next
         self.fsh = np.zeros((na, qs))
 
-        # Trigger (eqs. 10-12, 35-36).
+        # Trigger (eqs. 10-12; the predictive law's reference, eqs. 35-36).
         t = sc.trigger
         self.sigma = np.full(na, float(t["sigma0"]))
+        self.sigma_k = self.sigma
         self.t_lambda, self.t_mu, self.t_h = float(t["lambda"]), float(t["mu"]), float(t["h"])
         self.t_eps = float(t["eps"])
         self.max_silence = int(t["max_silence"])
@@ -316,12 +406,12 @@ class NumpySim:
         self.err = np.zeros(na)
         self.fired = np.zeros(na, dtype=bool)
 
-        # Packets D(k) = (agent, k, x_hat, f_a_hat, u), per agent and slot.
+        # Packets D(k) = (agent, k, x_hat, f_a_hat, u), per slot and agent.
         self.pk_x = np.zeros((R, na, n))
         self.pk_fa = np.zeros((R, na, qa))
         self.pk_u = np.zeros((R, na, m))
 
-        # Controllers' sources, dense (N, S).
+        # Controllers' sources, dense (N, S), in Scenario::sources order.
         srcs = [sc.sources(i) for i in range(1, N + 1)]
         S = max(len(s) for s in srcs)
         self.S = S
@@ -339,38 +429,38 @@ class NumpySim:
                     w[c, s] = sc.pinning[c]
                     lead_slot[c] = s
                 elif j == i:
-                    w[c, s] = 0.0
+                    w[c, s] = 0.0  # the own agent: x_i - x_i is not summed
                     me_slot[c] = s
                 else:
                     w[c, s] = sc.adjacency[c, j - 1]
             src[c, len(ss):] = i  # padding: weight 0, never fed
-        self.w = w
+        self.w = w[:, :, None]
         self.me_slot = me_slot
-        self.lead_slot = lead_slot
-        self.has_lead = lead_slot >= 0
-        self.any_lead = bool(self.has_lead.any())
+        self.lead_slot = np.maximum(lead_slot, 0)
+        self.no_lead = lead_slot < 0
+        self.any_lead = bool((lead_slot >= 0).any())
         Lf = N * S
         self.l_src = src.reshape(Lf)
         self.l_ctrl = np.repeat(np.arange(N), S)
         self.vl = np.flatnonzero(valid.reshape(Lf))  # the real sensor links
         self.vl_src = self.l_src[self.vl]
-        # Held packet per source (eqs. 15-16: the newest stamp wins).
+        # The packet held per source (eqs. 15-16: the newest stamp wins).
         self.h_stamp = np.where(valid.reshape(Lf), -1, 0).astype(np.int64)
         self.h_x = np.zeros((Lf, n))
         self.h_fa = np.zeros((Lf, qa))
         self.h_u = np.zeros((Lf, m))
-        # Per-link model prediction x_bar(k | stamp) (eqs. 35-36), kept
+        # Per held packet, the prediction x_bar(k | stamp) (eqs. 35-36), kept
         # current by one advance per step: the very recurrence the Rust
-        # controller runs from the stamp when it computes.
+        # controller runs from the stamp to k when it computes, so the same
+        # numbers. h_terms = [B_j u_j ..., E_j f_a_j ...], the columns it adds.
         self.x_pred = np.zeros((Lf, n))
-        self.h_Bu = np.zeros((Lf, n))
-        self.h_Ef = np.zeros((Lf, n))
+        self.h_terms = np.zeros((Lf, m + qa, n))
         self.fresh = np.zeros(N, dtype=bool)
         self.all_ready = False
         self.s_due = np.full((R, Lf), -1, dtype=np.int64)
         self.slot_ar = np.arange(S)
 
-        # Control sequences U = [u(k|k) .. u(k+tau_bar|k)].
+        # Control sequences U = [u(k|k) .. u(k + tau_bar|k)].
         self.H_len = R if sc.prediction else 1
         self.ctl_ring = np.zeros((R, N, R, m))
         self.a_due = np.full((R, N), -1, dtype=np.int64)
@@ -379,9 +469,9 @@ class NumpySim:
         self.sensor = Channel(sc.sensor, tb, Lf, rng)
         self.actuator = Channel(sc.actuator, tb, N, rng)
 
-        # Metrics kept by the Rust step loop: tracking error ||x_i - x_0||.
-        self.track_sumsq = np.zeros(na)
-        self.track_max = np.zeros(na)
+        # What the Rust step loop also accumulates: ||x_i - x_0||, counts.
+        self.track_sumsq = np.zeros(N)
+        self.track_max = np.zeros(N)
         self.follower_tx = 0
         self.control_packets = 0
 
@@ -421,25 +511,43 @@ class NumpySim:
                 v = off + s
             (f_a if act else f_s)[agent, comp] += v
 
+    def _advance(self, x: np.ndarray, u: np.ndarray, fa: np.ndarray) -> np.ndarray:
+        """A x + B u + E f_a, column by column (Model::advance): the plant
+        (eq. 3) and the nominal predictor (eq. 35) alike."""
+        out = mv(x, self.Ac)
+        mv_add(out, u, self.Bc)
+        return mv_add(out, fa, self.Ec)
+
+    def _terms(self, u: np.ndarray, fa: np.ndarray) -> np.ndarray:
+        """[B_0 u_0, .., B_{m-1} u_{m-1}, E_0 f_0, ..]: what advance adds to A x."""
+        return np.stack(
+            [u[:, j:j + 1] * c for j, c in enumerate(self.Bc)]
+            + [fa[:, j:j + 1] * c for j, c in enumerate(self.Ec)],
+            axis=1,
+        )
+
     # ------------------------------------------------------------------ step
     def step(self) -> None:
         k = self.k
         R = self.R
         slot = k % R
-        At, Bt, Et = self.At, self.Bt, self.Et
-        tb = self.sc.tau_bar
-        N = self.sc.N
-        pred = self.sc.prediction
+        sc = self.sc
+        tb = sc.tau_bar
+        N = sc.N
+        pred = sc.prediction
+        Ac = self.Ac
+        nt = sc.m + sc.qa
 
         # ---- 1. The relay delivers what is due at k.
-        # Sensor packets: the newest stamp due on a link is the only one that
-        # can be accepted (older or equal stamps are ignored, eqs. 15-16).
         if pred:
             # Every held prediction x_bar(k-1 | stamp) -> x_bar(k | stamp) (eq. 35).
-            xp = self.x_pred @ At
-            xp += self.h_Bu
-            xp += self.h_Ef
+            xp = mv(self.x_pred, Ac)
+            ht = self.h_terms
+            for t in range(nt):
+                xp += ht[:, t]
             self.x_pred = xp
+        # Sensor packets (eqs. 15-16): of the stamps due on a link only the
+        # newest can be accepted, and only if newer than the one held.
         due = self.s_due[slot]
         arr = np.flatnonzero(due >= 0)
         if arr.size:
@@ -460,20 +568,18 @@ class NumpySim:
                 self.h_u[arr] = hu
                 self.fresh[self.l_ctrl[arr]] = True
                 if pred:
-                    bu = hu @ Bt
-                    ef = hfa @ Et
-                    self.h_Bu[arr] = bu
-                    self.h_Ef[arr] = ef
-                    # Bring the new packets from their stamps to k (eqs. 35-36).
+                    terms = self._terms(hu, hfa)
+                    self.h_terms[arr] = terms
+                    # Bring each new packet from its stamp to k (eqs. 35-36).
                     d = k - st
                     xb = hx
                     for t in range(int(d.max())):
-                        nx = xb @ At
-                        nx += bu
-                        nx += ef
+                        nx = mv(xb, Ac)
+                        for j in range(nt):
+                            nx += terms[:, j]
                         xb = np.where((d > t)[:, None], nx, xb)
                     self.x_pred[arr] = xb
-        # Control sequences (eqs. 15-16): the newest stamp is applied.
+        # Control sequences (eqs. 15-16): the newest stamp is the one applied.
         adue = self.a_due[slot]
         carr = np.flatnonzero(adue >= 0)
         if carr.size:
@@ -486,71 +592,62 @@ class NumpySim:
             self.comp_stamp[ag] = st
             self.comp_seq[ag] = self.ctl_ring[st % R, carr]
 
-        x0_leader = self.x[0].copy()
+        x = self.x
+        x_leader = x[0]  # x(k) of the leader, for the tracking errors
 
         # ---- 2. Agents: u(k) = U[min(k - k*, tau_bar)] (eq. 18), y(k) (eq. 3).
-        u = self.u
+        u = np.zeros((sc.na, sc.m))  # the leader's u is 0
         cs = self.comp_stamp[1:]
-        if self.sc.delay_compensation:
+        if sc.delay_compensation:
             idx = np.minimum(k - cs, tb)
         else:
             idx = np.zeros(N, dtype=np.int64)
         if self.all_comp:
-            u[1:] = self.comp_seq[np.arange(1, N + 1), idx]
+            u[1:] = self.comp_seq[self.f_rows, idx]
         else:
-            have = cs >= 0
-            np.maximum(idx, 0, out=idx)
-            u[1:] = self.comp_seq[np.arange(1, N + 1), idx]
+            have = cs >= 0  # 0 before any sequence has arrived
+            u[1:] = self.comp_seq[self.f_rows, np.minimum(idx, tb)]
             u[1:][~have] = 0.0
             self.all_comp = bool(have.all())
-        # The leader's u is 0 (row 0 is never written).
+        self.u = u
         self._faults(k)
-        x = self.x
-        y = x @ self.Ct
-        y += self.f_s @ self.Ft
+        y = mv(x, self.Cc)  # y = C x + F f_s
+        mv_add(y, self.f_s, self.Fc)
         self.y = y
 
-        # ---- 3. Observer (eqs. 5-8): the prediction of last step is the estimate.
+        # ---- 3. Observer (eqs. 5-8): last step's prediction is the estimate.
         xh, fah = self.xh_next, self.fah_next
         self.xh, self.fah = xh, fah
         if k == 0:
             fsh = np.zeros_like(self.fsh)  # f_s_hat(0) = 0
         else:
-            fsh = self.v_next - y @ self.M1t  # eq. 8: f_s_hat = V - M1 y
+            fsh = mv_sub(self.v_next.copy(), y, self.M1c)  # eq. 8: V - M1 y
         self.fsh = fsh
-        delta = y - xh @ self.Ct  # delta = y - C x_hat - F f_s_hat
-        delta -= fsh @ self.Ft
-        pp = xh @ At  # p = A x_hat + B u + E f_a_hat
-        pp += u @ Bt
-        pp += fah @ Et
-        xn = delta @ self.Lt  # eq. 5: x_hat(k+1) = p + L delta
-        xn += pp
-        self.xh_next = xn
-        vn = pp @ self.M1Ct  # eq. 6: V(k+1) = M1 C p + M2 delta
-        vn += delta @ self.M2t
-        self.v_next = vn
-        self.fah_next = fah + delta @ self.Ht  # eq. 7: f_a_hat(k+1) = f_a_hat + H delta
+        delta = mv_sub(y.copy(), xh, self.Cc)  # delta = y - C x_hat - F f_s_hat
+        mv_sub(delta, fsh, self.Fc)
+        pp = self._advance(xh, u, fah)  # p = A x_hat + B u + E f_a_hat
+        self.xh_next = mv_add(pp.copy(), delta, self.Lc)  # eq. 5: p + L delta
+        vn = mv(pp, self.M1Cc)  # eq. 6: V(k+1) = M1 C p + M2 delta
+        self.v_next = mv_add(vn, delta, self.M2c)
+        self.fah_next = mv_add(fah.copy(), delta, self.Hc)  # eq. 7: f_a_hat + H delta
 
         # ---- Trigger (eqs. 10-12).
         sigma = self.sigma
         if k == 0:
-            err = np.zeros(self.sc.na)
-            fired = np.ones(self.sc.na, dtype=bool)  # first step: always
+            err = np.zeros(sc.na)
+            fired = np.ones(sc.na, dtype=bool)  # the first step always sends
         else:
             ref = self.ref
             if self.any_predictive:
                 # x_bar(k | k_t) = A x_bar + B u(k_t) + E f_a_hat(k_t)  (eqs. 35-36)
-                nr = ref @ At
-                nr += self.u_t @ Bt
-                nr += self.fa_t @ Et
+                nr = self._advance(ref, self.u_t, self.fa_t)
                 if self.all_predictive:
                     ref = nr
                 else:
                     ref = np.where(self.predictive[:, None], nr, ref)
                 self.ref = ref
-            e = ref - xh  # eq. 10
-            err = np.sqrt(np.einsum("ij,ij->i", e, e))
-            thr = sigma * np.sqrt(np.einsum("ij,ij->i", xh, xh)) + self.t_eps
+            err = dist_rows(ref, xh)  # ||e||, e = x_bar - x_hat (eq. 10)
+            thr = sigma * norm_rows(xh, self.D) + self.t_eps
             fired = err >= thr  # eq. 11, with the floor eps
             if self.any_periodic:
                 fired |= self.periodic
@@ -558,7 +655,7 @@ class NumpySim:
                 fired |= (k - self.last_fire) >= self.max_silence
         self.err, self.fired = err, fired
         # eq. 12 (Euler): sigma(k+1) = sigma + h (-lambda sigma + mu ||e||)
-        self.sigma = sigma + self.t_h * (self.t_mu * err - self.t_lambda * sigma)
+        self.sigma = sigma + self.t_h * (-self.t_lambda * sigma + self.t_mu * err)
         self.sigma_k = sigma
         fw = fired[:, None]
         np.copyto(self.ref, xh, where=fw)
@@ -566,8 +663,8 @@ class NumpySim:
         np.copyto(self.fa_t, fah, where=fw)
         self.last_fire[fired] = k
         self.follower_tx += int(np.count_nonzero(fired[1:]))
-        # Packets: slot k mod R of every agent may be overwritten (anything
-        # stamped k - R or older has been delivered by k - 1).
+        # Packets: every agent's slot k mod R may be overwritten (whatever is
+        # stamped k - R or older was delivered by k - 1).
         self.pk_x[slot] = xh
         self.pk_fa[slot] = fah
         self.pk_u[slot] = u
@@ -593,59 +690,60 @@ class NumpySim:
         # ---- 5. Record, metrics, then x(k+1) = A x + B u + E f_a  (eq. 3).
         if self.record:
             self._record(k)
-        dx = x[1:] - x0_leader
-        tr = np.sqrt(np.einsum("ij,ij->i", dx, dx))
-        self.track_sumsq[1:] += tr * tr
-        np.maximum(self.track_max[1:], tr, out=self.track_max[1:])
-        xn = x @ At
-        xn += u @ Bt
-        xn += self.f_a @ Et
-        self.x = xn
+        tr = dist_rows(x[1:], x_leader[None, :])
+        self.track_sumsq += tr * tr
+        np.maximum(self.track_max, tr, out=self.track_max)
+        self.x = self._advance(x, u, self.f_a)
         self.k = k + 1
 
     def _compute(self, k: int, act: np.ndarray, slot: int) -> None:
-        """The control law (eqs. 13-14, 41) over the predictor's horizon."""
-        S = self.S
+        """The control law (eqs. 13-14, 41) over the predictor's horizon, for
+        the controllers `act` (vectorised over them and their sources)."""
+        sc = self.sc
+        m = sc.m
         nA = act.shape[0]
-        li = (act * S)[:, None] + self.slot_ar  # (nA, S) link indices
-        pred = self.sc.prediction
-        xb = self.x_pred[li] if pred else self.h_x[li]  # (nA, S, n)
-        w = self.w[act][:, :, None]
+        li = (act * self.S)[:, None] + self.slot_ar  # (nA, S) link indices
+        pred = sc.prediction
+        xb = self.x_pred[li] if pred else self.h_x[li]  # x_bar at k, (nA, S, n)
+        w = self.w[act]
         ar = np.arange(nA)
         me = self.me_slot[act]
         fa = self.h_fa[li]
-        # The constant part of u: -B^+E f_a_hat_i (+ B^+E f_a_hat_0)  (eqs. 13, 41)
-        const = None
-        if self.sc.ftc:
-            const = -(fa[ar, me] @ self.BpEt)
-        if self.sc.feedforward and self.any_lead:
-            hl = self.has_lead[act]
-            ff = fa[ar, np.maximum(self.lead_slot[act], 0)] @ self.BpEt
-            ff[~hl] = 0.0
-            const = ff if const is None else const + ff
+        # B^+E f_a_hat_i and B^+E f_a_hat_0, column by column (eqs. 13, 41).
+        fa_me = fa[ar, me]
+        t_me = [fa_me[:, j:j + 1] * c for j, c in enumerate(self.BpEc)] if sc.ftc else []
+        t_ld = []
+        if sc.feedforward and self.any_lead:
+            fa_ld = fa[ar, self.lead_slot[act]]
+            fa_ld[self.no_lead[act]] = 0.0  # adds exact zeros where unpinned
+            t_ld = [fa_ld[:, j:j + 1] * c for j, c in enumerate(self.BpEc)]
         H = self.H_len
-        seq = np.empty((nA, self.R, self.sc.m))
+        seq = np.empty((nA, self.R, m))
         if pred:
-            bu = self.h_Bu[li]
-            ef = self.h_Ef[li]
+            terms = self.h_terms[li]  # (nA, S, m + qa, n)
         for h in range(H):
             xi = xb[ar, me]
             # phi_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0)   (eq. 14)
             phi = (w * (xi[:, None, :] - xb)).sum(axis=1)
-            uh = self.neg_c * (phi @ self.Kt)  # u_i = -c K phi_i ...  (eq. 13)
-            if const is not None:
-                uh += const
+            uh = mv(phi, self.negcKc)  # u_i = -c K phi_i   (eq. 13)
+            for t in t_me:
+                uh -= t  # - B^+E f_a_hat_i   (eq. 41)
+            for t in t_ld:
+                uh += t  # + B^+E f_a_hat_0   (feed-forward)
             seq[:, h] = uh
             if pred and h + 1 < H:
-                # Advance the predictions: own agent with u_h, the others with
-                # their held u (eqs. 35-36).
-                bu_h = bu.copy()
-                bu_h[ar, me] = uh @ self.Bt
-                xb = xb @ self.At
-                xb += bu_h
-                xb += ef
+                # Advance the predictions one step (eqs. 35-36): the own agent
+                # with u_h, the others with the u of their packets.
+                nx = mv(xb, self.Ac)
+                for j in range(m):
+                    tj = terms[:, :, j].copy()
+                    tj[ar, me] = uh[:, j:j + 1] * self.Bc[j]
+                    nx += tj
+                for j in range(m, m + sc.qa):
+                    nx += terms[:, :, j]
+                xb = nx
         if not pred:
-            seq[:, 1:] = seq[:, :1]  # eq. 13 on held values, every delay
+            seq[:, 1:] = seq[:, :1]  # eq. 13 on held values, for every delay
         self.ctl_ring[slot, act] = seq
         self.control_packets += nA
         kept, d, dup = self.actuator.transmit(act)

@@ -1,1 +1,138 @@
-//! ROS 2 message types of ftc-mas (the ftc_msgs interface package)
+//! The message types of ftc-mas, generated at build time from the `.msg`
+//! files of the ROS 2 interface package `ftc_msgs` (this directory, which
+//! colcon builds for C++ and Python) and from copies of the standard
+//! Jazzy definitions the suite also publishes (`deps/`).
+//!
+//! Every suite message carries a `std_msgs/Header` (stamp = the step's sim
+//! time, frame_id = the agent) and the step index.
+
+#![allow(clippy::derive_partial_eq_without_eq)]
+
+include!(concat!(env!("OUT_DIR"), "/generated.rs"));
+
+/// What the suite needs to know of a message type.
+pub trait RosMsg: ros2_client::Message + Clone + Send + Sync + 'static {
+    const PACKAGE: &'static str;
+    const NAME: &'static str;
+    /// The `.msg` text.
+    const DEFINITION: &'static str;
+    /// Direct dependencies, as "pkg/Type".
+    const DEPENDENCIES: &'static [&'static str];
+
+    /// The ROS 2 type name, e.g. `ftc_msgs/msg/AgentOutput`.
+    fn ros_name() -> String {
+        format!("{}/msg/{}", Self::PACKAGE, Self::NAME)
+    }
+
+    fn type_name() -> ros2_client::MessageTypeName {
+        ros2_client::MessageTypeName::new(Self::PACKAGE, Self::NAME)
+    }
+}
+
+/// The `.msg` text and direct dependencies of "pkg/Type".
+pub fn definition(full_name: &str) -> Option<(&'static str, &'static [&'static str])> {
+    DEFINITIONS
+        .iter()
+        .find(|(n, _, _)| *n == full_name)
+        .map(|(_, t, d)| (*t, *d))
+}
+
+/// The schema text rosbag2 writes into MCAP for a type (`ros2msg` encoding):
+/// its definition, then each dependency once, depth first, each after a
+/// line of 80 `=` and `MSG: pkg/Type`.
+pub fn mcap_schema(full_name: &str) -> Option<String> {
+    let (text, deps) = definition(full_name)?;
+    let mut out = text.trim_end().to_string();
+    let mut seen: Vec<&str> = Vec::new();
+    let mut stack: Vec<&str> = deps.iter().rev().copied().collect();
+    while let Some(d) = stack.pop() {
+        if seen.contains(&d) {
+            continue;
+        }
+        seen.push(d);
+        let (t, dd) = definition(d)?;
+        out.push('\n');
+        out.push_str(&"=".repeat(80));
+        out.push_str(&format!("\nMSG: {d}\n"));
+        out.push_str(t.trim_end());
+        for x in dd.iter().rev() {
+            stack.push(x);
+        }
+    }
+    out.push('\n');
+    Some(out)
+}
+
+impl builtin_interfaces::Time {
+    /// Time of step k at `sample_ns` nanoseconds per step.
+    pub fn of_step(step: u64, sample_ns: u64) -> builtin_interfaces::Time {
+        let ns = step as u128 * sample_ns as u128;
+        builtin_interfaces::Time {
+            sec: (ns / 1_000_000_000).min(i32::MAX as u128) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        }
+    }
+
+    /// Nanoseconds since 0 (negative times clamp to 0).
+    pub fn as_nanos(&self) -> u64 {
+        if self.sec < 0 {
+            return 0;
+        }
+        self.sec as u64 * 1_000_000_000 + self.nanosec as u64
+    }
+}
+
+impl std_msgs::Header {
+    /// The header of agent `frame_id`'s message of step k.
+    pub fn of_step(step: u64, sample_ns: u64, frame_id: &str) -> std_msgs::Header {
+        std_msgs::Header {
+            stamp: builtin_interfaces::Time::of_step(step, sample_ns),
+            frame_id: frame_id.to_string(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generated_layout_follows_the_msg_files() {
+        let m = ftc_msgs::AgentOutput::default();
+        let _: (&std_msgs::Header, u64, &Vec<f64>, &Vec<f64>, i64, i32) = (
+            &m.header,
+            m.step,
+            &m.y,
+            &m.u,
+            m.control_stamp,
+            m.control_index,
+        );
+        assert_eq!(ftc_msgs::StepDone::READY, u64::MAX);
+        assert_eq!(diagnostic_msgs::DiagnosticStatus::WARN, 1u8);
+        assert_eq!(
+            <ftc_msgs::TriggerPacket as RosMsg>::ros_name(),
+            "ftc_msgs/msg/TriggerPacket"
+        );
+        assert_eq!(
+            <ftc_msgs::PacketDelivery as RosMsg>::DEPENDENCIES,
+            &["std_msgs/Header", "ftc_msgs/TriggerPacket"]
+        );
+    }
+
+    #[test]
+    fn mcap_schema_lists_each_dependency_once() {
+        let s = mcap_schema("ftc_msgs/PacketDelivery").unwrap();
+        assert!(s.starts_with("# What the relay hands"));
+        assert_eq!(s.matches("MSG: std_msgs/Header").count(), 1);
+        assert_eq!(s.matches("MSG: builtin_interfaces/Time").count(), 1);
+        assert_eq!(s.matches("MSG: ftc_msgs/TriggerPacket").count(), 1);
+        assert!(s.contains(&format!("{}\nMSG: ", "=".repeat(80))));
+    }
+
+    #[test]
+    fn step_stamps() {
+        let t = builtin_interfaces::Time::of_step(150, 10_000_000);
+        assert_eq!((t.sec, t.nanosec), (1, 500_000_000));
+        assert_eq!(t.as_nanos(), 1_500_000_000);
+    }
+}
