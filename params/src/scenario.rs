@@ -27,6 +27,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "record_topics",
     "record_regex",
     "output_dir",
+    "start_time_ns",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

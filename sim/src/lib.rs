@@ -21,7 +21,7 @@ use nalgebra::{DefaultAllocator, Dim};
 use netsim_node::{Channel, Fate, Link, Wheel};
 use observer_node::{Observer, Trigger};
 
-pub use summary::{Metrics, Summary};
+pub use summary::{LinkSummary, Metrics, RunCounts, Summary};
 
 /// One agent's values at one step, real dimensions only.
 #[derive(Debug, Clone, Copy)]
@@ -354,8 +354,15 @@ where
             } else {
                 p.x.metric_distance(&self.x_leader)
             };
-            self.metrics
-                .observe(k, i, track, &p.f_a, &p.f_s, &est.f_a_hat, &est.f_s_hat);
+            self.metrics.observe(
+                k,
+                i,
+                track,
+                &p.f_a.as_slice()[..dm.qa],
+                &p.f_s.as_slice()[..dm.qs],
+                &est.f_a_hat.as_slice()[..dm.qa],
+                &est.f_s_hat.as_slice()[..dm.qs],
+            );
             self.plants[i].advance(model, &self.us[i]);
         }
         self.k += 1;

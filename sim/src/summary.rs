@@ -2,7 +2,7 @@
 //! errors, per-link network statistics, the spectral radii and the c used.
 //! Built from the step loop's accumulators (no history is kept).
 
-use ftc_params::{CouplingMode, FaultKind, Scenario, Vect};
+use ftc_params::{CouplingMode, FaultKind, Scenario};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 use serde::Serialize;
@@ -92,18 +92,16 @@ impl Metrics {
     /// One agent at step k: its tracking error ||x_i - x_0|| and its faults.
     #[inline]
     #[allow(clippy::too_many_arguments)]
-    pub fn observe<D: Dim>(
+    pub fn observe(
         &mut self,
         k: u64,
         agent: usize,
         track: f64,
-        f_a: &Vect<D>,
-        f_s: &Vect<D>,
-        f_a_hat: &Vect<D>,
-        f_s_hat: &Vect<D>,
-    ) where
-        DefaultAllocator: Allocator<D>,
-    {
+        f_a: &[f64],
+        f_s: &[f64],
+        f_a_hat: &[f64],
+        f_s_hat: &[f64],
+    ) {
         if agent > 0 {
             self.track[agent].add(track);
             if k >= self.settle_step {
@@ -229,14 +227,59 @@ pub struct Summary {
     pub links: Vec<LinkSummary>,
 }
 
+/// What a run counted, besides the metrics: the inputs of a summary.
+#[derive(Debug, Clone, Default)]
+pub struct RunCounts {
+    pub steps: u64,
+    /// (transmissions, stalls) per agent.
+    pub triggers: Vec<(u64, u64)>,
+    pub links: Vec<LinkSummary>,
+    pub control_packets: u64,
+    pub sensor_arrivals: ArrivalCounts,
+    pub actuator_arrivals: ArrivalCounts,
+}
+
+impl LinkSummary {
+    pub fn from_link(l: &netsim_node::Link) -> LinkSummary {
+        LinkSummary {
+            channel: l.channel.name().to_string(),
+            from: l.from,
+            to: l.to,
+            sent: l.stats.sent,
+            dropped: l.stats.dropped,
+            duplicated: l.stats.duplicated,
+            reordered: l.stats.reordered,
+            delay_histogram: l.stats.delay_histogram.clone(),
+        }
+    }
+}
+
 impl Summary {
     pub(crate) fn build<D: Dim + Copy>(sc: &Scenario, sim: &Sim<D>) -> Summary
     where
         DefaultAllocator: Allocator<D, D> + Allocator<D>,
     {
-        let m = &sim.metrics;
-        let steps = sim.steps_run();
-        let counts = sim.trigger_counts();
+        let counts = RunCounts {
+            steps: sim.steps_run(),
+            triggers: sim.trigger_counts(),
+            links: sim
+                .sensor_links
+                .iter()
+                .chain(&sim.actuator_links)
+                .map(LinkSummary::from_link)
+                .collect(),
+            control_packets: sim.control_packets,
+            sensor_arrivals: sim.sensor_arrivals.clone(),
+            actuator_arrivals: sim.actuator_arrivals.clone(),
+        };
+        Summary::from_parts(sc, &sim.metrics, &counts)
+    }
+
+    /// The summary of a run from its metrics and counts (the reference
+    /// simulation and the launcher, from what it received over DDS).
+    pub fn from_parts(sc: &Scenario, m: &Metrics, c: &RunCounts) -> Summary {
+        let steps = c.steps;
+        let counts = &c.triggers;
         let rate = |n: u64, d: u64| if d == 0 { 0.0 } else { n as f64 / d as f64 };
         let per_agent: Vec<AgentSummary> = (0..sc.dims.agents())
             .map(|i| AgentSummary {
@@ -265,21 +308,7 @@ impl Summary {
         };
         let (rms_all, max_all) = pool(&m.track);
         let (rms_set, max_set) = pool(&m.track_settled);
-        let links: Vec<LinkSummary> = sim
-            .sensor_links
-            .iter()
-            .chain(&sim.actuator_links)
-            .map(|l| LinkSummary {
-                channel: l.channel.name().to_string(),
-                from: l.from,
-                to: l.to,
-                sent: l.stats.sent,
-                dropped: l.stats.dropped,
-                duplicated: l.stats.duplicated,
-                reordered: l.stats.reordered,
-                delay_histogram: l.stats.delay_histogram.clone(),
-            })
-            .collect();
+        let links = c.links.clone();
         let follower_tx: u64 = counts[1..].iter().map(|c| c.0).sum();
         let follower_steps = steps * sc.dims.followers as u64;
         Summary {
@@ -313,8 +342,8 @@ impl Summary {
                 follower_steps,
                 transmission_rate: rate(follower_tx, follower_steps),
                 leader_transmissions: counts[0].0,
-                control_packets: sim.control_packets,
-                control_rate: rate(sim.control_packets, follower_steps),
+                control_packets: c.control_packets,
+                control_rate: rate(c.control_packets, follower_steps),
                 rms_tracking_error: rms_all,
                 max_tracking_error: max_all,
                 rms_tracking_error_settled: rms_set,
@@ -322,8 +351,8 @@ impl Summary {
                 dropped_packets: links.iter().map(|l| l.dropped).sum(),
                 duplicated_packets: links.iter().map(|l| l.duplicated).sum(),
                 stalls: counts.iter().map(|c| c.1).sum(),
-                sensor_arrivals: sim.sensor_arrivals.clone(),
-                actuator_arrivals: sim.actuator_arrivals.clone(),
+                sensor_arrivals: c.sensor_arrivals.clone(),
+                actuator_arrivals: c.actuator_arrivals.clone(),
             },
             per_agent,
             faults: sc

@@ -1,0 +1,293 @@
+//! A node on ros2-client: creation with its declared parameters, typed
+//! publishers and subscriptions by suite topic name (resolved in the node's
+//! namespace and remapped), `/diagnostics`, `/ftc/step_done`, logging to
+//! `/rosout`, and run-time parameter changes as a stream.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use ftc_msgs::diagnostic_msgs::DiagnosticArray;
+use ftc_msgs::ftc_msgs::StepDone;
+use ftc_msgs::std_msgs::Header;
+use ftc_msgs::RosMsg;
+use ftc_params::ParamValue;
+use ros2_client::rosout::RosoutRaw;
+use ros2_client::{
+    Context, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher, Subscription,
+};
+use tokio::sync::mpsc;
+
+use crate::diag::Counters;
+use crate::names;
+use crate::setup::NodeSetup;
+use crate::topics::{QosClass, DIAGNOSTICS, STEP_DONE};
+
+/// ROS 2 parameter value of a scenario value.
+pub fn to_ros(v: &ParamValue) -> ParameterValue {
+    match v {
+        ParamValue::Bool(b) => ParameterValue::Boolean(*b),
+        ParamValue::Integer(i) => ParameterValue::Integer(*i),
+        ParamValue::Double(d) => ParameterValue::Double(*d),
+        ParamValue::String(s) => ParameterValue::String(s.clone()),
+        ParamValue::BoolArray(v) => ParameterValue::BooleanArray(v.clone()),
+        ParamValue::IntegerArray(v) => ParameterValue::IntegerArray(v.clone()),
+        ParamValue::DoubleArray(v) => ParameterValue::DoubleArray(v.clone()),
+        ParamValue::StringArray(v) => ParameterValue::StringArray(v.clone()),
+    }
+}
+
+/// A number from a ROS 2 parameter value (integers accepted).
+pub fn as_f64(v: &ParameterValue) -> Option<f64> {
+    match v {
+        ParameterValue::Double(d) => Some(*d),
+        ParameterValue::Integer(i) => Some(*i as f64),
+        _ => None,
+    }
+}
+
+/// Checks a run-time change of a parameter the node allows to change.
+pub type Validator = fn(&str, &ParameterValue) -> Result<(), String>;
+
+pub struct NodeHost {
+    pub node: Node,
+    pub setup: NodeSetup,
+    pub counters: Counters,
+    pub sample_ns: u64,
+    params_rx: mpsc::UnboundedReceiver<(String, ParameterValue)>,
+    diag_pub: Publisher<DiagnosticArray>,
+    done_pub: Publisher<StepDone>,
+    fqn: String,
+}
+
+impl NodeHost {
+    /// Creates the node: every parameter that applies to it is declared;
+    /// the names in `settable` may be changed at run time (checked by
+    /// `validate`), every other set is refused as read-only.
+    pub fn new(
+        ctx: &Context,
+        setup: &NodeSetup,
+        settable: &'static [&'static str],
+        validate: Validator,
+    ) -> Result<NodeHost, String> {
+        let node_name = NodeName::new(&setup.namespace, &setup.name)
+            .map_err(|e| format!("bad node name {}: {e}", setup.fqn()))?;
+        let (tx, params_rx) = mpsc::unbounded_channel();
+        let live = Arc::new(AtomicBool::new(false));
+        let live_v = live.clone();
+        let mut opts = NodeOptions::new()
+            .enable_rosout(true)
+            .parameter_validator(Box::new(move |name, value| {
+                if !live_v.load(Ordering::SeqCst) {
+                    return Ok(()); // declaration of the initial values
+                }
+                if name == "use_sim_time" {
+                    return Err(
+                        "use_sim_time is fixed at start-up (give -p use_sim_time:=true)"
+                            .to_string(),
+                    );
+                }
+                if !settable.contains(&name) {
+                    return Err(format!(
+                        "parameter '{name}' is read-only at run time; settable here: {}",
+                        if settable.is_empty() {
+                            "none".to_string()
+                        } else {
+                            settable.join(", ")
+                        }
+                    ));
+                }
+                validate(name, value)
+            }))
+            .parameter_set_action(Box::new(move |name, value| {
+                let _ = tx.send((name.to_string(), value.clone()));
+                Ok(())
+            }));
+        let mut declared: Vec<(String, ParameterValue)> = setup
+            .params
+            .iter()
+            .map(|(k, v)| (k.clone(), to_ros(v)))
+            .collect();
+        let defaults = [
+            (
+                "mode",
+                ParameterValue::String(setup.mode.name().to_string()),
+            ),
+            ("period_ms", ParameterValue::Double(setup.period_ms)),
+        ];
+        for (k, v) in defaults {
+            if !declared.iter().any(|(n, _)| n == k) {
+                declared.push((k.to_string(), v));
+            }
+        }
+        if let Some(a) = setup.agent {
+            if !declared.iter().any(|(n, _)| n == "agent") {
+                declared.push(("agent".to_string(), ParameterValue::Integer(a as i64)));
+            }
+        }
+        for (k, v) in declared {
+            opts = opts.declare_parameter(&k, v);
+        }
+        let mut node = ctx
+            .new_node(node_name, opts)
+            .map_err(|e| format!("cannot create node {}: {e:?}", setup.fqn()))?;
+        // Drain the initial declarations from the change stream.
+        live.store(true, Ordering::SeqCst);
+        let mut params_rx = params_rx;
+        while params_rx.try_recv().is_ok() {}
+        let diag_pub =
+            create_publisher::<DiagnosticArray>(&mut node, DIAGNOSTICS, QosClass::Diagnostics)?;
+        let done_pub = create_publisher::<StepDone>(&mut node, STEP_DONE, QosClass::Step)?;
+        let spinner = node
+            .spinner()
+            .map_err(|e| format!("cannot start the spinner: {e:?}"))?;
+        tokio::spawn(async move {
+            if let Err(e) = spinner.spin().await {
+                log::error!("spinner stopped: {e:?}");
+            }
+        });
+        Ok(NodeHost {
+            fqn: setup.fqn(),
+            sample_ns: crate::sample_ns(setup.scenario.sample_time),
+            node,
+            setup: setup.clone(),
+            counters: Counters::default(),
+            params_rx,
+            diag_pub,
+            done_pub,
+        })
+    }
+
+    pub fn fqn(&self) -> &str {
+        &self.fqn
+    }
+
+    /// The resolved, remapped name of a suite topic.
+    pub fn topic_name(&self, name: &str) -> String {
+        names::resolve(
+            name,
+            &self.setup.namespace,
+            &self.setup.name,
+            &self.setup.remaps,
+        )
+    }
+
+    /// A publisher on a suite topic (name resolved in this node's namespace).
+    pub fn publisher<M: RosMsg>(
+        &mut self,
+        name: &str,
+        qos: QosClass,
+    ) -> Result<Publisher<M>, String> {
+        let full = self.topic_name(name);
+        create_publisher(&mut self.node, &full, qos)
+    }
+
+    pub fn subscription<M: RosMsg>(
+        &mut self,
+        name: &str,
+        qos: QosClass,
+    ) -> Result<Subscription<M>, String> {
+        let full = self.topic_name(name);
+        create_subscription(&mut self.node, &full, qos)
+    }
+
+    /// The header of this node's message of step k.
+    pub fn header(&self, step: u64) -> Header {
+        Header::of_step(step, self.sample_ns, &self.setup.frame_id())
+    }
+
+    /// Publishes and counts; a failure is logged and counted, never fatal.
+    pub fn publish<M: RosMsg>(&mut self, p: &Publisher<M>, m: M) {
+        publish_counted(&mut self.counters, &self.fqn, p, m);
+    }
+
+    /// Lockstep: this node is done with step k (READY: it is up).
+    pub fn step_done(&mut self, step: u64, sent: u32) {
+        let m = StepDone {
+            header: self.header(step.min(u64::MAX / 2)),
+            node: self.fqn.clone(),
+            step,
+            sent,
+        };
+        publish_counted(&mut self.counters, &self.fqn, &self.done_pub, m);
+        if step != StepDone::READY {
+            self.counters.last_step = Some(step);
+        }
+    }
+
+    pub fn publish_diagnostics(&mut self) {
+        let step = self.counters.last_step.unwrap_or(0);
+        let arr = self
+            .counters
+            .array(self.header(step), &self.fqn, &self.setup.frame_id());
+        publish_counted(&mut self.counters, &self.fqn, &self.diag_pub, arr);
+    }
+
+    /// Run-time parameter changes, already validated.
+    pub async fn next_param(&mut self) -> Option<(String, ParameterValue)> {
+        self.params_rx.recv().await
+    }
+
+    pub fn try_param(&mut self) -> Option<(String, ParameterValue)> {
+        self.params_rx.try_recv().ok()
+    }
+
+    /// Logs to stderr (env_logger) and /rosout.
+    pub fn log(&self, level: log::Level, msg: &str) {
+        log::log!(level, "[{}] {msg}", self.fqn);
+        let l = match level {
+            log::Level::Error => ros2_client::ros2::LogLevel::Error,
+            log::Level::Warn => ros2_client::ros2::LogLevel::Warn,
+            log::Level::Info => ros2_client::ros2::LogLevel::Info,
+            _ => ros2_client::ros2::LogLevel::Debug,
+        };
+        self.node.rosout_raw(
+            ros2_client::builtin_interfaces::Time::now(),
+            l,
+            self.node.base_name(),
+            msg,
+            file!(),
+            "ftc",
+            line!(),
+        );
+    }
+}
+
+/// Publishes and counts under `messages_out` (failures under `publish_errors`).
+pub fn publish_counted<M: RosMsg>(counters: &mut Counters, who: &str, p: &Publisher<M>, m: M) {
+    match p.publish(m) {
+        Ok(()) => counters.inc("messages_out"),
+        Err(e) => {
+            counters.inc("publish_errors");
+            log::warn!("{who}: publish failed: {e:?}");
+        }
+    }
+}
+
+/// Publisher on an absolute or relative topic name (relative names are
+/// resolved against the node's namespace by ros2-client; the suite passes
+/// absolute names).
+pub fn create_publisher<M: RosMsg>(
+    node: &mut Node,
+    full: &str,
+    qos: QosClass,
+) -> Result<Publisher<M>, String> {
+    let name = Name::parse(full).map_err(|e| format!("bad topic name {full}: {e}"))?;
+    let topic = node
+        .create_topic(&name, M::type_name(), &qos.profile())
+        .map_err(|e| format!("cannot create topic {full}: {e:?}"))?;
+    node.create_publisher::<M>(&topic, None)
+        .map_err(|e| format!("cannot publish {full}: {e:?}"))
+}
+
+pub fn create_subscription<M: RosMsg>(
+    node: &mut Node,
+    full: &str,
+    qos: QosClass,
+) -> Result<Subscription<M>, String> {
+    let name = Name::parse(full).map_err(|e| format!("bad topic name {full}: {e}"))?;
+    let topic = node
+        .create_topic(&name, M::type_name(), &qos.profile())
+        .map_err(|e| format!("cannot create topic {full}: {e:?}"))?;
+    node.create_subscription::<M>(&topic, None)
+        .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
+}

@@ -1,0 +1,48 @@
+//! What every ftc-mas ROS 2 node shares, on ros2-client (RustDDS): the ROS
+//! command line (`--ros-args ...`, parsed here because ros2-client parses
+//! none), `ROS_DOMAIN_ID`, names and remapping, the topic table and its
+//! QoS, parameter declaration and run-time setting, `/diagnostics`,
+//! `/rosout`, `/clock` as `rosgraph_msgs/Clock`, and the lockstep protocol.
+//!
+//! A node is an async function over a [`NodeHost`]; the node binaries run
+//! one each in its own process, the launcher's container runs them all on
+//! one shared [`ros2_client::Context`].
+
+pub mod args;
+pub mod diag;
+pub mod host;
+pub mod names;
+pub mod setup;
+pub mod topics;
+pub mod validate;
+
+pub use args::{ArgError, RosArgs};
+pub use diag::Counters;
+pub use host::NodeHost;
+pub use setup::{Mode, NodeSetup, Role};
+
+/// `ROS_DOMAIN_ID` (default 0), checked.
+pub fn domain_id() -> Result<u16, String> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(s) if s.trim().is_empty() => Ok(0),
+        Ok(s) => match s.trim().parse::<u16>() {
+            Ok(d) if d <= 232 => Ok(d),
+            _ => Err(format!(
+                "ROS_DOMAIN_ID '{s}' is not a domain id; expected an integer 0..=232"
+            )),
+        },
+    }
+}
+
+/// A DDS participant in the domain `ROS_DOMAIN_ID` names.
+pub fn context() -> Result<ros2_client::Context, String> {
+    let d = domain_id()?;
+    ros2_client::Context::with_options(ros2_client::ContextOptions::new().domain_id(d))
+        .map_err(|e| format!("cannot create the DDS participant in domain {d}: {e:?}"))
+}
+
+/// Nanoseconds per step for a scenario's sample time.
+pub fn sample_ns(sample_time: f64) -> u64 {
+    (sample_time * 1e9).round().max(1.0) as u64
+}

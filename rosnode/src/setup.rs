@@ -1,0 +1,341 @@
+//! From a node's command line to what it runs: which node (role, agent,
+//! namespace, name), the scenario, the run mode.
+
+use std::path::PathBuf;
+
+use ftc_params::{agent_namespace, ParamFile, ParamMap, ParamValue, Scenario};
+
+use crate::args::{Remap, RosArgs};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Agent,
+    Observer,
+    Controller,
+    Netsim,
+}
+
+impl Role {
+    pub fn default_name(&self) -> &'static str {
+        match self {
+            Role::Agent => "agent",
+            Role::Observer => "observer",
+            Role::Controller => "controller",
+            Role::Netsim => "netsim",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// A coordinator advances the step when every node has finished it.
+    Lockstep,
+    /// Each node on its own timer of period `period_ms` (or on /clock with
+    /// use_sim_time).
+    Realtime,
+}
+
+impl Mode {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        }
+    }
+}
+
+/// Everything a node needs to start.
+#[derive(Debug, Clone)]
+pub struct NodeSetup {
+    pub role: Role,
+    /// The agent (0 = leader) the node belongs to; None for the relay.
+    pub agent: Option<usize>,
+    pub namespace: String,
+    pub name: String,
+    pub remaps: Vec<Remap>,
+    pub scenario: Scenario,
+    /// The parameters that apply to this node (file sections and -p), for
+    /// declaring them.
+    pub params: ParamMap,
+    pub mode: Mode,
+    /// Realtime: wall-clock period.
+    pub period_ms: f64,
+    /// Realtime: the wall-clock time (ns since the Unix epoch) of step 0.
+    pub start_time_ns: Option<u64>,
+    /// Follow /clock instead of the wall clock (realtime mode).
+    pub use_sim_time: bool,
+    pub log_level: log::LevelFilter,
+    pub params_files: Vec<PathBuf>,
+}
+
+impl NodeSetup {
+    pub fn fqn(&self) -> String {
+        if self.namespace == "/" {
+            format!("/{}", self.name)
+        } else {
+            format!("{}/{}", self.namespace, self.name)
+        }
+    }
+
+    /// The agent's frame id (`leader`, `follower_3`) or the node name.
+    pub fn frame_id(&self) -> String {
+        match self.agent {
+            Some(i) => ftc_params::agent_name(i),
+            None => self.name.clone(),
+        }
+    }
+
+    /// Parses a node's command line (after the program name).
+    pub fn from_args(role: Role, argv: Vec<String>) -> Result<NodeSetup, String> {
+        let args = RosArgs::parse(argv).map_err(|e| e.to_string())?;
+        if let Some(extra) = args.program.first() {
+            return Err(format!(
+                "unexpected argument '{extra}'; node options go after --ros-args (e.g. --ros-args --params-file scenario.yaml -p agent:=1)"
+            ));
+        }
+        NodeSetup::from_ros_args(role, &args)
+    }
+
+    pub fn from_ros_args(role: Role, args: &RosArgs) -> Result<NodeSetup, String> {
+        if args.params_files.is_empty() {
+            return Err("no scenario: give --ros-args --params-file SCENARIO.yaml".to_string());
+        }
+        let mut file = ParamFile::default();
+        for p in &args.params_files {
+            let f = ParamFile::load(p).map_err(|e| e.to_string())?;
+            file.sections.extend(f.sections);
+        }
+        let mut overrides = ParamMap::new();
+        for (k, v) in &args.params {
+            overrides.insert(k.clone(), v.clone());
+        }
+        // Which agent? `-p agent:=i`, else the namespace (/leader, /follower_i).
+        let agent =
+            match role {
+                Role::Netsim => None,
+                _ => {
+                    let from_param = match file_or_override(&file, &overrides, args, "agent") {
+                        Some(ParamValue::Integer(i)) if i >= 0 => Some(i as usize),
+                        Some(v) => return Err(format!(
+                            "parameter 'agent': value {v} is not an agent id (0 = leader, 1..N)"
+                        )),
+                        None => None,
+                    };
+                    let from_ns = args.namespace.as_deref().and_then(agent_from_namespace);
+                    match (from_param, from_ns) {
+                        (Some(a), _) => Some(a),
+                        (None, Some(a)) => Some(a),
+                        (None, None) => return Err(
+                            "which agent? give -p agent:=<i> or -r __ns:=/leader or /follower_<i>"
+                                .to_string(),
+                        ),
+                    }
+                }
+            };
+        let namespace = args.namespace.clone().unwrap_or_else(|| match agent {
+            Some(i) => agent_namespace(i),
+            None => "/".to_string(),
+        });
+        let name = args
+            .node_name
+            .clone()
+            .unwrap_or_else(|| role.default_name().to_string());
+        let fqn = if namespace == "/" {
+            format!("/{name}")
+        } else {
+            format!("{namespace}/{name}")
+        };
+        let scenario = Scenario::from_file(&file, &overrides).map_err(|e| e.to_string())?;
+        if let Some(a) = agent {
+            if a > scenario.dims.followers {
+                return Err(format!(
+                    "parameter 'agent': value {a} names no agent; the scenario has agents 0..={}",
+                    scenario.dims.followers
+                ));
+            }
+            if role == Role::Controller && a == 0 {
+                return Err("parameter 'agent': the leader (0) has no controller".to_string());
+            }
+        }
+        let mut params = file.resolve(&fqn);
+        for (k, v) in &overrides {
+            params.insert(k.clone(), v.clone());
+        }
+        let mode = match params.get("mode") {
+            None => Mode::Lockstep,
+            Some(ParamValue::String(s)) if s == "lockstep" => Mode::Lockstep,
+            Some(ParamValue::String(s)) if s == "realtime" => Mode::Realtime,
+            Some(v) => {
+                return Err(format!(
+                    "parameter 'mode': value {v} is not lockstep or realtime"
+                ))
+            }
+        };
+        let period_ms = match params.get("period_ms") {
+            None => scenario.sample_time * 1000.0,
+            Some(ParamValue::Double(d)) if *d > 0.0 && d.is_finite() => *d,
+            Some(ParamValue::Integer(i)) if *i > 0 => *i as f64,
+            Some(v) => {
+                return Err(format!(
+                    "parameter 'period_ms': value {v} must be a number > 0"
+                ))
+            }
+        };
+        let start_time_ns = match params.get("start_time_ns") {
+            None => None,
+            Some(ParamValue::Integer(i)) if *i > 0 => Some(*i as u64),
+            Some(v) => return Err(format!(
+                "parameter 'start_time_ns': value {v} must be an integer > 0 (ns since the epoch)"
+            )),
+        };
+        let use_sim_time = match params.get("use_sim_time") {
+            None => false,
+            Some(ParamValue::Bool(b)) => *b,
+            Some(v) => {
+                return Err(format!(
+                    "parameter 'use_sim_time': value {v} must be true or false"
+                ))
+            }
+        };
+        Ok(NodeSetup {
+            role,
+            agent,
+            namespace,
+            name,
+            remaps: args.remaps.clone(),
+            scenario,
+            params,
+            mode,
+            period_ms,
+            start_time_ns,
+            use_sim_time,
+            log_level: args.log_level.unwrap_or(log::LevelFilter::Info),
+            params_files: args.params_files.clone(),
+        })
+    }
+}
+
+fn file_or_override(
+    file: &ParamFile,
+    overrides: &ParamMap,
+    args: &RosArgs,
+    name: &str,
+) -> Option<ParamValue> {
+    if let Some(v) = overrides.get(name) {
+        return Some(v.clone());
+    }
+    // Sections for this node's namespace may set it too.
+    let ns = args.namespace.clone().unwrap_or_default();
+    let fqn = format!("{ns}/{}", args.node_name.clone().unwrap_or_default());
+    file.resolve(&fqn).get(name).cloned()
+}
+
+/// `/leader` -> 0, `/follower_3` -> 3.
+pub fn agent_from_namespace(ns: &str) -> Option<usize> {
+    let last = ns.trim_end_matches('/').rsplit('/').next()?;
+    if last == "leader" {
+        return Some(0);
+    }
+    last.strip_prefix("follower_")?
+        .parse::<usize>()
+        .ok()
+        .filter(|i| *i >= 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> String {
+        format!("{}/../params/paper.yaml", env!("CARGO_MANIFEST_DIR"))
+    }
+
+    fn argv(s: &str) -> Vec<String> {
+        s.split_whitespace().map(String::from).collect()
+    }
+
+    #[test]
+    fn identity_from_namespace_or_parameter() {
+        let s = NodeSetup::from_args(
+            Role::Observer,
+            argv(&format!(
+                "--ros-args --params-file {} -r __ns:=/follower_3",
+                paper()
+            )),
+        )
+        .unwrap();
+        assert_eq!(
+            (s.agent, s.fqn().as_str()),
+            (Some(3), "/follower_3/observer")
+        );
+        let s = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!("--ros-args --params-file {} -p agent:=0", paper())),
+        )
+        .unwrap();
+        assert_eq!(s.fqn(), "/leader/agent");
+        let s = NodeSetup::from_args(
+            Role::Netsim,
+            argv(&format!("--ros-args --params-file {}", paper())),
+        )
+        .unwrap();
+        assert_eq!(s.fqn(), "/netsim");
+    }
+
+    #[test]
+    fn bad_setups_are_refused_with_reasons() {
+        let e = NodeSetup::from_args(Role::Observer, argv("--ros-args -p agent:=1")).unwrap_err();
+        assert!(e.contains("--params-file"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Observer,
+            argv(&format!("--ros-args --params-file {}", paper())),
+        )
+        .unwrap_err();
+        assert!(e.contains("which agent"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Observer,
+            argv(&format!("--ros-args --params-file {} -p agent:=9", paper())),
+        )
+        .unwrap_err();
+        assert!(e.contains("names no agent"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Controller,
+            argv(&format!("--ros-args --params-file {} -p agent:=0", paper())),
+        )
+        .unwrap_err();
+        assert!(e.contains("no controller"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!(
+                "--ros-args --params-file {} -p agent:=1 -p mode:=fast",
+                paper()
+            )),
+        )
+        .unwrap_err();
+        assert!(e.contains("'mode'"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!("stray --ros-args --params-file {}", paper())),
+        )
+        .unwrap_err();
+        assert!(e.contains("unexpected argument"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!(
+                "--ros-args --params-file {} -p agent:=1 -p trigger.eps:=-1.0",
+                paper()
+            )),
+        )
+        .unwrap_err();
+        assert!(e.contains("trigger.eps"), "{e}");
+    }
+
+    #[test]
+    fn namespaces_to_agents() {
+        assert_eq!(agent_from_namespace("/leader"), Some(0));
+        assert_eq!(agent_from_namespace("/follower_12"), Some(12));
+        assert_eq!(agent_from_namespace("/robots/follower_2"), Some(2));
+        assert_eq!(agent_from_namespace("/follower_0"), None);
+        assert_eq!(agent_from_namespace("/x"), None);
+    }
+}

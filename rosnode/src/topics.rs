@@ -1,0 +1,212 @@
+//! Every topic of the suite, once: name, type, QoS, who publishes and who
+//! subscribes. Nodes, the launcher and `ftc topics` (the README's table)
+//! all read this table.
+
+use std::time::Duration;
+
+use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
+
+/// The QoS classes the suite uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QosClass {
+    /// Per-step data: reliable, transient-local, keep last 64. Reliable
+    /// because lockstep needs every sample; transient-local so a node that
+    /// matches late (or is respawned) gets the recent history. Best-effort
+    /// and volatile subscribers (e.g. `ros2 topic echo`) match it too.
+    Step,
+    /// /clock: reliable, transient-local, keep last 1 (the current step for
+    /// late joiners); rclpy's best-effort clock subscription matches it.
+    Clock,
+    /// Run-time commands from users: reliable, volatile, keep last 16.
+    Command,
+    /// /diagnostics: reliable, volatile, keep last 64.
+    Diagnostics,
+}
+
+impl QosClass {
+    pub fn profile(&self) -> QosProfile {
+        let reliable = QosProfile::publisher_default()
+            .reliability_reliable(WhenFull::Wait(Duration::from_millis(500)));
+        match self {
+            QosClass::Step => reliable
+                .durability(Durability::TransientLocal)
+                .history(History::KeepLast { depth: 64 }),
+            QosClass::Clock => reliable
+                .durability(Durability::TransientLocal)
+                .history(History::KeepLast { depth: 1 }),
+            QosClass::Command => reliable
+                .durability(Durability::Volatile)
+                .history(History::KeepLast { depth: 16 }),
+            QosClass::Diagnostics => reliable
+                .durability(Durability::Volatile)
+                .history(History::KeepLast { depth: 64 }),
+        }
+    }
+
+    pub fn describe(&self) -> &'static str {
+        match self {
+            QosClass::Step => "reliable, transient local, keep last 64",
+            QosClass::Clock => "reliable, transient local, keep last 1",
+            QosClass::Command => "reliable, volatile, keep last 16",
+            QosClass::Diagnostics => "reliable, volatile, keep last 64",
+        }
+    }
+}
+
+/// One topic of the graph.
+#[derive(Debug, Clone, Copy)]
+pub struct TopicSpec {
+    /// Relative to the agent's namespace, or absolute.
+    pub name: &'static str,
+    /// `pkg/msg/Type`.
+    pub ros_type: &'static str,
+    pub qos: QosClass,
+    pub publishers: &'static str,
+    pub subscribers: &'static str,
+    pub what: &'static str,
+}
+
+pub const OUTPUT: &str = "output";
+pub const STATE: &str = "state";
+pub const ESTIMATE: &str = "estimate";
+pub const TRIGGER: &str = "trigger";
+pub const PACKET: &str = "packet";
+pub const CONTROL: &str = "control";
+pub const PACKETS_IN: &str = "packets_in";
+pub const CONTROL_IN: &str = "control_in";
+pub const FAULT_INJECT: &str = "fault_inject";
+pub const LINK_STATS: &str = "/netsim/link_stats";
+pub const STEP_DONE: &str = "/ftc/step_done";
+pub const CLOCK: &str = "/clock";
+pub const DIAGNOSTICS: &str = "/diagnostics";
+
+/// The table (README "Topics").
+pub const TOPICS: &[TopicSpec] = &[
+    TopicSpec {
+        name: OUTPUT,
+        ros_type: "ftc_msgs/msg/AgentOutput",
+        qos: QosClass::Step,
+        publishers: "agent",
+        subscribers: "observer",
+        what: "y(k) and the u(k) applied",
+    },
+    TopicSpec {
+        name: STATE,
+        ros_type: "ftc_msgs/msg/AgentState",
+        qos: QosClass::Step,
+        publishers: "agent",
+        subscribers: "launcher",
+        what: "ground truth x(k), f_a(k), f_s(k)",
+    },
+    TopicSpec {
+        name: ESTIMATE,
+        ros_type: "ftc_msgs/msg/Estimate",
+        qos: QosClass::Step,
+        publishers: "observer",
+        subscribers: "launcher",
+        what: "x_hat, f_a_hat, f_s_hat, residual of step k",
+    },
+    TopicSpec {
+        name: TRIGGER,
+        ros_type: "ftc_msgs/msg/TriggerStatus",
+        qos: QosClass::Step,
+        publishers: "observer",
+        subscribers: "launcher",
+        what: "fired?, ||e||, threshold, sigma at step k",
+    },
+    TopicSpec {
+        name: PACKET,
+        ros_type: "ftc_msgs/msg/TriggerPacket",
+        qos: QosClass::Step,
+        publishers: "observer",
+        subscribers: "netsim",
+        what: "D(k), only when the trigger fires",
+    },
+    TopicSpec {
+        name: CONTROL,
+        ros_type: "ftc_msgs/msg/ControlSequence",
+        qos: QosClass::Step,
+        publishers: "controller",
+        subscribers: "netsim",
+        what: "U computed at step k (followers only)",
+    },
+    TopicSpec {
+        name: PACKETS_IN,
+        ros_type: "ftc_msgs/msg/PacketDelivery",
+        qos: QosClass::Step,
+        publishers: "netsim",
+        subscribers: "controller",
+        what: "packets due at step k, after the link's delay (followers only)",
+    },
+    TopicSpec {
+        name: CONTROL_IN,
+        ros_type: "ftc_msgs/msg/ControlDelivery",
+        qos: QosClass::Step,
+        publishers: "netsim",
+        subscribers: "agent",
+        what: "control sequences due at step k (followers only)",
+    },
+    TopicSpec {
+        name: FAULT_INJECT,
+        ros_type: "ftc_msgs/msg/FaultCommand",
+        qos: QosClass::Command,
+        publishers: "(users)",
+        subscribers: "agent",
+        what: "inject a fault at run time",
+    },
+    TopicSpec {
+        name: LINK_STATS,
+        ros_type: "ftc_msgs/msg/LinkStatsArray",
+        qos: QosClass::Step,
+        publishers: "netsim",
+        subscribers: "launcher",
+        what: "per-link counters and delay histograms",
+    },
+    TopicSpec {
+        name: STEP_DONE,
+        ros_type: "ftc_msgs/msg/StepDone",
+        qos: QosClass::Step,
+        publishers: "every node",
+        subscribers: "launcher, netsim",
+        what: "lockstep: node finished step k (or is ready)",
+    },
+    TopicSpec {
+        name: CLOCK,
+        ros_type: "rosgraph_msgs/msg/Clock",
+        qos: QosClass::Clock,
+        publishers: "launcher",
+        subscribers: "every node",
+        what: "sim time k * sample_time",
+    },
+    TopicSpec {
+        name: DIAGNOSTICS,
+        ros_type: "diagnostic_msgs/msg/DiagnosticArray",
+        qos: QosClass::Diagnostics,
+        publishers: "every node",
+        subscribers: "launcher",
+        what: "health and counters",
+    },
+];
+
+/// The README's topic table, in Markdown.
+pub fn markdown_table() -> String {
+    let mut s = String::from("| topic | type | QoS | published by | subscribed by | content |\n|---|---|---|---|---|---|\n");
+    for t in TOPICS {
+        let name = if t.name.starts_with('/') {
+            t.name.to_string()
+        } else {
+            format!("/<agent>/{}", t.name)
+        };
+        s += &format!(
+            "| `{}` | `{}` | {} | {} | {} | {} |\n",
+            name,
+            t.ros_type,
+            t.qos.describe(),
+            t.publishers,
+            t.subscribers,
+            t.what
+        );
+    }
+    s += "| `/rosout` | `rcl_interfaces/msg/Log` | ros2-client's rosout QoS | every node | | logs |\n";
+    s
+}
