@@ -3,6 +3,8 @@
 //! input (usage, scenario, parameters).
 
 mod bench;
+mod collect;
+mod launch;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -27,6 +29,10 @@ enum Cmd {
     Sim(SimArgs),
     /// Benchmark the reference simulation on a ring of followers.
     Bench(bench::BenchArgs),
+    /// Run the scenario as a ROS 2 graph over DDS (every node its own process).
+    Launch(launch::LaunchArgs),
+    /// Print the table of topics (name, type, QoS, publishers, subscribers).
+    Topics,
     /// Check a scenario file and print what loading computed.
     Check(CheckArgs),
     /// Write a validated scenario as JSON (matrices, c, M1, B^+ E, ...).
@@ -224,6 +230,11 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => cmd_sim(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Check(a) => cmd_check(a),
+        Cmd::Launch(a) => launch::run(a),
+        Cmd::Topics => {
+            print!("{}", ftc_rosnode::topics::markdown_table());
+            ExitCode::SUCCESS
+        }
         Cmd::Design(a) => cmd_design(a),
         Cmd::Export(a) => match a.scenario.load() {
             Ok(sc) => {

@@ -9,6 +9,8 @@
 //! whatever the parameters: changing the loss rate does not change the
 //! delays (common random numbers, for fair sweeps).
 
+pub mod node;
+
 use ftc_params::rng::{stream_seed, Rng};
 use ftc_params::{ChannelParams, DelayDist, LossModel};
 use serde::Serialize;

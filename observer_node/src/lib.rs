@@ -5,6 +5,8 @@
 //! u(k) applied, it completes the estimate of step k and prepares k + 1.
 //! [`Trigger::step`] then decides on that estimate whether to transmit.
 
+pub mod node;
+
 use ftc_params::{Model, TriggerLaw, TriggerParams, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};

@@ -12,7 +12,9 @@ pub mod args;
 pub mod diag;
 pub mod host;
 pub mod names;
+pub mod run;
 pub mod setup;
+pub mod time;
 pub mod topics;
 pub mod validate;
 

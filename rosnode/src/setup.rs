@@ -116,9 +116,11 @@ impl NodeSetup {
                 _ => {
                     let from_param = match file_or_override(&file, &overrides, args, "agent") {
                         Some(ParamValue::Integer(i)) if i >= 0 => Some(i as usize),
-                        Some(v) => return Err(format!(
+                        Some(v) => {
+                            return Err(format!(
                             "parameter 'agent': value {v} is not an agent id (0 = leader, 1..N)"
-                        )),
+                        ))
+                        }
                         None => None,
                     };
                     let from_ns = args.namespace.as_deref().and_then(agent_from_namespace);
@@ -184,9 +186,11 @@ impl NodeSetup {
         let start_time_ns = match params.get("start_time_ns") {
             None => None,
             Some(ParamValue::Integer(i)) if *i > 0 => Some(*i as u64),
-            Some(v) => return Err(format!(
+            Some(v) => {
+                return Err(format!(
                 "parameter 'start_time_ns': value {v} must be an integer > 0 (ns since the epoch)"
-            )),
+            ))
+            }
         };
         let use_sim_time = match params.get("use_sim_time") {
             None => false,

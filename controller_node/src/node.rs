@@ -1,0 +1,157 @@
+//! The controller as a ROS 2 node (`/follower_i/controller`).
+//!
+//! In: `packets_in` (ftc_msgs/PacketDelivery: the trigger packets the relay
+//! hands over at step k). Out: `control` (ftc_msgs/ControlSequence, when it
+//! recomputes), `/ftc/step_done` (with the number of sequences sent),
+//! `/diagnostics`. Runs step k when the relay's delivery of step k has
+//! arrived, in both modes.
+
+use std::collections::BTreeMap;
+
+use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery, StepDone};
+use ftc_params::model::load;
+use ftc_params::{Model, Vect};
+use ftc_rosnode::run::{linger, stopped, NodeFuture};
+use ftc_rosnode::setup::NodeSetup;
+use ftc_rosnode::topics::{self, QosClass};
+use ftc_rosnode::validate::{self, Reject};
+use ftc_rosnode::NodeHost;
+use futures::StreamExt;
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+use ros2_client::Context;
+use tokio::sync::watch;
+
+use crate::{Controller, PacketRef, Receive};
+
+pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
+    struct V(Context, NodeSetup, watch::Receiver<bool>);
+    impl ftc_params::DimVisitor for V {
+        type Output = NodeFuture;
+        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> NodeFuture
+        where
+            DefaultAllocator: Allocator<D, D> + Allocator<D>,
+        {
+            Box::pin(run_dim(self.0, self.1, self.2, d))
+        }
+    }
+    let max = setup.scenario.dims.max_dim();
+    ftc_params::dispatch(max, V(ctx, setup, stop))
+}
+
+async fn run_dim<D: Dim + Copy + 'static>(
+    ctx: Context,
+    setup: NodeSetup,
+    mut stop: watch::Receiver<bool>,
+    d: D,
+) -> Result<(), String>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    let sc = setup.scenario.clone();
+    let dims = sc.dims;
+    let i = setup.agent.expect("a controller has an agent");
+    let model = Model::new(&sc, d);
+    let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
+    let ctl_pub = host.publisher::<ControlSequence>(topics::CONTROL, QosClass::Step)?;
+    let sub = host.subscription::<PacketDelivery>(topics::PACKETS_IN, QosClass::Step)?;
+
+    let mut ctl = Controller::new(&sc, &model, i);
+    let sources: Vec<usize> = ctl.source_agents().collect();
+    let (mut x_hat, mut f_a_hat, mut u): (Vect<D>, Vect<D>, Vect<D>) =
+        (model.zeros(), model.zeros(), model.zeros());
+    let mut next: u64 = 0;
+    let mut pending: BTreeMap<u64, PacketDelivery> = BTreeMap::new();
+    let stream = sub.async_stream();
+    futures::pin_mut!(stream);
+    let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
+    host.step_done(StepDone::READY, 0);
+
+    while next < sc.steps {
+        while let Some(del) = pending.remove(&next) {
+            for p in &del.packets {
+                let agent = p.agent as usize;
+                let check = if !sources.contains(&agent) {
+                    Err(Reject::UnknownAgent)
+                } else {
+                    validate::vector(&p.x_hat, dims.n)
+                        .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
+                        .and_then(|_| validate::vector(&p.u, dims.m))
+                };
+                if let Err(r) = check {
+                    host.counters.reject(r.reason());
+                    continue;
+                }
+                load(&mut x_hat, &p.x_hat);
+                load(&mut f_a_hat, &p.f_a_hat);
+                load(&mut u, &p.u);
+                let r = ctl.receive(
+                    next,
+                    PacketRef {
+                        agent,
+                        stamp: p.stamp_step,
+                        x_hat: &x_hat,
+                        f_a_hat: &f_a_hat,
+                        u: &u,
+                    },
+                );
+                match r {
+                    Receive::Accepted => host.counters.inc("arrivals_accepted"),
+                    Receive::Stale => host.counters.inc("arrivals_stale"),
+                    Receive::Duplicate => host.counters.inc("arrivals_duplicate"),
+                    Receive::UnknownSource | Receive::FromFuture => {
+                        host.counters.inc("arrivals_refused");
+                        host.counters.reject(Reject::FromFuture.reason());
+                    }
+                }
+            }
+            let mut sent = 0;
+            if let Some(seq) = ctl.step(&model, next) {
+                let mut flat = Vec::with_capacity(seq.len() * dims.m);
+                for v in seq {
+                    flat.extend_from_slice(&v.as_slice()[..dims.m]);
+                }
+                let m = ControlSequence {
+                    header: host.header(next),
+                    agent: i as u32,
+                    generation_step: next,
+                    horizon: model.tau_bar as u32,
+                    m: dims.m as u32,
+                    u: flat,
+                };
+                host.publish(&ctl_pub, m);
+                host.counters.inc("sequences");
+                sent = 1;
+            }
+            host.step_done(next, sent);
+            next += 1;
+        }
+        if next >= sc.steps {
+            break;
+        }
+        tokio::select! {
+            Some(r) = stream.next() => match r {
+                Ok((m, _)) => {
+                    host.counters.inc("messages_in");
+                    if m.receiver as usize != i {
+                        host.counters.reject(Reject::WrongReceiver.reason());
+                    } else if m.step < next {
+                        host.counters.reject(Reject::Stale.reason());
+                    } else if let Err(r) = validate::step(m.step, next) {
+                        host.counters.reject(r.reason());
+                    } else if pending.contains_key(&m.step) {
+                        host.counters.reject(Reject::Duplicate.reason());
+                    } else {
+                        pending.insert(m.step, m);
+                    }
+                }
+                Err(_) => host.counters.reject("undecodable"),
+            },
+            _ = diag.tick() => host.publish_diagnostics(),
+            _ = stopped(&mut stop) => break,
+        }
+    }
+    host.publish_diagnostics();
+    linger(&mut stop).await;
+    Ok(())
+}

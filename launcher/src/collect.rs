@@ -1,0 +1,222 @@
+//! What `ftc launch` receives over DDS, assembled into the same
+//! `trajectory.csv` and `summary.json` the reference simulation writes.
+
+use std::collections::BTreeMap;
+
+use ftc_msgs::diagnostic_msgs::DiagnosticStatus;
+use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, Estimate, LinkStatsArray, TriggerStatus};
+use ftc_params::Scenario;
+use ftc_rosnode::diag::value_of;
+use ftc_sim::summary::{LinkSummary, Metrics, RunCounts};
+use ftc_sim::{ArrivalCounts, Row, Summary};
+
+#[derive(Default, Clone)]
+struct Cell {
+    state: Option<AgentState>,
+    output: Option<AgentOutput>,
+    estimate: Option<Estimate>,
+    trigger: Option<TriggerStatus>,
+}
+
+impl Cell {
+    fn complete(&self) -> bool {
+        self.state.is_some()
+            && self.output.is_some()
+            && self.estimate.is_some()
+            && self.trigger.is_some()
+    }
+}
+
+/// Rows by step and agent, the relay's last statistics, each node's last
+/// diagnostics.
+pub struct Collector {
+    agents: usize,
+    steps: u64,
+    cells: Vec<Cell>,
+    complete: usize,
+    pub links: Option<LinkStatsArray>,
+    pub diagnostics: BTreeMap<String, DiagnosticStatus>,
+}
+
+impl Collector {
+    pub fn new(sc: &Scenario) -> Collector {
+        let agents = sc.dims.agents();
+        Collector {
+            agents,
+            steps: sc.steps,
+            cells: vec![Cell::default(); agents * sc.steps as usize],
+            complete: 0,
+            links: None,
+            diagnostics: BTreeMap::new(),
+        }
+    }
+
+    fn cell(&mut self, step: u64, agent: usize) -> Option<&mut Cell> {
+        if step >= self.steps || agent >= self.agents {
+            return None;
+        }
+        self.cells.get_mut(step as usize * self.agents + agent)
+    }
+
+    fn update(&mut self, step: u64, agent: usize, f: impl FnOnce(&mut Cell)) {
+        if let Some(c) = self.cell(step, agent) {
+            let was = c.complete();
+            f(c);
+            if !was && c.complete() {
+                self.complete += 1;
+            }
+        }
+    }
+
+    pub fn state(&mut self, agent: usize, m: AgentState) {
+        self.update(m.step, agent, |c| c.state = Some(m));
+    }
+    pub fn output(&mut self, agent: usize, m: AgentOutput) {
+        self.update(m.step, agent, |c| c.output = Some(m));
+    }
+    pub fn estimate(&mut self, agent: usize, m: Estimate) {
+        self.update(m.step, agent, |c| c.estimate = Some(m));
+    }
+    pub fn trigger(&mut self, agent: usize, m: TriggerStatus) {
+        self.update(m.step, agent, |c| c.trigger = Some(m));
+    }
+
+    /// Rows still missing.
+    pub fn missing(&self) -> usize {
+        self.cells.len() - self.complete
+    }
+
+    /// The first missing (step, agent, what).
+    pub fn first_missing(&self) -> Option<(u64, usize, &'static str)> {
+        self.cells
+            .iter()
+            .enumerate()
+            .find(|(_, c)| !c.complete())
+            .map(|(i, c)| {
+                let what = if c.state.is_none() {
+                    "state"
+                } else if c.output.is_none() {
+                    "output"
+                } else if c.estimate.is_none() {
+                    "estimate"
+                } else {
+                    "trigger"
+                };
+                ((i / self.agents) as u64, i % self.agents, what)
+            })
+    }
+
+    /// The trajectory.csv text and the summary, from complete rows.
+    pub fn finish(&self, sc: &Scenario) -> (String, Summary) {
+        let d = sc.dims;
+        let mut csv = ftc_sim::output::trajectory_header(&d);
+        csv.push('\n');
+        let mut metrics = Metrics::new(sc);
+        let mut triggers = vec![(0u64, 0u64); self.agents];
+        let mut steps_seen = 0;
+        for k in 0..self.steps {
+            let row0 = &self.cells[k as usize * self.agents];
+            let Some(leader) = row0.state.as_ref() else {
+                break;
+            };
+            let leader_x = leader.x.clone();
+            let mut all = true;
+            for i in 0..self.agents {
+                let c = &self.cells[k as usize * self.agents + i];
+                let (Some(s), Some(o), Some(e), Some(t)) =
+                    (&c.state, &c.output, &c.estimate, &c.trigger)
+                else {
+                    all = false;
+                    break;
+                };
+                let row = Row {
+                    step: k,
+                    agent: i,
+                    x: &s.x,
+                    y: &o.y,
+                    u: &o.u,
+                    x_hat: &e.x_hat,
+                    f_a: &s.f_a,
+                    f_a_hat: &e.f_a_hat,
+                    f_s: &s.f_s,
+                    f_s_hat: &e.f_s_hat,
+                    triggered: t.fired,
+                    sigma: t.sigma,
+                    err_norm: t.err_norm,
+                };
+                ftc_sim::output::format_row(&mut csv, &row);
+                csv.push('\n');
+                let track = if i == 0 {
+                    0.0
+                } else {
+                    distance(&s.x, &leader_x)
+                };
+                metrics.observe(k, i, track, &s.f_a, &s.f_s, &e.f_a_hat, &e.f_s_hat);
+                if t.fired {
+                    triggers[i].0 += 1;
+                }
+                if t.stall {
+                    triggers[i].1 += 1;
+                }
+            }
+            if !all {
+                break;
+            }
+            steps_seen = k + 1;
+        }
+        let links: Vec<LinkSummary> = self
+            .links
+            .as_ref()
+            .map(|l| {
+                l.links
+                    .iter()
+                    .map(|s| LinkSummary {
+                        channel: s.channel.clone(),
+                        from: s.from_agent as usize,
+                        to: s.to_agent as usize,
+                        sent: s.sent,
+                        dropped: s.dropped,
+                        duplicated: s.duplicated,
+                        reordered: s.reordered,
+                        delay_histogram: s.delay_histogram.clone(),
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let control_packets = links
+            .iter()
+            .filter(|l| l.channel == "actuator")
+            .map(|l| l.sent)
+            .sum();
+        let arrivals = |role: &str| {
+            let mut a = ArrivalCounts::default();
+            for (name, st) in &self.diagnostics {
+                if name.ends_with(role) {
+                    a.accepted += value_of(st, "arrivals_accepted").unwrap_or(0);
+                    a.stale += value_of(st, "arrivals_stale").unwrap_or(0);
+                    a.duplicate += value_of(st, "arrivals_duplicate").unwrap_or(0);
+                    a.refused += value_of(st, "arrivals_refused").unwrap_or(0);
+                }
+            }
+            a
+        };
+        let counts = RunCounts {
+            steps: steps_seen,
+            triggers,
+            links,
+            control_packets,
+            sensor_arrivals: arrivals("/controller"),
+            actuator_arrivals: arrivals("/agent"),
+        };
+        (csv, Summary::from_parts(sc, &metrics, &counts))
+    }
+}
+
+/// ||a - b||, summed in index order from 0 (as the simulation's
+/// `metric_distance` on padded vectors, so the bits agree).
+pub fn distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .fold(0.0, |acc, (x, y)| acc + (x - y) * (x - y))
+        .sqrt()
+}

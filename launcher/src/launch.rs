@@ -1,0 +1,696 @@
+//! `ftc launch`: the whole graph on DDS. Starts every node (its own
+//! process, or with `--container` all on one shared participant in this
+//! process), waits for discovery, runs the steps (lockstep: advances
+//! /clock when every node has finished the step; realtime: each node on
+//! its own wall-clock timer), collects what the nodes publish, shuts down
+//! cleanly, and writes `trajectory.csv`, `summary.json` and `launch.json`.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use ftc_msgs::builtin_interfaces::Time;
+use ftc_msgs::diagnostic_msgs::DiagnosticArray;
+use ftc_msgs::ftc_msgs::{
+    AgentOutput, AgentState, Estimate, LinkStatsArray, StepDone, TriggerStatus,
+};
+use ftc_msgs::rosgraph_msgs::Clock;
+use ftc_params::{agent_namespace, ParamValue, Scenario};
+use ftc_rosnode::host::{create_publisher, create_subscription};
+use ftc_rosnode::setup::{NodeSetup, Role};
+use ftc_rosnode::topics::{self, QosClass};
+use futures::stream::select_all;
+use futures::StreamExt;
+use ros2_client::{Context, NodeName, NodeOptions};
+use tokio::process::{Child, Command};
+use tokio::sync::watch;
+
+use crate::collect::Collector;
+use crate::ScenarioArgs;
+
+#[derive(Args)]
+pub struct LaunchArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// lockstep: /clock advances when every node has finished the step (the
+    /// result equals `ftc sim`); realtime: each node on a wall-clock timer.
+    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
+    pub mode: String,
+    /// Realtime period in milliseconds (default: the scenario's sample_time).
+    #[arg(long)]
+    pub period_ms: Option<f64>,
+    /// Output directory (trajectory.csv, summary.json, launch.json, logs/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Restart a node that dies during the run.
+    #[arg(long)]
+    pub respawn: bool,
+    /// Run every node in this process on one shared DDS participant.
+    #[arg(long)]
+    pub container: bool,
+    /// Seconds to wait for every node to come up.
+    #[arg(long, default_value_t = 60.0)]
+    pub discovery_timeout: f64,
+    /// Seconds a lockstep step may take before the run fails.
+    #[arg(long, default_value_t = 30.0)]
+    pub step_timeout: f64,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// One node of the graph and its command line.
+#[derive(Debug, Clone)]
+pub struct NodeSpec {
+    pub role: Role,
+    pub agent: Option<usize>,
+    pub fqn: String,
+    pub args: Vec<String>,
+}
+
+impl NodeSpec {
+    pub fn binary(&self) -> &'static str {
+        match self.role {
+            Role::Agent => "agent_node",
+            Role::Observer => "observer_node",
+            Role::Controller => "controller_node",
+            Role::Netsim => "netsim_node",
+        }
+    }
+}
+
+/// Every node of the scenario's graph, with the arguments the launcher
+/// gives it (the same in processes and in the container).
+pub fn graph(
+    sc: &Scenario,
+    scenario_file: &Path,
+    params: &[String],
+    mode: &str,
+    period_ms: f64,
+    start_ns: Option<u64>,
+) -> Vec<NodeSpec> {
+    let mut common: Vec<String> = vec![
+        "-p".into(),
+        format!("mode:={mode}"),
+        "-p".into(),
+        format!("period_ms:={period_ms}"),
+    ];
+    if let Some(t) = start_ns {
+        common.extend(["-p".to_string(), format!("start_time_ns:={t}")]);
+    }
+    for p in params {
+        common.extend(["-p".to_string(), p.clone()]);
+    }
+    let mut out = Vec::new();
+    let mk = |role: Role, agent: Option<usize>| {
+        let mut args = vec![
+            "--ros-args".to_string(),
+            "--params-file".to_string(),
+            scenario_file.display().to_string(),
+        ];
+        let fqn = match agent {
+            Some(i) => {
+                args.extend([
+                    "-r".into(),
+                    format!("__ns:={}", agent_namespace(i)),
+                    "-p".into(),
+                    format!("agent:={i}"),
+                ]);
+                format!("{}/{}", agent_namespace(i), role.default_name())
+            }
+            None => format!("/{}", role.default_name()),
+        };
+        args.extend(common.iter().cloned());
+        NodeSpec {
+            role,
+            agent,
+            fqn,
+            args,
+        }
+    };
+    out.push(mk(Role::Netsim, None));
+    for i in 0..sc.dims.agents() {
+        out.push(mk(Role::Agent, Some(i)));
+        out.push(mk(Role::Observer, Some(i)));
+        if i > 0 {
+            out.push(mk(Role::Controller, Some(i)));
+        }
+    }
+    out
+}
+
+fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
+    match role {
+        Role::Agent => agent_node::node::run,
+        Role::Observer => observer_node::node::run,
+        Role::Controller => controller_node::node::run,
+        Role::Netsim => netsim_node::node::run,
+    }
+}
+
+/// The directory the node binaries are in: next to this executable.
+fn bin_dir() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find this executable: {e}"))?;
+    let dir = exe.parent().ok_or("executable has no directory")?;
+    // Test binaries live in target/<profile>/deps.
+    if dir.ends_with("deps") {
+        return Ok(dir.parent().unwrap_or(dir).to_path_buf());
+    }
+    Ok(dir.to_path_buf())
+}
+
+struct Proc {
+    spec: NodeSpec,
+    child: Option<Child>,
+    restarts: u32,
+    exit: Option<std::process::ExitStatus>,
+}
+
+fn spawn(spec: &NodeSpec, bins: &Path, logs: Option<&Path>) -> Result<Child, String> {
+    let path = bins.join(spec.binary());
+    if !path.exists() {
+        return Err(format!(
+            "node binary {} not found (build it: cargo build --release --workspace)",
+            path.display()
+        ));
+    }
+    let mut cmd = Command::new(&path);
+    cmd.args(&spec.args)
+        .stdin(std::process::Stdio::null())
+        .kill_on_drop(true);
+    if let Some(dir) = logs {
+        let name = spec.fqn.trim_start_matches('/').replace('/', ".");
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join(format!("{name}.log")))
+            .map_err(|e| format!("cannot open the log of {}: {e}", spec.fqn))?;
+        let f2 = f.try_clone().map_err(|e| e.to_string())?;
+        cmd.stdout(f).stderr(f2);
+    }
+    cmd.spawn()
+        .map_err(|e| format!("cannot start {}: {e}", path.display()))
+}
+
+fn signal(child: &Child, sig: i32) {
+    if let Some(pid) = child.id() {
+        // SAFETY: kill(2) on a child we started; no memory is touched.
+        unsafe {
+            libc_kill(pid as i32, sig);
+        }
+    }
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
+
+const SIGINT: i32 = 2;
+const SIGKILL: i32 = 9;
+
+/// Runs `ftc launch`.
+pub fn run(a: LaunchArgs) -> ExitCode {
+    let sc = match a.scenario.load() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(p) = a.period_ms {
+        if !(p > 0.0 && p.is_finite()) {
+            eprintln!("error: --period-ms {p} must be a number > 0");
+            return ExitCode::from(2);
+        }
+    }
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let local = tokio::task::LocalSet::new();
+    match rt.block_on(local.run_until(launch(a, sc))) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// The `-p` arguments every node gets: the user's, and the ablation flags.
+fn node_params(a: &ScenarioArgs) -> Result<Vec<String>, String> {
+    let o = a.overrides().map_err(|e| e.to_string())?;
+    Ok(o.iter()
+        .map(|(k, v)| format!("{k}:={}", cli_value(v)))
+        .collect())
+}
+
+fn cli_value(v: &ParamValue) -> String {
+    match v {
+        ParamValue::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
+    let t_start = Instant::now();
+    let realtime = a.mode == "realtime";
+    let period_ms = a.period_ms.unwrap_or(sc.sample_time * 1000.0);
+    let scenario_file = std::fs::canonicalize(&a.scenario.scenario)
+        .map_err(|e| format!("{}: {e}", a.scenario.scenario.display()))?;
+    let params = node_params(&a.scenario)?;
+    let provisional = graph(&sc, &scenario_file, &params, &a.mode, period_ms, None);
+    let n_nodes = provisional.len();
+    let start_ns = realtime
+        .then(|| ftc_rosnode::time::wall_ns() + 2_000_000_000 + 100_000_000 * n_nodes as u64);
+    let specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
+    // Check every node's arguments here, so a bad one fails before anything starts.
+    for s in &specs {
+        NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
+    }
+    let logs = match &a.out {
+        Some(d) => {
+            let l = d.join("logs");
+            let _ = std::fs::remove_dir_all(&l);
+            std::fs::create_dir_all(&l)
+                .map_err(|e| format!("cannot create {}: {e}", l.display()))?;
+            Some(l)
+        }
+        None => None,
+    };
+
+    // The launcher's own node: coordinator and collector.
+    let ctx = ftc_rosnode::context()?;
+    let mut node = ctx
+        .new_node(
+            NodeName::new("/", "ftc_launch").map_err(|e| e.to_string())?,
+            NodeOptions::new().enable_rosout(true),
+        )
+        .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
+    let clock_pub = create_publisher::<Clock>(&mut node, topics::CLOCK, QosClass::Clock)?;
+    let done_sub = create_subscription::<StepDone>(&mut node, topics::STEP_DONE, QosClass::Step)?;
+    let stats_sub =
+        create_subscription::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
+    let diag_sub = create_subscription::<DiagnosticArray>(
+        &mut node,
+        topics::DIAGNOSTICS,
+        QosClass::Diagnostics,
+    )?;
+    let mut state_subs = Vec::new();
+    let mut output_subs = Vec::new();
+    let mut est_subs = Vec::new();
+    let mut trig_subs = Vec::new();
+    for i in 0..sc.dims.agents() {
+        let ns = agent_namespace(i);
+        state_subs.push(create_subscription::<AgentState>(
+            &mut node,
+            &format!("{ns}/{}", topics::STATE),
+            QosClass::Step,
+        )?);
+        output_subs.push(create_subscription::<AgentOutput>(
+            &mut node,
+            &format!("{ns}/{}", topics::OUTPUT),
+            QosClass::Step,
+        )?);
+        est_subs.push(create_subscription::<Estimate>(
+            &mut node,
+            &format!("{ns}/{}", topics::ESTIMATE),
+            QosClass::Step,
+        )?);
+        trig_subs.push(create_subscription::<TriggerStatus>(
+            &mut node,
+            &format!("{ns}/{}", topics::TRIGGER),
+            QosClass::Step,
+        )?);
+    }
+    let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
+    tokio::spawn(async move {
+        let _ = spinner.spin().await;
+    });
+
+    // Start the nodes.
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let mut procs: Vec<Proc> = Vec::new();
+    let bins = bin_dir()?;
+    let mut container_tasks: Vec<(NodeSpec, tokio::task::JoinHandle<Result<(), String>>)> =
+        Vec::new();
+    let start_container_node = |s: &NodeSpec,
+                                ctx: &Context,
+                                stop: &watch::Receiver<bool>|
+     -> Result<tokio::task::JoinHandle<Result<(), String>>, String> {
+        let setup =
+            NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
+        let fut = node_fn(s.role)(ctx.clone(), setup, stop.clone());
+        Ok(tokio::task::spawn_local(fut))
+    };
+    for s in &specs {
+        if a.container {
+            container_tasks.push((s.clone(), start_container_node(s, &ctx, &stop_rx)?));
+        } else {
+            let child = spawn(s, &bins, logs.as_deref())?;
+            procs.push(Proc {
+                spec: s.clone(),
+                child: Some(child),
+                restarts: 0,
+                exit: None,
+            });
+        }
+    }
+    if !a.quiet {
+        eprintln!(
+            "launched {} nodes ({}, {} mode{}) in domain {}",
+            specs.len(),
+            if a.container {
+                "one process"
+            } else {
+                "one process each"
+            },
+            a.mode,
+            if realtime {
+                format!(", period {period_ms} ms")
+            } else {
+                String::new()
+            },
+            ftc_rosnode::domain_id()?
+        );
+    }
+
+    let expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
+    let mut ready: BTreeSet<String> = BTreeSet::new();
+    let mut done: BTreeMap<String, u64> = BTreeMap::new();
+    let mut collector = Collector::new(&sc);
+    let sample_ns = ftc_rosnode::sample_ns(sc.sample_time);
+    let steps = sc.steps;
+    let mut k: Option<u64> = None; // the step /clock shows
+    let mut finished_steps = false;
+    let mut failure: Option<String> = None;
+    let mut last_progress = Instant::now();
+    let discovery_deadline = Instant::now() + Duration::from_secs_f64(a.discovery_timeout);
+    let mut interrupted = false;
+
+    let done_stream = done_sub.async_stream();
+    futures::pin_mut!(done_stream);
+    let stats_stream = stats_sub.async_stream();
+    futures::pin_mut!(stats_stream);
+    let diag_stream = diag_sub.async_stream();
+    futures::pin_mut!(diag_stream);
+    let states = select_all(
+        state_subs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+    );
+    futures::pin_mut!(states);
+    let outputs = select_all(
+        output_subs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+    );
+    futures::pin_mut!(outputs);
+    let ests = select_all(
+        est_subs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+    );
+    futures::pin_mut!(ests);
+    let trigs = select_all(
+        trig_subs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+    );
+    futures::pin_mut!(trigs);
+    let mut tick = tokio::time::interval(Duration::from_millis(50));
+    let ctrl_c = ftc_rosnode::run::wait_for_signal();
+    futures::pin_mut!(ctrl_c);
+    let rt_clock_start = start_ns;
+    let mut step_times: Vec<Duration> = Vec::new();
+    let mut run_started: Option<Instant> = None;
+
+    loop {
+        // Advance the run as far as it can go.
+        if k.is_none() && ready.is_superset(&expected) {
+            if !a.quiet {
+                eprintln!(
+                    "all {} nodes up after {:.1} s",
+                    expected.len(),
+                    t_start.elapsed().as_secs_f64()
+                );
+            }
+            run_started = Some(Instant::now());
+            if !realtime {
+                k = Some(0);
+                let _ = clock_pub.publish(Clock {
+                    clock: Time::of_step(0, sample_ns),
+                });
+                last_progress = Instant::now();
+            } else {
+                k = Some(0);
+            }
+        }
+        if let Some(cur) = k {
+            if !realtime
+                && !finished_steps
+                && expected
+                    .iter()
+                    .all(|n| done.get(n).is_some_and(|&d| d >= cur))
+            {
+                step_times.push(last_progress.elapsed());
+                if cur + 1 < steps {
+                    k = Some(cur + 1);
+                    let _ = clock_pub.publish(Clock {
+                        clock: Time::of_step(cur + 1, sample_ns),
+                    });
+                    last_progress = Instant::now();
+                } else {
+                    finished_steps = true;
+                }
+            }
+            if realtime && !finished_steps {
+                let now_step = rt_clock_start.and_then(|t0| {
+                    let now = ftc_rosnode::time::wall_ns();
+                    (now >= t0).then(|| (now - t0) / (period_ms * 1e6) as u64)
+                });
+                if let Some(s) = now_step {
+                    if s > cur
+                        || (cur == 0
+                            && s == 0
+                            && collector.missing() == (steps as usize) * sc.dims.agents())
+                    {
+                        let _ = clock_pub.publish(Clock {
+                            clock: Time::of_step(s.min(steps), sample_ns),
+                        });
+                        k = Some(s);
+                    }
+                    if s >= steps {
+                        finished_steps = true;
+                    }
+                }
+            }
+        }
+        let finals_in = {
+            let last = steps.saturating_sub(1);
+            let stats_ok = collector.links.as_ref().is_some_and(|l| l.step >= last);
+            let diags_ok = expected.iter().all(|n| {
+                collector.diagnostics.get(n).is_some_and(|st| {
+                    st.values.iter().any(|kv| {
+                        kv.key == "last_step" && kv.value.parse::<u64>().is_ok_and(|v| v >= last)
+                    })
+                })
+            });
+            stats_ok && diags_ok
+        };
+        if finished_steps && collector.missing() == 0 && finals_in {
+            break;
+        }
+        if failure.is_some() || interrupted {
+            break;
+        }
+        tokio::select! {
+            Some(r) = done_stream.next() => if let Ok((d, _)) = r {
+                if d.step == StepDone::READY {
+                    ready.insert(d.node);
+                } else {
+                    let e = done.entry(d.node).or_insert(0);
+                    *e = (*e).max(d.step);
+                }
+            },
+            Some((i, r)) = states.next() => if let Ok((m, _)) = r { collector.state(i, m) },
+            Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { collector.output(i, m) },
+            Some((i, r)) = ests.next() => if let Ok((m, _)) = r { collector.estimate(i, m) },
+            Some((i, r)) = trigs.next() => if let Ok((m, _)) = r { collector.trigger(i, m) },
+            Some(r) = stats_stream.next() => if let Ok((m, _)) = r {
+                if collector.links.as_ref().is_none_or(|l| m.step >= l.step) { collector.links = Some(m); }
+            },
+            Some(r) = diag_stream.next() => if let Ok((m, _)) = r {
+                for st in m.status { collector.diagnostics.insert(st.name.clone(), st); }
+            },
+            _ = tick.tick() => {
+                // Children: respawn or fail.
+                for p in &mut procs {
+                    if let Some(c) = p.child.as_mut() {
+                        if let Ok(Some(status)) = c.try_wait() {
+                            p.child = None;
+                            p.exit = Some(status);
+                            let early = !finished_steps || !status.success();
+                            if early && a.respawn && !finished_steps {
+                                p.restarts += 1;
+                                if !a.quiet {
+                                    eprintln!("{} exited ({status}); restarting it (restart {})", p.spec.fqn, p.restarts);
+                                }
+                                match spawn(&p.spec, &bins, logs.as_deref()) {
+                                    Ok(c) => { p.child = Some(c); p.exit = None; }
+                                    Err(e) => failure = Some(e),
+                                }
+                            } else if early && !status.success() {
+                                failure = Some(format!("{} failed ({status})", p.spec.fqn));
+                            }
+                        }
+                    }
+                }
+                for (spec, h) in &mut container_tasks {
+                    if h.is_finished() && !finished_steps {
+                        let res = futures::FutureExt::now_or_never(&mut *h);
+                        let msg = match res {
+                            Some(Ok(Ok(()))) => format!("{} stopped early", spec.fqn),
+                            Some(Ok(Err(e))) => format!("{} failed: {e}", spec.fqn),
+                            Some(Err(e)) => format!("{} panicked: {e}", spec.fqn),
+                            None => continue,
+                        };
+                        if a.respawn {
+                            if !a.quiet { eprintln!("{msg}; restarting it"); }
+                            *h = start_container_node(spec, &ctx, &stop_rx)?;
+                        } else {
+                            failure = Some(msg);
+                        }
+                    }
+                }
+                if k.is_none() && Instant::now() > discovery_deadline {
+                    let missing: Vec<&String> = expected.difference(&ready).collect();
+                    failure = Some(format!("nodes not up after {} s: {missing:?}", a.discovery_timeout));
+                }
+                if !realtime && k.is_some() && !finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) {
+                    let cur = k.unwrap_or(0);
+                    let late: Vec<&String> = expected.iter().filter(|n| done.get(*n).is_none_or(|&d| d < cur)).collect();
+                    failure = Some(format!("step {cur} not finished after {} s by {late:?}", a.step_timeout));
+                }
+                if finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) + Duration::from_secs(if realtime { 5 } else { 0 }) {
+                    let what = collector.first_missing().map(|(s, i, w)| format!("{w} of {} at step {s}", ftc_params::agent_name(i))).unwrap_or_else(|| "final statistics".into());
+                    failure = Some(format!("run finished but {} rows are missing (first: {what})", collector.missing()));
+                }
+                if realtime && finished_steps && step_times.is_empty() {
+                    step_times.push(Duration::ZERO);
+                    last_progress = Instant::now();
+                }
+            },
+            _ = &mut ctrl_c => { interrupted = true; },
+        }
+    }
+
+    // Shut down: ask nodes to stop, wait, then kill what is left.
+    let _ = stop_tx.send(true);
+    for p in &procs {
+        if let Some(c) = &p.child {
+            signal(c, SIGINT);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    for p in &mut procs {
+        if let Some(c) = p.child.as_mut() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match tokio::time::timeout(left, c.wait()).await {
+                Ok(Ok(st)) => p.exit = Some(st),
+                _ => {
+                    signal(c, SIGKILL);
+                    let _ = c.wait().await;
+                }
+            }
+        }
+    }
+    for (_, h) in container_tasks {
+        let _ = tokio::time::timeout(Duration::from_secs(5), h).await;
+    }
+    if interrupted {
+        eprintln!("interrupted: nodes stopped");
+        return Ok(ExitCode::from(130));
+    }
+    if let Some(f) = failure {
+        return Err(f);
+    }
+    let run_time = run_started.map(|t| t.elapsed()).unwrap_or_default();
+    let (csv, summary) = collector.finish(&sc);
+    let mut counters: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    for (name, st) in &collector.diagnostics {
+        counters.insert(
+            name.clone(),
+            st.values
+                .iter()
+                .map(|kv| (kv.key.clone(), kv.value.clone()))
+                .collect(),
+        );
+    }
+    let deadline_misses: u64 = collector
+        .diagnostics
+        .values()
+        .map(|st| ftc_rosnode::diag::value_of(st, "deadline_misses").unwrap_or(0))
+        .sum();
+    let rejected: u64 = collector
+        .diagnostics
+        .values()
+        .map(|st| ftc_rosnode::diag::value_of(st, "rejected").unwrap_or(0))
+        .sum();
+    let launch = serde_json::json!({
+        "mode": a.mode,
+        "container": a.container,
+        "period_ms": period_ms,
+        "nodes": specs.len(),
+        "steps": steps,
+        "run_seconds": run_time.as_secs_f64(),
+        "steps_per_second": if run_time.as_secs_f64() > 0.0 { steps as f64 / run_time.as_secs_f64() } else { 0.0 },
+        "deadline_misses": deadline_misses,
+        "rejected_messages": rejected,
+        "restarts": procs.iter().map(|p| (p.spec.fqn.clone(), p.restarts)).filter(|(_, r)| *r > 0).collect::<BTreeMap<_, _>>(),
+        "node_counters": counters,
+    });
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        std::fs::write(dir.join("trajectory.csv"), &csv).map_err(|e| e.to_string())?;
+        ftc_sim::output::write_summary(dir, &summary).map_err(|e| e.to_string())?;
+        std::fs::write(
+            dir.join("launch.json"),
+            serde_json::to_string_pretty(&launch).expect("json") + "\n",
+        )
+        .map_err(|e| e.to_string())?;
+    }
+    if !a.quiet {
+        print!("{}", summary.table());
+        println!(
+            "{} mode: {} steps in {:.2} s ({:.0} steps/s), {} deadline misses, {} rejected messages",
+            a.mode,
+            steps,
+            run_time.as_secs_f64(),
+            launch["steps_per_second"].as_f64().unwrap_or(0.0),
+            deadline_misses,
+            rejected
+        );
+        if let Some(d) = &a.out {
+            println!(
+                "wrote {}/trajectory.csv, summary.json, launch.json, logs/",
+                d.display()
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

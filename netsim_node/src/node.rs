@@ -1,0 +1,475 @@
+//! The delay-injecting relay as a ROS 2 node (`/netsim`), for both
+//! channels: every trigger packet (`/<agent>/packet`) and every control
+//! sequence (`/follower_i/control`) crosses it, and each link's seeded
+//! model decides its fate. Out: `/follower_i/packets_in`,
+//! `/follower_i/control_in` (one delivery per receiver per step, empty or
+//! not), `/netsim/link_stats`, `/ftc/step_done`, `/diagnostics`.
+//!
+//! Lockstep: on /clock = k it hands over what is due at k, then closes step
+//! k once every observer and controller has reported step k done and every
+//! packet they announced has arrived. Realtime: it hands over at the start
+//! of each period; a packet that arrives after its due step goes out at the
+//! next one and counts as late. Settable at run time: network.loss,
+//! network.sensor.loss, network.actuator.loss (Bernoulli).
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+use ftc_msgs::ftc_msgs::{
+    ControlDelivery, ControlSequence, LinkStats, LinkStatsArray, PacketDelivery, StepDone,
+    TriggerPacket,
+};
+use ftc_msgs::rosgraph_msgs::Clock;
+use ftc_params::{agent_namespace, LossModel, Scenario};
+use ftc_rosnode::host::as_f64;
+use ftc_rosnode::run::{linger, stopped, NodeFuture};
+use ftc_rosnode::setup::{Mode, NodeSetup};
+use ftc_rosnode::time::{step_of, Schedule};
+use ftc_rosnode::topics::{self, QosClass};
+use ftc_rosnode::validate::{self, Reject};
+use ftc_rosnode::NodeHost;
+use futures::stream::select_all;
+use futures::StreamExt;
+use ros2_client::{Context, ParameterValue, Publisher};
+use tokio::sync::watch;
+
+use crate::{Channel, Link};
+
+pub const SETTABLE: &[&str] = &[
+    "network.loss",
+    "network.sensor.loss",
+    "network.actuator.loss",
+];
+
+pub fn validate_param(name: &str, v: &ParameterValue) -> Result<(), String> {
+    match as_f64(v) {
+        Some(p) if (0.0..=1.0).contains(&p) => Ok(()),
+        Some(p) => Err(format!("{name} = {p} is not a probability in [0, 1]")),
+        None => Err(format!("{name} must be a number in [0, 1]")),
+    }
+}
+
+/// The relay's state, apart from DDS.
+pub struct Relay {
+    pub sensor_links: Vec<Link>,
+    pub actuator_links: Vec<Link>,
+    /// Sensor links leaving each agent.
+    out: Vec<Vec<usize>>,
+    pub late: HashMap<(Channel, usize, usize), u64>,
+    pub delivered: HashMap<(Channel, usize, usize), u64>,
+    sensor_due: BTreeMap<u64, Vec<(usize, TriggerPacket)>>,
+    actuator_due: BTreeMap<u64, Vec<ControlSequence>>,
+    /// Steps 0..delivered_upto have been handed over.
+    pub delivered_upto: u64,
+}
+
+impl Relay {
+    pub fn new(sc: &Scenario) -> Relay {
+        let tau_bar = sc.network.tau_bar;
+        let seed = sc.network.seed;
+        let subs = sc.subscriber_lists();
+        let mut sensor_links = Vec::new();
+        let mut out = vec![Vec::new(); sc.dims.agents()];
+        for (j, list) in subs.iter().enumerate() {
+            for &i in list {
+                out[j].push(sensor_links.len());
+                sensor_links.push(Link::new(
+                    Channel::Sensor,
+                    j,
+                    i,
+                    &sc.network.sensor,
+                    tau_bar,
+                    seed,
+                ));
+            }
+        }
+        let actuator_links = (1..sc.dims.agents())
+            .map(|i| Link::new(Channel::Actuator, i, i, &sc.network.actuator, tau_bar, seed))
+            .collect();
+        Relay {
+            sensor_links,
+            actuator_links,
+            out,
+            late: HashMap::new(),
+            delivered: HashMap::new(),
+            sensor_due: BTreeMap::new(),
+            actuator_due: BTreeMap::new(),
+            delivered_upto: 0,
+        }
+    }
+
+    fn due_step(&mut self, ch: Channel, from: usize, to: usize, stamp: u64, delay: u32) -> u64 {
+        let due = stamp + delay as u64;
+        if due < self.delivered_upto {
+            *self.late.entry((ch, from, to)).or_insert(0) += 1;
+            self.delivered_upto
+        } else {
+            due
+        }
+    }
+
+    /// A trigger packet from agent j enters the network.
+    pub fn packet(&mut self, p: TriggerPacket) {
+        let j = p.agent as usize;
+        for li in self.out[j].clone() {
+            let fate = self.sensor_links[li].transmit();
+            let to = self.sensor_links[li].to;
+            for d in fate.delays() {
+                let due = self.due_step(Channel::Sensor, j, to, p.stamp_step, d);
+                self.sensor_due
+                    .entry(due)
+                    .or_default()
+                    .push((to, p.clone()));
+            }
+        }
+    }
+
+    /// A control sequence for follower i enters the network.
+    pub fn sequence(&mut self, s: ControlSequence) {
+        let i = s.agent as usize;
+        let fate = self.actuator_links[i - 1].transmit();
+        for d in fate.delays() {
+            let due = self.due_step(Channel::Actuator, i, i, s.generation_step, d);
+            self.actuator_due.entry(due).or_default().push(s.clone());
+        }
+    }
+
+    /// Everything due at step k, per receiver, in the canonical order
+    /// (stamp, then sender) the reference simulation hands it over in.
+    pub fn take_due(
+        &mut self,
+        k: u64,
+        followers: usize,
+    ) -> (Vec<Vec<TriggerPacket>>, Vec<Vec<ControlSequence>>) {
+        let mut pk: Vec<Vec<TriggerPacket>> = vec![Vec::new(); followers + 1];
+        let mut cs: Vec<Vec<ControlSequence>> = vec![Vec::new(); followers + 1];
+        let due_s: Vec<u64> = self.sensor_due.range(..=k).map(|(s, _)| *s).collect();
+        for s in due_s {
+            for (to, p) in self.sensor_due.remove(&s).unwrap_or_default() {
+                *self
+                    .delivered
+                    .entry((Channel::Sensor, p.agent as usize, to))
+                    .or_insert(0) += 1;
+                pk[to].push(p);
+            }
+        }
+        let due_a: Vec<u64> = self.actuator_due.range(..=k).map(|(s, _)| *s).collect();
+        for s in due_a {
+            for q in self.actuator_due.remove(&s).unwrap_or_default() {
+                let i = q.agent as usize;
+                *self.delivered.entry((Channel::Actuator, i, i)).or_insert(0) += 1;
+                cs[i].push(q);
+            }
+        }
+        for v in &mut pk {
+            v.sort_by_key(|p| (p.stamp_step, p.agent));
+        }
+        for v in &mut cs {
+            v.sort_by_key(|q| q.generation_step);
+        }
+        self.delivered_upto = k + 1;
+        (pk, cs)
+    }
+
+    pub fn stats(&self) -> Vec<LinkStats> {
+        self.sensor_links
+            .iter()
+            .chain(&self.actuator_links)
+            .map(|l| {
+                let key = (l.channel, l.from, l.to);
+                LinkStats {
+                    channel: l.channel.name().to_string(),
+                    from_agent: l.from as u32,
+                    to_agent: l.to as u32,
+                    sent: l.stats.sent,
+                    dropped: l.stats.dropped,
+                    duplicated: l.stats.duplicated,
+                    reordered: l.stats.reordered,
+                    delivered: self.delivered.get(&key).copied().unwrap_or(0),
+                    late: self.late.get(&key).copied().unwrap_or(0),
+                    delay_histogram: l.stats.delay_histogram.clone(),
+                }
+            })
+            .collect()
+    }
+
+    pub fn set_loss(&mut self, channel: Option<Channel>, p: f64) {
+        for l in self
+            .sensor_links
+            .iter_mut()
+            .chain(self.actuator_links.iter_mut())
+        {
+            if channel.is_none_or(|c| c == l.channel) {
+                l.set_loss(LossModel::Bernoulli(p));
+            }
+        }
+    }
+}
+
+pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
+    Box::pin(run_relay(ctx, setup, stop))
+}
+
+struct Outs {
+    packets: Vec<Publisher<PacketDelivery>>,
+    control: Vec<Publisher<ControlDelivery>>,
+}
+
+fn deliver(host: &mut NodeHost, relay: &mut Relay, outs: &Outs, k: u64, followers: usize) {
+    let (pk, cs) = relay.take_due(k, followers);
+    for (i, (packets, sequences)) in pk.into_iter().zip(cs).enumerate().skip(1) {
+        let header = host.header(k);
+        host.publish(
+            &outs.packets[i - 1],
+            PacketDelivery {
+                header: header.clone(),
+                step: k,
+                receiver: i as u32,
+                packets,
+            },
+        );
+        host.publish(
+            &outs.control[i - 1],
+            ControlDelivery {
+                header,
+                step: k,
+                receiver: i as u32,
+                sequences,
+            },
+        );
+    }
+}
+
+async fn run_relay(
+    ctx: Context,
+    setup: NodeSetup,
+    mut stop: watch::Receiver<bool>,
+) -> Result<(), String> {
+    let sc = setup.scenario.clone();
+    let dims = sc.dims;
+    let nf = dims.followers;
+    let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
+    let mut packet_subs = Vec::new();
+    for j in 0..dims.agents() {
+        packet_subs.push(host.subscription::<TriggerPacket>(
+            &format!("{}/{}", agent_namespace(j), topics::PACKET),
+            QosClass::Step,
+        )?);
+    }
+    let mut control_subs = Vec::new();
+    let mut outs = Outs {
+        packets: Vec::new(),
+        control: Vec::new(),
+    };
+    for i in 1..=nf {
+        let ns = agent_namespace(i);
+        control_subs.push(host.subscription::<ControlSequence>(
+            &format!("{ns}/{}", topics::CONTROL),
+            QosClass::Step,
+        )?);
+        outs.packets.push(host.publisher::<PacketDelivery>(
+            &format!("{ns}/{}", topics::PACKETS_IN),
+            QosClass::Step,
+        )?);
+        outs.control.push(host.publisher::<ControlDelivery>(
+            &format!("{ns}/{}", topics::CONTROL_IN),
+            QosClass::Step,
+        )?);
+    }
+    let stats_pub = host.publisher::<LinkStatsArray>(topics::LINK_STATS, QosClass::Step)?;
+    let clock_sub = host.subscription::<Clock>(topics::CLOCK, QosClass::Clock)?;
+    let done_sub = host.subscription::<StepDone>(topics::STEP_DONE, QosClass::Step)?;
+
+    let mut relay = Relay::new(&sc);
+    let observers: Vec<String> = (0..dims.agents())
+        .map(|j| format!("{}/observer", agent_namespace(j)))
+        .collect();
+    let controllers: Vec<String> = (1..=nf)
+        .map(|i| format!("{}/controller", agent_namespace(i)))
+        .collect();
+    // Lockstep bookkeeping: per step, what each sender announced and what arrived.
+    let mut announced: BTreeMap<u64, HashMap<String, u32>> = BTreeMap::new();
+    let mut arrived: BTreeMap<u64, HashMap<String, u32>> = BTreeMap::new();
+    let mut seen: BTreeSet<(u64, u32, bool)> = BTreeSet::new();
+    let realtime = setup.mode == Mode::Realtime;
+    let schedule = Schedule::new(
+        setup
+            .start_time_ns
+            .unwrap_or_else(ftc_rosnode::time::wall_ns),
+        setup.period_ms,
+    );
+    let mut clock_step: Option<u64> = None;
+    let mut closed: u64 = 0; // steps 0..closed are closed
+
+    let packets = select_all(
+        packet_subs
+            .iter()
+            .enumerate()
+            .map(|(j, s)| s.async_stream().map(move |r| (j, r)).boxed_local()),
+    );
+    futures::pin_mut!(packets);
+    let controls = select_all(
+        control_subs
+            .iter()
+            .enumerate()
+            .map(|(c, s)| s.async_stream().map(move |r| (c + 1, r)).boxed_local()),
+    );
+    futures::pin_mut!(controls);
+    let clock_stream = clock_sub.async_stream();
+    futures::pin_mut!(clock_stream);
+    let done_stream = done_sub.async_stream();
+    futures::pin_mut!(done_stream);
+    let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
+    host.step_done(StepDone::READY, 0);
+
+    let steps = sc.steps;
+    loop {
+        // Hand over what is due, and close steps, as far as possible.
+        loop {
+            let mut progressed = false;
+            if relay.delivered_upto < steps {
+                let k = relay.delivered_upto;
+                let can = if realtime {
+                    if setup.use_sim_time {
+                        clock_step.is_some_and(|c| c >= k)
+                    } else {
+                        schedule.current().is_some_and(|c| c >= k)
+                    }
+                } else {
+                    clock_step.is_some_and(|c| c >= k) && closed == k
+                };
+                if can {
+                    if realtime && !setup.use_sim_time && schedule.current().is_some_and(|c| c > k)
+                    {
+                        host.counters.inc("deadline_misses");
+                    }
+                    deliver(&mut host, &mut relay, &outs, k, nf);
+                    progressed = true;
+                }
+            }
+            if closed < relay.delivered_upto {
+                let k = closed;
+                let complete = realtime || {
+                    let ann = announced.get(&k);
+                    let arr = arrived.get(&k);
+                    observers.iter().chain(&controllers).all(|n| {
+                        ann.and_then(|a| a.get(n))
+                            .is_some_and(|&s| arr.and_then(|a| a.get(n)).copied().unwrap_or(0) >= s)
+                    })
+                };
+                if complete {
+                    announced.remove(&k);
+                    arrived.remove(&k);
+                    if !realtime {
+                        host.step_done(k, 0);
+                    } else {
+                        host.counters.last_step = Some(k);
+                    }
+                    closed += 1;
+                    progressed = true;
+                    if closed % 100 == 0 || closed == steps {
+                        let m = LinkStatsArray {
+                            header: host.header(k),
+                            step: k,
+                            links: relay.stats(),
+                        };
+                        host.publish(&stats_pub, m);
+                    }
+                }
+            }
+            if !progressed {
+                break;
+            }
+        }
+        if closed >= steps {
+            break;
+        }
+        let wake = if realtime && !setup.use_sim_time {
+            schedule.at(relay.delivered_upto, 0.0)
+        } else {
+            tokio::time::Instant::now() + std::time::Duration::from_secs(3600)
+        };
+        tokio::select! {
+            Some((j, r)) = packets.next() => match r {
+                Ok((p, _)) => {
+                    host.counters.inc("messages_in");
+                    let check = if p.agent as usize != j { Err(Reject::UnknownAgent) } else {
+                        validate::vector(&p.x_hat, dims.n)
+                            .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
+                            .and_then(|_| validate::vector(&p.u, dims.m))
+                            .and_then(|_| validate::step(p.stamp_step, closed))
+                            .and_then(|_| if !realtime && p.stamp_step < closed { Err(Reject::Stale) } else { Ok(()) })
+                            .and_then(|_| if seen.contains(&(p.stamp_step, p.agent, false)) { Err(Reject::Duplicate) } else { Ok(()) })
+                    };
+                    match check {
+                        Ok(()) => {
+                            seen.insert((p.stamp_step, p.agent, false));
+                            *arrived.entry(p.stamp_step).or_default().entry(observers[j].clone()).or_insert(0) += 1;
+                            relay.packet(p);
+                        }
+                        Err(r) => host.counters.reject(r.reason()),
+                    }
+                }
+                Err(_) => host.counters.reject("undecodable"),
+            },
+            Some((i, r)) = controls.next() => match r {
+                Ok((s, _)) => {
+                    host.counters.inc("messages_in");
+                    let check = if s.agent as usize != i { Err(Reject::UnknownAgent) }
+                        else if s.m as usize != dims.m || s.horizon != sc.network.tau_bar || s.u.len() != (s.horizon as usize + 1) * dims.m { Err(Reject::WrongLength) }
+                        else if s.u.iter().any(|x| !x.is_finite()) { Err(Reject::NotFinite) }
+                        else if let Err(r) = validate::step(s.generation_step, closed) { Err(r) }
+                        else if !realtime && s.generation_step < closed { Err(Reject::Stale) }
+                        else if seen.contains(&(s.generation_step, s.agent, true)) { Err(Reject::Duplicate) }
+                        else { Ok(()) };
+                    match check {
+                        Ok(()) => {
+                            seen.insert((s.generation_step, s.agent, true));
+                            *arrived.entry(s.generation_step).or_default().entry(controllers[i - 1].clone()).or_insert(0) += 1;
+                            relay.sequence(s);
+                        }
+                        Err(r) => host.counters.reject(r.reason()),
+                    }
+                }
+                Err(_) => host.counters.reject("undecodable"),
+            },
+            Some(r) = done_stream.next() => if let Ok((d, _)) = r {
+                if d.step != StepDone::READY && d.step >= closed && (observers.contains(&d.node) || controllers.contains(&d.node)) {
+                    announced.entry(d.step).or_default().insert(d.node, d.sent);
+                }
+            },
+            Some(r) = clock_stream.next() => if let Ok((c, _)) = r {
+                let k = step_of(&c.clock, host.sample_ns);
+                clock_step = Some(clock_step.map_or(k, |s| s.max(k)));
+            },
+            Some((name, value)) = host.next_param() => {
+                if let Some(p) = as_f64(&value) {
+                    let ch = match name.as_str() {
+                        "network.sensor.loss" => Some(Channel::Sensor),
+                        "network.actuator.loss" => Some(Channel::Actuator),
+                        _ => None,
+                    };
+                    relay.set_loss(ch, p);
+                    host.log(log::Level::Info, &format!("{name} set to {p}"));
+                }
+            },
+            _ = diag.tick() => host.publish_diagnostics(),
+            _ = tokio::time::sleep_until(wake) => {},
+            _ = stopped(&mut stop) => break,
+        }
+        // Forget duplicate guards far in the past.
+        if closed > 256 {
+            let horizon = closed - 256;
+            seen.retain(|(s, _, _)| *s >= horizon);
+        }
+    }
+    let last = closed.saturating_sub(1);
+    let m = LinkStatsArray {
+        header: host.header(last),
+        step: last,
+        links: relay.stats(),
+    };
+    host.publish(&stats_pub, m);
+    host.publish_diagnostics();
+    linger(&mut stop).await;
+    Ok(())
+}
