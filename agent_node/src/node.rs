@@ -12,7 +12,7 @@
 
 use std::collections::BTreeMap;
 
-use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, ControlDelivery, FaultCommand, StepDone};
+use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, ControlDelivery, FaultCommand};
 use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_params::model::load;
 use ftc_params::{Fault, FaultKind, FaultShape, Model, Vect};
@@ -137,6 +137,7 @@ where
     let sc = setup.scenario.clone();
     let dims = sc.dims;
     let i = setup.agent.expect("an agent node has an agent");
+    let realtime = setup.mode == Mode::Realtime;
     let model = Model::new(&sc, d);
     let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
     let out_pub = host.publisher::<AgentOutput>(topics::OUTPUT, QosClass::Step)?;
@@ -146,7 +147,14 @@ where
     } else {
         None
     };
-    let clock_sub = host.subscription::<Clock>(topics::CLOCK, QosClass::Clock)?;
+    // Lockstep: only the leader steps on /clock (followers step on the
+    // relay's deliveries); realtime on /clock only with use_sim_time.
+    let wants_clock = if realtime { setup.use_sim_time } else { i == 0 };
+    let clock_sub = if wants_clock {
+        Some(host.subscription::<Clock>(topics::CLOCK, QosClass::Clock)?)
+    } else {
+        None
+    };
     let fault_sub = host.subscription::<FaultCommand>(topics::FAULT_INJECT, QosClass::Command)?;
 
     let mut plant = Plant::new(&model, &sc.x0[i], FaultSet::for_agent(&sc, i));
@@ -157,7 +165,6 @@ where
     let mut next: u64 = 0;
     let mut pending: BTreeMap<u64, ControlDelivery> = BTreeMap::new();
     let mut clock_step: Option<u64> = None;
-    let realtime = setup.mode == Mode::Realtime;
     let schedule = Schedule::new(
         setup
             .start_time_ns
@@ -171,12 +178,15 @@ where
         None => futures::stream::pending().right_stream(),
     };
     futures::pin_mut!(control_stream);
-    let clock_stream = clock_sub.async_stream();
+    let clock_stream = match &clock_sub {
+        Some(s) => s.async_stream().left_stream(),
+        None => futures::stream::pending().right_stream(),
+    };
     futures::pin_mut!(clock_stream);
     let fault_stream = fault_sub.async_stream();
     futures::pin_mut!(fault_stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
-    host.step_done(StepDone::READY, 0);
+    host.ready();
     host.log(
         log::Level::Info,
         &format!(
@@ -269,7 +279,7 @@ where
             host.publish(&state_pub, state);
             // x(k+1).
             plant.advance(&model, &u);
-            host.step_done(next, 0);
+            host.counters.last_step = Some(next);
             next += 1;
         }
         if next >= sc.steps {

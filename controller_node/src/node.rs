@@ -8,7 +8,7 @@
 
 use std::collections::BTreeMap;
 
-use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery, StepDone};
+use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery};
 use ftc_params::model::load;
 use ftc_params::{Model, Vect};
 use ftc_rosnode::run::{linger, stopped, NodeFuture};
@@ -65,7 +65,7 @@ where
     let stream = sub.async_stream();
     futures::pin_mut!(stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
-    host.step_done(StepDone::READY, 0);
+    host.ready();
 
     while next < sc.steps {
         while let Some(del) = pending.remove(&next) {

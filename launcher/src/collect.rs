@@ -86,6 +86,26 @@ impl Collector {
         self.cells.len() - self.complete
     }
 
+    /// Which agents' nodes have not delivered their rows of step k.
+    pub fn late_nodes(&self, k: u64) -> Vec<String> {
+        let mut out = Vec::new();
+        for i in 0..self.agents {
+            if let Some(c) = self.cells.get(k as usize * self.agents + i) {
+                let ns = ftc_params::agent_namespace(i);
+                if c.state.is_none() || c.output.is_none() {
+                    out.push(format!("{ns}/agent"));
+                }
+                if c.estimate.is_none() || c.trigger.is_none() {
+                    out.push(format!("{ns}/observer"));
+                }
+            }
+        }
+        if out.is_empty() {
+            out.push("/netsim or a controller".to_string());
+        }
+        out
+    }
+
     /// The first missing (step, agent, what).
     pub fn first_missing(&self) -> Option<(u64, usize, &'static str)> {
         self.cells

@@ -297,7 +297,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         )
         .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
     let clock_pub = create_publisher::<Clock>(&mut node, topics::CLOCK, QosClass::Clock)?;
-    let done_sub = create_subscription::<StepDone>(&mut node, topics::STEP_DONE, QosClass::Step)?;
+    let ready_sub = create_subscription::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
+    let closed_sub =
+        create_subscription::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
     let stats_sub =
         create_subscription::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
     let diag_sub = create_subscription::<DiagnosticArray>(
@@ -386,7 +388,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
 
     let expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
     let mut ready: BTreeSet<String> = BTreeSet::new();
-    let mut done: BTreeMap<String, u64> = BTreeMap::new();
+    // Lockstep: the relay closes step k once every observer and controller
+    // is done with it (which implies the agents are).
+    let mut closed: Option<u64> = None;
     let mut collector = Collector::new(&sc);
     let sample_ns = ftc_rosnode::sample_ns(sc.sample_time);
     let steps = sc.steps;
@@ -397,8 +401,10 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let discovery_deadline = Instant::now() + Duration::from_secs_f64(a.discovery_timeout);
     let mut interrupted = false;
 
-    let done_stream = done_sub.async_stream();
-    futures::pin_mut!(done_stream);
+    let ready_stream = ready_sub.async_stream();
+    futures::pin_mut!(ready_stream);
+    let closed_stream = closed_sub.async_stream();
+    futures::pin_mut!(closed_stream);
     let stats_stream = stats_sub.async_stream();
     futures::pin_mut!(stats_stream);
     let diag_stream = diag_sub.async_stream();
@@ -460,12 +466,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             }
         }
         if let Some(cur) = k {
-            if !realtime
-                && !finished_steps
-                && expected
-                    .iter()
-                    .all(|n| done.get(n).is_some_and(|&d| d >= cur))
-            {
+            if !realtime && !finished_steps && closed.is_some_and(|c| c >= cur) {
                 step_times.push(last_progress.elapsed());
                 if cur + 1 < steps {
                     k = Some(cur + 1);
@@ -518,13 +519,11 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             break;
         }
         tokio::select! {
-            Some(r) = done_stream.next() => if let Ok((d, _)) = r {
-                if d.step == StepDone::READY {
-                    ready.insert(d.node);
-                } else {
-                    let e = done.entry(d.node).or_insert(0);
-                    *e = (*e).max(d.step);
-                }
+            Some(r) = ready_stream.next() => if let Ok((d, _)) = r {
+                if d.step == StepDone::READY { ready.insert(d.node); }
+            },
+            Some(r) = closed_stream.next() => if let Ok((d, _)) = r {
+                closed = Some(closed.map_or(d.step, |c: u64| c.max(d.step)));
             },
             Some((i, r)) = states.next() => if let Ok((m, _)) = r { collector.state(i, m) },
             Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { collector.output(i, m) },
@@ -582,8 +581,8 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 }
                 if !realtime && k.is_some() && !finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) {
                     let cur = k.unwrap_or(0);
-                    let late: Vec<&String> = expected.iter().filter(|n| done.get(*n).is_none_or(|&d| d < cur)).collect();
-                    failure = Some(format!("step {cur} not finished after {} s by {late:?}", a.step_timeout));
+                    let late: Vec<String> = collector.late_nodes(cur);
+                    failure = Some(format!("step {cur} not finished after {} s (no row yet from: {late:?})", a.step_timeout));
                 }
                 if finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) + Duration::from_secs(if realtime { 5 } else { 0 }) {
                     let what = collector.first_missing().map(|(s, i, w)| format!("{w} of {} at step {s}", ftc_params::agent_name(i))).unwrap_or_else(|| "final statistics".into());

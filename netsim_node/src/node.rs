@@ -276,7 +276,13 @@ async fn run_relay(
         )?);
     }
     let stats_pub = host.publisher::<LinkStatsArray>(topics::LINK_STATS, QosClass::Step)?;
-    let clock_sub = host.subscription::<Clock>(topics::CLOCK, QosClass::Clock)?;
+    let closed_pub = host.publisher::<StepDone>(topics::STEP_CLOSED, QosClass::Step)?;
+    let realtime = setup.mode == Mode::Realtime;
+    let clock_sub = if !realtime || setup.use_sim_time {
+        Some(host.subscription::<Clock>(topics::CLOCK, QosClass::Clock)?)
+    } else {
+        None
+    };
     let done_sub = host.subscription::<StepDone>(topics::STEP_DONE, QosClass::Step)?;
 
     let mut relay = Relay::new(&sc);
@@ -290,7 +296,6 @@ async fn run_relay(
     let mut announced: BTreeMap<u64, HashMap<String, u32>> = BTreeMap::new();
     let mut arrived: BTreeMap<u64, HashMap<String, u32>> = BTreeMap::new();
     let mut seen: BTreeSet<(u64, u32, bool)> = BTreeSet::new();
-    let realtime = setup.mode == Mode::Realtime;
     let schedule = Schedule::new(
         setup
             .start_time_ns
@@ -314,12 +319,15 @@ async fn run_relay(
             .map(|(c, s)| s.async_stream().map(move |r| (c + 1, r)).boxed_local()),
     );
     futures::pin_mut!(controls);
-    let clock_stream = clock_sub.async_stream();
+    let clock_stream = match &clock_sub {
+        Some(s) => s.async_stream().left_stream(),
+        None => futures::stream::pending().right_stream(),
+    };
     futures::pin_mut!(clock_stream);
     let done_stream = done_sub.async_stream();
     futures::pin_mut!(done_stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
-    host.step_done(StepDone::READY, 0);
+    host.ready();
 
     let steps = sc.steps;
     loop {
@@ -360,10 +368,15 @@ async fn run_relay(
                     announced.remove(&k);
                     arrived.remove(&k);
                     if !realtime {
-                        host.step_done(k, 0);
-                    } else {
-                        host.counters.last_step = Some(k);
+                        let m = StepDone {
+                            header: host.header(k),
+                            node: host.fqn().to_string(),
+                            step: k,
+                            sent: 0,
+                        };
+                        host.publish(&closed_pub, m);
                     }
+                    host.counters.last_step = Some(k);
                     closed += 1;
                     progressed = true;
                     if closed % 100 == 0 || closed == steps {
@@ -433,7 +446,7 @@ async fn run_relay(
                 Err(_) => host.counters.reject("undecodable"),
             },
             Some(r) = done_stream.next() => if let Ok((d, _)) = r {
-                if d.step != StepDone::READY && d.step >= closed && (observers.contains(&d.node) || controllers.contains(&d.node)) {
+                if d.step >= closed && (observers.contains(&d.node) || controllers.contains(&d.node)) {
                     announced.entry(d.step).or_default().insert(d.node, d.sent);
                 }
             },

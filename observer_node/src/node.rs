@@ -10,7 +10,7 @@
 
 use std::collections::BTreeMap;
 
-use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, StepDone, TriggerPacket, TriggerStatus};
+use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, TriggerPacket, TriggerStatus};
 use ftc_params::model::load;
 use ftc_params::{Model, TriggerLaw};
 use ftc_rosnode::host::as_f64;
@@ -107,7 +107,7 @@ where
     let stream = out_sub.async_stream();
     futures::pin_mut!(stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
-    host.step_done(StepDone::READY, 0);
+    host.ready();
 
     while next < sc.steps {
         while let Some(o) = pending.remove(&next) {

@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 use crate::diag::Counters;
 use crate::names;
 use crate::setup::NodeSetup;
-use crate::topics::{QosClass, DIAGNOSTICS, STEP_DONE};
+use crate::topics::{QosClass, DIAGNOSTICS, READY, STEP_DONE};
 
 /// ROS 2 parameter value of a scenario value.
 pub fn to_ros(v: &ParamValue) -> ParameterValue {
@@ -56,6 +56,7 @@ pub struct NodeHost {
     params_rx: mpsc::UnboundedReceiver<(String, ParameterValue)>,
     diag_pub: Publisher<DiagnosticArray>,
     done_pub: Publisher<StepDone>,
+    ready_pub: Publisher<StepDone>,
     fqn: String,
 }
 
@@ -137,6 +138,7 @@ impl NodeHost {
         let diag_pub =
             create_publisher::<DiagnosticArray>(&mut node, DIAGNOSTICS, QosClass::Diagnostics)?;
         let done_pub = create_publisher::<StepDone>(&mut node, STEP_DONE, QosClass::Step)?;
+        let ready_pub = create_publisher::<StepDone>(&mut node, READY, QosClass::Step)?;
         let spinner = node
             .spinner()
             .map_err(|e| format!("cannot start the spinner: {e:?}"))?;
@@ -154,6 +156,7 @@ impl NodeHost {
             params_rx,
             diag_pub,
             done_pub,
+            ready_pub,
         })
     }
 
@@ -200,18 +203,28 @@ impl NodeHost {
         publish_counted(&mut self.counters, &self.fqn, p, m);
     }
 
-    /// Lockstep: this node is done with step k (READY: it is up).
+    /// Lockstep: this node is done with step k, having sent `sent`
+    /// messages on the relay's inputs (observers and controllers).
     pub fn step_done(&mut self, step: u64, sent: u32) {
         let m = StepDone {
-            header: self.header(step.min(u64::MAX / 2)),
+            header: self.header(step),
             node: self.fqn.clone(),
             step,
             sent,
         };
         publish_counted(&mut self.counters, &self.fqn, &self.done_pub, m);
-        if step != StepDone::READY {
-            self.counters.last_step = Some(step);
-        }
+        self.counters.last_step = Some(step);
+    }
+
+    /// This node is up, subscribed and ready for step 0 (on /ftc/ready).
+    pub fn ready(&mut self) {
+        let m = StepDone {
+            header: self.header(0),
+            node: self.fqn.clone(),
+            step: StepDone::READY,
+            sent: 0,
+        };
+        publish_counted(&mut self.counters, &self.fqn, &self.ready_pub, m);
     }
 
     pub fn publish_diagnostics(&mut self) {

@@ -37,11 +37,23 @@ pub fn domain_id() -> Result<u16, String> {
     }
 }
 
-/// A DDS participant in the domain `ROS_DOMAIN_ID` names.
+/// A DDS participant in the domain `ROS_DOMAIN_ID` names. With
+/// `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` it uses the loopback interface
+/// only (as ROS 2 does: nothing leaves the host).
 pub fn context() -> Result<ros2_client::Context, String> {
+    use ros2_client::dds::rustdds::DomainParticipantBuilder;
     let d = domain_id()?;
-    ros2_client::Context::with_options(ros2_client::ContextOptions::new().domain_id(d))
-        .map_err(|e| format!("cannot create the DDS participant in domain {d}: {e:?}"))
+    let local = std::env::var("ROS_AUTOMATIC_DISCOVERY_RANGE")
+        .is_ok_and(|v| v.eq_ignore_ascii_case("LOCALHOST"));
+    let mut b = DomainParticipantBuilder::new(d);
+    if local {
+        b = b.with_only_networks([std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)]);
+    }
+    let dp = b
+        .build()
+        .map_err(|e| format!("cannot create the DDS participant in domain {d}: {e:?}"))?;
+    ros2_client::Context::from_domain_participant(dp)
+        .map_err(|e| format!("cannot create the ROS context in domain {d}: {e:?}"))
 }
 
 /// Nanoseconds per step for a scenario's sample time.

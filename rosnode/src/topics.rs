@@ -77,6 +77,8 @@ pub const CONTROL_IN: &str = "control_in";
 pub const FAULT_INJECT: &str = "fault_inject";
 pub const LINK_STATS: &str = "/netsim/link_stats";
 pub const STEP_DONE: &str = "/ftc/step_done";
+pub const STEP_CLOSED: &str = "/ftc/step_closed";
+pub const READY: &str = "/ftc/ready";
 pub const CLOCK: &str = "/clock";
 pub const DIAGNOSTICS: &str = "/diagnostics";
 
