@@ -5,8 +5,19 @@ The baseline of `ftc bench`: the same step as the Rust reference simulation
 (`sim/src/lib.rs`, `Sim::step`), written the way a careful numpy user would
 write it: every agent, link and controller of one step is handled by whole-
 array operations (no Python loop over agents); the only Python loops inside
-a step are over the control horizon h = 0..tau_bar, over delay steps
-1..tau_bar and over the (few) fault signals.
+a step are over matrix columns, source slots, the control horizon
+h = 0..tau_bar, delay steps 1..tau_bar and the (few) fault signals.
+
+With a deterministic network it reproduces `ftc sim` bit for bit (the
+products are summed in nalgebra's order, see "Arithmetic in the Rust
+order"). With random delays or losses it draws from numpy's Generator
+seeded with network.seed, not from the Rust per-link streams, so the
+trajectories differ (the statistics do not).
+
+Limits: fault shape `noise` is refused (its values come from the Rust
+counter-based RNG). The exported JSON has one set of trigger parameters
+(follower 1's) plus each agent's law; per-agent eps, sigma0, ... set in
+node sections of a parameter file are not seen here.
 
 Modes
 -----
@@ -52,38 +63,45 @@ NOISE_REFUSAL = (
 # --------------------------------------------------------------------------
 # Arithmetic in the Rust order
 # --------------------------------------------------------------------------
-# The Rust cores use nalgebra's gemv, which adds one column at a time:
-# y = a_0 x_0 + y, y = a_1 x_1 + y, ... (no FMA). Doing the same here (one
-# broadcast multiply-add per column, vectorised over agents) instead of a
-# BLAS matmul gives the same rounding, so --check can demand near bit-
-# equality even where the closed loop amplifies rounding (a trigger test
-# sitting on its threshold). Vectors are rows: x has shape (..., dim).
+# Layout: structure of arrays. A vector quantity of every agent (or link) is
+# stored component-major, shape (dim, count): x[j] is component j of all
+# agents, contiguous, so each operation below is one numpy call over all
+# agents with a fast inner loop (the state dimensions are tiny, 2 in the
+# bench, while the agent count is large).
+#
+# The Rust cores use nalgebra's gemv, which adds one column at a time with
+# no FMA: y = a_0 x_0, y = a_1 x_1 + y, ... Doing the same here (one
+# broadcast multiply-add per column of the matrix) instead of a BLAS matmul
+# gives the very same rounding, so --check can demand near bit-equality even
+# where the closed loop amplifies rounding (a trigger test on its threshold).
 
 
-def cols(M: np.ndarray) -> list[np.ndarray]:
-    """The columns of M, each as a contiguous row to broadcast."""
-    return [np.ascontiguousarray(M[:, j]) for j in range(M.shape[1])]
+def cols(M: np.ndarray, extra: int = 1) -> list[np.ndarray]:
+    """The columns of M, shaped (rows, 1, ..) to broadcast against x[j] of
+    shape (count,) (extra = 1) or (slots, count) (extra = 2)."""
+    r = M.shape[0]
+    return [np.ascontiguousarray(M[:, j]).reshape((r,) + (1,) * extra) for j in range(M.shape[1])]
 
 
 def mv(x: np.ndarray, mc: list[np.ndarray]) -> np.ndarray:
-    """M x for every row x (gemv with alpha = 1, beta = 0)."""
-    out = x[..., 0:1] * mc[0]
+    """M x for every agent (gemv with alpha = 1, beta = 0); x is (dim, ...)."""
+    out = mc[0] * x[0]
     for j in range(1, len(mc)):
-        out += x[..., j:j + 1] * mc[j]
+        out += mc[j] * x[j]
     return out
 
 
 def mv_add(out: np.ndarray, x: np.ndarray, mc: list[np.ndarray]) -> np.ndarray:
     """out + M x, column by column (gemv with alpha = 1, beta = 1), in place."""
     for j in range(len(mc)):
-        out += x[..., j:j + 1] * mc[j]
+        out += mc[j] * x[j]
     return out
 
 
 def mv_sub(out: np.ndarray, x: np.ndarray, mc: list[np.ndarray]) -> np.ndarray:
     """out - M x, column by column (gemv with alpha = -1, beta = 1), in place."""
     for j in range(len(mc)):
-        out -= x[..., j:j + 1] * mc[j]
+        out -= mc[j] * x[j]
     return out
 
 
@@ -92,12 +110,14 @@ def padded_dim(max_dim: int) -> int:
     return 2 if max_dim <= 2 else 4 if max_dim <= 4 else 8 if max_dim <= 8 else max_dim
 
 
-def norm_rows(x: np.ndarray, D: int) -> np.ndarray:
-    """||x|| per row as nalgebra's norm() sums it at padded length D
+def norm_cols(x: np.ndarray, D: int) -> np.ndarray:
+    """||x|| of every agent as nalgebra's norm() sums it at padded length D
     (zero padding; dot products of length 2 and 4 are special-cased)."""
-    n = x.shape[1]
-    sq = [x[:, i] * x[:, i] for i in range(n)]
-    z = np.zeros(x.shape[0])
+    n = x.shape[0]
+    sq = [x[i] * x[i] for i in range(n)]
+    if D == n == 2:
+        return np.sqrt(sq[0] + sq[1])
+    z = np.zeros(x.shape[1])
     sq += [z] * (D - n)
     if D == 2:
         s = sq[0] + sq[1]
@@ -118,18 +138,22 @@ def norm_rows(x: np.ndarray, D: int) -> np.ndarray:
     return np.sqrt(s)
 
 
-def dist_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """||a - b|| per row (nalgebra's metric_distance: squares summed in order)."""
+def dist_cols(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """||a - b|| of every agent (nalgebra's metric_distance: squares in order)."""
     d = a - b
-    s = d[:, 0] * d[:, 0]
-    for i in range(1, d.shape[1]):
-        s += d[:, i] * d[:, i]
+    s = d[0] * d[0]
+    for i in range(1, d.shape[0]):
+        s += d[i] * d[i]
     return np.sqrt(s)
 
 
 # --------------------------------------------------------------------------
 # Scenario
 # --------------------------------------------------------------------------
+
+
+class ScenarioError(Exception):
+    """A scenario the baseline cannot run (exit code 2, like `ftc`)."""
 
 
 def _mat(rows, r: int, c: int) -> np.ndarray:
@@ -183,9 +207,9 @@ class Scenario:
         self.faults = list(d["faults"])
         for f in self.faults:
             if f["shape"] == "noise":
-                raise SystemExit(f"error: fault '{f.get('name', '?')}': {NOISE_REFUSAL}")
+                raise ScenarioError(f"fault '{f.get('name', '?')}': {NOISE_REFUSAL}")
             if f["shape"] not in ("step", "ramp", "sine", "square", "exponential"):
-                raise SystemExit(f"error: unknown fault shape {f['shape']!r}")
+                raise ScenarioError(f"fault '{f.get('name', '?')}': unknown shape {f['shape']!r}")
 
     @staticmethod
     def load(path: str) -> "Scenario":
@@ -242,7 +266,7 @@ class Channel:
             w = np.array(delay["pmf"], dtype=np.float64)
             self.cdf = np.cumsum(w / w.sum())
         else:
-            raise SystemExit(f"error: unknown delay distribution {delay!r}")
+            raise ScenarioError(f"unknown delay distribution {delay!r}")
         loss = params["loss"]
         self.p_loss = 0.0
         self.ge = None
@@ -309,15 +333,17 @@ class Channel:
 class NumpySim:
     """All agents, observers, triggers, controllers and links as arrays.
 
-    Layouts (Na = N + 1 agents, agent 0 the leader; R = tau_bar + 1):
-      plant/observer/trigger state   (Na, dim)
-      packets sent, per agent        ring (R, Na, dim), slot k mod R
-      controllers' sources           dense (N, S): controller of follower
-                                     c + 1, slot s, in the Rust source order;
-                                     a slot is also the sensor link j -> i
-                                     (padding slots: weight 0, never fed)
-      sensor packets in flight       (R, N*S) stamps, slot (k + d) mod R
-      control sequences              ring (R, N, R, m); in flight (R, N)
+    Layouts (Na = N + 1 agents, agent 0 the leader; R = tau_bar + 1), every
+    vector quantity component-major (see mv):
+      plant/observer/trigger state   (dim, Na)
+      packets sent, per agent        ring (dim, R, Na), slot k mod R
+      controllers' sources           dense (S, N): slot s of the controller
+                                     of follower c + 1, in Scenario::sources
+                                     order; a slot is also the sensor link
+                                     j -> i (padding: weight 0, never fed);
+                                     link index l = c S + s
+      sensor packets in flight       (R, N S) stamps, row (k + d) mod R
+      control sequences              ring (m, R, N, R); in flight (R, N)
     """
 
     def __init__(self, sc: Scenario, record: bool = False, steps: int | None = None):
@@ -328,9 +354,10 @@ class NumpySim:
         self.R = R
         self.k = 0
         self.D = padded_dim(max(n, m, p, qa, qs))
-        # Matrices as column lists (see mv).
+        # Matrices as column lists (see mv); *2 for (dim, S, count) arrays.
         self.Ac, self.Bc, self.Cc, self.Ec, self.Fc = (cols(M) for M in (sc.A, sc.B, sc.C, sc.E, sc.F))
         self.Lc, self.Hc, self.M1c, self.M2c = (cols(M) for M in (sc.L, sc.H, sc.M1, sc.M2))
+        self.Ac2 = cols(sc.A, 2)
         # M1 C as the Rust loader computes it (a sum over p per entry).
         m1c = np.zeros((qs, n))
         for i in range(qs):
@@ -345,11 +372,11 @@ class NumpySim:
         self.negcKc = cols((-sc.coupling) * sc.K)
 
         # Plant (eq. 3).
-        self.x = sc.x0.copy()
-        self.y = np.zeros((na, p))
-        self.u = np.zeros((na, m))
-        self.f_a = np.zeros((na, qa))
-        self.f_s = np.zeros((na, qs))
+        self.x = sc.x0.T.copy()
+        self.y = np.zeros((p, na))
+        self.u = np.zeros((m, na))
+        self.f_a = np.zeros((qa, na))
+        self.f_s = np.zeros((qs, na))
         # Faults: few, evaluated as Python scalars.
         self.faults = []
         for f in sc.faults:
@@ -372,19 +399,18 @@ class NumpySim:
             )
         self.fault_cells = sorted({(f[1], f[2], f[3]) for f in self.faults})
 
-        # Delay compensator (eqs. 15-18); rows 1..N are the followers.
+        # Delay compensator (eqs. 15-18); columns 1..N are the followers.
         self.comp_stamp = np.full(na, -1, dtype=np.int64)
-        self.comp_seq = np.zeros((na, R, m))
-        self.all_comp = False
+        self.comp_seq = np.zeros((m, na, R))
         self.f_rows = np.arange(1, N + 1)
 
         # Observer (eqs. 5-8): what it predicted for the next step.
-        self.xh_next = sc.x_hat0.copy()
-        self.fah_next = sc.f_a_hat0.copy()
-        self.v_next = np.zeros((na, qs))
+        self.xh_next = sc.x_hat0.T.copy()
+        self.fah_next = sc.f_a_hat0.T.copy()
+        self.v_next = np.zeros((qs, na))
         self.xh = self.xh_next
         self.fah = self.fah_next
-        self.fsh = np.zeros((na, qs))
+        self.fsh = np.zeros((qs, na))
 
         # Trigger (eqs. 10-12; the predictive law's reference, eqs. 35-36).
         t = sc.trigger
@@ -399,19 +425,19 @@ class NumpySim:
         self.all_predictive = bool(self.predictive.all())
         self.any_predictive = bool(self.predictive.any())
         self.any_periodic = bool(self.periodic.any())
-        self.ref = np.zeros((na, n))
-        self.u_t = np.zeros((na, m))
-        self.fa_t = np.zeros((na, qa))
+        self.ref = np.zeros((n, na))
+        self.u_t = np.zeros((m, na))
+        self.fa_t = np.zeros((qa, na))
         self.last_fire = np.full(na, -1, dtype=np.int64)
         self.err = np.zeros(na)
         self.fired = np.zeros(na, dtype=bool)
 
         # Packets D(k) = (agent, k, x_hat, f_a_hat, u), per slot and agent.
-        self.pk_x = np.zeros((R, na, n))
-        self.pk_fa = np.zeros((R, na, qa))
-        self.pk_u = np.zeros((R, na, m))
+        self.pk_x = np.zeros((n, R, na))
+        self.pk_fa = np.zeros((qa, R, na))
+        self.pk_u = np.zeros((m, R, na))
 
-        # Controllers' sources, dense (N, S), in Scenario::sources order.
+        # Controllers' sources, dense (S, N), in Scenario::sources order.
         srcs = [sc.sources(i) for i in range(1, N + 1)]
         S = max(len(s) for s in srcs)
         self.S = S
@@ -434,7 +460,7 @@ class NumpySim:
                 else:
                     w[c, s] = sc.adjacency[c, j - 1]
             src[c, len(ss):] = i  # padding: weight 0, never fed
-        self.w = w[:, :, None]
+        self.w = np.ascontiguousarray(w.T)  # (S, N)
         self.me_slot = me_slot
         self.lead_slot = np.maximum(lead_slot, 0)
         self.no_lead = lead_slot < 0
@@ -446,24 +472,25 @@ class NumpySim:
         self.vl_src = self.l_src[self.vl]
         # The packet held per source (eqs. 15-16: the newest stamp wins).
         self.h_stamp = np.where(valid.reshape(Lf), -1, 0).astype(np.int64)
-        self.h_x = np.zeros((Lf, n))
-        self.h_fa = np.zeros((Lf, qa))
-        self.h_u = np.zeros((Lf, m))
+        self.h_x = np.zeros((n, Lf))
+        self.h_fa = np.zeros((qa, Lf))
         # Per held packet, the prediction x_bar(k | stamp) (eqs. 35-36), kept
         # current by one advance per step: the very recurrence the Rust
         # controller runs from the stamp to k when it computes, so the same
-        # numbers. h_terms = [B_j u_j ..., E_j f_a_j ...], the columns it adds.
-        self.x_pred = np.zeros((Lf, n))
-        self.h_terms = np.zeros((Lf, m + qa, n))
+        # numbers. h_terms = [B_j u_j .., E_j f_a_j ..], the columns it adds.
+        self.x_pred = np.zeros((n, Lf))
+        self.h_terms = np.zeros((m + qa, n, Lf))
         self.fresh = np.zeros(N, dtype=bool)
         self.all_ready = False
         self.s_due = np.full((R, Lf), -1, dtype=np.int64)
-        self.slot_ar = np.arange(S)
+        self.s_pending = [0] * R  # packets scheduled per row of s_due
+        self.slot_ar = np.arange(S)[:, None]
 
         # Control sequences U = [u(k|k) .. u(k + tau_bar|k)].
         self.H_len = R if sc.prediction else 1
-        self.ctl_ring = np.zeros((R, N, R, m))
+        self.ctl_ring = np.zeros((m, R, N, R))
         self.a_due = np.full((R, N), -1, dtype=np.int64)
+        self.a_pending = [0] * R
 
         rng = np.random.default_rng(sc.seed)
         self.sensor = Channel(sc.sensor, tb, Lf, rng)
@@ -492,7 +519,7 @@ class NumpySim:
         """f_a(k), f_s(k) (agent_node::fault_value); faults on one cell add up."""
         f_a, f_s = self.f_a, self.f_s
         for agent, act, comp in self.fault_cells:
-            (f_a if act else f_s)[agent, comp] = 0.0
+            (f_a if act else f_s)[comp, agent] = 0.0
         for shape, agent, act, comp, onset, end, amp, freq, phase, off, period, duty, tau in self.faults:
             if k < onset or (end is not None and k >= end):
                 v = 0.0
@@ -509,7 +536,7 @@ class NumpySim:
                 else:  # exponential
                     s = amp * (1.0 - math.exp(-dk / tau))
                 v = off + s
-            (f_a if act else f_s)[agent, comp] += v
+            (f_a if act else f_s)[comp, agent] += v
 
     def _advance(self, x: np.ndarray, u: np.ndarray, fa: np.ndarray) -> np.ndarray:
         """A x + B u + E f_a, column by column (Model::advance): the plant
@@ -518,13 +545,28 @@ class NumpySim:
         mv_add(out, u, self.Bc)
         return mv_add(out, fa, self.Ec)
 
-    def _terms(self, u: np.ndarray, fa: np.ndarray) -> np.ndarray:
-        """[B_0 u_0, .., B_{m-1} u_{m-1}, E_0 f_0, ..]: what advance adds to A x."""
-        return np.stack(
-            [u[:, j:j + 1] * c for j, c in enumerate(self.Bc)]
-            + [fa[:, j:j + 1] * c for j, c in enumerate(self.Ec)],
-            axis=1,
-        )
+    def _schedule(self, ch: Channel, due: np.ndarray, pending: list, k: int, links: np.ndarray) -> None:
+        """Hands one packet per link, stamped k, to the relay (netsim_node::Wheel):
+        due at k + d in row (k + d) mod R. A row holds one stamp per link: a
+        later send overwrites an earlier one due the same step, which the
+        receiver would have ignored as older anyway."""
+        kept, d, dup = ch.transmit(links)
+        R = self.R
+        if isinstance(d, int):
+            if kept.size:
+                r = (k + d) % R
+                due[r, kept] = k
+                pending[r] += kept.size
+        else:
+            rows = (k + d) % R
+            due[rows, kept] = k
+            for r in np.unique(rows).tolist():
+                pending[r] += 1
+        if dup is not None and dup[0].size:
+            rows = (k + dup[1]) % R
+            due[rows, dup[0]] = k
+            for r in np.unique(rows).tolist():
+                pending[r] += 1
 
     # ------------------------------------------------------------------ step
     def step(self) -> None:
@@ -536,21 +578,20 @@ class NumpySim:
         N = sc.N
         pred = sc.prediction
         Ac = self.Ac
-        nt = sc.m + sc.qa
 
         # ---- 1. The relay delivers what is due at k.
         if pred:
             # Every held prediction x_bar(k-1 | stamp) -> x_bar(k | stamp) (eq. 35).
             xp = mv(self.x_pred, Ac)
-            ht = self.h_terms
-            for t in range(nt):
-                xp += ht[:, t]
+            for term in self.h_terms:
+                xp += term
             self.x_pred = xp
         # Sensor packets (eqs. 15-16): of the stamps due on a link only the
         # newest can be accepted, and only if newer than the one held.
-        due = self.s_due[slot]
-        arr = np.flatnonzero(due >= 0)
-        if arr.size:
+        if self.s_pending[slot]:
+            self.s_pending[slot] = 0
+            due = self.s_due[slot]
+            arr = (due >= 0).nonzero()[0]
             st = due[arr]
             due.fill(-1)
             acc = st > self.h_stamp[arr]
@@ -560,29 +601,32 @@ class NumpySim:
                 self.h_stamp[arr] = st
                 r = st % R
                 s_ag = self.l_src[arr]
-                hx = self.pk_x[r, s_ag]
-                hfa = self.pk_fa[r, s_ag]
-                hu = self.pk_u[r, s_ag]
-                self.h_x[arr] = hx
-                self.h_fa[arr] = hfa
-                self.h_u[arr] = hu
+                hx = self.pk_x[:, r, s_ag]
+                hfa = self.pk_fa[:, r, s_ag]
+                self.h_x[:, arr] = hx
+                self.h_fa[:, arr] = hfa
                 self.fresh[self.l_ctrl[arr]] = True
                 if pred:
-                    terms = self._terms(hu, hfa)
-                    self.h_terms[arr] = terms
+                    hu = self.pk_u[:, r, s_ag]
+                    terms = np.stack(
+                        [c * hu[j] for j, c in enumerate(self.Bc)]
+                        + [c * hfa[j] for j, c in enumerate(self.Ec)]
+                    )
+                    self.h_terms[:, :, arr] = terms
                     # Bring each new packet from its stamp to k (eqs. 35-36).
                     d = k - st
                     xb = hx
                     for t in range(int(d.max())):
                         nx = mv(xb, Ac)
-                        for j in range(nt):
-                            nx += terms[:, j]
-                        xb = np.where((d > t)[:, None], nx, xb)
-                    self.x_pred[arr] = xb
+                        for term in terms:
+                            nx += term
+                        xb = np.where(d > t, nx, xb)
+                    self.x_pred[:, arr] = xb
         # Control sequences (eqs. 15-16): the newest stamp is the one applied.
-        adue = self.a_due[slot]
-        carr = np.flatnonzero(adue >= 0)
-        if carr.size:
+        if self.a_pending[slot]:
+            self.a_pending[slot] = 0
+            adue = self.a_due[slot]
+            carr = (adue >= 0).nonzero()[0]
             st = adue[carr]
             adue.fill(-1)
             ag = carr + 1
@@ -590,25 +634,19 @@ class NumpySim:
             if not acc.all():
                 carr, ag, st = carr[acc], ag[acc], st[acc]
             self.comp_stamp[ag] = st
-            self.comp_seq[ag] = self.ctl_ring[st % R, carr]
+            self.comp_seq[:, ag, :] = self.ctl_ring[:, st % R, carr, :]
 
         x = self.x
-        x_leader = x[0]  # x(k) of the leader, for the tracking errors
 
         # ---- 2. Agents: u(k) = U[min(k - k*, tau_bar)] (eq. 18), y(k) (eq. 3).
-        u = np.zeros((sc.na, sc.m))  # the leader's u is 0
-        cs = self.comp_stamp[1:]
+        u = np.zeros((sc.m, sc.na))  # the leader's u is 0
         if sc.delay_compensation:
-            idx = np.minimum(k - cs, tb)
+            idx = np.minimum(k - self.comp_stamp[1:], tb)
         else:
             idx = np.zeros(N, dtype=np.int64)
-        if self.all_comp:
-            u[1:] = self.comp_seq[self.f_rows, idx]
-        else:
-            have = cs >= 0  # 0 before any sequence has arrived
-            u[1:] = self.comp_seq[self.f_rows, np.minimum(idx, tb)]
-            u[1:][~have] = 0.0
-            self.all_comp = bool(have.all())
+        # Before any sequence has arrived comp_seq is still all zeros, so this
+        # gives u = 0 there as well.
+        u[:, 1:] = self.comp_seq[:, self.f_rows, idx]
         self.u = u
         self._faults(k)
         y = mv(x, self.Cc)  # y = C x + F f_s
@@ -621,14 +659,14 @@ class NumpySim:
         if k == 0:
             fsh = np.zeros_like(self.fsh)  # f_s_hat(0) = 0
         else:
-            fsh = mv_sub(self.v_next.copy(), y, self.M1c)  # eq. 8: V - M1 y
+            fsh = mv_sub(self.v_next, y, self.M1c)  # eq. 8: V - M1 y
         self.fsh = fsh
         delta = mv_sub(y.copy(), xh, self.Cc)  # delta = y - C x_hat - F f_s_hat
         mv_sub(delta, fsh, self.Fc)
         pp = self._advance(xh, u, fah)  # p = A x_hat + B u + E f_a_hat
-        self.xh_next = mv_add(pp.copy(), delta, self.Lc)  # eq. 5: p + L delta
         vn = mv(pp, self.M1Cc)  # eq. 6: V(k+1) = M1 C p + M2 delta
         self.v_next = mv_add(vn, delta, self.M2c)
+        self.xh_next = mv_add(pp, delta, self.Lc)  # eq. 5: p + L delta
         self.fah_next = mv_add(fah.copy(), delta, self.Hc)  # eq. 7: f_a_hat + H delta
 
         # ---- Trigger (eqs. 10-12).
@@ -644,10 +682,10 @@ class NumpySim:
                 if self.all_predictive:
                     ref = nr
                 else:
-                    ref = np.where(self.predictive[:, None], nr, ref)
+                    ref = np.where(self.predictive, nr, ref)
                 self.ref = ref
-            err = dist_rows(ref, xh)  # ||e||, e = x_bar - x_hat (eq. 10)
-            thr = sigma * norm_rows(xh, self.D) + self.t_eps
+            err = dist_cols(ref, xh)  # ||e||, e = x_bar - x_hat (eq. 10)
+            thr = sigma * norm_cols(xh, self.D) + self.t_eps
             fired = err >= thr  # eq. 11, with the floor eps
             if self.any_periodic:
                 fired |= self.periodic
@@ -657,23 +695,19 @@ class NumpySim:
         # eq. 12 (Euler): sigma(k+1) = sigma + h (-lambda sigma + mu ||e||)
         self.sigma = sigma + self.t_h * (-self.t_lambda * sigma + self.t_mu * err)
         self.sigma_k = sigma
-        fw = fired[:, None]
-        np.copyto(self.ref, xh, where=fw)
-        np.copyto(self.u_t, u, where=fw)
-        np.copyto(self.fa_t, fah, where=fw)
+        np.copyto(self.ref, xh, where=fired)
+        np.copyto(self.u_t, u, where=fired)
+        np.copyto(self.fa_t, fah, where=fired)
         self.last_fire[fired] = k
         self.follower_tx += int(np.count_nonzero(fired[1:]))
         # Packets: every agent's slot k mod R may be overwritten (whatever is
         # stamped k - R or older was delivered by k - 1).
-        self.pk_x[slot] = xh
-        self.pk_fa[slot] = fah
-        self.pk_u[slot] = u
+        self.pk_x[:, slot] = xh
+        self.pk_fa[:, slot] = fah
+        self.pk_u[:, slot] = u
         links = self.vl[fired[self.vl_src]]
         if links.size:
-            kept, d, dup = self.sensor.transmit(links)
-            self.s_due[(k + d) % R, kept] = k
-            if dup is not None and dup[0].size:
-                self.s_due[(k + dup[1]) % R, dup[0]] = k
+            self._schedule(self.sensor, self.s_due, self.s_pending, k, links)
 
         # ---- 4. Controllers: on news, with every source known, compute U.
         if not self.all_ready:
@@ -690,7 +724,7 @@ class NumpySim:
         # ---- 5. Record, metrics, then x(k+1) = A x + B u + E f_a  (eq. 3).
         if self.record:
             self._record(k)
-        tr = dist_rows(x[1:], x_leader[None, :])
+        tr = dist_cols(x[:, 1:], x[:, 0:1])  # ||x_i(k) - x_0(k)||
         self.track_sumsq += tr * tr
         np.maximum(self.track_max, tr, out=self.track_max)
         self.x = self._advance(x, u, self.f_a)
@@ -698,65 +732,65 @@ class NumpySim:
 
     def _compute(self, k: int, act: np.ndarray, slot: int) -> None:
         """The control law (eqs. 13-14, 41) over the predictor's horizon, for
-        the controllers `act` (vectorised over them and their sources)."""
+        the controllers `act`, vectorised over them and their sources."""
         sc = self.sc
         m = sc.m
         nA = act.shape[0]
-        li = (act * self.S)[:, None] + self.slot_ar  # (nA, S) link indices
+        li = act * self.S + self.slot_ar  # (S, nA) link indices
         pred = sc.prediction
-        xb = self.x_pred[li] if pred else self.h_x[li]  # x_bar at k, (nA, S, n)
-        w = self.w[act]
+        xb = (self.x_pred if pred else self.h_x)[:, li]  # x_bar(k), (n, S, nA)
+        w = self.w[:, act]  # (S, nA)
         ar = np.arange(nA)
         me = self.me_slot[act]
-        fa = self.h_fa[li]
+        fa = self.h_fa[:, li]  # (qa, S, nA)
         # B^+E f_a_hat_i and B^+E f_a_hat_0, column by column (eqs. 13, 41).
-        fa_me = fa[ar, me]
-        t_me = [fa_me[:, j:j + 1] * c for j, c in enumerate(self.BpEc)] if sc.ftc else []
+        fa_me = fa[:, me, ar]
+        t_me = [c * fa_me[j] for j, c in enumerate(self.BpEc)] if sc.ftc else []
         t_ld = []
         if sc.feedforward and self.any_lead:
-            fa_ld = fa[ar, self.lead_slot[act]]
-            fa_ld[self.no_lead[act]] = 0.0  # adds exact zeros where unpinned
-            t_ld = [fa_ld[:, j:j + 1] * c for j, c in enumerate(self.BpEc)]
+            fa_ld = fa[:, self.lead_slot[act], ar]
+            fa_ld[:, self.no_lead[act]] = 0.0  # adds exact zeros where unpinned
+            t_ld = [c * fa_ld[j] for j, c in enumerate(self.BpEc)]
         H = self.H_len
-        seq = np.empty((nA, self.R, m))
+        seq = np.empty((m, nA, self.R))
         if pred:
-            terms = self.h_terms[li]  # (nA, S, m + qa, n)
+            terms = self.h_terms[:, :, li]  # (m + qa, n, S, nA)
+        S = self.S
         for h in range(H):
-            xi = xb[ar, me]
-            # phi_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0)   (eq. 14)
-            phi = (w * (xi[:, None, :] - xb)).sum(axis=1)
+            xi = xb[:, me, ar]  # (n, nA)
+            # phi_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0), sources in order (eq. 14)
+            phi = w[0] * (xi - xb[:, 0])
+            for s in range(1, S):
+                phi += w[s] * (xi - xb[:, s])
             uh = mv(phi, self.negcKc)  # u_i = -c K phi_i   (eq. 13)
             for t in t_me:
                 uh -= t  # - B^+E f_a_hat_i   (eq. 41)
             for t in t_ld:
                 uh += t  # + B^+E f_a_hat_0   (feed-forward)
-            seq[:, h] = uh
+            seq[:, :, h] = uh
             if pred and h + 1 < H:
                 # Advance the predictions one step (eqs. 35-36): the own agent
                 # with u_h, the others with the u of their packets.
-                nx = mv(xb, self.Ac)
+                nx = mv(xb, self.Ac2)
                 for j in range(m):
-                    tj = terms[:, :, j].copy()
-                    tj[ar, me] = uh[:, j:j + 1] * self.Bc[j]
+                    tj = terms[j].copy()
+                    tj[:, me, ar] = self.Bc[j] * uh[j]
                     nx += tj
                 for j in range(m, m + sc.qa):
-                    nx += terms[:, :, j]
+                    nx += terms[j]
                 xb = nx
         if not pred:
-            seq[:, 1:] = seq[:, :1]  # eq. 13 on held values, for every delay
-        self.ctl_ring[slot, act] = seq
+            seq[:, :, 1:] = seq[:, :, :1]  # eq. 13 on held values, every delay
+        self.ctl_ring[:, slot, act, :] = seq
         self.control_packets += nA
-        kept, d, dup = self.actuator.transmit(act)
-        self.a_due[(k + d) % self.R, kept] = k
-        if dup is not None and dup[0].size:
-            self.a_due[(k + dup[1]) % self.R, dup[0]] = k
+        self._schedule(self.actuator, self.a_due, self.a_pending, k, act)
 
     def _record(self, k: int) -> None:
         row = self.rec[k]
         c = 0
         for a in (self.x, self.y, self.u, self.xh, self.f_a, self.fah, self.f_s, self.fsh):
-            w = a.shape[1]
-            row[:, c:c + w] = a
+            w = a.shape[0]
+            row[:, c:c + w] = a.T
             c += w
         row[:, c] = self.fired
         row[:, c + 1] = self.sigma_k
@@ -829,7 +863,7 @@ def check(sc: Scenario, csv_path: str) -> int:
         r, c = np.argwhere(bad)[0]
         print(
             f"mismatch at step {r // na}, agent {r % na}, column {sim.cols[c]}: "
-            f"numpy {ours[r, c]!r} vs rust {theirs[r, c]!r} (diff {diff[r, c]:.3e})"
+            f"numpy {float(ours[r, c])!r} vs rust {float(theirs[r, c])!r} (diff {float(diff[r, c]):.3e})"
         )
         return 1
     print(f"equivalent: max abs diff {diff.max():.3e} ({T} steps x {na} agents x {len(sim.cols)} columns)")
@@ -845,13 +879,16 @@ def write_yaml(sc: Scenario, out: str) -> None:
     d = sc.raw
     t = d["trigger"]
     if len(set(sc.laws)) != 1:
-        raise SystemExit("error: --write-yaml: per-agent trigger laws are not supported")
+        raise ScenarioError("--write-yaml: per-agent trigger laws are not supported")
     L = []
     add = L.append
     add("/**:")
     add("  ros__parameters:")
     add(f"    name: {d['name']}")
     add(f"    steps: {sc.steps}")
+    # Already validated when exported; the JSON does not say whether it
+    # needed allow_unstable (paper_as_printed does), and it changes nothing else.
+    add("    allow_unstable: true")
     add("    system:")
     for k in ("n", "m", "p", "qa", "qs"):
         add(f"      {k}: {d['dims'][k]}")
@@ -933,13 +970,17 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--check", metavar="TRAJECTORY_CSV", help="compare with ftc sim's trajectory.csv")
     g.add_argument("--write-yaml", metavar="OUT", help="write the scenario as a parameter file")
     a = ap.parse_args(argv)
-    sc = Scenario.load(a.scenario)
-    if a.check:
-        return check(sc, a.check)
-    if a.write_yaml:
-        write_yaml(sc, a.write_yaml)
-        return 0
-    bench(sc, a.steps or sc.steps, a.repeat)
+    try:
+        sc = Scenario.load(a.scenario)
+        if a.check:
+            return check(sc, a.check)
+        if a.write_yaml:
+            write_yaml(sc, a.write_yaml)
+            return 0
+        bench(sc, a.steps or sc.steps, a.repeat)
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -8,6 +8,8 @@ echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy (all targets, warnings are errors)"
 cargo clippy --workspace --all-targets -- -D warnings
+echo "== cargo build (the DDS tests start the node binaries)"
+cargo build --workspace --release
 echo "== cargo test (release build: the DDS tests need the speed)"
 cargo test --workspace --release
 echo "== all tests passed"

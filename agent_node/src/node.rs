@@ -328,7 +328,7 @@ where
                 },
                 Err(_) => host.counters.reject("undecodable"),
             },
-            _ = diag.tick() => host.publish_diagnostics(),
+            _ = diag.tick() => host.tick(),
             _ = tokio::time::sleep_until(wake) => {},
             _ = stopped(&mut stop) => break,
         }

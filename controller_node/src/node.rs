@@ -139,15 +139,15 @@ where
                         host.counters.reject(Reject::Stale.reason());
                     } else if let Err(r) = validate::step(m.step, next) {
                         host.counters.reject(r.reason());
-                    } else if pending.contains_key(&m.step) {
-                        host.counters.reject(Reject::Duplicate.reason());
+                    } else if let std::collections::btree_map::Entry::Vacant(e) = pending.entry(m.step) {
+                        e.insert(m);
                     } else {
-                        pending.insert(m.step, m);
+                        host.counters.reject(Reject::Duplicate.reason());
                     }
                 }
                 Err(_) => host.counters.reject("undecodable"),
             },
-            _ = diag.tick() => host.publish_diagnostics(),
+            _ = diag.tick() => host.tick(),
             _ = stopped(&mut stop) => break,
         }
     }

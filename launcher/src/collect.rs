@@ -141,7 +141,7 @@ impl Collector {
             };
             let leader_x = leader.x.clone();
             let mut all = true;
-            for i in 0..self.agents {
+            for (i, tr) in triggers.iter_mut().enumerate() {
                 let c = &self.cells[k as usize * self.agents + i];
                 let (Some(s), Some(o), Some(e), Some(t)) =
                     (&c.state, &c.output, &c.estimate, &c.trigger)
@@ -173,10 +173,10 @@ impl Collector {
                 };
                 metrics.observe(k, i, track, &s.f_a, &s.f_s, &e.f_a_hat, &e.f_s_hat);
                 if t.fired {
-                    triggers[i].0 += 1;
+                    tr.0 += 1;
                 }
                 if t.stall {
-                    triggers[i].1 += 1;
+                    tr.1 += 1;
                 }
             }
             if !all {

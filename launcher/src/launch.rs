@@ -11,14 +11,12 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use ftc_msgs::builtin_interfaces::Time;
 use ftc_msgs::diagnostic_msgs::DiagnosticArray;
 use ftc_msgs::ftc_msgs::{
     AgentOutput, AgentState, Estimate, LinkStatsArray, StepDone, TriggerStatus,
 };
-use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_params::{agent_namespace, ParamValue, Scenario};
-use ftc_rosnode::host::{create_publisher, create_subscription};
+use ftc_rosnode::host::create_subscription;
 use ftc_rosnode::setup::{NodeSetup, Role};
 use ftc_rosnode::topics::{self, QosClass};
 use futures::stream::select_all;
@@ -65,7 +63,6 @@ pub struct LaunchArgs {
 #[derive(Debug, Clone)]
 pub struct NodeSpec {
     pub role: Role,
-    pub agent: Option<usize>,
     pub fqn: String,
     pub args: Vec<String>,
 }
@@ -123,12 +120,7 @@ pub fn graph(
             None => format!("/{}", role.default_name()),
         };
         args.extend(common.iter().cloned());
-        NodeSpec {
-            role,
-            agent,
-            fqn,
-            args,
-        }
+        NodeSpec { role, fqn, args }
     };
     out.push(mk(Role::Netsim, None));
     for i in 0..sc.dims.agents() {
@@ -296,7 +288,6 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             NodeOptions::new().enable_rosout(true),
         )
         .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
-    let clock_pub = create_publisher::<Clock>(&mut node, topics::CLOCK, QosClass::Clock)?;
     let ready_sub = create_subscription::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
     let closed_sub =
         create_subscription::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
@@ -392,7 +383,6 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     // is done with it (which implies the agents are).
     let mut closed: Option<u64> = None;
     let mut collector = Collector::new(&sc);
-    let sample_ns = ftc_rosnode::sample_ns(sc.sample_time);
     let steps = sc.steps;
     let mut k: Option<u64> = None; // the step /clock shows
     let mut finished_steps = false;
@@ -455,25 +445,17 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 );
             }
             run_started = Some(Instant::now());
-            if !realtime {
-                k = Some(0);
-                let _ = clock_pub.publish(Clock {
-                    clock: Time::of_step(0, sample_ns),
-                });
-                last_progress = Instant::now();
-            } else {
-                k = Some(0);
-            }
+            k = Some(0);
+            last_progress = Instant::now();
         }
+        // Progress: the relay advances /clock; the launcher follows it.
         if let Some(cur) = k {
             if !realtime && !finished_steps && closed.is_some_and(|c| c >= cur) {
+                let c = closed.unwrap_or(cur);
                 step_times.push(last_progress.elapsed());
-                if cur + 1 < steps {
-                    k = Some(cur + 1);
-                    let _ = clock_pub.publish(Clock {
-                        clock: Time::of_step(cur + 1, sample_ns),
-                    });
-                    last_progress = Instant::now();
+                last_progress = Instant::now();
+                if c + 1 < steps {
+                    k = Some(c + 1);
                 } else {
                     finished_steps = true;
                 }
@@ -484,18 +466,10 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                     (now >= t0).then(|| (now - t0) / (period_ms * 1e6) as u64)
                 });
                 if let Some(s) = now_step {
-                    if s > cur
-                        || (cur == 0
-                            && s == 0
-                            && collector.missing() == (steps as usize) * sc.dims.agents())
-                    {
-                        let _ = clock_pub.publish(Clock {
-                            clock: Time::of_step(s.min(steps), sample_ns),
-                        });
-                        k = Some(s);
-                    }
+                    k = Some(s.max(cur));
                     if s >= steps {
                         finished_steps = true;
+                        last_progress = Instant::now();
                     }
                 }
             }

@@ -278,11 +278,33 @@ async fn run_relay(
     let stats_pub = host.publisher::<LinkStatsArray>(topics::LINK_STATS, QosClass::Step)?;
     let closed_pub = host.publisher::<StepDone>(topics::STEP_CLOSED, QosClass::Step)?;
     let realtime = setup.mode == Mode::Realtime;
-    let clock_sub = if !realtime || setup.use_sim_time {
+    // The relay is the step clock: in lockstep it advances /clock when every
+    // node has finished the step; in realtime it publishes /clock each
+    // period. With use_sim_time it follows someone else's /clock instead.
+    let clock_sub = if setup.use_sim_time {
         Some(host.subscription::<Clock>(topics::CLOCK, QosClass::Clock)?)
     } else {
         None
     };
+    let clock_pub = if setup.use_sim_time {
+        None
+    } else {
+        Some(host.publisher::<Clock>(topics::CLOCK, QosClass::Clock)?)
+    };
+    let ready_sub = host.subscription::<StepDone>(topics::READY, QosClass::Step)?;
+    // Lockstep starts when every node of the graph is up.
+    let mut waiting: BTreeSet<String> = BTreeSet::new();
+    for j in 0..dims.agents() {
+        let ns = agent_namespace(j);
+        waiting.insert(format!("{ns}/agent"));
+        waiting.insert(format!("{ns}/observer"));
+        if j > 0 {
+            waiting.insert(format!("{ns}/controller"));
+        }
+    }
+    if let Some(ftc_params::ParamValue::StringArray(extra)) = setup.params.get("expected_nodes") {
+        waiting.extend(extra.iter().cloned());
+    }
     let done_sub = host.subscription::<StepDone>(topics::STEP_DONE, QosClass::Step)?;
 
     let mut relay = Relay::new(&sc);
@@ -326,6 +348,8 @@ async fn run_relay(
     futures::pin_mut!(clock_stream);
     let done_stream = done_sub.async_stream();
     futures::pin_mut!(done_stream);
+    let ready_stream = ready_sub.async_stream();
+    futures::pin_mut!(ready_stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
     host.ready();
 
@@ -336,19 +360,28 @@ async fn run_relay(
             let mut progressed = false;
             if relay.delivered_upto < steps {
                 let k = relay.delivered_upto;
-                let can = if realtime {
-                    if setup.use_sim_time {
-                        clock_step.is_some_and(|c| c >= k)
-                    } else {
-                        schedule.current().is_some_and(|c| c >= k)
-                    }
+                let can = if setup.use_sim_time {
+                    clock_step.is_some_and(|c| c >= k) && (realtime || closed == k)
+                } else if realtime {
+                    schedule.current().is_some_and(|c| c >= k)
                 } else {
-                    clock_step.is_some_and(|c| c >= k) && closed == k
+                    waiting.is_empty() && closed == k
                 };
                 if can {
                     if realtime && !setup.use_sim_time && schedule.current().is_some_and(|c| c > k)
                     {
                         host.counters.inc("deadline_misses");
+                    }
+                    if let Some(p) = &clock_pub {
+                        host.publish(
+                            p,
+                            Clock {
+                                clock: ftc_msgs::builtin_interfaces::Time::of_step(
+                                    k,
+                                    host.sample_ns,
+                                ),
+                            },
+                        );
                     }
                     deliver(&mut host, &mut relay, &outs, k, nf);
                     progressed = true;
@@ -379,7 +412,7 @@ async fn run_relay(
                     host.counters.last_step = Some(k);
                     closed += 1;
                     progressed = true;
-                    if closed % 100 == 0 || closed == steps {
+                    if closed.is_multiple_of(100) || closed == steps {
                         let m = LinkStatsArray {
                             header: host.header(k),
                             step: k,
@@ -410,8 +443,8 @@ async fn run_relay(
                             .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
                             .and_then(|_| validate::vector(&p.u, dims.m))
                             .and_then(|_| validate::step(p.stamp_step, closed))
-                            .and_then(|_| if !realtime && p.stamp_step < closed { Err(Reject::Stale) } else { Ok(()) })
-                            .and_then(|_| if seen.contains(&(p.stamp_step, p.agent, false)) { Err(Reject::Duplicate) } else { Ok(()) })
+                            .and(validate::refuse(!realtime && p.stamp_step < closed, Reject::Stale))
+                            .and(validate::refuse(seen.contains(&(p.stamp_step, p.agent, false)), Reject::Duplicate))
                     };
                     match check {
                         Ok(()) => {
@@ -450,6 +483,9 @@ async fn run_relay(
                     announced.entry(d.step).or_default().insert(d.node, d.sent);
                 }
             },
+            Some(r) = ready_stream.next() => if let Ok((d, _)) = r {
+                waiting.remove(&d.node);
+            },
             Some(r) = clock_stream.next() => if let Ok((c, _)) = r {
                 let k = step_of(&c.clock, host.sample_ns);
                 clock_step = Some(clock_step.map_or(k, |s| s.max(k)));
@@ -465,7 +501,7 @@ async fn run_relay(
                     host.log(log::Level::Info, &format!("{name} set to {p}"));
                 }
             },
-            _ = diag.tick() => host.publish_diagnostics(),
+            _ = diag.tick() => host.tick(),
             _ = tokio::time::sleep_until(wake) => {},
             _ = stopped(&mut stop) => break,
         }

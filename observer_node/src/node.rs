@@ -176,8 +176,8 @@ where
                     let check = validate::vector(&m.y, dims.p)
                         .and_then(|_| validate::vector(&m.u, dims.m))
                         .and_then(|_| validate::step(m.step, next))
-                        .and_then(|_| if m.step < next { Err(Reject::Stale) } else { Ok(()) })
-                        .and_then(|_| if pending.contains_key(&m.step) { Err(Reject::Duplicate) } else { Ok(()) });
+                        .and(validate::refuse(m.step < next, Reject::Stale))
+                        .and(validate::refuse(pending.contains_key(&m.step), Reject::Duplicate));
                     match check {
                         Ok(()) => { pending.insert(m.step, m); }
                         Err(r) => host.counters.reject(r.reason()),
@@ -189,7 +189,7 @@ where
                 apply_param(&mut trigger, &name, &value);
                 host.log(log::Level::Info, &format!("parameter {name} set to {value:?}"));
             },
-            _ = diag.tick() => host.publish_diagnostics(),
+            _ = diag.tick() => host.tick(),
             _ = stopped(&mut stop) => break,
         }
     }

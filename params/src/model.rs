@@ -133,3 +133,13 @@ pub fn dispatch<V: DimVisitor>(max_dim: usize, v: V) -> V::Output {
         n => v.visit(Dyn(n)),
     }
 }
+
+/// Copies `src` into the first entries of the padded `dst`, zeroing the rest.
+#[inline]
+pub fn load<D: Dim>(dst: &mut Vect<D>, src: &[f64])
+where
+    DefaultAllocator: Allocator<D>,
+{
+    dst.fill(0.0);
+    dst.as_mut_slice()[..src.len()].copy_from_slice(src);
+}

@@ -227,6 +227,15 @@ impl NodeHost {
         publish_counted(&mut self.counters, &self.fqn, &self.ready_pub, m);
     }
 
+    /// Periodic work: diagnostics, and READY again until the first step
+    /// (so a reader that matched late, or a lost sample, cannot stall the start).
+    pub fn tick(&mut self) {
+        if self.counters.last_step.is_none() {
+            self.ready();
+        }
+        self.publish_diagnostics();
+    }
+
     pub fn publish_diagnostics(&mut self) {
         let step = self.counters.last_step.unwrap_or(0);
         let arr = self

@@ -20,7 +20,7 @@ pub fn init_logging(level: log::LevelFilter) {
     b.filter_level(level);
     // RustDDS is chatty at info.
     b.filter_module("rustdds", log::LevelFilter::Warn);
-    b.filter_module("ros2_client", log::LevelFilter::Warn);
+    b.filter_module("ros2_client", log::LevelFilter::Error);
     if let Ok(s) = std::env::var("RUST_LOG") {
         b.parse_filters(&s);
     }

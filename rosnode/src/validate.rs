@@ -52,6 +52,15 @@ pub fn step(step: u64, next: u64) -> Result<(), Reject> {
     Ok(())
 }
 
+/// `Err(r)` when `bad`: chains checks, e.g. `vector(..).and(refuse(stale, Reject::Stale))`.
+pub fn refuse(bad: bool, r: Reject) -> Result<(), Reject> {
+    if bad {
+        Err(r)
+    } else {
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

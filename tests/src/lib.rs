@@ -26,3 +26,65 @@ pub fn run(sc: &Scenario) -> (ftc_sim::Summary, String) {
     let s = ftc_sim::run(sc, &mut rec);
     (s, rec.trajectory)
 }
+
+/// A ROS_DOMAIN_ID of its own for one DDS test, held (by a lock file) for
+/// the test's lifetime, so DDS tests run in parallel and side by side.
+pub struct Domain {
+    pub id: u16,
+    _lock: std::fs::File,
+}
+
+/// Takes a free domain id in 100..=229.
+pub fn domain() -> Domain {
+    let start = (std::process::id() as u64 * 7919
+        + std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos() as u64)
+            .unwrap_or(0))
+        % 130;
+    for i in 0..130u64 {
+        let id = 100 + ((start + i) % 130) as u16;
+        let path = std::env::temp_dir().join(format!("ftc-mas-domain-{id}.lock"));
+        let Ok(f) = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+        else {
+            continue;
+        };
+        if f.try_lock().is_ok() {
+            return Domain { id, _lock: f };
+        }
+    }
+    panic!("no free ROS domain id in 100..=229");
+}
+
+/// A fresh temporary directory for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+    let d = std::env::temp_dir().join(format!("ftc-test-{name}-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// The release-or-debug directory the binaries of this build are in.
+pub fn bin_dir() -> PathBuf {
+    // tests/target/<profile>/deps/<test> -> target/<profile>
+    let exe = std::env::current_exe().expect("test executable");
+    let deps = exe.parent().expect("deps dir");
+    deps.parent().expect("profile dir").to_path_buf()
+}
+
+/// Path of a workspace binary, with a clear failure if it was not built.
+pub fn binary(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the workspace first (cargo build --release --workspace)",
+        p.display()
+    );
+    p
+}

@@ -1,0 +1,231 @@
+//! The node suite over DDS (issue 3): lockstep equals the reference
+//! simulation byte for byte, in processes and in one container; realtime
+//! runs without deadline misses close to lockstep. Each test in its own
+//! ROS_DOMAIN_ID and temp dir.
+
+use std::process::Command;
+
+use ftc_tests::{binary, domain, repo, temp_dir};
+
+fn sim(scenario: &str, out: &std::path::Path, extra: &[&str]) {
+    let st = Command::new(binary("ftc"))
+        .arg("sim")
+        .arg(repo().join("params").join(format!("{scenario}.yaml")))
+        .args(extra)
+        .args(["-q", "--out"])
+        .arg(out)
+        .status()
+        .unwrap();
+    assert!(st.success());
+}
+
+fn launch(scenario: &str, out: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    let d = domain();
+    Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params").join(format!("{scenario}.yaml")))
+        .args(extra)
+        .args(["-q", "--out"])
+        .arg(out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap()
+}
+
+fn read(p: &std::path::Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
+    assert!(
+        read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")),
+        "trajectory.csv differs: {} vs {}",
+        a.display(),
+        b.display()
+    );
+    assert!(
+        read(&a.join("summary.json")) == read(&b.join("summary.json")),
+        "summary.json differs: {} vs {}",
+        a.display(),
+        b.display()
+    );
+}
+
+fn ok(o: &std::process::Output) {
+    assert!(
+        o.status.success(),
+        "launch failed: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn lockstep_paper_equals_sim_byte_for_byte() {
+    let t = temp_dir("ls-paper");
+    sim("paper", &t.join("sim"), &[]);
+    let o = launch("paper", &t.join("dds"), &["--mode", "lockstep"]);
+    ok(&o);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+}
+
+#[test]
+fn lockstep_general_equals_sim_byte_for_byte() {
+    let t = temp_dir("ls-general");
+    sim("general", &t.join("sim"), &[]);
+    let o = launch("general", &t.join("dds"), &["--mode", "lockstep"]);
+    ok(&o);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+}
+
+#[test]
+fn container_equals_processes_and_sim() {
+    let t = temp_dir("container");
+    sim("paper_tuned", &t.join("sim"), &[]);
+    let o = launch(
+        "paper_tuned",
+        &t.join("container"),
+        &["--mode", "lockstep", "--container"],
+    );
+    ok(&o);
+    assert_same_run(&t.join("sim"), &t.join("container"));
+}
+
+#[test]
+fn ablations_and_overrides_reach_every_node() {
+    let t = temp_dir("ablate");
+    let extra = [
+        "--no-prediction",
+        "--trigger",
+        "predictive",
+        "-p",
+        "trigger.eps:=0.05",
+        "--steps",
+        "120",
+    ];
+    sim("paper", &t.join("sim"), &extra);
+    let mut args = vec!["--mode", "lockstep"];
+    args.extend(extra);
+    let o = launch("paper", &t.join("dds"), &args);
+    ok(&o);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+}
+
+#[test]
+fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
+    let t = temp_dir("rt");
+    sim("paper", &t.join("sim"), &[]);
+    let o = launch(
+        "paper",
+        &t.join("rt"),
+        &["--mode", "realtime", "--period-ms", "10"],
+    );
+    ok(&o);
+    let l: serde_json::Value = serde_json::from_str(&read(&t.join("rt/launch.json"))).unwrap();
+    assert_eq!(l["deadline_misses"], 0, "{l}");
+    assert_eq!(l["rejected_messages"], 0, "{l}");
+    let a: serde_json::Value = serde_json::from_str(&read(&t.join("rt/summary.json"))).unwrap();
+    let b: serde_json::Value = serde_json::from_str(&read(&t.join("sim/summary.json"))).unwrap();
+    let f = |v: &serde_json::Value, k: &str| v["overall"][k].as_f64().unwrap();
+    // Tolerances stated in the README: rate within 5 points, errors within 5%.
+    assert!((f(&a, "transmission_rate") - f(&b, "transmission_rate")).abs() < 0.05);
+    for k in ["rms_tracking_error", "max_tracking_error_settled"] {
+        let (x, y) = (f(&a, k), f(&b, k));
+        assert!(
+            (x - y).abs() <= 0.05 * y.abs().max(0.01),
+            "{k}: realtime {x} vs lockstep {y}"
+        );
+    }
+    assert_eq!(a["steps"], 300);
+}
+
+#[test]
+fn node_binaries_refuse_bad_arguments_with_exit_2() {
+    let paper = repo().join("params/paper.yaml");
+    let p = paper.to_str().unwrap();
+    for (bin, args, want) in [
+        (
+            "agent_node",
+            vec!["--ros-args", "-p", "agent:=1"],
+            "--params-file",
+        ),
+        (
+            "observer_node",
+            vec!["--ros-args", "--params-file", p, "-p", "agent:=9"],
+            "names no agent",
+        ),
+        (
+            "controller_node",
+            vec!["--ros-args", "--params-file", p, "-p", "agent:=0"],
+            "no controller",
+        ),
+        (
+            "netsim_node",
+            vec!["--ros-args", "--params-file", p, "--bogus"],
+            "unknown ROS argument",
+        ),
+        (
+            "agent_node",
+            vec![
+                "--ros-args",
+                "--params-file",
+                p,
+                "-r",
+                "__ns:=/follower_2",
+                "-p",
+                "trigger.eps:=-1.0",
+            ],
+            "trigger.eps",
+        ),
+        (
+            "observer_node",
+            vec!["--ros-args", "--params-file", p, "-r", "__ns:=/nobody"],
+            "which agent",
+        ),
+        (
+            "agent_node",
+            vec![
+                "--ros-args",
+                "--params-file",
+                "/no/such.yaml",
+                "-p",
+                "agent:=1",
+            ],
+            "cannot be read",
+        ),
+        (
+            "netsim_node",
+            vec!["--ros-args", "--params-file", p, "-p", "mode:=warp"],
+            "'mode'",
+        ),
+        (
+            "agent_node",
+            vec!["stray", "--ros-args", "--params-file", p],
+            "unexpected argument",
+        ),
+    ] {
+        let o = Command::new(binary(bin))
+            .args(&args)
+            .env("ROS_DOMAIN_ID", "231")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bin} {args:?}: {err}");
+        assert!(err.contains(want), "{bin} {args:?}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+    // A bad scenario file too.
+    let bad = repo().join("params/invalid/f_rank_deficient.yaml");
+    let o = Command::new(binary("observer_node"))
+        .args([
+            "--ros-args",
+            "--params-file",
+            bad.to_str().unwrap(),
+            "-p",
+            "agent:=1",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("system.F"));
+}
