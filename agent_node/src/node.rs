@@ -143,7 +143,7 @@ where
     let out_pub = host.publisher::<AgentOutput>(topics::OUTPUT, QosClass::Step)?;
     let state_pub = host.publisher::<AgentState>(topics::STATE, QosClass::Step)?;
     let control_sub = if i > 0 {
-        Some(host.subscription::<ControlDelivery>(topics::CONTROL_IN, QosClass::Step)?)
+        Some(host.subscription::<ControlDelivery>(topics::CONTROL_IN, QosClass::Deliveries)?)
     } else {
         None
     };
@@ -163,6 +163,19 @@ where
     let mut seq: Vec<Vect<D>> = (0..=model.tau_bar).map(|_| model.zeros()).collect();
     let seq_len = (model.tau_bar + 1) * dims.m;
     let mut next: u64 = 0;
+    // What was sent for the last step, sent again if the graph stalls (a
+    // sample lost while a peer restarted); receivers drop the copy.
+    let mut last_sent: Option<(AgentOutput, AgentState)> = None;
+    let mut progress_mark = u64::MAX;
+    // Respawned: continue after the last step the previous process completed.
+    let resumed = setup.resume_step();
+    if let Some(s) = resumed {
+        load(&mut plant.x, &setup.resume_vec("x")?);
+        load(&mut plant.f_a, &setup.resume_vec("f_a")?);
+        load(&mut u, &setup.resume_vec("u")?);
+        plant.advance(&model, &u);
+        next = s + 1;
+    }
     let mut pending: BTreeMap<u64, ControlDelivery> = BTreeMap::new();
     let mut clock_step: Option<u64> = None;
     let schedule = Schedule::new(
@@ -275,8 +288,9 @@ where
                 f_a: plant.f_a.as_slice()[..dims.qa].to_vec(),
                 f_s: plant.f_s.as_slice()[..dims.qs].to_vec(),
             };
-            host.publish(&out_pub, out);
-            host.publish(&state_pub, state);
+            host.publish(&out_pub, out.clone());
+            host.publish(&state_pub, state.clone());
+            last_sent = Some((out, state));
             // x(k+1).
             plant.advance(&model, &u);
             host.counters.last_step = Some(next);
@@ -296,7 +310,7 @@ where
                     host.counters.inc("messages_in");
                     if m.receiver as usize != i {
                         host.counters.reject(Reject::WrongReceiver.reason());
-                    } else if m.step < next && !realtime {
+                    } else if m.step < next && !realtime && resumed.is_none() {
                         host.counters.reject(Reject::Stale.reason());
                     } else if let Err(r) = validate::step(m.step, next) {
                         host.counters.reject(r.reason());
@@ -328,7 +342,17 @@ where
                 },
                 Err(_) => host.counters.reject("undecodable"),
             },
-            _ = diag.tick() => host.tick(),
+            _ = diag.tick() => {
+                host.tick();
+                if progress_mark == next {
+                    if let Some((o, s)) = &last_sent {
+                        host.publish(&out_pub, o.clone());
+                        host.publish(&state_pub, s.clone());
+                        host.counters.inc("republished");
+                    }
+                }
+                progress_mark = next;
+            },
             _ = tokio::time::sleep_until(wake) => {},
             _ = stopped(&mut stop) => break,
         }

@@ -169,6 +169,12 @@ where
         Receive::Accepted
     }
 
+    /// Forgets that packets arrived since the last computation (after
+    /// replaying deliveries the previous process had already acted on).
+    pub fn clear_fresh(&mut self) {
+        self.fresh = false;
+    }
+
     /// Has every source sent at least one packet?
     pub fn ready(&self) -> bool {
         self.sources.iter().all(|s| s.stamp.is_some())

@@ -54,13 +54,21 @@ where
     let model = Model::new(&sc, d);
     let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
     let ctl_pub = host.publisher::<ControlSequence>(topics::CONTROL, QosClass::Step)?;
-    let sub = host.subscription::<PacketDelivery>(topics::PACKETS_IN, QosClass::Step)?;
+    let sub = host.subscription::<PacketDelivery>(topics::PACKETS_IN, QosClass::Deliveries)?;
 
     let mut ctl = Controller::new(&sc, &model, i);
     let sources: Vec<usize> = ctl.source_agents().collect();
-    let (mut x_hat, mut f_a_hat, mut u): (Vect<D>, Vect<D>, Vect<D>) =
-        (model.zeros(), model.zeros(), model.zeros());
+    let mut bufs: (Vect<D>, Vect<D>, Vect<D>) = (model.zeros(), model.zeros(), model.zeros());
     let mut next: u64 = 0;
+    // What was sent for the last step, sent again if the graph stalls.
+    let mut last_sent: Option<(u64, Option<ControlSequence>, u32)> = None;
+    let mut progress_mark = u64::MAX;
+    // Respawned: continue after the last step the relay closed; the
+    // deliveries before it (the relay's history) rebuild the held packets.
+    let resumed = setup.resume_step();
+    if let Some(s) = resumed {
+        next = s + 1;
+    }
     let mut pending: BTreeMap<u64, PacketDelivery> = BTreeMap::new();
     let stream = sub.async_stream();
     futures::pin_mut!(stream);
@@ -69,43 +77,9 @@ where
 
     while next < sc.steps {
         while let Some(del) = pending.remove(&next) {
-            for p in &del.packets {
-                let agent = p.agent as usize;
-                let check = if !sources.contains(&agent) {
-                    Err(Reject::UnknownAgent)
-                } else {
-                    validate::vector(&p.x_hat, dims.n)
-                        .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
-                        .and_then(|_| validate::vector(&p.u, dims.m))
-                };
-                if let Err(r) = check {
-                    host.counters.reject(r.reason());
-                    continue;
-                }
-                load(&mut x_hat, &p.x_hat);
-                load(&mut f_a_hat, &p.f_a_hat);
-                load(&mut u, &p.u);
-                let r = ctl.receive(
-                    next,
-                    PacketRef {
-                        agent,
-                        stamp: p.stamp_step,
-                        x_hat: &x_hat,
-                        f_a_hat: &f_a_hat,
-                        u: &u,
-                    },
-                );
-                match r {
-                    Receive::Accepted => host.counters.inc("arrivals_accepted"),
-                    Receive::Stale => host.counters.inc("arrivals_stale"),
-                    Receive::Duplicate => host.counters.inc("arrivals_duplicate"),
-                    Receive::UnknownSource | Receive::FromFuture => {
-                        host.counters.inc("arrivals_refused");
-                        host.counters.reject(Reject::FromFuture.reason());
-                    }
-                }
-            }
+            absorb(&mut host, &mut ctl, &sources, &mut bufs, &del, next);
             let mut sent = 0;
+            let mut last_ctl = None;
             if let Some(seq) = ctl.step(&model, next) {
                 let mut flat = Vec::with_capacity(seq.len() * dims.m);
                 for v in seq {
@@ -119,11 +93,14 @@ where
                     m: dims.m as u32,
                     u: flat,
                 };
-                host.publish(&ctl_pub, m);
+                host.publish(&ctl_pub, m.clone());
+                last_ctl = Some(m);
                 host.counters.inc("sequences");
                 sent = 1;
             }
             host.step_done(next, sent);
+            last_sent = Some((next, last_ctl, sent));
+            log::trace!("step {next} done, sent {sent}");
             next += 1;
         }
         if next >= sc.steps {
@@ -135,23 +112,92 @@ where
                     host.counters.inc("messages_in");
                     if m.receiver as usize != i {
                         host.counters.reject(Reject::WrongReceiver.reason());
+                    } else if m.step < next && resumed.is_some() {
+                        // History from before a respawn: rebuild the held packets only.
+                        absorb(&mut host, &mut ctl, &sources, &mut bufs, &m, m.step);
+                        ctl.clear_fresh();
+                        host.counters.inc("replayed");
                     } else if m.step < next {
+                        log::debug!("delivery of step {} refused as stale (next {next})", m.step);
                         host.counters.reject(Reject::Stale.reason());
                     } else if let Err(r) = validate::step(m.step, next) {
                         host.counters.reject(r.reason());
                     } else if let std::collections::btree_map::Entry::Vacant(e) = pending.entry(m.step) {
                         e.insert(m);
                     } else {
+                        log::debug!("delivery of step {} refused as duplicate (next {next})", m.step);
                         host.counters.reject(Reject::Duplicate.reason());
                     }
                 }
                 Err(_) => host.counters.reject("undecodable"),
             },
-            _ = diag.tick() => host.tick(),
+            _ = diag.tick() => {
+                host.tick();
+                if progress_mark == next {
+                    if let Some((step, c, sent)) = &last_sent {
+                        if let Some(c) = c {
+                            host.publish(&ctl_pub, c.clone());
+                        }
+                        host.step_done(*step, *sent);
+                        host.counters.inc("republished");
+                    }
+                }
+                progress_mark = next;
+            },
             _ = stopped(&mut stop) => break,
         }
     }
     host.publish_diagnostics();
     linger(&mut stop).await;
     Ok(())
+}
+
+/// Hands every valid packet of a delivery to the core, as of step `now`.
+fn absorb<D: Dim + Copy>(
+    host: &mut NodeHost,
+    ctl: &mut Controller<D>,
+    sources: &[usize],
+    bufs: &mut (Vect<D>, Vect<D>, Vect<D>),
+    del: &PacketDelivery,
+    now: u64,
+) where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    let dims = host.setup.scenario.dims;
+    for p in &del.packets {
+        let agent = p.agent as usize;
+        let check = if !sources.contains(&agent) {
+            Err(Reject::UnknownAgent)
+        } else {
+            validate::vector(&p.x_hat, dims.n)
+                .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
+                .and_then(|_| validate::vector(&p.u, dims.m))
+        };
+        if let Err(r) = check {
+            host.counters.reject(r.reason());
+            continue;
+        }
+        load(&mut bufs.0, &p.x_hat);
+        load(&mut bufs.1, &p.f_a_hat);
+        load(&mut bufs.2, &p.u);
+        let r = ctl.receive(
+            now,
+            PacketRef {
+                agent,
+                stamp: p.stamp_step,
+                x_hat: &bufs.0,
+                f_a_hat: &bufs.1,
+                u: &bufs.2,
+            },
+        );
+        match r {
+            Receive::Accepted => host.counters.inc("arrivals_accepted"),
+            Receive::Stale => host.counters.inc("arrivals_stale"),
+            Receive::Duplicate => host.counters.inc("arrivals_duplicate"),
+            Receive::UnknownSource | Receive::FromFuture => {
+                host.counters.inc("arrivals_refused");
+                host.counters.reject(Reject::FromFuture.reason());
+            }
+        }
+    }
 }

@@ -86,6 +86,98 @@ impl Collector {
         self.cells.len() - self.complete
     }
 
+    fn at(&self, k: u64, agent: usize) -> &Cell {
+        &self.cells[k as usize * self.agents + agent]
+    }
+
+    /// The `-p resume.*` arguments that let a respawned node of `role` for
+    /// `agent` continue exactly after the last step it completed (as far as
+    /// this collector has seen), or nothing if it had completed none.
+    pub fn resume_args(
+        &self,
+        role: ftc_rosnode::Role,
+        agent: Option<usize>,
+        closed: Option<u64>,
+    ) -> Vec<String> {
+        use ftc_rosnode::Role;
+        let vec = |v: &[f64]| {
+            format!(
+                "[{}]",
+                v.iter()
+                    .map(|x| format!("{x:?}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
+        let mut a: Vec<(String, String)> = Vec::new();
+        match (role, agent) {
+            (Role::Agent, Some(i)) => {
+                let last = (0..self.steps)
+                    .rev()
+                    .find(|&k| self.at(k, i).state.is_some() && self.at(k, i).output.is_some());
+                if let Some(s) = last {
+                    let c = self.at(s, i);
+                    let (st, out) = (
+                        c.state.as_ref().expect("found"),
+                        c.output.as_ref().expect("found"),
+                    );
+                    a.push(("step".into(), s.to_string()));
+                    a.push(("x".into(), vec(&st.x)));
+                    a.push(("f_a".into(), vec(&st.f_a)));
+                    a.push(("u".into(), vec(&out.u)));
+                }
+            }
+            (Role::Observer, Some(i)) => {
+                let last = (0..self.steps).rev().find(|&k| {
+                    let c = self.at(k, i);
+                    c.estimate.is_some() && c.trigger.is_some() && c.output.is_some()
+                });
+                let fired = last.and_then(|s| {
+                    (0..=s)
+                        .rev()
+                        .find(|&k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.fired))
+                });
+                if let (Some(s), Some(kt)) = (last, fired) {
+                    let c = self.at(s, i);
+                    let (e, t, o) = (
+                        c.estimate.as_ref().expect("found"),
+                        c.trigger.as_ref().expect("found"),
+                        c.output.as_ref().expect("found"),
+                    );
+                    let ct = self.at(kt, i);
+                    let (et, ot) = match (ct.estimate.as_ref(), ct.output.as_ref()) {
+                        (Some(e), Some(o)) => (e, o),
+                        _ => return Vec::new(),
+                    };
+                    let in_stall = (kt + 1..=s)
+                        .any(|k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.stall));
+                    a.push(("step".into(), s.to_string()));
+                    a.push(("x_hat".into(), vec(&e.x_hat)));
+                    a.push(("f_a_hat".into(), vec(&e.f_a_hat)));
+                    a.push(("f_s_hat".into(), vec(&e.f_s_hat)));
+                    a.push(("y".into(), vec(&o.y)));
+                    a.push(("u".into(), vec(&o.u)));
+                    a.push(("sigma".into(), format!("{:?}", t.sigma)));
+                    a.push(("err_norm".into(), format!("{:?}", t.err_norm)));
+                    a.push(("last_fire".into(), kt.to_string()));
+                    a.push(("ref_x_hat".into(), vec(&et.x_hat)));
+                    a.push(("ref_f_a_hat".into(), vec(&et.f_a_hat)));
+                    a.push(("ref_u".into(), vec(&ot.u)));
+                    a.push(("in_stall".into(), in_stall.to_string()));
+                }
+            }
+            (Role::Controller, _) | (Role::Netsim, _) => {
+                if let Some(c) = closed {
+                    a.push(("step".into(), c.to_string()));
+                }
+            }
+            _ => {}
+        }
+        a.into_iter()
+            .flat_map(|(k, v)| ["-p".to_string(), format!("resume.{k}:={v}")])
+            .collect()
+    }
+
     /// Which agents' nodes have not delivered their rows of step k.
     pub fn late_nodes(&self, k: u64) -> Vec<String> {
         let mut out = Vec::new();

@@ -57,6 +57,9 @@ pub struct LaunchArgs {
     /// Print nothing but errors.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Keep a small JSON file with the run's progress (step, restarts) up to date.
+    #[arg(long)]
+    pub status_file: Option<PathBuf>,
 }
 
 /// One node of the graph and its command line.
@@ -155,6 +158,7 @@ fn bin_dir() -> Result<PathBuf, String> {
 
 struct Proc {
     spec: NodeSpec,
+    agent: Option<usize>,
     child: Option<Child>,
     restarts: u32,
     exit: Option<std::process::ExitStatus>,
@@ -350,8 +354,12 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             container_tasks.push((s.clone(), start_container_node(s, &ctx, &stop_rx)?));
         } else {
             let child = spawn(s, &bins, logs.as_deref())?;
+            let agent = NodeSetup::from_args(s.role, s.args.clone())
+                .ok()
+                .and_then(|x| x.agent);
             procs.push(Proc {
                 spec: s.clone(),
+                agent,
                 child: Some(child),
                 restarts: 0,
                 exit: None,
@@ -510,6 +518,21 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 for st in m.status { collector.diagnostics.insert(st.name.clone(), st); }
             },
             _ = tick.tick() => {
+                if let Some(f) = &a.status_file {
+                    let st = serde_json::json!({
+                        "ready": ready.len(),
+                        "nodes": expected.len(),
+                        "step": k,
+                        "closed": closed,
+                        "rows_missing": collector.missing(),
+                        "restarts": procs.iter().map(|p| p.restarts).sum::<u32>(),
+                        "pids": procs.iter().filter_map(|p| p.child.as_ref().and_then(|c| c.id()).map(|id| (p.spec.fqn.clone(), id))).collect::<BTreeMap<_, _>>(),
+                    });
+                    let tmp = f.with_extension("tmp");
+                    if std::fs::write(&tmp, st.to_string()).is_ok() {
+                        let _ = std::fs::rename(&tmp, f);
+                    }
+                }
                 // Children: respawn or fail.
                 for p in &mut procs {
                     if let Some(c) = p.child.as_mut() {
@@ -522,7 +545,14 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                                 if !a.quiet {
                                     eprintln!("{} exited ({status}); restarting it (restart {})", p.spec.fqn, p.restarts);
                                 }
-                                match spawn(&p.spec, &bins, logs.as_deref()) {
+                                // Continue exactly where the dead process stopped.
+                                let mut again = p.spec.clone();
+                                let resume = collector.resume_args(p.spec.role, p.agent, closed);
+                                if !a.quiet && !resume.is_empty() {
+                                    eprintln!("{} resumes after step {}", p.spec.fqn, resume[1].split(":=").nth(1).unwrap_or("?"));
+                                }
+                                again.args.extend(resume);
+                                match spawn(&again, &bins, logs.as_deref()) {
                                     Ok(c) => { p.child = Some(c); p.exit = None; }
                                     Err(e) => failure = Some(e),
                                 }

@@ -214,29 +214,36 @@ struct Outs {
     control: Vec<Publisher<ControlDelivery>>,
 }
 
-fn deliver(host: &mut NodeHost, relay: &mut Relay, outs: &Outs, k: u64, followers: usize) {
+/// Hands over everything due at step k (one delivery per receiver per
+/// channel), and returns what was sent.
+fn deliver(
+    host: &mut NodeHost,
+    relay: &mut Relay,
+    outs: &Outs,
+    k: u64,
+    followers: usize,
+) -> Vec<(PacketDelivery, ControlDelivery)> {
     let (pk, cs) = relay.take_due(k, followers);
+    let mut sent = Vec::with_capacity(followers);
     for (i, (packets, sequences)) in pk.into_iter().zip(cs).enumerate().skip(1) {
         let header = host.header(k);
-        host.publish(
-            &outs.packets[i - 1],
-            PacketDelivery {
-                header: header.clone(),
-                step: k,
-                receiver: i as u32,
-                packets,
-            },
-        );
-        host.publish(
-            &outs.control[i - 1],
-            ControlDelivery {
-                header,
-                step: k,
-                receiver: i as u32,
-                sequences,
-            },
-        );
+        let p = PacketDelivery {
+            header: header.clone(),
+            step: k,
+            receiver: i as u32,
+            packets,
+        };
+        let c = ControlDelivery {
+            header,
+            step: k,
+            receiver: i as u32,
+            sequences,
+        };
+        host.publish(&outs.packets[i - 1], p.clone());
+        host.publish(&outs.control[i - 1], c.clone());
+        sent.push((p, c));
     }
+    sent
 }
 
 async fn run_relay(
@@ -268,11 +275,11 @@ async fn run_relay(
         )?);
         outs.packets.push(host.publisher::<PacketDelivery>(
             &format!("{ns}/{}", topics::PACKETS_IN),
-            QosClass::Step,
+            QosClass::Deliveries,
         )?);
         outs.control.push(host.publisher::<ControlDelivery>(
             &format!("{ns}/{}", topics::CONTROL_IN),
-            QosClass::Step,
+            QosClass::Deliveries,
         )?);
     }
     let stats_pub = host.publisher::<LinkStatsArray>(topics::LINK_STATS, QosClass::Step)?;
@@ -326,6 +333,19 @@ async fn run_relay(
     );
     let mut clock_step: Option<u64> = None;
     let mut closed: u64 = 0; // steps 0..closed are closed
+                             // The last deliveries, sent again if the graph stalls (a sample lost
+                             // while a peer restarted); receivers drop the copies.
+    let mut last_delivered: Vec<(PacketDelivery, ControlDelivery)> = Vec::new();
+    let mut progress_mark = (u64::MAX, u64::MAX);
+    // Respawned: continue after the last step closed before. The links
+    // start their random streams afresh and packets that were in flight
+    // are lost (docs/model.md, "Restarts").
+    let resumed = setup.resume_step();
+    if let Some(c) = resumed {
+        closed = c + 1;
+        relay.delivered_upto = c + 1;
+        waiting.clear();
+    }
 
     let packets = select_all(
         packet_subs
@@ -383,7 +403,7 @@ async fn run_relay(
                             },
                         );
                     }
-                    deliver(&mut host, &mut relay, &outs, k, nf);
+                    last_delivered = deliver(&mut host, &mut relay, &outs, k, nf);
                     progressed = true;
                 }
             }
@@ -452,6 +472,7 @@ async fn run_relay(
                             *arrived.entry(p.stamp_step).or_default().entry(observers[j].clone()).or_insert(0) += 1;
                             relay.packet(p);
                         }
+                        Err(Reject::Stale) if resumed.is_some() => host.counters.inc("replayed_ignored"),
                         Err(r) => host.counters.reject(r.reason()),
                     }
                 }
@@ -473,6 +494,7 @@ async fn run_relay(
                             *arrived.entry(s.generation_step).or_default().entry(controllers[i - 1].clone()).or_insert(0) += 1;
                             relay.sequence(s);
                         }
+                        Err(Reject::Stale) if resumed.is_some() => host.counters.inc("replayed_ignored"),
                         Err(r) => host.counters.reject(r.reason()),
                     }
                 }
@@ -501,7 +523,35 @@ async fn run_relay(
                     host.log(log::Level::Info, &format!("{name} set to {p}"));
                 }
             },
-            _ = diag.tick() => host.tick(),
+            _ = diag.tick() => {
+                host.tick();
+                if progress_mark == (closed, relay.delivered_upto) && !realtime {
+                    for (i, (p, c)) in last_delivered.iter().enumerate() {
+                        host.publish(&outs.packets[i], p.clone());
+                        host.publish(&outs.control[i], c.clone());
+                    }
+                    if !last_delivered.is_empty() {
+                        host.counters.inc("republished");
+                    }
+                }
+                progress_mark = (closed, relay.delivered_upto);
+                if !realtime && closed < relay.delivered_upto {
+                    let ann = announced.get(&closed);
+                    let arr = arrived.get(&closed);
+                    let missing: Vec<String> = observers.iter().chain(&controllers).filter_map(|n| {
+                        let a = ann.and_then(|a| a.get(n)).copied();
+                        let r = arr.and_then(|a| a.get(n)).copied().unwrap_or(0);
+                        match a {
+                            None => Some(format!("{n}: no step-done")),
+                            Some(s) if r < s => Some(format!("{n}: {r} of {s} messages")),
+                            _ => None,
+                        }
+                    }).collect();
+                    if !missing.is_empty() {
+                        log::debug!("step {closed} waits for {missing:?}");
+                    }
+                }
+            },
             _ = tokio::time::sleep_until(wake) => {},
             _ = stopped(&mut stop) => break,
         }

@@ -77,6 +77,27 @@ where
         self.steps
     }
 
+    /// Continues a run from a published estimate: given the estimate of
+    /// step s and the y(s), u(s) it was made with, prepares step s + 1
+    /// exactly as `step` would have (the estimate, residual and eqs. 5-7).
+    pub fn resume(&mut self, model: &Model<D>, est: &Estimate<D>, y: &Vect<D>, u: &Vect<D>) {
+        let e = &mut self.est;
+        e.x_hat.copy_from(&est.x_hat);
+        e.f_a_hat.copy_from(&est.f_a_hat);
+        e.f_s_hat.copy_from(&est.f_s_hat);
+        e.residual.copy_from(y);
+        e.residual.gemv(-1.0, &model.c_mat, &e.x_hat, 1.0);
+        e.residual.gemv(-1.0, &model.f, &e.f_s_hat, 1.0);
+        model.advance(&mut self.p, &e.x_hat, u, &e.f_a_hat);
+        self.x_next.copy_from(&self.p);
+        self.x_next.gemv(1.0, &model.l_obs, &e.residual, 1.0);
+        self.v_next.gemv(1.0, &model.m1_c, &self.p, 0.0);
+        self.v_next.gemv(1.0, &model.m2, &e.residual, 1.0);
+        self.f_a_next.copy_from(&e.f_a_hat);
+        self.f_a_next.gemv(1.0, &model.h_gain, &e.residual, 1.0);
+        self.steps = self.steps.max(1);
+    }
+
     /// One step, with y(k) and the control u(k) applied at k.
     #[inline(always)]
     pub fn step(&mut self, model: &Model<D>, y: &Vect<D>, u: &Vect<D>) -> &Estimate<D> {
@@ -172,6 +193,37 @@ where
     /// The step of the last transmission.
     pub fn last_fire(&self) -> Option<u64> {
         self.last_fire
+    }
+
+    /// Continues a run: the last firing was at k_t with packet
+    /// (x_hat, f_a_hat, u); step s (>= k_t) used sigma(s) and saw ||e(s)||.
+    /// Leaves the trigger ready for step s + 1 exactly as `step` would have.
+    #[allow(clippy::too_many_arguments)]
+    pub fn resume(
+        &mut self,
+        model: &Model<D>,
+        k_t: u64,
+        x_hat_t: &Vect<D>,
+        f_a_hat_t: &Vect<D>,
+        u_t: &Vect<D>,
+        s: u64,
+        sigma_s: f64,
+        err_s: f64,
+        in_stall: bool,
+    ) {
+        self.reference.copy_from(x_hat_t);
+        self.u_t.copy_from(u_t);
+        self.f_a_t.copy_from(f_a_hat_t);
+        if self.params.law == TriggerLaw::Predictive {
+            for _ in k_t..s {
+                model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
+                self.reference.copy_from(&self.tmp);
+            }
+        }
+        self.sigma =
+            sigma_s + self.params.h * (-self.params.lambda * sigma_s + self.params.mu * err_s);
+        self.last_fire = Some(k_t);
+        self.in_stall = in_stall;
     }
 
     /// Decides, at step k, on the estimate of step k and the u(k) applied.

@@ -103,6 +103,36 @@ where
     let mut y = model.zeros();
     let mut u = model.zeros();
     let mut next: u64 = 0;
+    // What was sent for the last step, sent again if the graph stalls.
+    let mut last_sent: Option<(Estimate, TriggerStatus, Option<TriggerPacket>, u32)> = None;
+    let mut progress_mark = u64::MAX;
+    // Respawned: continue after the last step the previous process completed.
+    let resumed = setup.resume_step();
+    if let Some(s) = resumed {
+        let mut est = observer.estimate().clone();
+        load(&mut est.x_hat, &setup.resume_vec("x_hat")?);
+        load(&mut est.f_a_hat, &setup.resume_vec("f_a_hat")?);
+        load(&mut est.f_s_hat, &setup.resume_vec("f_s_hat")?);
+        load(&mut y, &setup.resume_vec("y")?);
+        load(&mut u, &setup.resume_vec("u")?);
+        observer.resume(&model, &est, &y, &u);
+        let (mut xt, mut ft, mut ut) = (model.zeros(), model.zeros(), model.zeros());
+        load(&mut xt, &setup.resume_vec("ref_x_hat")?);
+        load(&mut ft, &setup.resume_vec("ref_f_a_hat")?);
+        load(&mut ut, &setup.resume_vec("ref_u")?);
+        trigger.resume(
+            &model,
+            setup.resume_u64("last_fire")?,
+            &xt,
+            &ft,
+            &ut,
+            s,
+            setup.resume_f64("sigma")?,
+            setup.resume_f64("err_norm")?,
+            setup.resume_bool("in_stall"),
+        );
+        next = s + 1;
+    }
     let mut pending: BTreeMap<u64, AgentOutput> = BTreeMap::new();
     let stream = out_sub.async_stream();
     futures::pin_mut!(stream);
@@ -154,8 +184,9 @@ where
             } else if st.fired {
                 host.counters.warning = None;
             }
-            host.publish(&est_pub, e);
-            host.publish(&trig_pub, t);
+            host.publish(&est_pub, e.clone());
+            host.publish(&trig_pub, t.clone());
+            let packet_copy = packet.clone();
             let sent = if let Some(p) = packet {
                 host.publish(&packet_pub, p);
                 host.counters.inc("transmissions");
@@ -164,6 +195,7 @@ where
                 0
             };
             host.step_done(next, sent);
+            last_sent = Some((e, t, packet_copy, sent));
             next += 1;
         }
         if next >= sc.steps {
@@ -176,9 +208,10 @@ where
                     let check = validate::vector(&m.y, dims.p)
                         .and_then(|_| validate::vector(&m.u, dims.m))
                         .and_then(|_| validate::step(m.step, next))
-                        .and(validate::refuse(m.step < next, Reject::Stale))
+                        .and(validate::refuse(m.step < next && resumed.is_none(), Reject::Stale))
                         .and(validate::refuse(pending.contains_key(&m.step), Reject::Duplicate));
                     match check {
+                        Ok(()) if m.step < next => host.counters.inc("replayed_ignored"),
                         Ok(()) => { pending.insert(m.step, m); }
                         Err(r) => host.counters.reject(r.reason()),
                     }
@@ -189,7 +222,22 @@ where
                 apply_param(&mut trigger, &name, &value);
                 host.log(log::Level::Info, &format!("parameter {name} set to {value:?}"));
             },
-            _ = diag.tick() => host.tick(),
+            _ = diag.tick() => {
+                host.tick();
+                if progress_mark == next {
+                    if let Some((e, t, p, sent)) = &last_sent {
+                        let step = e.step;
+                        host.publish(&est_pub, e.clone());
+                        host.publish(&trig_pub, t.clone());
+                        if let Some(p) = p {
+                            host.publish(&packet_pub, p.clone());
+                        }
+                        host.step_done(step, *sent);
+                        host.counters.inc("republished");
+                    }
+                }
+                progress_mark = next;
+            },
             _ = stopped(&mut stop) => break,
         }
     }

@@ -688,8 +688,14 @@ impl Scenario {
             }
             for (k, v) in &s.params {
                 let shown = format!("{} (in section {})", k, s.pattern);
-                if k.starts_with("trigger.") || RUNTIME_PARAMS.contains(&k.as_str()) {
-                    if !known.contains(k) && !RUNTIME_PARAMS.contains(&k.as_str()) {
+                if k.starts_with("trigger.")
+                    || k.starts_with("resume.")
+                    || RUNTIME_PARAMS.contains(&k.as_str())
+                {
+                    if !known.contains(k)
+                        && !RUNTIME_PARAMS.contains(&k.as_str())
+                        && !k.starts_with("resume.")
+                    {
                         let hint = did_you_mean(k, known.iter().map(|s| s.as_str()))
                             .map(|h| format!("; did you mean '{h}'?"))
                             .unwrap_or_default();
@@ -735,6 +741,10 @@ impl Scenario {
         let r = Reader::new(map);
         for p in RUNTIME_PARAMS {
             r.allow(p);
+        }
+        // `resume.*`: the state a respawned node continues from (given by the launcher).
+        for k in map.keys().filter(|k| k.starts_with("resume.")) {
+            r.allow(k);
         }
         let name = r.string_opt("name")?.unwrap_or("scenario").to_string();
         r.allow("description");

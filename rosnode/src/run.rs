@@ -20,6 +20,8 @@ pub fn init_logging(level: log::LevelFilter) {
     b.filter_level(level);
     // RustDDS is chatty at info.
     b.filter_module("rustdds", log::LevelFilter::Warn);
+    // Its shutdown (participant dropped after its event loop) logs spurious errors.
+    b.filter_module("rustdds::dds::pubsub", log::LevelFilter::Off);
     b.filter_module("ros2_client", log::LevelFilter::Error);
     if let Ok(s) = std::env::var("RUST_LOG") {
         b.parse_filters(&s);

@@ -14,6 +14,9 @@ pub enum QosClass {
     /// matches late (or is respawned) gets the recent history. Best-effort
     /// and volatile subscribers (e.g. `ros2 topic echo`) match it too.
     Step,
+    /// Relay deliveries: as Step but keep last 1024, so a respawned
+    /// controller or agent can rebuild what it held from the history.
+    Deliveries,
     /// /clock: reliable, transient-local, keep last 1 (the current step for
     /// late joiners); rclpy's best-effort clock subscription matches it.
     Clock,
@@ -31,6 +34,9 @@ impl QosClass {
             QosClass::Step => reliable
                 .durability(Durability::TransientLocal)
                 .history(History::KeepLast { depth: 64 }),
+            QosClass::Deliveries => reliable
+                .durability(Durability::TransientLocal)
+                .history(History::KeepLast { depth: 1024 }),
             QosClass::Clock => reliable
                 .durability(Durability::TransientLocal)
                 .history(History::KeepLast { depth: 1 }),
@@ -46,6 +52,7 @@ impl QosClass {
     pub fn describe(&self) -> &'static str {
         match self {
             QosClass::Step => "reliable, transient local, keep last 64",
+            QosClass::Deliveries => "reliable, transient local, keep last 1024",
             QosClass::Clock => "reliable, transient local, keep last 1",
             QosClass::Command => "reliable, volatile, keep last 16",
             QosClass::Diagnostics => "reliable, volatile, keep last 64",
