@@ -246,6 +246,54 @@ pub fn agent_from_namespace(ns: &str) -> Option<usize> {
         .filter(|i| *i >= 1)
 }
 
+impl NodeSetup {
+    /// The step a respawned node continues after (`-p resume.step:=s`,
+    /// given by the launcher): s is the last step it had completed.
+    pub fn resume_step(&self) -> Option<u64> {
+        match self.params.get("resume.step") {
+            Some(ParamValue::Integer(i)) if *i >= 0 => Some(*i as u64),
+            _ => None,
+        }
+    }
+
+    /// A vector of the resume state.
+    pub fn resume_vec(&self, name: &str) -> Result<Vec<f64>, String> {
+        let key = format!("resume.{name}");
+        match self.params.get(&key) {
+            Some(ParamValue::DoubleArray(v)) => Ok(v.clone()),
+            Some(ParamValue::IntegerArray(v)) => Ok(v.iter().map(|&i| i as f64).collect()),
+            Some(ParamValue::Double(d)) => Ok(vec![*d]),
+            Some(ParamValue::Integer(i)) => Ok(vec![*i as f64]),
+            _ => Err(format!(
+                "resume: parameter '{key}' is missing or not numbers"
+            )),
+        }
+    }
+
+    pub fn resume_f64(&self, name: &str) -> Result<f64, String> {
+        self.resume_vec(name)?
+            .first()
+            .copied()
+            .ok_or_else(|| format!("resume.{name} is empty"))
+    }
+
+    pub fn resume_u64(&self, name: &str) -> Result<u64, String> {
+        match self.params.get(&format!("resume.{name}")) {
+            Some(ParamValue::Integer(i)) if *i >= 0 => Ok(*i as u64),
+            _ => Err(format!(
+                "resume: parameter 'resume.{name}' is missing or not an integer >= 0"
+            )),
+        }
+    }
+
+    pub fn resume_bool(&self, name: &str) -> bool {
+        matches!(
+            self.params.get(&format!("resume.{name}")),
+            Some(ParamValue::Bool(true))
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -341,53 +389,5 @@ mod tests {
         assert_eq!(agent_from_namespace("/robots/follower_2"), Some(2));
         assert_eq!(agent_from_namespace("/follower_0"), None);
         assert_eq!(agent_from_namespace("/x"), None);
-    }
-}
-
-impl NodeSetup {
-    /// The step a respawned node continues after (`-p resume.step:=s`,
-    /// given by the launcher): s is the last step it had completed.
-    pub fn resume_step(&self) -> Option<u64> {
-        match self.params.get("resume.step") {
-            Some(ParamValue::Integer(i)) if *i >= 0 => Some(*i as u64),
-            _ => None,
-        }
-    }
-
-    /// A vector of the resume state.
-    pub fn resume_vec(&self, name: &str) -> Result<Vec<f64>, String> {
-        let key = format!("resume.{name}");
-        match self.params.get(&key) {
-            Some(ParamValue::DoubleArray(v)) => Ok(v.clone()),
-            Some(ParamValue::IntegerArray(v)) => Ok(v.iter().map(|&i| i as f64).collect()),
-            Some(ParamValue::Double(d)) => Ok(vec![*d]),
-            Some(ParamValue::Integer(i)) => Ok(vec![*i as f64]),
-            _ => Err(format!(
-                "resume: parameter '{key}' is missing or not numbers"
-            )),
-        }
-    }
-
-    pub fn resume_f64(&self, name: &str) -> Result<f64, String> {
-        self.resume_vec(name)?
-            .first()
-            .copied()
-            .ok_or_else(|| format!("resume.{name} is empty"))
-    }
-
-    pub fn resume_u64(&self, name: &str) -> Result<u64, String> {
-        match self.params.get(&format!("resume.{name}")) {
-            Some(ParamValue::Integer(i)) if *i >= 0 => Ok(*i as u64),
-            _ => Err(format!(
-                "resume: parameter 'resume.{name}' is missing or not an integer >= 0"
-            )),
-        }
-    }
-
-    pub fn resume_bool(&self, name: &str) -> bool {
-        matches!(
-            self.params.get(&format!("resume.{name}")),
-            Some(ParamValue::Bool(true))
-        )
     }
 }
