@@ -60,6 +60,9 @@ pub struct LaunchArgs {
     /// Keep a small JSON file with the run's progress (step, restarts) up to date.
     #[arg(long)]
     pub status_file: Option<PathBuf>,
+    /// Print the graph (every node, its binary and arguments) as JSON and exit.
+    #[arg(long)]
+    pub dry_run: bool,
 }
 
 /// One node of the graph and its command line.
@@ -95,7 +98,7 @@ pub fn graph(
         "-p".into(),
         format!("mode:={mode}"),
         "-p".into(),
-        format!("period_ms:={period_ms}"),
+        format!("period_ms:={period_ms:?}"),
     ];
     if let Some(t) = start_ns {
         common.extend(["-p".to_string(), format!("start_time_ns:={t}")]);
@@ -269,6 +272,14 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let start_ns = realtime
         .then(|| ftc_rosnode::time::wall_ns() + 2_000_000_000 + 100_000_000 * n_nodes as u64);
     let specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
+    if a.dry_run {
+        let v: Vec<serde_json::Value> = specs
+            .iter()
+            .map(|s| serde_json::json!({"fqn": s.fqn, "binary": s.binary(), "args": s.args}))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&v).expect("json"));
+        return Ok(ExitCode::SUCCESS);
+    }
     // Check every node's arguments here, so a bad one fails before anything starts.
     for s in &specs {
         NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;

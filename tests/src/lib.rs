@@ -88,3 +88,64 @@ pub fn binary(name: &str) -> PathBuf {
     );
     p
 }
+
+/// The Python of the ROS 2 Jazzy environment `scripts/ros2-jazzy-env.sh`
+/// builds (FTC_ROS2_VENV, default build/ros2-venv). Tests that need rclpy
+/// fail, not skip, when it is missing: run the script first.
+pub fn ros_python() -> PathBuf {
+    let venv = std::env::var("FTC_ROS2_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| repo().join("build/ros2-venv"));
+    let py = venv.join("bin/python3");
+    assert!(
+        py.exists(),
+        "{} is missing: run scripts/ros2-jazzy-env.sh first (scripts/test.sh does)",
+        py.display()
+    );
+    py
+}
+
+/// The environment variables `scripts/ros2-jazzy-env.sh --print-env` gives.
+pub fn ros_env() -> Vec<(String, String)> {
+    let out = std::process::Command::new("bash")
+        .arg(repo().join("scripts/ros2-jazzy-env.sh"))
+        .arg("-q")
+        .output()
+        .expect("run scripts/ros2-jazzy-env.sh");
+    assert!(
+        out.status.success(),
+        "ros2-jazzy-env.sh failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.strip_prefix("export "))
+        .filter_map(|l| l.split_once('='))
+        .map(|(k, v)| (k.to_string(), unescape_q(v)))
+        .collect()
+}
+
+/// Undoes bash's `printf %q` quoting (backslash escapes, or $'...').
+fn unescape_q(v: &str) -> String {
+    let v = v
+        .strip_prefix("$'")
+        .and_then(|x| x.strip_suffix('\''))
+        .unwrap_or(v);
+    let v = v
+        .strip_prefix('\'')
+        .and_then(|x| x.strip_suffix('\''))
+        .unwrap_or(v);
+    let mut out = String::new();
+    let mut esc = false;
+    for c in v.chars() {
+        if esc {
+            out.push(c);
+            esc = false;
+        } else if c == '\\' {
+            esc = true;
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
