@@ -269,7 +269,8 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let params = node_params(&a.scenario)?;
     let provisional = graph(&sc, &scenario_file, &params, &a.mode, period_ms, None);
     let n_nodes = provisional.len();
-    let start_ns = realtime
+    // Realtime: step 0 starts once every node has had time to come up.
+    let start_ns = (realtime && !a.dry_run)
         .then(|| ftc_rosnode::time::wall_ns() + 2_000_000_000 + 100_000_000 * n_nodes as u64);
     let specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
     if a.dry_run {
