@@ -63,6 +63,16 @@ pub struct LaunchArgs {
     /// Print the graph (every node, its binary and arguments) as JSON and exit.
     #[arg(long)]
     pub dry_run: bool,
+    /// A suite node you run yourself (e.g. a controller written in rclpy):
+    /// not started, but waited for (it must publish READY on /ftc/ready).
+    #[arg(long, value_name = "FQN")]
+    pub external: Vec<String>,
+    /// Another node to wait for before step 0 (it must publish READY on /ftc/ready).
+    #[arg(long, value_name = "FQN")]
+    pub expect_node: Vec<String>,
+    /// Realtime: follow the /clock someone else publishes (Gazebo, `ros2 bag play --clock`, rclpy).
+    #[arg(long)]
+    pub use_sim_time: bool,
 }
 
 /// One node of the graph and its command line.
@@ -266,13 +276,39 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let period_ms = a.period_ms.unwrap_or(sc.sample_time * 1000.0);
     let scenario_file = std::fs::canonicalize(&a.scenario.scenario)
         .map_err(|e| format!("{}: {e}", a.scenario.scenario.display()))?;
-    let params = node_params(&a.scenario)?;
+    let mut params = node_params(&a.scenario)?;
+    if a.use_sim_time {
+        if !realtime {
+            return Err("--use-sim-time needs --mode realtime".into());
+        }
+        params.push("use_sim_time:=true".into());
+    }
+    let waits: Vec<String> = a.expect_node.clone();
     let provisional = graph(&sc, &scenario_file, &params, &a.mode, period_ms, None);
     let n_nodes = provisional.len();
     // Realtime: step 0 starts once every node has had time to come up.
     let start_ns = (realtime && !a.dry_run)
         .then(|| ftc_rosnode::time::wall_ns() + 2_000_000_000 + 100_000_000 * n_nodes as u64);
-    let specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
+    let mut specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
+    for e in &a.external {
+        if !specs.iter().any(|s| &s.fqn == e) {
+            return Err(format!("--external {e}: the graph has no such node"));
+        }
+    }
+    if !waits.is_empty() {
+        let list = format!(
+            "[{}]",
+            waits
+                .iter()
+                .map(|w| format!("'{w}'"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
+            s.args
+                .extend(["-p".to_string(), format!("expected_nodes:={list}")]);
+        }
+    }
     if a.dry_run {
         let v: Vec<serde_json::Value> = specs
             .iter()
@@ -361,7 +397,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         let fut = node_fn(s.role)(ctx.clone(), setup, stop.clone());
         Ok(tokio::task::spawn_local(fut))
     };
-    for s in &specs {
+    for s in specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
         if a.container {
             container_tasks.push((s.clone(), start_container_node(s, &ctx, &stop_rx)?));
         } else {
@@ -397,7 +433,8 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         );
     }
 
-    let expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
+    let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
+    expected.extend(waits.iter().cloned());
     let mut ready: BTreeSet<String> = BTreeSet::new();
     // Lockstep: the relay closes step k once every observer and controller
     // is done with it (which implies the agents are).
@@ -480,7 +517,13 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                     finished_steps = true;
                 }
             }
-            if realtime && !finished_steps {
+            if a.use_sim_time && !finished_steps {
+                // Someone else's /clock drives the run: done when every row is in.
+                if collector.missing() == 0 {
+                    finished_steps = true;
+                    last_progress = Instant::now();
+                }
+            } else if realtime && !finished_steps {
                 let now_step = rt_clock_start.and_then(|t0| {
                     let now = ftc_rosnode::time::wall_ns();
                     (now >= t0).then(|| (now - t0) / (period_ms * 1e6) as u64)
