@@ -77,3 +77,217 @@ pub fn run(a: BenchArgs) -> ExitCode {
     println!("agent-steps/s: {median:.0}");
     ExitCode::SUCCESS
 }
+
+/// `ftc bench-dds`: lockstep steps per second of a scenario over DDS, in
+/// separate processes and in one container, and the relay's latency.
+#[derive(Args)]
+pub struct DdsBenchArgs {
+    /// The scenario to run.
+    #[arg(long, default_value = "params/paper.yaml")]
+    scenario: std::path::PathBuf,
+    /// Steps per run.
+    #[arg(long, default_value_t = 2000)]
+    steps: u64,
+    /// Runs per configuration; the median is reported.
+    #[arg(long, default_value_t = 3)]
+    repeat: usize,
+    /// Pings through the relay for the latency measurement.
+    #[arg(long, default_value_t = 2000)]
+    pings: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn launch_rate(a: &DdsBenchArgs, container: bool, domain: u16) -> Result<f64, String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let dir =
+        std::env::temp_dir().join(format!("ftc-bench-dds-{}-{container}", std::process::id()));
+    let mut cmd = std::process::Command::new(exe);
+    cmd.arg("launch")
+        .arg(&a.scenario)
+        .args([
+            "--mode",
+            "lockstep",
+            "-q",
+            "--steps",
+            &a.steps.to_string(),
+            "--out",
+        ])
+        .arg(&dir);
+    if container {
+        cmd.arg("--container");
+    }
+    let out = cmd
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .output()
+        .map_err(|e| e.to_string())?;
+    if !out.status.success() {
+        return Err(format!(
+            "ftc launch failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    let l: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("launch.json")).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
+    let _ = std::fs::remove_dir_all(&dir);
+    l["steps_per_second"]
+        .as_f64()
+        .ok_or_else(|| "no steps_per_second".to_string())
+}
+
+pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
+    let domain = ftc_rosnode::domain_id().unwrap_or(0);
+    let mut report = Vec::new();
+    for container in [false, true] {
+        let mut rates = Vec::new();
+        for _ in 0..a.repeat.max(1) {
+            match launch_rate(&a, container, domain) {
+                Ok(r) => rates.push(r),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(1);
+                }
+            }
+        }
+        let label = if container { "container" } else { "processes" };
+        println!(
+            "lockstep steps/s ({label}): {:.0} (runs: {:?})",
+            median(rates.clone()),
+            rates.iter().map(|r| r.round()).collect::<Vec<_>>()
+        );
+        report.push(median(rates));
+    }
+    match relay_latency(&a, domain) {
+        Ok(mut lat) => {
+            lat.sort_by(|x, y| x.total_cmp(y));
+            let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
+            println!(
+                "relay latency per hop, passthrough (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
+                q(0.5),
+                q(0.9),
+                q(0.99),
+                lat[lat.len() - 1],
+                lat.len()
+            );
+        }
+        Err(e) => {
+            eprintln!("error: relay latency: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    println!(
+        "machine: {} cores, {}",
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(0),
+        cpu_model()
+    );
+    ExitCode::SUCCESS
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
+/// One-way latency of packets through a relay in passthrough mode: this
+/// process publishes a trigger packet of the leader, the relay (its own
+/// process) forwards it at once to follower 1's packets_in, this process
+/// receives it. Microseconds per packet.
+fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Vec<f64>, String> {
+    use ftc_msgs::ftc_msgs::{PacketDelivery, TriggerPacket};
+    use ftc_rosnode::host::{create_publisher, create_subscription};
+    use ftc_rosnode::topics::QosClass;
+    use futures::StreamExt;
+    let bins = std::env::current_exe().map_err(|e| e.to_string())?;
+    let relay_bin = bins.parent().ok_or("no bin dir")?.join("netsim_node");
+    let mut relay = std::process::Command::new(&relay_bin)
+        .args(["--ros-args", "--params-file"])
+        .arg(&a.scenario)
+        .args(["-p", "passthrough:=true"])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map_err(|e| format!("cannot start {}: {e}", relay_bin.display()))?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| e.to_string())?;
+    let result = rt.block_on(async {
+        let ctx = ftc_rosnode::context()?;
+        let mut node = ctx
+            .new_node(
+                ros2_client::NodeName::new("/", "ftc_bench").map_err(|e| e.to_string())?,
+                ros2_client::NodeOptions::new(),
+            )
+            .map_err(|e| format!("{e:?}"))?;
+        let publ = create_publisher::<TriggerPacket>(&mut node, "/leader/packet", QosClass::Step)?;
+        let sub = create_subscription::<PacketDelivery>(
+            &mut node,
+            "/follower_1/packets_in",
+            QosClass::Deliveries,
+        )?;
+        let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
+        tokio::spawn(async move {
+            let _ = spinner.spin().await;
+        });
+        let stream = sub.async_stream();
+        futures::pin_mut!(stream);
+        let packet = |k: u64| TriggerPacket {
+            agent: 0,
+            stamp_step: k,
+            x_hat: vec![0.0; 2],
+            f_a_hat: vec![0.0],
+            u: vec![0.0],
+            ..Default::default()
+        };
+        // Warm up until the path works (discovery).
+        let deadline = Instant::now() + std::time::Duration::from_secs(30);
+        let mut k = 0u64;
+        'warm: loop {
+            if Instant::now() > deadline {
+                return Err("no answer from the relay within 30 s".to_string());
+            }
+            k += 1;
+            let _ = publ.publish(packet(k));
+            let until = tokio::time::sleep(std::time::Duration::from_millis(200));
+            tokio::pin!(until);
+            loop {
+                tokio::select! {
+                    Some(Ok((m, _))) = stream.next() => if m.step == k { break 'warm; },
+                    _ = &mut until => break,
+                }
+            }
+        }
+        let mut lat = Vec::with_capacity(a.pings);
+        for _ in 0..a.pings {
+            k += 1;
+            let t = Instant::now();
+            publ.publish(packet(k)).map_err(|e| format!("{e:?}"))?;
+            loop {
+                match tokio::time::timeout(std::time::Duration::from_secs(5), stream.next()).await {
+                    Ok(Some(Ok((m, _)))) if m.step == k => break,
+                    Ok(_) => continue,
+                    Err(_) => return Err(format!("ping {k} lost")),
+                }
+            }
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        Ok(lat)
+    });
+    let _ = relay.kill();
+    let _ = relay.wait();
+    result
+}

@@ -29,6 +29,8 @@ enum Cmd {
     Sim(SimArgs),
     /// Benchmark the reference simulation on a ring of followers.
     Bench(bench::BenchArgs),
+    /// Benchmark the graph over DDS: lockstep steps/s (processes, container), relay latency.
+    BenchDds(bench::DdsBenchArgs),
     /// Run the scenario as a ROS 2 graph over DDS (every node its own process).
     Launch(launch::LaunchArgs),
     /// Print the table of topics (name, type, QoS, publishers, subscribers).
@@ -231,6 +233,7 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => bench::run(a),
         Cmd::Check(a) => cmd_check(a),
         Cmd::Launch(a) => launch::run(a),
+        Cmd::BenchDds(a) => bench::run_dds(a),
         Cmd::Topics => {
             print!("{}", ftc_rosnode::topics::markdown_table());
             ExitCode::SUCCESS

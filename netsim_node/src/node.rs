@@ -373,6 +373,12 @@ async fn run_relay(
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
     host.ready();
 
+    // Benchmark mode: forward every packet at once, no link model, no clock.
+    let passthrough = matches!(
+        setup.params.get("passthrough"),
+        Some(ftc_params::ParamValue::Bool(true))
+    );
+    let subscribers = sc.subscriber_lists();
     let steps = sc.steps;
     loop {
         // Hand over what is due, and close steps, as far as possible.
@@ -380,7 +386,9 @@ async fn run_relay(
             let mut progressed = false;
             if relay.delivered_upto < steps {
                 let k = relay.delivered_upto;
-                let can = if setup.use_sim_time {
+                let can = if passthrough {
+                    false
+                } else if setup.use_sim_time {
                     clock_step.is_some_and(|c| c >= k) && (realtime || closed == k)
                 } else if realtime {
                     schedule.current().is_some_and(|c| c >= k)
@@ -456,6 +464,12 @@ async fn run_relay(
         };
         tokio::select! {
             Some((j, r)) = packets.next() => match r {
+                Ok((p, _)) if passthrough => {
+                    for &to in &subscribers[j] {
+                        let m = PacketDelivery { header: p.header.clone(), step: p.stamp_step, receiver: to as u32, packets: vec![p.clone()] };
+                        host.publish(&outs.packets[to - 1], m);
+                    }
+                }
                 Ok((p, _)) => {
                     host.counters.inc("messages_in");
                     let check = if p.agent as usize != j { Err(Reject::UnknownAgent) } else {

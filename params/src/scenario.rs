@@ -28,6 +28,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "record_regex",
     "output_dir",
     "start_time_ns",
+    "passthrough",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
