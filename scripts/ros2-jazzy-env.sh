@@ -69,6 +69,10 @@ REQUIREMENTS=(
   ros-jazzy-diagnostic-msgs
   ros-jazzy-rcl-interfaces
   "numpy>=2,<3"
+  # independent readers of the recorder's bags (tests)
+  "rosbags>=0.10"
+  "mcap>=1.1"
+  "mcap-ros2-support>=0.5"
   # the build toolchain
   colcon-core
   colcon-ros

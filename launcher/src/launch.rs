@@ -73,6 +73,12 @@ pub struct LaunchArgs {
     /// Realtime: follow the /clock someone else publishes (Gazebo, `ros2 bag play --clock`, rclpy).
     #[arg(long)]
     pub use_sim_time: bool,
+    /// With --out: do not run the recorder (by default it writes the bag to DIR/bag/).
+    #[arg(long)]
+    pub no_record: bool,
+    /// The recorder's topics, as regular expression (default: the suite's topics).
+    #[arg(long, value_name = "REGEX")]
+    pub record_regex: Option<String>,
 }
 
 /// One node of the graph and its command line.
@@ -90,6 +96,7 @@ impl NodeSpec {
             Role::Observer => "observer_node",
             Role::Controller => "controller_node",
             Role::Netsim => "netsim_node",
+            Role::Recorder => "recorder_node",
         }
     }
 }
@@ -155,6 +162,7 @@ fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
         Role::Observer => observer_node::node::run,
         Role::Controller => controller_node::node::run,
         Role::Netsim => netsim_node::node::run,
+        Role::Recorder => recorder_node::node::run,
     }
 }
 
@@ -283,13 +291,45 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         }
         params.push("use_sim_time:=true".into());
     }
-    let waits: Vec<String> = a.expect_node.clone();
+    let mut waits: Vec<String> = a.expect_node.clone();
+    let record = a.out.is_some() && !a.no_record && !a.dry_run;
+    if record {
+        waits.push("/recorder".to_string());
+    }
     let provisional = graph(&sc, &scenario_file, &params, &a.mode, period_ms, None);
     let n_nodes = provisional.len();
     // Realtime: step 0 starts once every node has had time to come up.
     let start_ns = (realtime && !a.dry_run)
         .then(|| ftc_rosnode::time::wall_ns() + 2_000_000_000 + 100_000_000 * n_nodes as u64);
     let mut specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
+    if record {
+        let dir = a.out.as_ref().expect("record needs --out").join("bag");
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir)
+                .map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
+        }
+        let dir = std::fs::canonicalize(a.out.as_ref().expect("out"))
+            .unwrap_or_else(|_| a.out.clone().expect("out"))
+            .join("bag");
+        let mut args = vec![
+            "--ros-args".to_string(),
+            "--params-file".to_string(),
+            scenario_file.display().to_string(),
+            "-p".to_string(),
+            format!("output_dir:={}", dir.display()),
+        ];
+        if let Some(r) = &a.record_regex {
+            args.extend(["-p".to_string(), format!("record_regex:={r}")]);
+        }
+        for p in &params {
+            args.extend(["-p".to_string(), p.clone()]);
+        }
+        specs.push(NodeSpec {
+            role: Role::Recorder,
+            fqn: "/recorder".to_string(),
+            args,
+        });
+    }
     for e in &a.external {
         if !specs.iter().any(|s| &s.fqn == e) {
             return Err(format!("--external {e}: the graph has no such node"));
@@ -540,13 +580,18 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         let finals_in = {
             let last = steps.saturating_sub(1);
             let stats_ok = collector.links.as_ref().is_some_and(|l| l.step >= last);
-            let diags_ok = expected.iter().all(|n| {
-                collector.diagnostics.get(n).is_some_and(|st| {
-                    st.values.iter().any(|kv| {
-                        kv.key == "last_step" && kv.value.parse::<u64>().is_ok_and(|v| v >= last)
+            // The recorder finishes after the nodes are told to stop.
+            let diags_ok = expected
+                .iter()
+                .filter(|n| n.as_str() != "/recorder")
+                .all(|n| {
+                    collector.diagnostics.get(n).is_some_and(|st| {
+                        st.values.iter().any(|kv| {
+                            kv.key == "last_step"
+                                && kv.value.parse::<u64>().is_ok_and(|v| v >= last)
+                        })
                     })
-                })
-            });
+                });
             stats_ok && diags_ok
         };
         if finished_steps && collector.missing() == 0 && finals_in {

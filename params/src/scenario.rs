@@ -29,6 +29,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "output_dir",
     "start_time_ns",
     "passthrough",
+    "segment_ms",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -13,6 +13,7 @@ pub enum Role {
     Observer,
     Controller,
     Netsim,
+    Recorder,
 }
 
 impl Role {
@@ -22,6 +23,7 @@ impl Role {
             Role::Observer => "observer",
             Role::Controller => "controller",
             Role::Netsim => "netsim",
+            Role::Recorder => "recorder",
         }
     }
 }
@@ -112,7 +114,7 @@ impl NodeSetup {
         // Which agent? `-p agent:=i`, else the namespace (/leader, /follower_i).
         let agent =
             match role {
-                Role::Netsim => None,
+                Role::Netsim | Role::Recorder => None,
                 _ => {
                     let from_param = match file_or_override(&file, &overrides, args, "agent") {
                         Some(ParamValue::Integer(i)) if i >= 0 => Some(i as usize),

@@ -1,0 +1,221 @@
+//! The recorder (issue 5): `ftc launch --out DIR` leaves a rosbag2 bag in
+//! DIR/bag that two independent readers (rosbags; mcap + mcap-ros2-support
+//! with only the schemas in the file) open and decode entirely, with counts
+//! equal to metadata.yaml and to what the suite published; types that are
+//! not the suite's are recorded too; a recorder killed with SIGKILL leaves
+//! a readable bag.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ftc_tests::{binary, domain, repo, ros_env, ros_python, temp_dir};
+
+fn check_bag(bag: &std::path::Path) -> serde_json::Value {
+    let out = Command::new(ros_python())
+        .arg(repo().join("tests/python/bag_check.py"))
+        .arg(bag)
+        .arg("--msg-dir")
+        .arg(repo().join("msgs/msg"))
+        .envs(ros_env())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "bag_check failed: {}{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(stdout.lines().last().unwrap()).unwrap()
+}
+
+fn json(p: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .unwrap()
+}
+
+#[test]
+fn lockstep_bag_holds_everything_the_suite_published() {
+    let d = domain();
+    let t = temp_dir("bag-lockstep");
+    let out = t.join("run");
+    let o = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["--mode", "lockstep", "-q", "--out"])
+        .arg(&out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = check_bag(&out.join("bag"));
+    let s = json(&out.join("summary.json"));
+    let steps = s["steps"].as_u64().unwrap();
+    let c = &v["metadata_counts"];
+    for (i, ns) in [
+        "leader",
+        "follower_1",
+        "follower_2",
+        "follower_3",
+        "follower_4",
+    ]
+    .iter()
+    .enumerate()
+    {
+        for topic in ["state", "output", "estimate", "trigger"] {
+            assert_eq!(c[format!("/{ns}/{topic}")], steps, "/{ns}/{topic}");
+        }
+        let tx = s["per_agent"][i]["transmissions"].as_u64().unwrap();
+        assert_eq!(
+            c[format!("/{ns}/packet")],
+            tx,
+            "/{ns}/packet: one per transmission"
+        );
+        if i > 0 {
+            assert_eq!(c[format!("/{ns}/packets_in")], steps);
+            assert_eq!(c[format!("/{ns}/control_in")], steps);
+        }
+    }
+    let control: u64 = (1..=4)
+        .map(|i| c[format!("/follower_{i}/control")].as_u64().unwrap())
+        .sum();
+    assert_eq!(control, s["overall"]["control_packets"].as_u64().unwrap());
+    assert_eq!(c["/clock"], steps);
+    assert_eq!(c["/ftc/step_closed"], steps);
+    assert_eq!(
+        c["/ftc/step_done"],
+        steps * 9,
+        "5 observers and 4 controllers per step"
+    );
+    assert!(c["/diagnostics"].as_u64().unwrap() > 0 && c["/rosout"].as_u64().unwrap() > 0);
+    assert_eq!(v["types"]["/follower_1/estimate"], "ftc_msgs/msg/Estimate");
+    assert_eq!(v["types"]["/clock"], "rosgraph_msgs/msg/Clock");
+    assert_eq!(
+        v["headers"]["/follower_2/estimate"]["frame_id"],
+        "follower_2"
+    );
+}
+
+#[test]
+fn other_types_are_recorded_too() {
+    let d = domain();
+    let t = temp_dir("bag-chatter");
+    let out = t.join("run");
+    let mut launch = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper.yaml"))
+        .args([
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "10",
+            "--steps",
+            "500",
+            "-q",
+            "--record-regex",
+            "^/chatter$|^/leader/state$",
+            "--out",
+        ])
+        .arg(&out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let talk = Command::new(ros_python())
+        .arg(repo().join("tests/python/talker.py"))
+        .arg("25")
+        .envs(ros_env())
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap();
+    assert!(
+        talk.status.success(),
+        "talker: {}",
+        String::from_utf8_lossy(&talk.stderr)
+    );
+    assert!(launch.wait().unwrap().success());
+    let v = check_bag(&out.join("bag"));
+    assert_eq!(v["metadata_counts"]["/chatter"], 25);
+    assert_eq!(v["types"]["/chatter"], "std_msgs/msg/String");
+    assert_eq!(v["metadata_counts"]["/leader/state"], 500);
+    assert!(
+        v["metadata_counts"].get("/follower_1/state").is_none(),
+        "the regex selects topics"
+    );
+}
+
+#[test]
+fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
+    let d = domain();
+    let t = temp_dir("bag-kill");
+    let out = t.join("run");
+    let status = t.join("status.json");
+    let mut launch = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper_tuned.yaml"))
+        .args([
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "10",
+            "--steps",
+            "600",
+            "--respawn",
+            "-q",
+            "--out",
+        ])
+        .arg(&out)
+        .arg("--status-file")
+        .arg(&status)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the recorder has closed at least two segments, then kill it.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let pid = loop {
+        assert!(
+            Instant::now() < deadline,
+            "recorder never closed two segments"
+        );
+        let listed = std::fs::read_to_string(out.join("bag/metadata.yaml"))
+            .map(|m| m.matches("- path: ").count())
+            .unwrap_or(0);
+        if listed >= 2 {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&status).unwrap()).unwrap();
+            break v["pids"]["/recorder"].as_u64().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // The bag as it is at the moment of the kill must open.
+    assert!(Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let snapshot = t.join("snapshot");
+    std::fs::create_dir_all(&snapshot).unwrap();
+    for e in std::fs::read_dir(out.join("bag")).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), snapshot.join(e.file_name())).unwrap();
+    }
+    let v = check_bag(&snapshot);
+    assert!(v["metadata_total"].as_u64().unwrap() > 0);
+    // The run completes with the recorder restarted; the final bag holds
+    // every step of the leader's state (lost samples come back from the
+    // transient-local history of the still-running publishers).
+    let o = launch.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let l = json(&out.join("launch.json"));
+    assert_eq!(l["restarts"]["/recorder"], 1, "{l}");
+    let v = check_bag(&out.join("bag"));
+    let n = v["metadata_counts"]["/leader/state"].as_u64().unwrap();
+    assert!(
+        (600 - 64..=600).contains(&n),
+        "leader state messages in the bag: {n}"
+    );
+}
