@@ -701,22 +701,26 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         }
     }
 
-    // Shut down: ask nodes to stop, wait, then kill what is left.
+    // Shut down: ask nodes to stop, wait, then kill what is left. The
+    // recorder goes last, once every publisher has flushed and left.
     let _ = stop_tx.send(true);
-    for p in &procs {
-        if let Some(c) = &p.child {
-            signal(c, SIGINT);
+    for last in [false, true] {
+        let batch = |p: &Proc| (p.spec.role == Role::Recorder) == last;
+        for p in procs.iter().filter(|p| batch(p)) {
+            if let Some(c) = &p.child {
+                signal(c, SIGINT);
+            }
         }
-    }
-    let deadline = Instant::now() + Duration::from_secs(5);
-    for p in &mut procs {
-        if let Some(c) = p.child.as_mut() {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match tokio::time::timeout(left, c.wait()).await {
-                Ok(Ok(st)) => p.exit = Some(st),
-                _ => {
-                    signal(c, SIGKILL);
-                    let _ = c.wait().await;
+        let deadline = Instant::now() + Duration::from_secs(if last { 10 } else { 5 });
+        for p in procs.iter_mut().filter(|p| batch(p)) {
+            if let Some(c) = p.child.as_mut() {
+                let left = deadline.saturating_duration_since(Instant::now());
+                match tokio::time::timeout(left, c.wait()).await {
+                    Ok(Ok(st)) => p.exit = Some(st),
+                    _ => {
+                        signal(c, SIGKILL);
+                        let _ = c.wait().await;
+                    }
                 }
             }
         }

@@ -503,7 +503,7 @@ fn read_channel(
                 ));
             }
         }
-    } else if r.has(&name("loss")) {
+    } else if r.f64_opt(&name("loss"))?.is_some_and(|l| l != 0.0) {
         return Err(err(
             &name("loss"),
             format!("is set but {prefix}.loss_model is 'gilbert_elliott'; give burst.* instead"),

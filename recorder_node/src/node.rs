@@ -241,7 +241,7 @@ async fn run_recorder(
                 }
                 bag.tick(wall_ns())?;
                 if let Some(t) = stopping {
-                    if tokio::time::Instant::now() >= t || last_message.elapsed() > Duration::from_millis(300) {
+                    if tokio::time::Instant::now() >= t || last_message.elapsed() > Duration::from_millis(1000) {
                         break;
                     }
                 }
@@ -255,8 +255,8 @@ async fn run_recorder(
                 }
             },
             _ = stopped(&mut stop), if stopping.is_none() => {
-                // Drain what is still arriving, for up to 2 s.
-                stopping = Some(tokio::time::Instant::now() + Duration::from_secs(2));
+                // Drain what is still arriving: until 1 s without a message, at most 5 s.
+                stopping = Some(tokio::time::Instant::now() + Duration::from_secs(5));
             },
         }
     }

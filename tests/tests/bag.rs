@@ -152,7 +152,7 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
     let t = temp_dir("bag-kill");
     let out = t.join("run");
     let status = t.join("status.json");
-    let mut launch = Command::new(binary("ftc"))
+    let launch = Command::new(binary("ftc"))
         .arg("launch")
         .arg(repo().join("params/paper_tuned.yaml"))
         .args([
