@@ -5,6 +5,7 @@
 mod bench;
 mod collect;
 mod launch;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -33,6 +34,8 @@ enum Cmd {
     BenchDds(bench::DdsBenchArgs),
     /// Run the scenario as a ROS 2 graph over DDS (every node its own process).
     Launch(launch::LaunchArgs),
+    /// The closed loop against packet loss (Bernoulli and bursts), over seeds.
+    Sweep(sweep::SweepArgs),
     /// Print the table of topics (name, type, QoS, publishers, subscribers).
     Topics,
     /// Check a scenario file and print what loading computed.
@@ -233,6 +236,7 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => bench::run(a),
         Cmd::Check(a) => cmd_check(a),
         Cmd::Launch(a) => launch::run(a),
+        Cmd::Sweep(a) => sweep::run(a),
         Cmd::BenchDds(a) => bench::run_dds(a),
         Cmd::Topics => {
             print!("{}", ftc_rosnode::topics::markdown_table());
