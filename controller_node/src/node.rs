@@ -60,6 +60,7 @@ where
     let sources: Vec<usize> = ctl.source_agents().collect();
     let mut bufs: (Vect<D>, Vect<D>, Vect<D>) = (model.zeros(), model.zeros(), model.zeros());
     let mut next: u64 = 0;
+    let realtime = setup.mode == ftc_rosnode::Mode::Realtime;
     // What was sent for the last step, sent again if the graph stalls.
     let mut last_sent: Option<(u64, Option<ControlSequence>, u32)> = None;
     let mut progress_mark = u64::MAX;
@@ -76,6 +77,16 @@ where
     host.ready();
 
     while next < sc.steps {
+        // Realtime: a node that (re)starts mid-run, or an input that never
+        // comes, must not block it: go on with the oldest step at hand.
+        if realtime && !pending.contains_key(&next) {
+            if let Some((&k, _)) = pending.iter().next() {
+                if k > next {
+                    host.counters.add("skipped_steps", k - next);
+                    next = k;
+                }
+            }
+        }
         while let Some(del) = pending.remove(&next) {
             absorb(&mut host, &mut ctl, &sources, &mut bufs, &del, next);
             let mut sent = 0;

@@ -341,6 +341,14 @@ async fn run_relay(
     // start their random streams afresh and packets that were in flight
     // are lost (docs/model.md, "Restarts").
     let resumed = setup.resume_step();
+    // Realtime: a relay that starts after step 0 (respawned) starts at the
+    // step the wall clock is in.
+    if realtime && !setup.use_sim_time && resumed.is_none() {
+        if let Some(c) = schedule.current() {
+            closed = c;
+            relay.delivered_upto = c;
+        }
+    }
     if let Some(c) = resumed {
         closed = c + 1;
         relay.delivered_upto = c + 1;

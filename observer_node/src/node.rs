@@ -103,6 +103,7 @@ where
     let mut y = model.zeros();
     let mut u = model.zeros();
     let mut next: u64 = 0;
+    let realtime = setup.mode == ftc_rosnode::Mode::Realtime;
     // What was sent for the last step, sent again if the graph stalls.
     let mut last_sent: Option<(Estimate, TriggerStatus, Option<TriggerPacket>, u32)> = None;
     let mut progress_mark = u64::MAX;
@@ -140,6 +141,16 @@ where
     host.ready();
 
     while next < sc.steps {
+        // Realtime: a node that (re)starts mid-run, or an input that never
+        // comes, must not block it: go on with the oldest step at hand.
+        if realtime && !pending.contains_key(&next) {
+            if let Some((&k, _)) = pending.iter().next() {
+                if k > next {
+                    host.counters.add("skipped_steps", k - next);
+                    next = k;
+                }
+            }
+        }
         while let Some(o) = pending.remove(&next) {
             load(&mut y, &o.y);
             load(&mut u, &o.u);
