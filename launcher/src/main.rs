@@ -5,6 +5,8 @@
 mod bench;
 mod collect;
 mod launch;
+mod plot;
+mod report;
 mod sweep;
 
 use std::path::PathBuf;
@@ -44,6 +46,10 @@ enum Cmd {
     Export(ExportArgs),
     /// Design gains K and Lbar (LQR and its dual) for a file's system.* matrices.
     Design(DesignArgs),
+    /// Draw the paper's Figures 3-12 (PNG and SVG) from a run directory.
+    Plot(plot::PlotArgs),
+    /// Run a scenario and its ablations, draw every figure, write report.md.
+    Report(report::ReportArgs),
 }
 
 #[derive(Args)]
@@ -124,6 +130,9 @@ struct SimArgs {
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
+    /// Also draw the run's figures into OUT/figures (see `ftc plot`).
+    #[arg(long)]
+    plot: bool,
 }
 
 #[derive(Args)]
@@ -165,6 +174,16 @@ fn cmd_sim(a: SimArgs) -> ExitCode {
             "wrote {}/trajectory.csv, packets.csv, summary.json",
             a.out.display()
         );
+    }
+    if a.plot {
+        let figs = a.out.join("figures");
+        if let Err(e) = plot::plot_run(&a.out, &figs, plot::DEFAULT_SIZE) {
+            eprintln!("error: {e}");
+            return e.exit_code();
+        }
+        if !a.quiet {
+            println!("wrote {}/*.png, *.svg", figs.display());
+        }
     }
     ExitCode::SUCCESS
 }
@@ -243,6 +262,8 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Cmd::Design(a) => cmd_design(a),
+        Cmd::Plot(a) => plot::run(a),
+        Cmd::Report(a) => report::run(a),
         Cmd::Export(a) => match a.scenario.load() {
             Ok(sc) => {
                 let text = serde_json::to_string_pretty(&ftc_sim::export::scenario_json(&sc))

@@ -21,7 +21,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     let out = t.join("run");
     let st = t.join("status.json");
     let steps = 1500u64;
-    let mut launch = Command::new(binary("ftc"))
+    let launch = Command::new(binary("ftc"))
         .arg("launch")
         .arg(repo().join("params/paper_tuned.yaml"))
         .args([
