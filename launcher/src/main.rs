@@ -4,6 +4,7 @@
 
 mod bench;
 mod collect;
+mod export_bag;
 mod launch;
 mod plot;
 mod report;
@@ -54,11 +55,15 @@ enum Cmd {
 
 #[derive(Args)]
 struct ExportArgs {
+    /// A scenario file (with --json), or a bag directory (with --csv).
     #[command(flatten)]
     scenario: ScenarioArgs,
-    /// Output file (JSON).
+    /// Write the validated scenario as JSON to this file.
+    #[arg(long, conflicts_with = "csv", required_unless_present = "csv")]
+    json: Option<PathBuf>,
+    /// Write every topic of the bag as CSV into this directory.
     #[arg(long)]
-    json: PathBuf,
+    csv: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -264,14 +269,32 @@ fn main() -> ExitCode {
         Cmd::Design(a) => cmd_design(a),
         Cmd::Plot(a) => plot::run(a),
         Cmd::Report(a) => report::run(a),
+        Cmd::Export(ExportArgs {
+            scenario,
+            csv: Some(dir),
+            ..
+        }) => match export_bag::export(&scenario.scenario, &dir) {
+            Ok((written, skipped)) => {
+                for (t, n) in &written {
+                    println!("{t}: {n} rows");
+                }
+                if !skipped.is_empty() {
+                    println!("skipped (types unknown to ftc): {}", skipped.join(", "));
+                }
+                println!("wrote {} CSV files into {}", written.len(), dir.display());
+                ExitCode::SUCCESS
+            }
+            Err(e) => fail_input(e),
+        },
         Cmd::Export(a) => match a.scenario.load() {
             Ok(sc) => {
                 let text = serde_json::to_string_pretty(&ftc_sim::export::scenario_json(&sc))
                     .expect("json");
-                match std::fs::write(&a.json, text + "\n") {
+                let json = a.json.expect("clap requires --json or --csv");
+                match std::fs::write(&json, text + "\n") {
                     Ok(()) => ExitCode::SUCCESS,
                     Err(e) => {
-                        eprintln!("error: cannot write {}: {e}", a.json.display());
+                        eprintln!("error: cannot write {}: {e}", json.display());
                         ExitCode::from(1)
                     }
                 }

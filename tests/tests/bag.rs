@@ -95,6 +95,44 @@ fn lockstep_bag_holds_everything_the_suite_published() {
         v["headers"]["/follower_2/estimate"]["frame_id"],
         "follower_2"
     );
+    // `ftc export BAG --csv` gives pandas what the run computed.
+    let csv_dir = t.join("csv");
+    let e = Command::new(binary("ftc"))
+        .arg("export")
+        .arg(out.join("bag"))
+        .arg("--csv")
+        .arg(&csv_dir)
+        .output()
+        .unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let est = std::fs::read_to_string(csv_dir.join("follower_1__estimate.csv")).unwrap();
+    let mut lines = est.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        head.iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {head:?}"))
+    };
+    let (cs, cx) = (col("step"), col("x_hat_1"));
+    let traj = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    let tr: Vec<Vec<&str>> = traj
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let mut n = 0;
+    for l in lines {
+        let c: Vec<&str> = l.split(',').collect();
+        let k: usize = c[cs].parse().unwrap();
+        let row = &tr[k * 5 + 1];
+        assert_eq!(
+            c[cx].parse::<f64>().unwrap(),
+            row[8].parse::<f64>().unwrap(),
+            "x_hat_1 of follower 1 at step {k}"
+        );
+        n += 1;
+    }
+    assert_eq!(n, steps);
 }
 
 #[test]
