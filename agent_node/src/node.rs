@@ -8,7 +8,7 @@
 //!
 //! Lockstep: a follower runs step k when the relay's delivery of step k has
 //! arrived; the leader when /clock reaches k. Realtime: every agent runs
-//! step k at start + (k + 0.25) periods, with what has arrived.
+//! step k at start + (k + 0.5) periods, with what has arrived.
 
 use std::collections::BTreeMap;
 
@@ -29,6 +29,10 @@ use ros2_client::Context;
 use tokio::sync::watch;
 
 use crate::{DelayCompensator, FaultSet, Offer, Plant};
+
+/// Realtime: agents run step k this far (in periods) after the relay has
+/// handed over what is due at k, so that it has arrived.
+pub const AGENT_PHASE: f64 = 0.5;
 
 /// Entry point (binary and container).
 pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
@@ -220,7 +224,7 @@ where
                     clock_step.is_some_and(|c| c >= next)
                 } else {
                     schedule.current().is_some_and(|c| c >= next)
-                        && tokio::time::Instant::now() >= schedule.at(next, 0.25)
+                        && tokio::time::Instant::now() >= schedule.at(next, AGENT_PHASE)
                 }
             } else if i == 0 {
                 clock_step.is_some_and(|c| c >= next)
@@ -300,7 +304,7 @@ where
             break;
         }
         let wake = if realtime && !use_sim_time {
-            schedule.at(next, 0.25)
+            schedule.at(next, AGENT_PHASE)
         } else {
             tokio::time::Instant::now() + std::time::Duration::from_secs(3600)
         };

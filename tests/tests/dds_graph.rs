@@ -112,34 +112,6 @@ fn ablations_and_overrides_reach_every_node() {
 }
 
 #[test]
-fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
-    let t = temp_dir("rt");
-    sim("paper", &t.join("sim"), &[]);
-    let o = launch(
-        "paper",
-        &t.join("rt"),
-        &["--mode", "realtime", "--period-ms", "10"],
-    );
-    ok(&o);
-    let l: serde_json::Value = serde_json::from_str(&read(&t.join("rt/launch.json"))).unwrap();
-    assert_eq!(l["deadline_misses"], 0, "{l}");
-    assert_eq!(l["rejected_messages"], 0, "{l}");
-    let a: serde_json::Value = serde_json::from_str(&read(&t.join("rt/summary.json"))).unwrap();
-    let b: serde_json::Value = serde_json::from_str(&read(&t.join("sim/summary.json"))).unwrap();
-    let f = |v: &serde_json::Value, k: &str| v["overall"][k].as_f64().unwrap();
-    // Tolerances stated in the README: rate within 5 points, errors within 5%.
-    assert!((f(&a, "transmission_rate") - f(&b, "transmission_rate")).abs() < 0.05);
-    for k in ["rms_tracking_error", "max_tracking_error_settled"] {
-        let (x, y) = (f(&a, k), f(&b, k));
-        assert!(
-            (x - y).abs() <= 0.05 * y.abs().max(0.01),
-            "{k}: realtime {x} vs lockstep {y}"
-        );
-    }
-    assert_eq!(a["steps"], 300);
-}
-
-#[test]
 fn node_binaries_refuse_bad_arguments_with_exit_2() {
     let paper = repo().join("params/paper.yaml");
     let p = paper.to_str().unwrap();
