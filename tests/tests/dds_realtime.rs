@@ -36,21 +36,6 @@ fn read(p: &std::path::Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
-fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
-    assert!(
-        read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")),
-        "trajectory.csv differs: {} vs {}",
-        a.display(),
-        b.display()
-    );
-    assert!(
-        read(&a.join("summary.json")) == read(&b.join("summary.json")),
-        "summary.json differs: {} vs {}",
-        a.display(),
-        b.display()
-    );
-}
-
 fn ok(o: &std::process::Output) {
     assert!(
         o.status.success(),
