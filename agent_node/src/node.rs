@@ -191,16 +191,16 @@ where
     let use_sim_time = setup.use_sim_time;
 
     let control_stream = match &control_sub {
-        Some(s) => s.async_stream().left_stream(),
+        Some(s) => s.stream().left_stream(),
         None => futures::stream::pending().right_stream(),
     };
     futures::pin_mut!(control_stream);
     let clock_stream = match &clock_sub {
-        Some(s) => s.async_stream().left_stream(),
+        Some(s) => s.stream().left_stream(),
         None => futures::stream::pending().right_stream(),
     };
     futures::pin_mut!(clock_stream);
-    let fault_stream = fault_sub.async_stream();
+    let fault_stream = fault_sub.stream();
     futures::pin_mut!(fault_stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
     host.ready();

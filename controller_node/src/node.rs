@@ -71,7 +71,7 @@ where
         next = s + 1;
     }
     let mut pending: BTreeMap<u64, PacketDelivery> = BTreeMap::new();
-    let stream = sub.async_stream();
+    let stream = sub.stream();
     futures::pin_mut!(stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
     host.ready();

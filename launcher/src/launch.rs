@@ -16,7 +16,7 @@ use ftc_msgs::ftc_msgs::{
     AgentOutput, AgentState, Estimate, LinkStatsArray, StepDone, TriggerStatus,
 };
 use ftc_params::{agent_namespace, ParamValue, Scenario};
-use ftc_rosnode::host::create_subscription;
+use ftc_rosnode::host::make_sub as create_subscription;
 use ftc_rosnode::setup::{NodeSetup, Role};
 use ftc_rosnode::topics::{self, QosClass};
 use futures::stream::select_all;
@@ -372,6 +372,16 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         None => None,
     };
 
+    // The container: intra-process transport between its nodes (and the
+    // collector); DDS still carries everything to readers outside.
+    if a.container {
+        if !a.external.is_empty() {
+            return Err(
+                "--external is not supported with --container (its nodes talk in-process)".into(),
+            );
+        }
+        ftc_rosnode::bus::enable(false);
+    }
     // The launcher's own node: coordinator and collector.
     let ctx = ftc_rosnode::context()?;
     let mut node = ctx
@@ -488,40 +498,40 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let discovery_deadline = Instant::now() + Duration::from_secs_f64(a.discovery_timeout);
     let mut interrupted = false;
 
-    let ready_stream = ready_sub.async_stream();
+    let ready_stream = ready_sub.stream();
     futures::pin_mut!(ready_stream);
-    let closed_stream = closed_sub.async_stream();
+    let closed_stream = closed_sub.stream();
     futures::pin_mut!(closed_stream);
-    let stats_stream = stats_sub.async_stream();
+    let stats_stream = stats_sub.stream();
     futures::pin_mut!(stats_stream);
-    let diag_stream = diag_sub.async_stream();
+    let diag_stream = diag_sub.stream();
     futures::pin_mut!(diag_stream);
     let states = select_all(
         state_subs
             .iter()
             .enumerate()
-            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
     );
     futures::pin_mut!(states);
     let outputs = select_all(
         output_subs
             .iter()
             .enumerate()
-            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
     );
     futures::pin_mut!(outputs);
     let ests = select_all(
         est_subs
             .iter()
             .enumerate()
-            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
     );
     futures::pin_mut!(ests);
     let trigs = select_all(
         trig_subs
             .iter()
             .enumerate()
-            .map(|(i, s)| s.async_stream().map(move |r| (i, r)).boxed_local()),
+            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
     );
     futures::pin_mut!(trigs);
     let mut tick = tokio::time::interval(Duration::from_millis(50));

@@ -29,7 +29,7 @@ use ftc_rosnode::validate::{self, Reject};
 use ftc_rosnode::NodeHost;
 use futures::stream::select_all;
 use futures::StreamExt;
-use ros2_client::{Context, ParameterValue, Publisher};
+use ros2_client::{Context, ParameterValue};
 use tokio::sync::watch;
 
 use crate::{Channel, Link};
@@ -210,8 +210,8 @@ pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeF
 }
 
 struct Outs {
-    packets: Vec<Publisher<PacketDelivery>>,
-    control: Vec<Publisher<ControlDelivery>>,
+    packets: Vec<ftc_rosnode::bus::Pub<PacketDelivery>>,
+    control: Vec<ftc_rosnode::bus::Pub<ControlDelivery>>,
 }
 
 /// Hands over everything due at step k (one delivery per receiver per
@@ -359,24 +359,24 @@ async fn run_relay(
         packet_subs
             .iter()
             .enumerate()
-            .map(|(j, s)| s.async_stream().map(move |r| (j, r)).boxed_local()),
+            .map(|(j, s)| s.stream().map(move |r| (j, r)).boxed_local()),
     );
     futures::pin_mut!(packets);
     let controls = select_all(
         control_subs
             .iter()
             .enumerate()
-            .map(|(c, s)| s.async_stream().map(move |r| (c + 1, r)).boxed_local()),
+            .map(|(c, s)| s.stream().map(move |r| (c + 1, r)).boxed_local()),
     );
     futures::pin_mut!(controls);
     let clock_stream = match &clock_sub {
-        Some(s) => s.async_stream().left_stream(),
+        Some(s) => s.stream().left_stream(),
         None => futures::stream::pending().right_stream(),
     };
     futures::pin_mut!(clock_stream);
-    let done_stream = done_sub.async_stream();
+    let done_stream = done_sub.stream();
     futures::pin_mut!(done_stream);
-    let ready_stream = ready_sub.async_stream();
+    let ready_stream = ready_sub.stream();
     futures::pin_mut!(ready_stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
     host.ready();

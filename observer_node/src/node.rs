@@ -135,7 +135,7 @@ where
         next = s + 1;
     }
     let mut pending: BTreeMap<u64, AgentOutput> = BTreeMap::new();
-    let stream = out_sub.async_stream();
+    let stream = out_sub.stream();
     futures::pin_mut!(stream);
     let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
     host.ready();

@@ -176,10 +176,21 @@ async fn run_recorder(
     // writers exist), so nothing published after READY can be missed.
     for name in wanted.clone() {
         if let Some((ros_type, qos)) = suite_topic(&name) {
-            let dds_type = dds_type_of_ros(&ros_type);
-            match raw_stream(&dp, &subscriber, &name, &dds_type, qos) {
-                Ok(st) => streams.push(st),
-                Err(e) => return Err(e),
+            // In a container the suite's messages come through the bus.
+            let via_bus = if ftc_rosnode::bus::enabled() {
+                bus_stream(&name, &ros_type)
+            } else {
+                None
+            };
+            match via_bus {
+                Some(st) => streams.push(st),
+                None => streams.push(raw_stream(
+                    &dp,
+                    &subscriber,
+                    &name,
+                    &dds_type_of_ros(&ros_type),
+                    qos,
+                )?),
             }
             bag.add_topic(TopicInfo {
                 name: name.clone(),
@@ -362,4 +373,58 @@ fn raw_stream(
         (tname.clone(), item)
     });
     Ok(Box::pin(s))
+}
+
+/// A suite topic from the container's bus, serialized to CDR as DDS would
+/// carry it (the suite's own serializer: same bytes).
+fn bus_stream(name: &str, ros_type: &str) -> Option<RawStream<'static>> {
+    use ftc_msgs::{diagnostic_msgs, ftc_msgs as m, rosgraph_msgs};
+    use ftc_rosnode::topics::TOPICS;
+    let qos = TOPICS
+        .iter()
+        .find(|t| {
+            t.ros_type == ros_type && (t.name == name || name.ends_with(&format!("/{}", t.name)))
+        })?
+        .qos;
+    macro_rules! typed {
+        ($($n:literal => $t:ty),* $(,)?) => {
+            match ros_type {
+                $($n => Some(typed::<$t>(name, qos)),)*
+                _ => None,
+            }
+        };
+    }
+    typed!(
+        "ftc_msgs/msg/AgentOutput" => m::AgentOutput,
+        "ftc_msgs/msg/AgentState" => m::AgentState,
+        "ftc_msgs/msg/Estimate" => m::Estimate,
+        "ftc_msgs/msg/TriggerPacket" => m::TriggerPacket,
+        "ftc_msgs/msg/TriggerStatus" => m::TriggerStatus,
+        "ftc_msgs/msg/ControlSequence" => m::ControlSequence,
+        "ftc_msgs/msg/PacketDelivery" => m::PacketDelivery,
+        "ftc_msgs/msg/ControlDelivery" => m::ControlDelivery,
+        "ftc_msgs/msg/LinkStatsArray" => m::LinkStatsArray,
+        "ftc_msgs/msg/StepDone" => m::StepDone,
+        "rosgraph_msgs/msg/Clock" => rosgraph_msgs::Clock,
+        "diagnostic_msgs/msg/DiagnosticArray" => diagnostic_msgs::DiagnosticArray,
+    )
+}
+
+fn typed<M: ftc_msgs::RosMsg>(
+    name: &str,
+    qos: ftc_rosnode::topics::QosClass,
+) -> RawStream<'static> {
+    let sub: &'static ftc_rosnode::bus::Sub<M> = Box::leak(Box::new(
+        ftc_rosnode::bus::Sub::<M>::new(|| Err("not on DDS".to_string()), name, qos)
+            .expect("bus subscription"),
+    ));
+    let tname = name.to_string();
+    Box::pin(sub.stream().map(move |r| {
+        let item = r.ok().and_then(|(m, _)| {
+            let mut v = vec![0x00, 0x01, 0x00, 0x00];
+            v.extend(rustdds::cdr_encoding::to_vec::<M, byteorder::LittleEndian>(&m).ok()?);
+            Some((v, 0))
+        });
+        (tname.clone(), item)
+    }))
 }

@@ -17,6 +17,7 @@ use ros2_client::{
 };
 use tokio::sync::mpsc;
 
+use crate::bus::{Pub, Sub};
 use crate::diag::Counters;
 use crate::names;
 use crate::setup::NodeSetup;
@@ -54,9 +55,9 @@ pub struct NodeHost {
     pub counters: Counters,
     pub sample_ns: u64,
     params_rx: mpsc::UnboundedReceiver<(String, ParameterValue)>,
-    diag_pub: Publisher<DiagnosticArray>,
-    done_pub: Publisher<StepDone>,
-    ready_pub: Publisher<StepDone>,
+    diag_pub: Pub<DiagnosticArray>,
+    done_pub: Pub<StepDone>,
+    ready_pub: Pub<StepDone>,
     fqn: String,
 }
 
@@ -135,10 +136,9 @@ impl NodeHost {
         live.store(true, Ordering::SeqCst);
         let mut params_rx = params_rx;
         while params_rx.try_recv().is_ok() {}
-        let diag_pub =
-            create_publisher::<DiagnosticArray>(&mut node, DIAGNOSTICS, QosClass::Diagnostics)?;
-        let done_pub = create_publisher::<StepDone>(&mut node, STEP_DONE, QosClass::Step)?;
-        let ready_pub = create_publisher::<StepDone>(&mut node, READY, QosClass::Step)?;
+        let diag_pub = make_pub::<DiagnosticArray>(&mut node, DIAGNOSTICS, QosClass::Diagnostics)?;
+        let done_pub = make_pub::<StepDone>(&mut node, STEP_DONE, QosClass::Step)?;
+        let ready_pub = make_pub::<StepDone>(&mut node, READY, QosClass::Step)?;
         let spinner = node
             .spinner()
             .map_err(|e| format!("cannot start the spinner: {e:?}"))?;
@@ -175,22 +175,14 @@ impl NodeHost {
     }
 
     /// A publisher on a suite topic (name resolved in this node's namespace).
-    pub fn publisher<M: RosMsg>(
-        &mut self,
-        name: &str,
-        qos: QosClass,
-    ) -> Result<Publisher<M>, String> {
+    pub fn publisher<M: RosMsg>(&mut self, name: &str, qos: QosClass) -> Result<Pub<M>, String> {
         let full = self.topic_name(name);
-        create_publisher(&mut self.node, &full, qos)
+        make_pub(&mut self.node, &full, qos)
     }
 
-    pub fn subscription<M: RosMsg>(
-        &mut self,
-        name: &str,
-        qos: QosClass,
-    ) -> Result<Subscription<M>, String> {
+    pub fn subscription<M: RosMsg>(&mut self, name: &str, qos: QosClass) -> Result<Sub<M>, String> {
         let full = self.topic_name(name);
-        create_subscription(&mut self.node, &full, qos)
+        make_sub(&mut self.node, &full, qos)
     }
 
     /// The header of this node's message of step k.
@@ -199,8 +191,8 @@ impl NodeHost {
     }
 
     /// Publishes and counts; a failure is logged and counted, never fatal.
-    pub fn publish<M: RosMsg>(&mut self, p: &Publisher<M>, m: M) {
-        publish_counted(&mut self.counters, &self.fqn, p, m);
+    pub fn publish<M: RosMsg>(&mut self, p: &Pub<M>, m: M) {
+        p.publish(&self.node, &mut self.counters, m);
     }
 
     /// Lockstep: this node is done with step k, having sent `sent`
@@ -212,7 +204,7 @@ impl NodeHost {
             step,
             sent,
         };
-        publish_counted(&mut self.counters, &self.fqn, &self.done_pub, m);
+        self.done_pub.publish(&self.node, &mut self.counters, m);
         self.counters.last_step = Some(step);
     }
 
@@ -224,7 +216,7 @@ impl NodeHost {
             step: StepDone::READY,
             sent: 0,
         };
-        publish_counted(&mut self.counters, &self.fqn, &self.ready_pub, m);
+        self.ready_pub.publish(&self.node, &mut self.counters, m);
     }
 
     /// Periodic work: diagnostics, and READY again until the first step
@@ -241,7 +233,7 @@ impl NodeHost {
         let arr = self
             .counters
             .array(self.header(step), &self.fqn, &self.setup.frame_id());
-        publish_counted(&mut self.counters, &self.fqn, &self.diag_pub, arr);
+        self.diag_pub.publish(&self.node, &mut self.counters, arr);
     }
 
     /// Run-time parameter changes, already validated.
@@ -312,4 +304,14 @@ pub fn create_subscription<M: RosMsg>(
         .map_err(|e| format!("cannot create topic {full}: {e:?}"))?;
     node.create_subscription::<M>(&topic, None)
         .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
+}
+
+/// A publisher on a suite topic: DDS, and the bus in a container.
+pub fn make_pub<M: RosMsg>(node: &mut Node, full: &str, qos: QosClass) -> Result<Pub<M>, String> {
+    Ok(Pub::new(create_publisher(node, full, qos)?, full, qos))
+}
+
+/// A subscription to a suite topic: the bus in a container, else DDS.
+pub fn make_sub<M: RosMsg>(node: &mut Node, full: &str, qos: QosClass) -> Result<Sub<M>, String> {
+    Sub::new(|| create_subscription(node, full, qos), full, qos)
 }

@@ -9,6 +9,7 @@
 //! one shared [`ros2_client::Context`].
 
 pub mod args;
+pub mod bus;
 pub mod diag;
 pub mod host;
 pub mod names;

@@ -89,6 +89,30 @@ fn container_equals_processes_and_sim() {
     );
     ok(&o);
     assert_same_run(&t.join("sim"), &t.join("container"));
+    // Through the in-process bus, yet still on DDS for readers outside it:
+    // the recorder reads DDS, and its bag holds every step.
+    let out = std::process::Command::new(ftc_tests::ros_python())
+        .arg(repo().join("tests/python/bag_check.py"))
+        .arg(t.join("container/bag"))
+        .arg("--msg-dir")
+        .arg(repo().join("msgs/msg"))
+        .envs(ftc_tests::ros_env())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    for topic in [
+        "/leader/state",
+        "/follower_3/estimate",
+        "/follower_2/packets_in",
+    ] {
+        assert_eq!(v["metadata_counts"][topic], 300, "{topic}");
+    }
 }
 
 #[test]

@@ -1,0 +1,178 @@
+//! Intra-process transport for the container (`ftc launch --container`):
+//! nodes in one process hand each other their messages through in-memory
+//! channels, as rclcpp's intra-process communication does, instead of
+//! through the DDS stack. Every message is still published on DDS whenever
+//! something outside the process subscribes (`ros2 topic echo`, rclpy,
+//! another recorder), so the graph looks the same from outside. Inputs
+//! from outside the process (fault commands, an external /clock) still come
+//! over DDS; a node replaced by one outside the process (`--external`) is
+//! not supported in a container.
+//!
+//! Off unless [`enable`] is called (by the container, before it starts the
+//! nodes).
+
+use std::any::{Any, TypeId};
+use std::collections::{HashMap, VecDeque};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use ftc_msgs::RosMsg;
+use futures::stream::{Stream, StreamExt};
+use ros2_client::{Node, Publisher, Subscription};
+use tokio::sync::mpsc;
+
+use crate::diag::Counters;
+use crate::topics::QosClass;
+
+struct Channel<M> {
+    subs: Vec<mpsc::UnboundedSender<M>>,
+    /// The last `depth` messages, for late subscribers (transient local).
+    history: VecDeque<M>,
+    depth: usize,
+}
+
+#[derive(Default)]
+struct Bus {
+    topics: Mutex<HashMap<(String, TypeId), Arc<dyn Any + Send + Sync>>>,
+    /// Publish on DDS even without a reader outside the participant (a
+    /// recorder in the same process reads DDS).
+    dds_always: bool,
+}
+
+static BUS: OnceLock<Bus> = OnceLock::new();
+
+/// Turns the intra-process transport on for this process. With
+/// `dds_always`, every message also goes out on DDS (for a DDS reader in
+/// the same participant, which the participant does not count as remote).
+pub fn enable(dds_always: bool) {
+    let _ = BUS.set(Bus {
+        dds_always,
+        ..Bus::default()
+    });
+}
+
+pub fn enabled() -> bool {
+    BUS.get().is_some()
+}
+
+/// Whether a topic of this QoS goes through the bus when it is on: inputs
+/// users give from outside (commands) stay on DDS.
+fn local(qos: QosClass) -> bool {
+    enabled() && qos != QosClass::Command
+}
+
+fn channel<M: RosMsg>(name: &str, depth: usize) -> Arc<Mutex<Channel<M>>> {
+    let bus = BUS.get().expect("bus enabled");
+    let mut t = bus.topics.lock().expect("bus lock");
+    let entry = t
+        .entry((name.to_string(), TypeId::of::<M>()))
+        .or_insert_with(|| {
+            Arc::new(Mutex::new(Channel::<M> {
+                subs: Vec::new(),
+                history: VecDeque::new(),
+                depth,
+            })) as Arc<dyn Any + Send + Sync>
+        })
+        .clone();
+    entry
+        .downcast::<Mutex<Channel<M>>>()
+        .expect("one type per key")
+}
+
+fn depth(qos: QosClass) -> usize {
+    match qos {
+        QosClass::Step | QosClass::Diagnostics => 64,
+        QosClass::Deliveries => 1024,
+        QosClass::Clock => 1,
+        QosClass::Command => 16,
+    }
+}
+
+/// A publisher: DDS, plus the bus in a container.
+pub struct Pub<M: RosMsg> {
+    pub dds: Publisher<M>,
+    local: Option<Arc<Mutex<Channel<M>>>>,
+}
+
+impl<M: RosMsg> Pub<M> {
+    pub fn new(dds: Publisher<M>, name: &str, qos: QosClass) -> Pub<M> {
+        let local = local(qos).then(|| channel::<M>(name, depth(qos)));
+        Pub { dds, local }
+    }
+
+    /// Publishes; counts under `messages_out` (failures `publish_errors`).
+    pub fn publish(&self, node: &Node, counters: &mut Counters, m: M) {
+        let mut via_dds = true;
+        if let Some(ch) = &self.local {
+            let mut c = ch.lock().expect("channel lock");
+            c.subs.retain(|s| s.send(m.clone()).is_ok());
+            if c.depth > 0 {
+                if c.history.len() == c.depth {
+                    c.history.pop_front();
+                }
+                c.history.push_back(m.clone());
+            }
+            // In the container, DDS only carries it to readers outside.
+            via_dds = BUS.get().is_some_and(|b| b.dds_always)
+                || self.dds.get_subscription_count(node) > 0;
+        }
+        counters.inc("messages_out");
+        if via_dds {
+            if let Err(e) = self.dds.publish(m) {
+                counters.inc("publish_errors");
+                log::warn!("publish failed: {e:?}");
+            }
+        }
+    }
+}
+
+/// A subscription: DDS, or the bus in a container.
+pub struct Sub<M: RosMsg> {
+    dds: Option<Subscription<M>>,
+    local: Mutex<Option<mpsc::UnboundedReceiver<M>>>,
+}
+
+impl<M: RosMsg> Sub<M> {
+    /// `dds` is only used when the topic does not go through the bus.
+    pub fn new(
+        dds: impl FnOnce() -> Result<Subscription<M>, String>,
+        name: &str,
+        qos: QosClass,
+    ) -> Result<Sub<M>, String> {
+        if local(qos) {
+            let ch = channel::<M>(name, depth(qos));
+            let (tx, rx) = mpsc::unbounded_channel();
+            let mut c = ch.lock().expect("channel lock");
+            for m in &c.history {
+                let _ = tx.send(m.clone());
+            }
+            c.subs.push(tx);
+            Ok(Sub {
+                dds: None,
+                local: Mutex::new(Some(rx)),
+            })
+        } else {
+            Ok(Sub {
+                dds: Some(dds()?),
+                local: Mutex::new(None),
+            })
+        }
+    }
+
+    /// The messages, as the DDS stream gives them: `Ok((message, ()))`.
+    /// Call once.
+    pub fn stream(&self) -> impl Stream<Item = Result<(M, ()), String>> + '_ {
+        let rx = self.local.lock().expect("sub lock").take();
+        match (&self.dds, rx) {
+            (Some(d), _) => d
+                .async_stream()
+                .map(|r| r.map(|(m, _)| (m, ())).map_err(|e| format!("{e:?}")))
+                .left_stream(),
+            (None, Some(rx)) => futures::stream::unfold(rx, |mut rx| async move {
+                rx.recv().await.map(|m| (Ok((m, ())), rx))
+            })
+            .right_stream()
+            .right_stream(),
+            (None, None) => futures::stream::pending().left_stream().right_stream(),
+        }
+    }
+}
