@@ -89,7 +89,10 @@ fn csv_cell(s: &str) -> String {
 
 /// Writes DIR/<topic>.csv for every decodable topic; returns (topic, rows)
 /// and the topics skipped (unknown types).
-pub fn export(bag: &Path, out: &Path) -> Result<(Vec<(String, usize)>, Vec<String>), String> {
+/// (topic, rows written) per CSV file, and the topics skipped.
+pub type Exported = (Vec<(String, usize)>, Vec<String>);
+
+pub fn export(bag: &Path, out: &Path) -> Result<Exported, String> {
     let meta_path = bag.join("metadata.yaml");
     let text = std::fs::read_to_string(&meta_path)
         .map_err(|e| format!("{}: {e} (is it a bag directory?)", meta_path.display()))?;
