@@ -79,6 +79,9 @@ pub struct LaunchArgs {
     /// The recorder's topics, as regular expression (default: the suite's topics).
     #[arg(long, value_name = "REGEX")]
     pub record_regex: Option<String>,
+    /// With --out: also draw the run's figures into OUT/figures (see `ftc plot`).
+    #[arg(long)]
+    pub plot: bool,
 }
 
 /// One node of the graph and its command line.
@@ -242,6 +245,10 @@ pub fn run(a: LaunchArgs) -> ExitCode {
             eprintln!("error: --period-ms {p} must be a number > 0");
             return ExitCode::from(2);
         }
+    }
+    if a.plot && a.out.is_none() {
+        eprintln!("error: --plot needs --out DIR");
+        return ExitCode::from(2);
     }
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -535,6 +542,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     );
     futures::pin_mut!(trigs);
     let mut tick = tokio::time::interval(Duration::from_millis(50));
+    let bar = (!a.quiet).then(|| crate::progress_bar(steps, "steps"));
     let ctrl_c = ftc_rosnode::run::wait_for_signal();
     futures::pin_mut!(ctrl_c);
     let rt_clock_start = start_ns;
@@ -628,6 +636,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 for st in m.status { collector.diagnostics.insert(st.name.clone(), st); }
             },
             _ = tick.tick() => {
+                if let (Some(b), Some(cur)) = (&bar, k) {
+                    b.set_position(cur.min(steps));
+                }
                 if let Some(f) = &a.status_file {
                     let st = serde_json::json!({
                         "ready": ready.len(),
@@ -711,6 +722,11 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         }
     }
 
+    // The run ends with its last step (shutting the nodes down is not part of it).
+    let run_time = run_started.map(|t| t.elapsed()).unwrap_or_default();
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
     // Shut down: ask nodes to stop, wait, then kill what is left. The
     // recorder goes last, once every publisher has flushed and left.
     let _ = stop_tx.send(true);
@@ -745,7 +761,6 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     if let Some(f) = failure {
         return Err(f);
     }
-    let run_time = run_started.map(|t| t.elapsed()).unwrap_or_default();
     let (csv, summary) = collector.finish(&sc);
     let mut counters: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
     for (name, st) in &collector.diagnostics {
@@ -807,6 +822,16 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 "wrote {}/trajectory.csv, summary.json, launch.json, logs/",
                 d.display()
             );
+        }
+    }
+    if let (true, Some(dir)) = (a.plot, &a.out) {
+        let figs = dir.join("figures");
+        if let Err(e) = crate::plot::plot_run(dir, &figs, crate::plot::DEFAULT_SIZE) {
+            eprintln!("error: {e}");
+            return Ok(e.exit_code());
+        }
+        if !a.quiet {
+            println!("wrote {}/*.png, *.svg", figs.display());
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -160,7 +160,26 @@ fn cmd_sim(a: SimArgs) -> ExitCode {
         eprintln!("{}", sc.coupling_note());
     }
     let mut rec = ftc_sim::output::CsvRecorder::new(&sc.dims);
-    let summary = ftc_sim::run(&sc, &mut rec);
+    let summary = {
+        let mut sim = ftc_sim::build(&sc, &mut rec);
+        // Long runs show a progress bar (on a terminal, unless --quiet).
+        let bar = (!a.quiet && sc.steps * sc.dims.agents() as u64 >= 2_000_000)
+            .then(|| progress_bar(sc.steps, "steps"));
+        let chunk = (sc.steps / 100).max(1);
+        let mut done = 0;
+        while done < sc.steps {
+            let n = chunk.min(sc.steps - done);
+            sim.run_steps(n);
+            done += n;
+            if let Some(b) = &bar {
+                b.set_position(done);
+            }
+        }
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        sim.summary()
+    };
     if !a.quiet {
         for (k, agent, silent, err) in &rec.stalls {
             eprintln!(
@@ -243,6 +262,17 @@ fn cmd_design(a: DesignArgs) -> ExitCode {
         }
         Err(e) => fail_input(e),
     }
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal).
+pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(len);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
+        "{{bar:40}} {{pos}}/{{len}} {what} ({{per_sec}}, eta {{eta}})"
+    )) {
+        b.set_style(style);
+    }
+    b
 }
 
 fn main() -> ExitCode {
