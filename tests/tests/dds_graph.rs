@@ -85,12 +85,27 @@ fn container_equals_processes_and_sim() {
     let o = launch(
         "paper_tuned",
         &t.join("container"),
-        &["--mode", "lockstep", "--container"],
+        &["--mode", "lockstep", "--container", "--plot"],
     );
     ok(&o);
     assert_same_run(&t.join("sim"), &t.join("container"));
-    // Through the in-process bus, yet still on DDS for readers outside it:
-    // the recorder reads DDS, and its bag holds every step.
+    // --plot drew the run's figures.
+    for fig in [
+        "fig06_states_prediction",
+        "fig11_tracking_errors",
+        "fig12_trigger_instants",
+    ] {
+        let png = std::fs::read(t.join("container/figures").join(format!("{fig}.png")))
+            .unwrap_or_else(|e| panic!("{fig}.png: {e}"));
+        assert!(
+            png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 10_000,
+            "{fig}.png"
+        );
+        let svg = read(&t.join("container/figures").join(format!("{fig}.svg")));
+        assert!(svg.contains("<svg") && svg.contains("</svg>"), "{fig}.svg");
+    }
+    // The recorder in the container gets the suite's messages through the
+    // in-process bus; its bag holds every step.
     let out = std::process::Command::new(ftc_tests::ros_python())
         .arg(repo().join("tests/python/bag_check.py"))
         .arg(t.join("container/bag"))
