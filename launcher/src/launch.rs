@@ -598,10 +598,12 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         let finals_in = {
             let last = steps.saturating_sub(1);
             let stats_ok = collector.links.as_ref().is_some_and(|l| l.step >= last);
-            // The recorder finishes after the nodes are told to stop.
+            // The nodes this launcher started report their last step on
+            // /diagnostics (the recorder finishes after the nodes are told
+            // to stop); nodes run by someone else need only READY.
             let diags_ok = expected
                 .iter()
-                .filter(|n| n.as_str() != "/recorder")
+                .filter(|n| n.as_str() != "/recorder" && !a.external.contains(n) && !a.expect_node.contains(n))
                 .all(|n| {
                     collector.diagnostics.get(n).is_some_and(|st| {
                         st.values.iter().any(|kv| {
