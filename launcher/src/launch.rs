@@ -79,6 +79,12 @@ pub struct LaunchArgs {
     /// The recorder's topics, as regular expression (default: the suite's topics).
     #[arg(long, value_name = "REGEX")]
     pub record_regex: Option<String>,
+    /// Milliseconds between starting two node processes. Fast DDS
+    /// participants that already exist (`ros2 topic echo`, the ros2 daemon,
+    /// rqt) miss some endpoints of RustDDS participants that all start in
+    /// the same instant; 100 ms apart they see all of them. 0: all at once.
+    #[arg(long, default_value_t = 100)]
+    pub stagger_ms: u64,
     /// With --out: also draw the run's figures into OUT/figures (see `ftc plot`).
     #[arg(long)]
     pub plot: bool,
@@ -306,8 +312,11 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let provisional = graph(&sc, &scenario_file, &params, &a.mode, period_ms, None);
     let n_nodes = provisional.len();
     // Realtime: step 0 starts once every node has had time to come up.
-    let start_ns = (realtime && !a.dry_run)
-        .then(|| ftc_rosnode::time::wall_ns() + 2_000_000_000 + 100_000_000 * n_nodes as u64);
+    let start_ns = (realtime && !a.dry_run).then(|| {
+        ftc_rosnode::time::wall_ns()
+            + 2_000_000_000
+            + (100 + a.stagger_ms) * 1_000_000 * n_nodes as u64
+    });
     let mut specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
     if record {
         let dir = a.out.as_ref().expect("record needs --out").join("bag");
@@ -458,6 +467,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         if a.container {
             container_tasks.push((s.clone(), start_container_node(s, &ctx, &stop_rx)?));
         } else {
+            if a.stagger_ms > 0 && !procs.is_empty() {
+                tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
+            }
             let child = spawn(s, &bins, logs.as_deref())?;
             let agent = NodeSetup::from_args(s.role, s.args.clone())
                 .ok()
@@ -603,7 +615,11 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             // to stop); nodes run by someone else need only READY.
             let diags_ok = expected
                 .iter()
-                .filter(|n| n.as_str() != "/recorder" && !a.external.contains(n) && !a.expect_node.contains(n))
+                .filter(|n| {
+                    n.as_str() != "/recorder"
+                        && !a.external.contains(n)
+                        && !a.expect_node.contains(n)
+                })
                 .all(|n| {
                     collector.diagnostics.get(n).is_some_and(|st| {
                         st.values.iter().any(|kv| {

@@ -56,7 +56,8 @@ pub struct NodeHost {
     pub sample_ns: u64,
     params_rx: mpsc::UnboundedReceiver<(String, ParameterValue)>,
     diag_pub: Pub<DiagnosticArray>,
-    done_pub: Pub<StepDone>,
+    /// Only observers and controllers report finished steps.
+    done_pub: Option<Pub<StepDone>>,
     ready_pub: Pub<StepDone>,
     fqn: String,
 }
@@ -127,8 +128,13 @@ impl NodeHost {
             }
         }
         for (k, v) in declared {
+            // DescribeParameters tells which ones can change at run time.
+            if !settable.contains(&k.as_str()) {
+                opts = opts.read_only_parameter(&k);
+            }
             opts = opts.declare_parameter(&k, v);
         }
+        opts = opts.read_only_parameter("use_sim_time");
         let mut node = ctx
             .new_node(node_name, opts)
             .map_err(|e| format!("cannot create node {}: {e:?}", setup.fqn()))?;
@@ -137,7 +143,12 @@ impl NodeHost {
         let mut params_rx = params_rx;
         while params_rx.try_recv().is_ok() {}
         let diag_pub = make_pub::<DiagnosticArray>(&mut node, DIAGNOSTICS, QosClass::Diagnostics)?;
-        let done_pub = make_pub::<StepDone>(&mut node, STEP_DONE, QosClass::Step)?;
+        let done_pub = match setup.role {
+            crate::setup::Role::Observer | crate::setup::Role::Controller => {
+                Some(make_pub::<StepDone>(&mut node, STEP_DONE, QosClass::Step)?)
+            }
+            _ => None,
+        };
         let ready_pub = make_pub::<StepDone>(&mut node, READY, QosClass::Step)?;
         let spinner = node
             .spinner()
@@ -204,7 +215,9 @@ impl NodeHost {
             step,
             sent,
         };
-        self.done_pub.publish(&self.node, &mut self.counters, m);
+        if let Some(p) = &self.done_pub {
+            p.publish(&self.node, &mut self.counters, m);
+        }
         self.counters.last_step = Some(step);
     }
 
@@ -245,6 +258,12 @@ impl NodeHost {
         self.params_rx.try_recv().ok()
     }
 
+    /// The logger name rcl gives this node: the namespace with dots, then
+    /// the node name (`follower_1.agent`, `netsim`).
+    pub fn logger_name(&self) -> String {
+        logger_name(&self.fqn)
+    }
+
     /// Logs to stderr (env_logger) and /rosout.
     pub fn log(&self, level: log::Level, msg: &str) {
         log::log!(level, "[{}] {msg}", self.fqn);
@@ -257,13 +276,19 @@ impl NodeHost {
         self.node.rosout_raw(
             ros2_client::builtin_interfaces::Time::now(),
             l,
-            self.node.base_name(),
+            &self.logger_name(),
             msg,
             file!(),
             "ftc",
             line!(),
         );
     }
+}
+
+/// rcl's logger name of a node's full name: `/follower_1/agent` ->
+/// `follower_1.agent`.
+pub fn logger_name(fqn: &str) -> String {
+    fqn.trim_start_matches('/').replace('/', ".")
 }
 
 /// Publishes and counts under `messages_out` (failures under `publish_errors`).
@@ -314,4 +339,16 @@ pub fn make_pub<M: RosMsg>(node: &mut Node, full: &str, qos: QosClass) -> Result
 /// A subscription to a suite topic: the bus in a container, else DDS.
 pub fn make_sub<M: RosMsg>(node: &mut Node, full: &str, qos: QosClass) -> Result<Sub<M>, String> {
     Sub::new(|| create_subscription(node, full, qos), full, qos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::logger_name;
+
+    #[test]
+    fn logger_names_are_rcls() {
+        assert_eq!(logger_name("/follower_1/agent"), "follower_1.agent");
+        assert_eq!(logger_name("/netsim"), "netsim");
+        assert_eq!(logger_name("/a/b/c"), "a.b.c");
+    }
 }

@@ -232,6 +232,7 @@ pub fn markdown_table() -> String {
             t.what
         );
     }
-    s += "| `/rosout` | `rcl_interfaces/msg/Log` | ros2-client's rosout QoS | every node | | logs |\n";
+    s += "| `/rosout` | `rcl_interfaces/msg/Log` | ros2-client's rosout QoS | every node, launcher | | logs |\n";
+    s += "| `/parameter_events` | `rcl_interfaces/msg/ParameterEvent` | ros2-client's parameter-events QoS | every node, launcher | | parameter declarations and changes |\n";
     s
 }
