@@ -1,0 +1,252 @@
+#!/usr/bin/env python3
+"""A follower's controller in rclpy + numpy, in place of the suite's
+controller_node: `ftc launch SCENARIO --mode lockstep --external /follower_i/controller`.
+
+    interop_controller.py --scenario params/paper_tuned.yaml --agent 2 \
+        [--coupling-check C] [--bpe-check X] --up FILE --result FILE
+
+Same topics and types as controller_node: in /follower_i/packets_in
+(ftc_msgs/PacketDelivery, one per step from the relay), out
+/follower_i/control (ftc_msgs/ControlSequence, when it recomputes) and
+/ftc/step_done (StepDone with `sent` = sequences published that step),
+READY on /ftc/ready as /follower_i/controller, /diagnostics as the suite's
+nodes publish them. The control law is controller_node's (eqs. 13-14, 41,
+with the prediction of eqs. 35-36): the gains, B^+ E (numpy pinv),
+topology, pinning, coupling ('auto': the grid search of
+params/src/scenario.rs best_coupling), tau_bar and feed-forward come from
+the scenario file (PyYAML). Stop it with SIGTERM after the launch exits.
+"""
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import interop_common as ic  # noqa: E402
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from ftc_msgs.msg import ControlSequence, PacketDelivery, StepDone  # noqa: E402
+
+
+def spectral_radius(m):
+    return float(max(abs(np.linalg.eigvals(m))))
+
+
+def unique_eigs(ls):
+    out = []
+    for x in sorted(np.linalg.eigvalsh(ls)):
+        if not out or abs(x - out[-1]) > 1e-9 * max(abs(x), 1.0):
+            out.append(float(x))
+    return out
+
+
+def best_coupling(a, bk, eigs):
+    """As params/src/scenario.rs best_coupling: c in (0, 1], step 0.001."""
+    def radius(c):
+        return max(spectral_radius(a - bk * (c * lam)) for lam in eigs)
+    best = (1.0, radius(1.0))
+    for i in range(1, 1000):
+        c = i / 1000
+        r = radius(c)
+        if r < best[1]:
+            best = (c, r)
+    return best
+
+
+class Law:
+    """controller_node's Controller, in numpy."""
+
+    def __init__(self, sc, me):
+        n, m, qa = (int(sc[f"system.{k}"]) for k in ("n", "m", "qa"))
+        self.n, self.m, self.qa = n, m, qa
+        self.A = np.array(sc["system.A"], dtype=float).reshape(n, n)
+        self.B = np.array(sc["system.B"], dtype=float).reshape(n, m)
+        self.E = np.array(sc["system.E"], dtype=float).reshape(n, qa)
+        self.K = np.array(sc["gains.K"], dtype=float).reshape(m, n)
+        self.BpE = np.linalg.pinv(self.B) @ self.E
+        adj, pin = ic.topology(sc)
+        adj_m = np.array(adj)
+        ls = -adj_m + np.diag(adj_m.sum(axis=1) + np.array(pin))
+        self.eigs = unique_eigs(ls)
+        cpl = sc.get("gains.coupling", "auto")
+        if cpl == "auto":
+            self.coupling, self.rho = best_coupling(self.A, self.B @ self.K, self.eigs)
+        else:
+            self.coupling = float(cpl)
+            self.rho = max(spectral_radius(self.A - self.B @ self.K * (self.coupling * lam))
+                           for lam in self.eigs)
+        self.tau_bar = int(sc.get("network.tau_bar", 1))
+        self.prediction = bool(sc.get("control.prediction", True))
+        self.ftc = bool(sc.get("control.ftc", True))
+        self.feedforward = bool(sc.get("control.feedforward", False))
+        self.me = me
+        self.sources = ic.sources(sc, me)
+        self.weight = {j: (pin[me - 1] if j == 0 else 0.0 if j == me else adj[me - 1][j - 1])
+                       for j in self.sources}
+        self.held = {j: None for j in self.sources}  # j -> (stamp, x_hat, f_a_hat, u)
+        self.fresh = False
+
+    def receive(self, now, p):
+        """accepted | stale | duplicate | unknown | future (as controller_node's Receive)."""
+        if p.agent not in self.held:
+            return "unknown"
+        if p.stamp_step >= now:
+            return "future"
+        h = self.held[p.agent]
+        if h is not None and h[0] == p.stamp_step:
+            return "duplicate"
+        if h is not None and h[0] > p.stamp_step:
+            return "stale"
+        self.held[p.agent] = (p.stamp_step, np.array(p.x_hat, dtype=float),
+                              np.array(p.f_a_hat, dtype=float), np.array(p.u, dtype=float))
+        self.fresh = True
+        return "accepted"
+
+    def advance(self, x, u, f):
+        return self.A @ x + self.B @ u + self.E @ f
+
+    def step(self, k):
+        """U = [u(k|k), ..., u(k+tau_bar|k)] if news arrived and every source is known."""
+        if not self.fresh or any(h is None for h in self.held.values()):
+            return None
+        self.fresh = False
+        xbar = {}
+        for j, (stamp, x, f, u) in self.held.items():
+            xb = x.copy()
+            if self.prediction:
+                for _ in range(stamp, k):
+                    xb = self.advance(xb, u, f)
+            xbar[j] = xb
+        seq = []
+        horizon = self.tau_bar + 1 if self.prediction else 1
+        for h in range(horizon):
+            xi = xbar[self.me]
+            phi = np.zeros(self.n)
+            for j in self.sources:
+                w = self.weight[j]
+                if j == self.me or w == 0.0:
+                    continue
+                phi = phi + w * (xi - xbar[j])
+            u = -self.coupling * (self.K @ phi)
+            if self.ftc:
+                u = u - self.BpE @ self.held[self.me][2]
+            if self.feedforward and 0 in self.held:
+                u = u + self.BpE @ self.held[0][2]
+            seq.append(u)
+            if self.prediction and h + 1 < horizon:
+                for j in self.sources:
+                    uj = u if j == self.me else self.held[j][3]
+                    xbar[j] = self.advance(xbar[j], uj, self.held[j][2])
+        while len(seq) < self.tau_bar + 1:
+            seq.append(seq[0])
+        return seq
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", required=True)
+    ap.add_argument("--agent", type=int, default=2)
+    ap.add_argument("--coupling-check", type=float, help="c as `ftc check` prints it")
+    ap.add_argument("--bpe-check", type=float, help="B^+ E[0][0] as `ftc export` writes it")
+    ap.add_argument("--up")
+    ap.add_argument("--result")
+    a = ap.parse_args()
+    sc = ic.load_scenario(a.scenario)
+    steps = int(sc["steps"])
+    sns = ic.sample_ns(sc)
+    me = a.agent
+    ns = ic.agent_ns(me)
+    fqn = f"{ns}/controller"
+    law = Law(sc, me)
+    print(f"{fqn} in rclpy: sources {law.sources}, weights {law.weight}, c = {law.coupling} "
+          f"(consensus radius {law.rho:.4f}), B^+E = {law.BpE.tolist()}, tau_bar {law.tau_bar}, "
+          f"prediction {law.prediction}, ftc {law.ftc}, feedforward {law.feedforward}", flush=True)
+
+    stop = ic.Stop()
+    ic.init_rclpy()
+    node = rclpy.create_node("controller", namespace=ns)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    member = ic.Member(node, fqn, hardware_id=ic.agent_name(me), announce=False)
+    cnt = member.counters
+    for k in ("messages_in", "messages_out", "sequences", "arrivals_accepted", "arrivals_stale",
+              "arrivals_duplicate", "arrivals_refused", "rejected"):
+        cnt[k] = 0
+    pending = {}
+    state = {"next": 0, "order": [], "late": []}
+
+    def on_delivery(m):
+        cnt["messages_in"] += 1
+        if m.receiver != me or m.step < state["next"] or m.step in pending or m.step >= steps:
+            cnt["rejected"] += 1
+            state["late"].append((m.receiver, m.step))
+            return
+        pending[m.step] = m
+    sub = node.create_subscription(PacketDelivery, f"{ns}/packets_in", on_delivery, ic.DEEP)
+    ctl_pub = node.create_publisher(ControlSequence, f"{ns}/control", ic.STEP_PUB)
+    done_pub = node.create_publisher(StepDone, "/ftc/step_done", ic.STEP_PUB)
+    ic.touch(a.up)
+    unmatched = ic.wait_matched(ex, [(sub, 1, f"{ns}/packets_in")], 60, stop)
+    relay_matched = ic.spin_until(ex, lambda: ctl_pub.get_subscription_count() >= 1
+                                  and done_pub.get_subscription_count() >= 1, 60, stop)
+    member.start()
+
+    def header(m, k):
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * sns, 1_000_000_000)
+        m.header.frame_id = ic.agent_name(me)
+
+    def process(k, d):
+        for p in d.packets:
+            r = law.receive(k, p)
+            cnt["arrivals_" + ("refused" if r in ("unknown", "future") else r)] += 1
+        sent = 0
+        seq = law.step(k)
+        if seq is not None:
+            m = ControlSequence()
+            header(m, k)
+            m.agent, m.generation_step, m.horizon, m.m = me, k, law.tau_bar, law.m
+            m.u = [float(x) for u in seq for x in u]
+            ctl_pub.publish(m)
+            cnt["sequences"] += 1
+            cnt["messages_out"] += 1
+            sent = 1
+        dm = StepDone()
+        header(dm, k)
+        dm.node, dm.step, dm.sent = fqn, k, sent
+        done_pub.publish(dm)
+        cnt["messages_out"] += 1
+        member.step(k)
+        state["order"].append(k)
+        if k == steps - 1:
+            member.diagnostics()  # the launcher waits for last_step = steps - 1
+
+    while not stop.requested:
+        ex.spin_once(timeout_sec=0.05)
+        while state["next"] in pending:
+            k = state["next"]
+            process(k, pending.pop(k))
+            state["next"] = k + 1
+    member.stop()
+
+    c = ic.Checks("interop_controller")
+    c.check(not unmatched and relay_matched, "matched the relay (packets_in, control, step_done)",
+            f"{unmatched}, relay matched {relay_matched}")
+    if a.coupling_check is not None:
+        c.check(law.coupling == a.coupling_check,
+                "coupling 'auto' computed here equals `ftc check`'s c",
+                f"{law.coupling} vs {a.coupling_check}")
+    if a.bpe_check is not None:
+        c.check(abs(float(law.BpE[0, 0]) - a.bpe_check) <= 1e-12,
+                "B^+ E (numpy pinv) equals `ftc export`'s", f"{law.BpE[0, 0]!r} vs {a.bpe_check!r}")
+    c.check(state["order"] == list(range(steps)), f"ran every step 0..{steps - 1} once, in order",
+            f"{len(state['order'])} steps, last {state['order'][-1:]}")
+    c.check(cnt["sequences"] > 0 and cnt["arrivals_refused"] == 0 and cnt["rejected"] == 0,
+            "published control sequences, refused no packet and no delivery",
+            f"{cnt}, late/foreign deliveries {state['late'][:5]}")
+    return c.finish(a.result, {"counters": cnt})
+
+
+if __name__ == "__main__":
+    sys.exit(main())

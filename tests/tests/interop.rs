@@ -1,0 +1,932 @@
+//! Interoperability with real ROS 2 Jazzy: rclpy 7.1 on rmw_fastrtps_cpp
+//! (the PyPI wheels of scripts/ros2-jazzy-env.sh) against the node suite
+//! (ros2-client on RustDDS). Each test runs `ftc launch` in its own
+//! ROS_DOMAIN_ID and drives one or more rclpy programs
+//! (tests/python/interop_*.py) that subscribe, publish, call services or
+//! replace a suite node, and print one "ok"/"FAIL" line per check.
+//!
+//! Order of start-up: `ftc launch` first, the rclpy programs once the
+//! launcher's status file shows every suite node READY, except in
+//! `rclpy_started_before_the_suite_discovers_every_endpoint`, which starts
+//! an rclpy node first (as a user's `ros2 topic echo` or the ros2 daemon
+//! would be). A program that must see the run from step 0 is named in
+//! `--expect-node` (or `--external`), and publishes READY only once its
+//! readers have matched the suite's writers; `expect_node_needs_only_ready`
+//! checks that READY is all the launcher asks of such a node.
+//!
+//! No fixed sleeps: every wait is on a file, a process or a status with a
+//! timeout. If rclpy is missing the tests fail (ros_python() says how to
+//! build it); they never skip.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use ftc_tests::{binary, domain, repo, ros_env, ros_python, temp_dir, Domain};
+
+// ------------------------------------------------------------------ processes
+
+/// A process this test started: output to files, killed if still running
+/// when dropped (so a failing test leaves nothing behind).
+struct Proc {
+    name: String,
+    child: Child,
+    out: PathBuf,
+    done: Option<ExitStatus>,
+}
+
+impl Proc {
+    fn spawn(name: &str, mut cmd: Command, dir: &Path) -> Proc {
+        let out = dir.join(format!("{name}.log"));
+        let f = std::fs::File::create(&out).expect("log file");
+        let f2 = f.try_clone().expect("log file");
+        cmd.stdin(Stdio::null()).stdout(f).stderr(f2);
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Proc {
+            name: name.to_string(),
+            child,
+            out,
+            done: None,
+        }
+    }
+
+    fn running(&mut self) -> bool {
+        if self.done.is_none() {
+            if let Ok(Some(st)) = self.child.try_wait() {
+                self.done = Some(st);
+            }
+        }
+        self.done.is_none()
+    }
+
+    /// Waits for the process to exit (polling, with a timeout).
+    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        while self.running() {
+            if Instant::now() > end {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.done
+    }
+
+    /// SIGTERM (the probes' "stop, drain and check") to this process only.
+    fn terminate(&mut self) {
+        if self.running() {
+            let _ = Command::new("kill")
+                .args(["-TERM", &self.child.id().to_string()])
+                .status();
+        }
+    }
+
+    fn output(&self) -> String {
+        std::fs::read_to_string(&self.out).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.running() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Everything one test runs in its own domain and directory.
+struct Rig {
+    dir: PathBuf,
+    domain: Domain,
+    env: Vec<(String, String)>,
+    t0: Instant,
+}
+
+impl Rig {
+    fn new(name: &str) -> Rig {
+        // Fail (not skip) without the ROS 2 environment.
+        let py = ros_python();
+        let env = ros_env();
+        let rig = Rig {
+            dir: temp_dir(&format!("interop-{name}")),
+            domain: domain(),
+            env,
+            t0: Instant::now(),
+        };
+        let o = Command::new(&py)
+            .args([
+                "-c",
+                "import rclpy, ftc_msgs.msg, numpy, yaml; print(rclpy.__file__)",
+            ])
+            .envs(rig.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+            .output()
+            .expect("run python");
+        assert!(
+            o.status.success(),
+            "rclpy / ftc_msgs / numpy / yaml do not import with {}: {}\n(run scripts/ros2-jazzy-env.sh)",
+            py.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        println!(
+            "[{name}] domain {}, dir {}",
+            rig.domain.id,
+            rig.dir.display()
+        );
+        rig
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    fn s(&self, name: &str) -> String {
+        self.path(name).display().to_string()
+    }
+
+    fn elapsed(&self) -> f64 {
+        self.t0.elapsed().as_secs_f64()
+    }
+
+    /// `ftc launch SCENARIO ARGS --status-file status.json` in this domain.
+    fn launch(&self, scenario: &str, args: &[&str]) -> Proc {
+        let mut c = Command::new(binary("ftc"));
+        c.arg("launch")
+            .arg(repo().join("params").join(format!("{scenario}.yaml")))
+            .args(args)
+            .arg("--status-file")
+            .arg(self.path("status.json"))
+            .env("ROS_DOMAIN_ID", self.domain.id.to_string());
+        Proc::spawn("launch", c, &self.dir)
+    }
+
+    /// An rclpy program of tests/python in this domain.
+    fn python(&self, name: &str, script: &str, args: &[String]) -> Proc {
+        let mut c = Command::new(ros_python());
+        c.arg("-u")
+            .arg(repo().join("tests/python").join(script))
+            .args(args)
+            .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+            .env("ROS_DOMAIN_ID", self.domain.id.to_string());
+        Proc::spawn(name, c, &self.dir)
+    }
+
+    fn status(&self) -> Option<serde_json::Value> {
+        let t = std::fs::read_to_string(self.path("status.json")).ok()?;
+        serde_json::from_str(&t).ok()
+    }
+
+    /// Waits until the launcher has READY from every node but `missing` of
+    /// them (the rclpy nodes that are still to come).
+    fn wait_suite_ready(&self, launch: &mut Proc, missing: u64) {
+        let what = format!("every suite node READY (all but {missing})");
+        self.wait_for(&what, Duration::from_secs(90), &mut [launch], |r| {
+            r.status().is_some_and(|s| {
+                let ready = s["ready"].as_u64().unwrap_or(0);
+                let nodes = s["nodes"].as_u64().unwrap_or(u64::MAX);
+                nodes != u64::MAX && ready + missing >= nodes
+            })
+        });
+        println!(
+            "[{:6.1} s] {what}: {}",
+            self.elapsed(),
+            self.status().map(|s| s.to_string()).unwrap_or_default()
+        );
+    }
+
+    /// Waits for `cond`, failing early if one of `watch` exits.
+    fn wait_for(
+        &self,
+        what: &str,
+        timeout: Duration,
+        watch: &mut [&mut Proc],
+        cond: impl Fn(&Rig) -> bool,
+    ) {
+        let end = Instant::now() + timeout;
+        loop {
+            if cond(self) {
+                return;
+            }
+            for p in watch.iter_mut() {
+                if !p.running() {
+                    panic!(
+                        "{} exited ({:?}) while waiting for {what}:\n{}",
+                        p.name,
+                        p.done,
+                        p.output()
+                    );
+                }
+            }
+            if Instant::now() > end {
+                let logs: Vec<String> = watch
+                    .iter()
+                    .map(|p| format!("--- {}:\n{}", p.name, p.output()))
+                    .collect();
+                panic!(
+                    "timed out after {timeout:?} waiting for {what}\n{}",
+                    logs.join("\n")
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn wait_file(&self, file: &Path, watch: &mut [&mut Proc]) {
+        let what = format!("{}", file.display());
+        self.wait_for(&what, Duration::from_secs(60), watch, |_| file.exists());
+    }
+
+    /// Waits for `ftc launch` to exit; returns (success, output).
+    fn finish_launch(&self, launch: &mut Proc, timeout: Duration) -> (bool, String) {
+        let st = launch.wait(timeout);
+        let out = launch.output();
+        println!(
+            "[{:6.1} s] ftc launch exited: {st:?}{}",
+            self.elapsed(),
+            if out.trim().is_empty() {
+                String::new()
+            } else {
+                format!("\n{}", out.trim_end())
+            }
+        );
+        (st.is_some_and(|s| s.success()), out)
+    }
+
+    /// Stops a probe (SIGTERM: drain and check) and returns (exit ok, output).
+    fn finish_probe(&self, p: &mut Proc, timeout: Duration) -> (bool, String) {
+        p.terminate();
+        let st = p.wait(timeout);
+        let out = p.output();
+        println!(
+            "[{:6.1} s] {} exited: {st:?}\n{}",
+            self.elapsed(),
+            p.name,
+            out.trim_end()
+        );
+        (st.is_some_and(|s| s.success()), out)
+    }
+
+    fn json(&self, name: &str) -> serde_json::Value {
+        let p = self.path(name);
+        let t = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        serde_json::from_str(&t).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+    }
+}
+
+/// The graph's nodes, as `ftc launch --dry-run` lists them.
+fn graph_nodes(scenario: &str, args: &[&str]) -> Vec<String> {
+    let o = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params").join(format!("{scenario}.yaml")))
+        .args(args)
+        .arg("--dry-run")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "ftc launch --dry-run: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("dry-run JSON");
+    v.as_array()
+        .expect("a list of nodes")
+        .iter()
+        .map(|n| n["fqn"].as_str().expect("fqn").to_string())
+        .collect()
+}
+
+fn scenario_path(name: &str) -> String {
+    repo()
+        .join("params")
+        .join(format!("{name}.yaml"))
+        .display()
+        .to_string()
+}
+
+/// The FAIL lines of a probe's output (for the assertion message).
+fn fails(out: &str) -> String {
+    let f: Vec<&str> = out.lines().filter(|l| l.starts_with("FAIL")).collect();
+    if f.is_empty() {
+        out.lines().rev().take(15).collect::<Vec<_>>().join("\n")
+    } else {
+        f.join("\n")
+    }
+}
+
+// ------------------------------------------------------------------ 1. echo
+
+/// An rclpy node subscribed (with the generated ftc_msgs types) to every
+/// topic the suite publishes during a lockstep run of paper.yaml receives
+/// exactly what trajectory.csv holds, for every step and agent: values
+/// bit for bit, header.stamp = step * sample_time, header.frame_id = the
+/// agent's name; packets exactly at the firings, with that step's x_hat;
+/// deliveries, step-done counts and link statistics consistent with them.
+#[test]
+fn echo_rclpy_receives_the_lockstep_run_exactly() {
+    let rig = Rig::new("echo");
+    let fqn = "/interop_echo";
+    let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
+    let run = rig.path("run");
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "-q",
+            "--no-record",
+            "--expect-node",
+            fqn,
+            "--out",
+            run.to_str().unwrap(),
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut probe = rig.python(
+        "echo",
+        "interop_echo.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--fqn".into(),
+            fqn.into(),
+            "--nodes".into(),
+            nodes.join(","),
+            "--up".into(),
+            rig.s("echo.up"),
+            "--result".into(),
+            rig.s("echo.json"),
+            "--out".into(),
+            run.display().to_string(),
+        ],
+    );
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(180));
+    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(120));
+    assert!(launched, "ftc launch failed:\n{lout}");
+    assert!(ok, "the echo probe found differences:\n{}", fails(&out));
+}
+
+// ------------------------------------------------------------------ 2. graph
+
+/// During a realtime run, rclpy's graph API sees every suite node (with its
+/// namespace) and every suite topic with its type, and the publisher and
+/// subscriber counts of each topic are what `ftc topics` says (the counting
+/// rule is in interop_graph.py: the table's roles, plus the probe itself).
+#[test]
+fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
+    let rig = Rig::new("graph");
+    let nodes = graph_nodes("paper", &["--mode", "realtime"]);
+    let table = Command::new(binary("ftc")).arg("topics").output().unwrap();
+    assert!(table.status.success());
+    std::fs::write(rig.path("topics.md"), &table.stdout).unwrap();
+    // No --out: no recorder, the graph is the table's.
+    let mut launch = rig.launch("paper", &["--mode", "realtime", "--steps", "2500", "-q"]);
+    rig.wait_suite_ready(&mut launch, 0);
+    let mut probe = rig.python(
+        "graph",
+        "interop_graph.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--table".into(),
+            rig.s("topics.md"),
+            "--nodes".into(),
+            nodes.join(","),
+            "--mode".into(),
+            "realtime".into(),
+            "--timeout".into(),
+            "12".into(),
+            "--result".into(),
+            rig.s("graph.json"),
+        ],
+    );
+    let st = probe.wait(Duration::from_secs(120));
+    let out = probe.output();
+    println!(
+        "[{:6.1} s] graph probe: {st:?}\n{}",
+        rig.elapsed(),
+        out.trim_end()
+    );
+    println!(
+        "run still going when the probe was done: {}",
+        launch.running()
+    );
+    // Printed, not asserted: what the launcher collects is not this test's
+    // subject (under heavy load it loses rows: see the report).
+    rig.finish_launch(&mut launch, Duration::from_secs(120));
+    assert!(
+        st.is_some_and(|s| s.success()),
+        "the graph differs from `ftc topics`:\n{}",
+        fails(&out)
+    );
+}
+
+// ------------------------------------------------------------------ 3. parameters
+
+/// rclpy clients of the rcl_interfaces parameter services of suite nodes
+/// during a realtime run: list, get and describe answer with the scenario's
+/// parameters; trigger.eps := 0.05 is accepted and shows in the observer's
+/// trigger messages; trigger.eps := -1.0 and system.A are refused with a
+/// reason; network.loss := 1.0 on the relay drops every packet from then on.
+#[test]
+fn parameters_rclpy_lists_gets_describes_and_sets_suite_parameters() {
+    let rig = Rig::new("params");
+    let mut launch = rig.launch(
+        "paper",
+        &["--mode", "realtime", "--steps", "4000", "-q", "--no-record"],
+    );
+    rig.wait_suite_ready(&mut launch, 0);
+    let mut probe = rig.python(
+        "params",
+        "interop_params.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--observer".into(),
+            "/follower_1/observer".into(),
+            "--agent".into(),
+            "1".into(),
+            "--param".into(),
+            "steps=4000".into(),
+            "--result".into(),
+            rig.s("params.json"),
+        ],
+    );
+    let st = probe.wait(Duration::from_secs(150));
+    let out = probe.output();
+    println!(
+        "[{:6.1} s] params probe: {st:?}\n{}",
+        rig.elapsed(),
+        out.trim_end()
+    );
+    println!(
+        "run still going when the probe was done: {}",
+        launch.running()
+    );
+    // Printed, not asserted (as in the graph test).
+    rig.finish_launch(&mut launch, Duration::from_secs(120));
+    assert!(
+        st.is_some_and(|s| s.success()),
+        "parameter services:\n{}",
+        fails(&out)
+    );
+}
+
+// ------------------------------------------------------------------ 4. drive
+
+/// An rclpy FaultCommand on /follower_3/fault_inject (actuator, component 0,
+/// step, onset -1 = next step, end -1, amplitude 0.5) during a realtime run:
+/// /follower_3/state shows f_a = 0.5 from the onset on, and the observer's
+/// /follower_3/estimate f_a_hat converges to 0.5 (within 0.02).
+#[test]
+fn drive_rclpy_fault_command_is_injected_and_estimated() {
+    let rig = Rig::new("drive");
+    let mut launch = rig.launch(
+        "paper",
+        &["--mode", "realtime", "--steps", "1200", "-q", "--no-record"],
+    );
+    rig.wait_suite_ready(&mut launch, 0);
+    let mut probe = rig.python(
+        "drive",
+        "interop_drive.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--agent".into(),
+            "3".into(),
+            "--amplitude".into(),
+            "0.5".into(),
+            "--after-step".into(),
+            "300".into(),
+            "--result".into(),
+            rig.s("drive.json"),
+        ],
+    );
+    let st = probe.wait(Duration::from_secs(120));
+    let out = probe.output();
+    println!(
+        "[{:6.1} s] drive probe: {st:?}\n{}",
+        rig.elapsed(),
+        out.trim_end()
+    );
+    // Printed, not asserted (as in the graph test).
+    rig.finish_launch(&mut launch, Duration::from_secs(120));
+    assert!(
+        st.is_some_and(|s| s.success()),
+        "fault injection:\n{}",
+        fails(&out)
+    );
+}
+
+// ------------------------------------------------------------------ 5. time
+
+/// (a) An rclpy node with use_sim_time=True follows the /clock the suite
+/// publishes during a lockstep run: its get_clock().now() is k * 0.01 s for
+/// steps k it observed, and the last step's time at the end.
+#[test]
+fn time_rclpy_follows_the_suites_clock() {
+    let rig = Rig::new("clock-follow");
+    let fqn = "/interop_sim_time";
+    let run = rig.path("run");
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "-q",
+            "--no-record",
+            "--expect-node",
+            fqn,
+            "--out",
+            run.to_str().unwrap(),
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut probe = rig.python(
+        "clock_follow",
+        "interop_clock_follow.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--fqn".into(),
+            fqn.into(),
+            "--up".into(),
+            rig.s("follow.up"),
+            "--result".into(),
+            rig.s("follow.json"),
+        ],
+    );
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(180));
+    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    assert!(launched, "ftc launch failed:\n{lout}");
+    assert!(ok, "sim time in rclpy:\n{}", fails(&out));
+}
+
+/// (b) The suite follows a /clock an rclpy node publishes: `ftc launch
+/// --mode realtime --use-sim-time --steps 200 --expect-node /clock_driver`
+/// with /clock_driver publishing READY, then k * 0.01 s for k = 0..200 at
+/// its own pace (20 ms a tick: half the suite's speed): the run completes
+/// with all 200 steps, and no agent runs ahead of the driver's clock.
+#[test]
+fn time_the_suite_follows_an_rclpy_clock() {
+    let rig = Rig::new("clock-drive");
+    let fqn = "/clock_driver";
+    let run = rig.path("run");
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "realtime",
+            "--use-sim-time",
+            "--steps",
+            "200",
+            "-q",
+            "--no-record",
+            "--expect-node",
+            fqn,
+            "--out",
+            run.to_str().unwrap(),
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut driver = rig.python(
+        "clock_driver",
+        "interop_clock_driver.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--fqn".into(),
+            fqn.into(),
+            "--steps".into(),
+            "200".into(),
+            "--period".into(),
+            "0.02".into(),
+            "--min-readers".into(),
+            "6".into(),
+            "--up".into(),
+            rig.s("driver.up"),
+            "--result".into(),
+            rig.s("driver.json"),
+        ],
+    );
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(180));
+    let (ok, out) = rig.finish_probe(&mut driver, Duration::from_secs(60));
+    assert!(launched, "ftc launch --use-sim-time failed:\n{lout}");
+    let csv = std::fs::read_to_string(run.join("trajectory.csv")).expect("trajectory.csv");
+    let mut rows = std::collections::BTreeSet::new();
+    for l in csv.lines().skip(1) {
+        let mut f = l.split(',');
+        let k: u64 = f.next().unwrap().parse().unwrap();
+        let i: u64 = f.next().unwrap().parse().unwrap();
+        rows.insert((k, i));
+    }
+    let want: std::collections::BTreeSet<(u64, u64)> =
+        (0..200).flat_map(|k| (0..5).map(move |i| (k, i))).collect();
+    println!(
+        "trajectory.csv: {} rows, steps {:?}..{:?}",
+        rows.len(),
+        rows.iter().next(),
+        rows.iter().last()
+    );
+    assert_eq!(
+        rows, want,
+        "trajectory.csv lacks steps of 0..200 x 5 agents"
+    );
+    let summary = rig.json("run/summary.json");
+    assert_eq!(summary["steps"], 200, "{summary}");
+    assert!(ok, "the suite and an rclpy clock:\n{}", fails(&out));
+}
+
+// ------------------------------------------------------------------ 6. replace a node
+
+/// `c = X` from `ftc check`'s "coupling c = X ..." line.
+fn check_coupling(scenario: &str) -> f64 {
+    let o = Command::new(binary("ftc"))
+        .arg("check")
+        .arg(scenario_path(scenario))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "ftc check {scenario}");
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    let rest = text
+        .split("coupling c = ")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no 'coupling c = ' in ftc check's output:\n{text}"));
+    let num: String = rest
+        .chars()
+        .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == '-' || *c == 'e')
+        .collect();
+    num.parse()
+        .unwrap_or_else(|e| panic!("coupling '{num}': {e}\n{text}"))
+}
+
+/// (rows compared, largest |a - b| over the numeric columns) of two trajectory.csv files.
+fn max_abs_diff(a: &Path, b: &Path) -> (usize, f64) {
+    let read =
+        |p: &Path| std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let (ta, tb) = (read(a), read(b));
+    let mut rows = 0;
+    let mut worst = 0.0f64;
+    for (la, lb) in ta.lines().skip(1).zip(tb.lines().skip(1)) {
+        rows += 1;
+        for (x, y) in la.split(',').zip(lb.split(',')) {
+            if let (Ok(x), Ok(y)) = (x.parse::<f64>(), y.parse::<f64>()) {
+                worst = worst.max((x - y).abs());
+            }
+        }
+    }
+    (rows, worst)
+}
+
+/// A controller written in rclpy + numpy takes the place of the suite's
+/// /follower_2/controller (`--external`) in a lockstep run of
+/// paper_tuned.yaml: the run completes, the agent accepts its sequences,
+/// and follower 2 tracks the leader (max error over k >= 250 below 0.1).
+#[test]
+fn replace_a_node_rclpy_controller_drives_follower_2() {
+    let rig = Rig::new("controller");
+    let fqn = "/follower_2/controller";
+    let c = check_coupling("paper_tuned");
+    let export = rig.path("export.json");
+    assert!(Command::new(binary("ftc"))
+        .arg("export")
+        .arg(scenario_path("paper_tuned"))
+        .arg("--json")
+        .arg(&export)
+        .status()
+        .unwrap()
+        .success());
+    let bpe = rig.json("export.json")["BpE"][0][0]
+        .as_f64()
+        .expect("BpE in ftc export");
+    let run = rig.path("run");
+    let mut launch = rig.launch(
+        "paper_tuned",
+        &[
+            "--mode",
+            "lockstep",
+            "-q",
+            "--no-record",
+            "--external",
+            fqn,
+            "--out",
+            run.to_str().unwrap(),
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut ctl = rig.python(
+        "controller",
+        "interop_controller.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper_tuned"),
+            "--agent".into(),
+            "2".into(),
+            "--coupling-check".into(),
+            format!("{c:?}"),
+            "--bpe-check".into(),
+            format!("{bpe:?}"),
+            "--up".into(),
+            rig.s("controller.up"),
+            "--result".into(),
+            rig.s("controller.json"),
+        ],
+    );
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(240));
+    let (ok, out) = rig.finish_probe(&mut ctl, Duration::from_secs(60));
+    assert!(launched, "ftc launch --external {fqn} failed:\n{lout}");
+    let s = rig.json("run/summary.json");
+    let l = rig.json("run/launch.json");
+    let f2 = &s["per_agent"][2];
+    let agent = &l["node_counters"]["/follower_2/agent"];
+    println!(
+        "follower_2: max tracking error over k >= {} = {}, rms {}; /follower_2/agent arrivals accepted {}, \
+         rejected messages (run) {}",
+        s["settle_step"], f2["max_tracking_error_settled"], f2["rms_tracking_error_settled"],
+        agent["arrivals_accepted"], l["rejected_messages"]
+    );
+    // For information: how far the run is from the suite's own controller.
+    let sim = rig.path("sim");
+    assert!(Command::new(binary("ftc"))
+        .arg("sim")
+        .arg(scenario_path("paper_tuned"))
+        .args(["-q", "--out"])
+        .arg(&sim)
+        .status()
+        .unwrap()
+        .success());
+    let sim_s = rig.json("sim/summary.json");
+    let (rows, max_diff) = max_abs_diff(&run.join("trajectory.csv"), &sim.join("trajectory.csv"));
+    println!("trajectory.csv vs ftc sim: {rows} rows, largest difference of a value {max_diff:e}");
+    println!(
+        "ftc sim (the suite's controller): follower_2 max tracking error over k >= 250 = {}",
+        sim_s["per_agent"][2]["max_tracking_error_settled"]
+    );
+    assert_eq!(s["settle_step"], 250, "{s}");
+    assert_eq!(s["steps"], 300, "{s}");
+    let err = f2["max_tracking_error_settled"]
+        .as_f64()
+        .expect("follower 2's max_tracking_error_settled");
+    assert!(
+        err < 0.1,
+        "follower 2 does not track: max error {err} over k >= 250"
+    );
+    let accepted: u64 = agent["arrivals_accepted"]
+        .as_str()
+        .and_then(|x| x.parse().ok())
+        .expect("arrivals_accepted of /follower_2/agent");
+    assert!(
+        accepted > 0,
+        "the agent took no sequence of the rclpy controller: {agent}"
+    );
+    assert_eq!(l["rejected_messages"], 0, "{l}");
+    assert!(ok, "the rclpy controller:\n{}", fails(&out));
+}
+
+// ------------------------------------------------------------------ 7. diagnostics and logs
+
+/// rclpy receives /diagnostics (a DiagnosticArray with a status named after
+/// each suite node, key-values messages_out and last_step) and /rosout
+/// (rcl_interfaces/msg/Log, e.g. each agent's "up" message at INFO, named
+/// as rcl names a node's logger) during a run (lockstep, 3000 steps, the
+/// probe an --expect-node: it sees the run from step 0 whatever the load).
+#[test]
+fn diagnostics_and_rosout_reach_rclpy() {
+    let rig = Rig::new("diag");
+    let fqn = "/interop_diag";
+    let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "--steps",
+            "3000",
+            "-q",
+            "--no-record",
+            "--expect-node",
+            fqn,
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut probe = rig.python(
+        "diag",
+        "interop_diag.py",
+        &[
+            "--scenario".into(),
+            scenario_path("paper"),
+            "--nodes".into(),
+            nodes.join(","),
+            "--steps".into(),
+            "3000".into(),
+            "--fqn".into(),
+            fqn.into(),
+            "--result".into(),
+            rig.s("diag.json"),
+        ],
+    );
+    // Printed, not asserted (as in the graph test).
+    rig.finish_launch(&mut launch, Duration::from_secs(240));
+    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    assert!(ok, "diagnostics and logs:\n{}", fails(&out));
+}
+
+// ------------------------------------------------------------------ start-up protocol
+
+/// `--expect-node FQN`: "it must publish READY on /ftc/ready". An rclpy
+/// node that does exactly that (and nothing on /diagnostics) is waited for,
+/// the run goes through every step, and the launch must then complete.
+#[test]
+fn expect_node_needs_only_ready() {
+    let rig = Rig::new("ready-only");
+    let fqn = "/interop_ready";
+    let run = rig.path("run");
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "-q",
+            "--no-record",
+            "--step-timeout",
+            "10",
+            "--expect-node",
+            fqn,
+            "--out",
+            run.to_str().unwrap(),
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut probe = rig.python(
+        "ready_only",
+        "interop_ready_only.py",
+        &[
+            "--fqn".into(),
+            fqn.into(),
+            "--steps".into(),
+            "300".into(),
+            "--result".into(),
+            rig.s("ready.json"),
+        ],
+    );
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(120));
+    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    assert!(ok, "the READY-only node:\n{}", fails(&out));
+    assert!(
+        launched && run.join("trajectory.csv").exists(),
+        "every step ran, yet `ftc launch --expect-node {fqn}` failed: it waits for \
+         /diagnostics from {fqn} (last_step = 299), which --expect-node does not ask for:\n{lout}"
+    );
+}
+
+/// An rclpy node that exists before the suite's nodes start (a user's
+/// `ros2 topic echo`, rqt, a bag recorder) discovers every suite endpoint
+/// once the suite is up, as it does when it starts after them.
+#[test]
+fn rclpy_started_before_the_suite_discovers_every_endpoint() {
+    let rig = Rig::new("early");
+    let fqn = "/interop_early";
+    let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
+    let go = rig.path("suite.up");
+    let mut probe = rig.python(
+        "early",
+        "interop_early.py",
+        &[
+            "--fqn".into(),
+            fqn.into(),
+            "--nodes".into(),
+            nodes.join(","),
+            "--go".into(),
+            go.display().to_string(),
+            "--grace".into(),
+            "15".into(),
+            "--up".into(),
+            rig.s("early.up"),
+            "--result".into(),
+            rig.s("early.json"),
+        ],
+    );
+    rig.wait_file(&rig.path("early.up"), &mut [&mut probe]);
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "-q",
+            "--no-record",
+            "--expect-node",
+            fqn,
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    std::fs::write(&go, "go\n").unwrap();
+    // The probe publishes READY after its grace period; the run then goes.
+    let st = launch.wait(Duration::from_secs(180));
+    println!(
+        "[{:6.1} s] ftc launch: {st:?}\n{}",
+        rig.elapsed(),
+        launch.output()
+    );
+    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    assert!(ok, "an rclpy node started first:\n{}", fails(&out));
+}
