@@ -34,6 +34,9 @@ pub struct Collector {
     steps: u64,
     cells: Vec<Cell>,
     complete: usize,
+    /// Complete rows per step, and how many leading steps are complete.
+    per_step: Vec<u32>,
+    prefix: u64,
     pub links: Option<LinkStatsArray>,
     pub diagnostics: BTreeMap<String, DiagnosticStatus>,
 }
@@ -46,6 +49,8 @@ impl Collector {
             steps: sc.steps,
             cells: vec![Cell::default(); agents * sc.steps as usize],
             complete: 0,
+            per_step: vec![0; sc.steps as usize],
+            prefix: 0,
             links: None,
             diagnostics: BTreeMap::new(),
         }
@@ -64,8 +69,19 @@ impl Collector {
             f(c);
             if !was && c.complete() {
                 self.complete += 1;
+                self.per_step[step as usize] += 1;
+                while self.prefix < self.steps
+                    && self.per_step[self.prefix as usize] as usize == self.agents
+                {
+                    self.prefix += 1;
+                }
             }
         }
+    }
+
+    /// Steps 0..n are complete (every agent's row): n.
+    pub fn complete_steps(&self) -> u64 {
+        self.prefix
     }
 
     pub fn state(&mut self, agent: usize, m: AgentState) {

@@ -90,6 +90,9 @@ pub struct LaunchArgs {
     pub plot: bool,
 }
 
+/// The launcher's own node (coordinator and collector).
+pub const COLLECTOR: &str = "/ftc_launch";
+
 /// One node of the graph and its command line.
 #[derive(Debug, Clone)]
 pub struct NodeSpec {
@@ -373,6 +376,16 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         println!("{}", serde_json::to_string_pretty(&v).expect("json"));
         return Ok(ExitCode::SUCCESS);
     }
+    // Lockstep: the relay lets this launcher's collector fall at most a
+    // window of steps behind (it reports complete steps on /ftc/step_done),
+    // so no row can fall out of the writers' history. Not in the dry-run
+    // graph: a graph started by someone else has no collector.
+    if !realtime {
+        for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
+            s.args
+                .extend(["-p".to_string(), format!("collector:={COLLECTOR}")]);
+        }
+    }
     // Check every node's arguments here, so a bad one fails before anything starts.
     for s in &specs {
         NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
@@ -402,11 +415,22 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let ctx = ftc_rosnode::context()?;
     let mut node = ctx
         .new_node(
-            NodeName::new("/", "ftc_launch").map_err(|e| e.to_string())?,
+            NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,
             NodeOptions::new().enable_rosout(true),
         )
         .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
     let ready_sub = create_subscription::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
+    let collected_pub = if realtime {
+        None
+    } else {
+        Some(ftc_rosnode::host::make_pub::<StepDone>(
+            &mut node,
+            topics::STEP_DONE,
+            QosClass::Step,
+        )?)
+    };
+    let mut collected_reported: u64 = 0;
+    let mut collected_at = Instant::now();
     let closed_sub =
         create_subscription::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
     let stats_sub =
@@ -607,6 +631,29 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 }
             }
         }
+        // Lockstep flow control: tell the relay how far the rows are complete.
+        if let Some(p) = &collected_pub {
+            let n = collector.complete_steps();
+            // Again every 200 ms: a lost report must not stall the relay.
+            let again = n > 0 && collected_at.elapsed() > Duration::from_millis(200);
+            if n > collected_reported || again {
+                collected_reported = n;
+                collected_at = Instant::now();
+                let k = n - 1;
+                let m = StepDone {
+                    header: ftc_msgs::std_msgs::Header::of_step(
+                        k,
+                        ftc_rosnode::sample_ns(sc.sample_time),
+                        "",
+                    ),
+                    node: COLLECTOR.to_string(),
+                    step: k,
+                    sent: 0,
+                };
+                let mut c = ftc_rosnode::diag::Counters::default();
+                p.publish(&node, &mut c, m);
+            }
+        }
         let finals_in = {
             let last = steps.saturating_sub(1);
             let stats_ok = collector.links.as_ref().is_some_and(|l| l.step >= last);
@@ -720,7 +767,19 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 }
                 if k.is_none() && Instant::now() > discovery_deadline {
                     let missing: Vec<&String> = expected.difference(&ready).collect();
-                    failure = Some(format!("nodes not up after {} s: {missing:?}", a.discovery_timeout));
+                    let mut msg = format!("nodes not up after {} s: {missing:?}", a.discovery_timeout);
+                    // What those nodes said, so the cause is in the error.
+                    if let Some(dir) = &logs {
+                        for fqn in &missing {
+                            let name = fqn.trim_start_matches('/').replace('/', ".");
+                            if let Ok(text) = std::fs::read_to_string(dir.join(format!("{name}.log"))) {
+                                let lines: Vec<&str> = text.lines().filter(|l| !l.contains("Inconsistent topic update")).collect();
+                                let tail = lines[lines.len().saturating_sub(8)..].join("\n  ");
+                                msg.push_str(&format!("\n{fqn} log (last lines):\n  {tail}"));
+                            }
+                        }
+                    }
+                    failure = Some(msg);
                 }
                 if !realtime && k.is_some() && !finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) {
                     let cur = k.unwrap_or(0);

@@ -34,6 +34,9 @@ use tokio::sync::watch;
 
 use crate::{Channel, Link};
 
+/// Lockstep: how many steps the collector may be behind the step handed over.
+pub const COLLECTOR_WINDOW: u64 = 32;
+
 pub const SETTABLE: &[&str] = &[
     "network.loss",
     "network.sensor.loss",
@@ -313,6 +316,15 @@ async fn run_relay(
         waiting.extend(extra.iter().cloned());
     }
     let done_sub = host.subscription::<StepDone>(topics::STEP_DONE, QosClass::Step)?;
+    // Lockstep flow control: a collector (the launcher) that reports on
+    // /ftc/step_done the steps whose rows it has; step k is not handed over
+    // until it has every row up to k - COLLECTOR_WINDOW, so the writers'
+    // history (64 samples) still holds whatever it has not received.
+    let collector = match setup.params.get("collector") {
+        Some(ftc_params::ParamValue::String(c)) if !c.is_empty() => Some(c.clone()),
+        _ => None,
+    };
+    let mut collected: Option<u64> = None;
 
     let mut relay = Relay::new(&sc);
     let observers: Vec<String> = (0..dims.agents())
@@ -401,7 +413,11 @@ async fn run_relay(
                 } else if realtime {
                     schedule.current().is_some_and(|c| c >= k)
                 } else {
-                    waiting.is_empty() && closed == k
+                    waiting.is_empty()
+                        && closed == k
+                        && (collector.is_none()
+                            || k < COLLECTOR_WINDOW
+                            || collected.is_some_and(|c| c + COLLECTOR_WINDOW >= k))
                 };
                 if can {
                     if realtime && !setup.use_sim_time && schedule.current().is_some_and(|c| c > k)
@@ -523,7 +539,10 @@ async fn run_relay(
                 Err(_) => host.counters.reject("undecodable"),
             },
             Some(r) = done_stream.next() => if let Ok((d, _)) = r {
-                if d.step >= closed && (observers.contains(&d.node) || controllers.contains(&d.node)) {
+                if collector.as_deref() == Some(d.node.as_str()) {
+                    collected = Some(collected.map_or(d.step, |c| c.max(d.step)));
+                    log::debug!("collector has every row up to step {}", d.step);
+                } else if d.step >= closed && (observers.contains(&d.node) || controllers.contains(&d.node)) {
                     announced.entry(d.step).or_default().insert(d.node, d.sent);
                 }
             },

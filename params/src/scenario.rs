@@ -24,6 +24,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "start_delay_ms",
     "diagnostics_period_ms",
     "expected_nodes",
+    "collector",
     "record_topics",
     "record_regex",
     "output_dir",

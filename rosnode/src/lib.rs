@@ -44,6 +44,13 @@ pub fn domain_id() -> Result<u16, String> {
 pub fn context() -> Result<ros2_client::Context, String> {
     use ros2_client::dds::rustdds::DomainParticipantBuilder;
     let d = domain_id()?;
+    if (102..=214).contains(&d) {
+        log::warn!(
+            "ROS_DOMAIN_ID {d}: its DDS ports lie in Linux's ephemeral port range; \
+             a port taken by another socket can make this node undiscoverable \
+             (ROS 2 advises 0..=101 or 215..=232)"
+        );
+    }
     let local = std::env::var("ROS_AUTOMATIC_DISCOVERY_RANGE")
         .is_ok_and(|v| v.eq_ignore_ascii_case("LOCALHOST"));
     let mut b = DomainParticipantBuilder::new(d);

@@ -175,9 +175,9 @@ pub const TOPICS: &[TopicSpec] = &[
         name: STEP_DONE,
         ros_type: "ftc_msgs/msg/StepDone",
         qos: QosClass::Step,
-        publishers: "observers, controllers",
+        publishers: "observers, controllers; launcher (lockstep)",
         subscribers: "netsim",
-        what: "lockstep: node finished step k, with the packets it sent",
+        what: "lockstep: node finished step k, with the packets it sent; the launcher: it has every row up to k",
     },
     TopicSpec {
         name: STEP_CLOSED,

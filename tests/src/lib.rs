@@ -34,16 +34,20 @@ pub struct Domain {
     _lock: std::fs::File,
 }
 
-/// Takes a free domain id in 100..=229.
+/// Takes a free domain id in 1..=101: the ids whose DDS ports all lie
+/// below Linux's ephemeral port range (32768..), as ROS 2 advises. Higher
+/// ids collide now and then with some process's ephemeral socket; a
+/// participant that loses its discovery port to one is never discovered.
+/// 0 is left to whatever else runs on the machine.
 pub fn domain() -> Domain {
     let start = (std::process::id() as u64 * 7919
         + std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.subsec_nanos() as u64)
             .unwrap_or(0))
-        % 130;
-    for i in 0..130u64 {
-        let id = 100 + ((start + i) % 130) as u16;
+        % 101;
+    for i in 0..101u64 {
+        let id = 1 + ((start + i) % 101) as u16;
         let path = std::env::temp_dir().join(format!("ftc-mas-domain-{id}.lock"));
         let Ok(f) = std::fs::OpenOptions::new()
             .create(true)
@@ -57,7 +61,7 @@ pub fn domain() -> Domain {
             return Domain { id, _lock: f };
         }
     }
-    panic!("no free ROS domain id in 100..=229");
+    panic!("no free ROS domain id in 1..=101");
 }
 
 /// A fresh temporary directory for one test.

@@ -240,3 +240,72 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("system.F"));
 }
+
+/// Lockstep flow control: the launcher's collector is frozen (SIGSTOP) for
+/// 2 s in the middle of a run, long enough for ~400 steps, while every
+/// writer keeps only the last 64 samples. The relay waits for the collector
+/// (at most 32 steps ahead of its last complete step), so no row is lost and
+/// the result still equals `ftc sim`. It also checks that a process stopped
+/// and continued (Ctrl-Z, fg) keeps a live DDS participant: upstream RustDDS
+/// ended its event loops on the EINTR this gives (third_party/README.md).
+#[test]
+fn a_stalled_collector_loses_no_row() {
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let t = temp_dir("stalled-collector");
+    sim("paper_tuned", &t.join("sim"), &["--steps", "1000"]);
+    let d = domain();
+    let status = t.join("status.json");
+    let child = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper_tuned.yaml"))
+        .args([
+            "--mode",
+            "lockstep",
+            "--no-record",
+            "-q",
+            "--steps",
+            "1000",
+            "--out",
+        ])
+        .arg(t.join("dds"))
+        .arg("--status-file")
+        .arg(&status)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(90);
+    loop {
+        assert!(Instant::now() < deadline, "the run did not reach step 100");
+        let closed = std::fs::read_to_string(&status)
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+            .and_then(|v| v["closed"].as_u64());
+        if closed.is_some_and(|c| c >= 100) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-STOP", &pid])
+        .status()
+        .unwrap()
+        .success());
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(Command::new("kill")
+        .args(["-CONT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = child.wait_with_output().unwrap();
+    assert!(
+        o.status.success(),
+        "launch failed after the collector stalled: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+}
