@@ -312,8 +312,24 @@ where
             Some(r) = control_stream.next() => match r {
                 Ok((m, _)) => {
                     host.counters.inc("messages_in");
+                    // A delivery with one malformed sequence is refused as a
+                    // whole: the relay never sends one, so it is not the
+                    // relay's and must not stand in for the real one.
+                    let bad_seq = m.sequences.iter().find_map(|s| {
+                        if s.agent as usize != i {
+                            Some(Reject::UnknownAgent)
+                        } else if s.u.len() != seq_len || s.horizon as usize != model.tau_bar || s.m as usize != dims.m {
+                            Some(Reject::WrongLength)
+                        } else if s.u.iter().any(|x| !x.is_finite()) {
+                            Some(Reject::NotFinite)
+                        } else {
+                            validate::step(s.generation_step, m.step.saturating_add(1)).err()
+                        }
+                    });
                     if m.receiver as usize != i {
                         host.counters.reject(Reject::WrongReceiver.reason());
+                    } else if let Some(r) = bad_seq {
+                        host.counters.reject(r.reason());
                     } else if m.step < next && !realtime && resumed.is_none() {
                         host.counters.reject(Reject::Stale.reason());
                     } else if let Err(r) = validate::step(m.step, next) {
@@ -328,9 +344,20 @@ where
                 }
                 Err(e) => { host.counters.reject("undecodable"); log::debug!("bad control delivery: {e:?}"); }
             },
-            Some(r) = clock_stream.next() => if let Ok((c, _)) = r {
-                let k = step_of(&c.clock, host.sample_ns);
-                clock_step = Some(clock_step.map_or(k, |s| s.max(k)));
+            Some(r) = clock_stream.next() => match r {
+                Ok((c, _)) => {
+                    let k = step_of(&c.clock, host.sample_ns);
+                    // Lockstep: a clock far ahead of this agent would run it
+                    // through every step at once: refused and counted. (With
+                    // use_sim_time the agent follows whatever clock it gets.)
+                    let check = if realtime { Ok(()) } else { validate::step(k, next) };
+                    if let Err(r) = check {
+                        host.counters.reject(r.reason());
+                    } else {
+                        clock_step = Some(clock_step.map_or(k, |s| s.max(k)));
+                    }
+                }
+                Err(_) => host.counters.reject("undecodable"),
             },
             Some(r) = fault_stream.next() => match r {
                 Ok((c, _)) => match fault_of_command(&c, i, next, &dims) {

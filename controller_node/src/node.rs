@@ -121,8 +121,25 @@ where
             Some(r) = stream.next() => match r {
                 Ok((m, _)) => {
                     host.counters.inc("messages_in");
+                    // A delivery with one malformed packet is refused as a
+                    // whole (the relay never sends one), so it cannot take
+                    // the place of the relay's delivery of that step.
+                    let dims = host.setup.scenario.dims;
+                    let bad_packet = m.packets.iter().find_map(|p| {
+                        if !sources.contains(&(p.agent as usize)) {
+                            Some(Reject::UnknownAgent)
+                        } else {
+                            validate::vector(&p.x_hat, dims.n)
+                                .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
+                                .and_then(|_| validate::vector(&p.u, dims.m))
+                                .and_then(|_| validate::step(p.stamp_step, m.step.saturating_add(1)))
+                                .err()
+                        }
+                    });
                     if m.receiver as usize != i {
                         host.counters.reject(Reject::WrongReceiver.reason());
+                    } else if let Some(r) = bad_packet {
+                        host.counters.reject(r.reason());
                     } else if m.step < next && resumed.is_some() {
                         // History from before a respawn: rebuild the held packets only.
                         absorb(&mut host, &mut ctl, &sources, &mut bufs, &m, m.step);

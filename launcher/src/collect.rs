@@ -10,6 +10,12 @@ use ftc_rosnode::diag::value_of;
 use ftc_sim::summary::{LinkSummary, Metrics, RunCounts};
 use ftc_sim::{ArrivalCounts, Row, Summary};
 
+/// Every number finite (the nodes refuse NaN and inf, so a row with one is
+/// not theirs).
+fn finite(vs: &[&[f64]]) -> bool {
+    vs.iter().all(|v| v.iter().all(|x| x.is_finite()))
+}
+
 #[derive(Default, Clone)]
 struct Cell {
     state: Option<AgentState>,
@@ -37,6 +43,10 @@ pub struct Collector {
     /// Complete rows per step, and how many leading steps are complete.
     per_step: Vec<u32>,
     prefix: u64,
+    dims: ftc_params::Dims,
+    /// Messages refused: wrong lengths, steps outside the run, a second
+    /// message for a filled cell that differs from the first.
+    pub rejected: u64,
     pub links: Option<LinkStatsArray>,
     pub diagnostics: BTreeMap<String, DiagnosticStatus>,
 }
@@ -51,6 +61,8 @@ impl Collector {
             complete: 0,
             per_step: vec![0; sc.steps as usize],
             prefix: 0,
+            dims: sc.dims,
+            rejected: 0,
             links: None,
             diagnostics: BTreeMap::new(),
         }
@@ -63,18 +75,39 @@ impl Collector {
         self.cells.get_mut(step as usize * self.agents + agent)
     }
 
-    fn update(&mut self, step: u64, agent: usize, f: impl FnOnce(&mut Cell)) {
-        if let Some(c) = self.cell(step, agent) {
-            let was = c.complete();
-            f(c);
-            if !was && c.complete() {
-                self.complete += 1;
-                self.per_step[step as usize] += 1;
-                while self.prefix < self.steps
-                    && self.per_step[self.prefix as usize] as usize == self.agents
-                {
-                    self.prefix += 1;
+    /// Files one message into its cell. The first message of a cell wins
+    /// (a copy is dropped; a different one is refused and counted), so a
+    /// late or forged message cannot overwrite a row.
+    fn update<T: PartialEq>(
+        &mut self,
+        step: u64,
+        agent: usize,
+        ok: bool,
+        m: T,
+        slot: impl FnOnce(&mut Cell) -> &mut Option<T>,
+    ) {
+        let Some(c) = (if ok { self.cell(step, agent) } else { None }) else {
+            self.rejected += 1;
+            return;
+        };
+        let was = c.complete();
+        let s = slot(c);
+        match s {
+            Some(old) => {
+                if *old != m {
+                    self.rejected += 1;
                 }
+                return;
+            }
+            None => *s = Some(m),
+        }
+        if !was && c.complete() {
+            self.complete += 1;
+            self.per_step[step as usize] += 1;
+            while self.prefix < self.steps
+                && self.per_step[self.prefix as usize] as usize == self.agents
+            {
+                self.prefix += 1;
             }
         }
     }
@@ -85,16 +118,30 @@ impl Collector {
     }
 
     pub fn state(&mut self, agent: usize, m: AgentState) {
-        self.update(m.step, agent, |c| c.state = Some(m));
+        let d = self.dims;
+        let ok = m.x.len() == d.n
+            && m.f_a.len() == d.qa
+            && m.f_s.len() == d.qs
+            && finite(&[&m.x, &m.f_a, &m.f_s]);
+        self.update(m.step, agent, ok, m, |c| &mut c.state);
     }
     pub fn output(&mut self, agent: usize, m: AgentOutput) {
-        self.update(m.step, agent, |c| c.output = Some(m));
+        let d = self.dims;
+        let ok = m.y.len() == d.p && m.u.len() == d.m && finite(&[&m.y, &m.u]);
+        self.update(m.step, agent, ok, m, |c| &mut c.output);
     }
     pub fn estimate(&mut self, agent: usize, m: Estimate) {
-        self.update(m.step, agent, |c| c.estimate = Some(m));
+        let d = self.dims;
+        let ok = m.x_hat.len() == d.n
+            && m.f_a_hat.len() == d.qa
+            && m.f_s_hat.len() == d.qs
+            && m.residual.len() == d.p
+            && finite(&[&m.x_hat, &m.f_a_hat, &m.f_s_hat, &m.residual]);
+        self.update(m.step, agent, ok, m, |c| &mut c.estimate);
     }
     pub fn trigger(&mut self, agent: usize, m: TriggerStatus) {
-        self.update(m.step, agent, |c| c.trigger = Some(m));
+        let ok = m.err_norm.is_finite() && m.sigma.is_finite();
+        self.update(m.step, agent, ok, m, |c| &mut c.trigger);
     }
 
     /// Rows still missing.

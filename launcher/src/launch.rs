@@ -688,7 +688,12 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 if d.step == StepDone::READY { ready.insert(d.node); }
             },
             Some(r) = closed_stream.next() => if let Ok((d, _)) = r {
-                closed = Some(closed.map_or(d.step, |c: u64| c.max(d.step)));
+                // Only the relay closes steps, and only steps of the run.
+                if d.node == topics::NETSIM && d.step < steps {
+                    closed = Some(closed.map_or(d.step, |c: u64| c.max(d.step)));
+                } else {
+                    collector.rejected += 1;
+                }
             },
             Some((i, r)) = states.next() => if let Ok((m, _)) = r { collector.state(i, m) },
             Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { collector.output(i, m) },
@@ -869,6 +874,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         "steps_per_second": if run_time.as_secs_f64() > 0.0 { steps as f64 / run_time.as_secs_f64() } else { 0.0 },
         "deadline_misses": deadline_misses,
         "rejected_messages": rejected,
+        "collector_rejected": collector.rejected,
         "restarts": procs.iter().map(|p| (p.spec.fqn.clone(), p.restarts)).filter(|(_, r)| *r > 0).collect::<BTreeMap<_, _>>(),
         "node_counters": counters,
     });

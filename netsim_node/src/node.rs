@@ -538,13 +538,22 @@ async fn run_relay(
                 }
                 Err(_) => host.counters.reject("undecodable"),
             },
-            Some(r) = done_stream.next() => if let Ok((d, _)) = r {
-                if collector.as_deref() == Some(d.node.as_str()) {
-                    collected = Some(collected.map_or(d.step, |c| c.max(d.step)));
-                    log::debug!("collector has every row up to step {}", d.step);
-                } else if d.step >= closed && (observers.contains(&d.node) || controllers.contains(&d.node)) {
-                    announced.entry(d.step).or_default().insert(d.node, d.sent);
+            Some(r) = done_stream.next() => match r {
+                Ok((d, _)) => {
+                    let known = observers.contains(&d.node) || controllers.contains(&d.node);
+                    let collector_msg = collector.as_deref() == Some(d.node.as_str());
+                    if !known && !collector_msg {
+                        host.counters.reject(Reject::UnknownAgent.reason());
+                    } else if let Err(r) = validate::step(d.step, closed) {
+                        host.counters.reject(r.reason());
+                    } else if collector_msg {
+                        collected = Some(collected.map_or(d.step, |c| c.max(d.step)));
+                        log::debug!("collector has every row up to step {}", d.step);
+                    } else if d.step >= closed {
+                        announced.entry(d.step).or_default().insert(d.node, d.sent);
+                    }
                 }
+                Err(_) => host.counters.reject("undecodable"),
             },
             Some(r) = ready_stream.next() => if let Ok((d, _)) = r {
                 waiting.remove(&d.node);

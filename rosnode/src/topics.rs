@@ -86,6 +86,8 @@ pub const LINK_STATS: &str = "/netsim/link_stats";
 pub const STEP_DONE: &str = "/ftc/step_done";
 pub const STEP_CLOSED: &str = "/ftc/step_closed";
 pub const READY: &str = "/ftc/ready";
+/// The relay's node (the lockstep step clock).
+pub const NETSIM: &str = "/netsim";
 pub const CLOCK: &str = "/clock";
 pub const DIAGNOSTICS: &str = "/diagnostics";
 

@@ -83,11 +83,6 @@ fn lockstep_bag_holds_everything_the_suite_published() {
     assert_eq!(control, s["overall"]["control_packets"].as_u64().unwrap());
     assert_eq!(c["/clock"], steps);
     assert_eq!(c["/ftc/step_closed"], steps);
-    assert_eq!(
-        c["/ftc/step_done"],
-        steps * 9,
-        "5 observers and 4 controllers per step"
-    );
     assert!(c["/diagnostics"].as_u64().unwrap() > 0 && c["/rosout"].as_u64().unwrap() > 0);
     assert_eq!(v["types"]["/follower_1/estimate"], "ftc_msgs/msg/Estimate");
     assert_eq!(v["types"]["/clock"], "rosgraph_msgs/msg/Clock");
@@ -133,6 +128,27 @@ fn lockstep_bag_holds_everything_the_suite_published() {
         n += 1;
     }
     assert_eq!(n, steps);
+    // /ftc/step_done: 5 observers and 4 controllers per step, plus the
+    // launcher's reports of complete rows (lockstep flow control).
+    let done = std::fs::read_to_string(csv_dir.join("ftc__step_done.csv")).unwrap();
+    let mut lines = done.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cn = head.iter().position(|h| *h == "node").expect("node column");
+    let mut per_node: std::collections::BTreeMap<String, u64> = Default::default();
+    for l in lines {
+        *per_node
+            .entry(l.split(',').nth(cn).unwrap().to_string())
+            .or_default() += 1;
+    }
+    let launcher = per_node.remove("/ftc_launch").unwrap_or(0);
+    assert!(launcher > 0, "the launcher reports complete rows");
+    assert_eq!(
+        per_node.len(),
+        9,
+        "5 observers and 4 controllers: {per_node:?}"
+    );
+    assert!(per_node.values().all(|&n| n == steps), "{per_node:?}");
+    assert_eq!(c["/ftc/step_done"], steps * 9 + launcher);
 }
 
 #[test]

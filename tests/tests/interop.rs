@@ -930,3 +930,142 @@ fn rclpy_started_before_the_suite_discovers_every_endpoint() {
     let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
     assert!(ok, "an rclpy node started first:\n{}", fails(&out));
 }
+
+/// Issue 6, bad messages: a rogue rclpy publisher sends, on every input
+/// topic of every node (outputs, packets, control sequences, both kinds of
+/// deliveries, fault commands, step reports, /clock, /ftc/step_closed),
+/// messages with wrong lengths, NaN and inf, steps from the far future and
+/// the past, unknown agents and receivers, copies of genuine messages, and
+/// std_msgs/String on suite topic names. Every node counts each refusal by
+/// reason on /diagnostics, keeps running, and the lockstep result is the
+/// clean run's (`ftc sim`) byte for byte.
+#[test]
+fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
+    let rig = Rig::new("rogue");
+    let fqn = "/interop_rogue";
+    let steps = 1000u64;
+    let sim_dir = rig.path("sim");
+    let o = Command::new(binary("ftc"))
+        .arg("sim")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["-q", "--steps", &steps.to_string(), "--out"])
+        .arg(&sim_dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sc =
+        ftc_params::Scenario::load(&repo().join("params/paper.yaml"), &Default::default()).unwrap();
+    let d = sc.dims;
+    let dims = format!(
+        "{},{},{},{},{},{}",
+        d.n, d.m, d.p, d.qa, sc.network.tau_bar, d.followers
+    );
+    let run = rig.path("run");
+    let mut launch = rig.launch(
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "-q",
+            "--no-record",
+            "--steps",
+            &steps.to_string(),
+            "--expect-node",
+            fqn,
+            "--out",
+            run.to_str().unwrap(),
+        ],
+    );
+    rig.wait_suite_ready(&mut launch, 1);
+    let mut rogue = rig.python(
+        "rogue",
+        "interop_rogue.py",
+        &[
+            "--scenario".into(),
+            repo().join("params/paper.yaml").display().to_string(),
+            "--dims".into(),
+            dims,
+            "--fqn".into(),
+            fqn.into(),
+            "--from-step".into(),
+            "120".into(),
+            "--to-step".into(),
+            "800".into(),
+            "--every".into(),
+            "10".into(),
+            "--result".into(),
+            rig.s("rogue.json"),
+        ],
+    );
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(240));
+    let (_, rout) = rig.finish_probe(&mut rogue, Duration::from_secs(30));
+    assert!(
+        launched,
+        "the run failed under the rogue publisher:\n{lout}\n--- rogue:\n{rout}"
+    );
+    let r = rig.json("rogue.json");
+    let batches = r["batches"].as_u64().unwrap();
+    assert!(
+        batches >= 20,
+        "the rogue sent only {batches} batches:\n{rout}"
+    );
+    println!("rogue sent: {}", r["sent"]);
+    // Never applied: the run is the clean run.
+    for f in ["trajectory.csv", "summary.json"] {
+        assert!(
+            std::fs::read(sim_dir.join(f)).unwrap() == std::fs::read(run.join(f)).unwrap(),
+            "{f} differs from the clean run (ftc sim) under the rogue publisher"
+        );
+    }
+    // Refused and counted, per node and reason. Every message sent before
+    // the run (the nodes up, waiting for step 0) must be counted; of those
+    // sent during it, at least one more of each kind (the last may reach a
+    // node as it stops: the rogue runs behind the graph).
+    let l = rig.json("run/launch.json");
+    let counters = &l["node_counters"];
+    let got = |node: &str, reason: &str| -> u64 {
+        if node == "/ftc_launch" {
+            l[reason].as_u64().unwrap_or(0)
+        } else {
+            counters[node][format!("rejected:{reason}")]
+                .as_str()
+                .and_then(|s| s.parse::<u64>().ok())
+                .unwrap_or(0)
+        }
+    };
+    let before = &r["expect_before"];
+    let during = &r["expect_during"];
+    let mut checked = 0;
+    for (node, reasons) in during.as_object().unwrap() {
+        for (reason, _) in reasons.as_object().unwrap() {
+            let pre = before[node.as_str()][reason.as_str()].as_u64().unwrap_or(0);
+            let n = got(node, reason);
+            assert!(
+                n > pre,
+                "{node}: {n} messages refused as {reason}; the rogue sent {pre} before \
+                 the run and more during it (counters: {})",
+                if node == "/ftc_launch" {
+                    &l["collector_rejected"]
+                } else {
+                    &counters[node.as_str()]
+                }
+            );
+            checked += 1;
+        }
+    }
+    for (node, reasons) in before.as_object().unwrap() {
+        assert!(
+            during[node.as_str()].is_object(),
+            "{node} got nothing during the run"
+        );
+        for (reason, _) in reasons.as_object().unwrap() {
+            assert!(
+                during[node.as_str()][reason.as_str()].is_u64(),
+                "{node} {reason}"
+            );
+        }
+    }
+    assert!(checked >= 30, "only {checked} (node, reason) pairs checked");
+    println!("refusals: {checked} (node, reason) pairs, each counted");
+    assert!(l["restarts"].as_object().is_none_or(|m| m.is_empty()));
+}
