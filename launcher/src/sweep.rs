@@ -2,7 +2,8 @@
 //! reference simulation) over a range of loss rates, with Bernoulli loss
 //! and with Gilbert-Elliott bursts of the same mean rate, optionally with
 //! reordering and duplication, over several seeds, and writes
-//! `sweep.csv` (one row per run) and `sweep.md` (a table of the medians).
+//! `sweep.csv` (one row per run), `sweep.md` (a table of the medians) and
+//! `sweep.png` / `sweep.svg` (tracking error and transmissions against loss).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -17,7 +18,7 @@ use crate::ScenarioArgs;
 pub struct SweepArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Output directory (sweep.csv, sweep.md).
+    /// Output directory (sweep.csv, sweep.md, sweep.png, sweep.svg).
     #[arg(long)]
     pub out: PathBuf,
     /// Loss rates to run (comma-separated).
@@ -183,6 +184,88 @@ pub fn table(points: &[Point]) -> String {
     s
 }
 
+/// The curves: per loss model, the median over seeds (line) and every
+/// seed (points) of the settled and rms tracking errors (log10) and of the
+/// follower transmission rate, against the loss rate.
+pub fn figure(points: &[Point], scenario: &str, seeds: u64, burst: f64) -> crate::plot::Figure {
+    use crate::plot::{Figure, Panel, Series, Style};
+    use plotters::style::RGBColor;
+    let models = [
+        ("bernoulli", "Bernoulli loss", RGBColor(31, 119, 180)),
+        ("burst", "Gilbert-Elliott bursts", RGBColor(214, 39, 40)),
+    ];
+    let metric = |f: fn(&Point) -> f64, log: bool| {
+        let mut series = Vec::new();
+        for (m, label, color) in models {
+            let sel: Vec<&Point> = points.iter().filter(|p| p.model == m).collect();
+            let tr = |v: f64| if log { v.max(1e-12).log10() } else { v };
+            let mut losses: Vec<f64> = sel.iter().map(|p| p.loss).collect();
+            losses.sort_by(|a, b| a.total_cmp(b));
+            losses.dedup();
+            let med: Vec<(f64, f64)> = losses
+                .iter()
+                .map(|&l| {
+                    let v = median(sel.iter().filter(|p| p.loss == l).map(|p| f(p)).collect());
+                    (100.0 * l, tr(v))
+                })
+                .collect();
+            series.push(Series {
+                label: Some(format!("{label}, median")),
+                color,
+                style: Style::Line {
+                    width: 2,
+                    dashed: false,
+                },
+                points: med,
+            });
+            series.push(Series {
+                label: Some(format!("{label}, each seed")),
+                color,
+                style: Style::Points {
+                    size: 3,
+                    cross: m == "burst",
+                },
+                points: sel.iter().map(|p| (100.0 * p.loss, tr(f(p)))).collect(),
+            });
+        }
+        series
+    };
+    let panel = |title: &str, y: &str, series| Panel {
+        title: title.into(),
+        x_label: "packet loss rate (%)".into(),
+        y_label: y.into(),
+        series,
+        ..Panel::default()
+    };
+    Figure {
+        file: "sweep".into(),
+        title: format!("{scenario}: the closed loop against packet loss"),
+        subtitle: format!(
+            "{seeds} seeds per point; bursts of mean length {burst} packets (Gilbert-Elliott) at the same mean loss"
+        ),
+        caption: "Tracking error after settling and over the run (log10), and follower transmissions, against the loss rate.".into(),
+        panels: vec![
+            panel(
+                "max ||x_i - x_0|| after settling (log10)",
+                "log10 max error",
+                metric(|p| p.max_tracking_error_settled, true),
+            ),
+            panel(
+                "rms ||x_i - x_0|| over the run (log10)",
+                "log10 rms error",
+                metric(|p| p.rms_tracking_error, true),
+            ),
+            panel(
+                "follower transmissions (% of follower-steps)",
+                "transmissions (%)",
+                metric(|p| 100.0 * p.transmission_rate, false),
+            ),
+        ],
+        grid: (3, 1),
+        shared_legend: true,
+    }
+}
+
 pub fn run(a: SweepArgs) -> ExitCode {
     let points = match sweep(&a) {
         Ok(p) => p,
@@ -217,9 +300,23 @@ pub fn run(a: SweepArgs) -> ExitCode {
         eprintln!("error: cannot write into {}: {e}", a.out.display());
         return ExitCode::from(1);
     }
+    let name = a
+        .scenario
+        .scenario
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let fig = figure(&points, &name, a.seeds.max(1), a.burst_length);
+    if let Err(e) = crate::plot::render(&fig, &a.out, (1200, 1000)) {
+        eprintln!("error: {e}");
+        return ExitCode::from(1);
+    }
     if !a.quiet {
         print!("{md}");
-        println!("wrote {}/sweep.csv, sweep.md", a.out.display());
+        println!(
+            "wrote {}/sweep.csv, sweep.md, sweep.png, sweep.svg",
+            a.out.display()
+        );
     }
     ExitCode::SUCCESS
 }

@@ -29,6 +29,13 @@ fn loss_sweep_stays_bounded() {
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // The curves: a PNG (its signature) and an SVG with the three panels.
+        let png = std::fs::read(out.join("sweep.png")).unwrap();
+        assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 10_000);
+        let svg = std::fs::read_to_string(out.join("sweep.svg")).unwrap();
+        for t in ["after settling", "over the run", "follower transmissions"] {
+            assert!(svg.contains(t), "sweep.svg has no panel '{t}'");
+        }
         let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
         let rows: Vec<Vec<String>> = csv
             .lines()
