@@ -413,6 +413,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     }
     // The launcher's own node: coordinator and collector.
     let ctx = ftc_rosnode::context()?;
+    if a.container {
+        ftc_rosnode::bus::set_participant(ctx.domain_participant());
+    }
     let mut node = ctx
         .new_node(
             NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,

@@ -50,6 +50,48 @@ pub fn enable(dds_always: bool) {
     });
 }
 
+/// The container's DDS participant, for [`has_remote_reader`]. Without
+/// it the bus asks each publisher's node (ros2-client), whose count misses
+/// readers when several nodes share one participant: each match event
+/// reaches only one of the nodes' spinners.
+static PARTICIPANT: OnceLock<ros2_client::dds::rustdds::DomainParticipant> = OnceLock::new();
+
+/// Topics with a reader in another participant, as of `at`.
+struct RemoteReaders {
+    at: Option<std::time::Instant>,
+    topics: std::collections::BTreeSet<String>,
+}
+
+static REMOTE: Mutex<RemoteReaders> = Mutex::new(RemoteReaders {
+    at: None,
+    topics: std::collections::BTreeSet::new(),
+});
+
+/// Gives the bus the participant every node of the container shares.
+pub fn set_participant(dp: ros2_client::dds::rustdds::DomainParticipant) {
+    let _ = PARTICIPANT.set(dp);
+}
+
+/// Whether a reader outside this participant subscribes to `topic` (the
+/// participant's discovery database, read at most every 200 ms), or None
+/// if the bus has no participant.
+fn has_remote_reader(topic: &str) -> Option<bool> {
+    let dp = PARTICIPANT.get()?;
+    let mut r = REMOTE.lock().expect("remote readers lock");
+    if r.at
+        .is_none_or(|t| t.elapsed() > std::time::Duration::from_millis(200))
+    {
+        r.topics = dp
+            .discovered_readers()
+            .into_iter()
+            .map(|d| d.subscription_topic_data.topic_name().clone())
+            .collect();
+        r.at = Some(std::time::Instant::now());
+    }
+    let dds = format!("rt/{}", topic.trim_start_matches('/'));
+    Some(r.topics.contains(&dds))
+}
+
 pub fn enabled() -> bool {
     BUS.get().is_some()
 }
@@ -91,12 +133,17 @@ fn depth(qos: QosClass) -> usize {
 pub struct Pub<M: RosMsg> {
     pub dds: Publisher<M>,
     local: Option<Arc<Mutex<Channel<M>>>>,
+    name: String,
 }
 
 impl<M: RosMsg> Pub<M> {
     pub fn new(dds: Publisher<M>, name: &str, qos: QosClass) -> Pub<M> {
         let local = local(qos).then(|| channel::<M>(name, depth(qos)));
-        Pub { dds, local }
+        Pub {
+            dds,
+            local,
+            name: name.to_string(),
+        }
     }
 
     /// Publishes; counts under `messages_out` (failures `publish_errors`).
@@ -113,7 +160,8 @@ impl<M: RosMsg> Pub<M> {
             }
             // In the container, DDS only carries it to readers outside.
             via_dds = BUS.get().is_some_and(|b| b.dds_always)
-                || self.dds.get_subscription_count(node) > 0;
+                || has_remote_reader(&self.name)
+                    .unwrap_or_else(|| self.dds.get_subscription_count(node) > 0);
         }
         counters.inc("messages_out");
         if via_dds {

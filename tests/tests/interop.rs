@@ -884,7 +884,19 @@ fn expect_node_needs_only_ready() {
 /// once the suite is up, as it does when it starts after them.
 #[test]
 fn rclpy_started_before_the_suite_discovers_every_endpoint() {
-    let rig = Rig::new("early");
+    started_before("early", false);
+}
+
+/// The same with `--container`: every node on one DDS participant, their
+/// messages to each other on the in-process bus, and DDS still carrying
+/// every topic a reader outside subscribes to (READY from each node).
+#[test]
+fn rclpy_started_before_a_container_gets_every_nodes_messages() {
+    started_before("early-container", true);
+}
+
+fn started_before(name: &str, container: bool) {
+    let rig = Rig::new(name);
     let fqn = "/interop_early";
     let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
     let go = rig.path("suite.up");
@@ -907,17 +919,18 @@ fn rclpy_started_before_the_suite_discovers_every_endpoint() {
         ],
     );
     rig.wait_file(&rig.path("early.up"), &mut [&mut probe]);
-    let mut launch = rig.launch(
-        "paper",
-        &[
-            "--mode",
-            "lockstep",
-            "-q",
-            "--no-record",
-            "--expect-node",
-            fqn,
-        ],
-    );
+    let mut args = vec![
+        "--mode",
+        "lockstep",
+        "-q",
+        "--no-record",
+        "--expect-node",
+        fqn,
+    ];
+    if container {
+        args.push("--container");
+    }
+    let mut launch = rig.launch("paper", &args);
     rig.wait_suite_ready(&mut launch, 1);
     std::fs::write(&go, "go\n").unwrap();
     // The probe publishes READY after its grace period; the run then goes.
