@@ -50,6 +50,12 @@ where
     u: Vect<D>,
     /// The prediction x_bar, advanced during a computation.
     x_bar: Vect<D>,
+    /// x_bar(k | stamp) of the last computation, at step `cached_at`: the
+    /// next computation starts there instead of at the stamp (the same
+    /// advances in the same order, so the same bits), so a source silent
+    /// for long costs one advance per step, not one per silent step.
+    cached_at: Option<u64>,
+    x_cached: Vect<D>,
 }
 
 /// Options of the control law (MODEL.md; the ablations of the figures).
@@ -107,6 +113,8 @@ where
                 f_a_hat: model.zeros(),
                 u: model.zeros(),
                 x_bar: model.zeros(),
+                cached_at: None,
+                x_cached: model.zeros(),
             })
             .collect();
         let me_idx = sources
@@ -162,6 +170,7 @@ where
             _ => {}
         }
         src.stamp = Some(pkt.stamp);
+        src.cached_at = None;
         src.x_hat.copy_from(pkt.x_hat);
         src.f_a_hat.copy_from(pkt.f_a_hat);
         src.u.copy_from(pkt.u);
@@ -202,13 +211,26 @@ where
         // Bring every source from its stamp to step k (eqs. 35-36: f_a held,
         // the source's u held at the value in its packet).
         for s in &mut self.sources {
-            s.x_bar.copy_from(&s.x_hat);
             if pred {
                 let stamp = s.stamp.expect("ready");
-                for _ in stamp..k {
+                let from = match s.cached_at {
+                    Some(c) if c >= stamp && c <= k => {
+                        s.x_bar.copy_from(&s.x_cached);
+                        c
+                    }
+                    _ => {
+                        s.x_bar.copy_from(&s.x_hat);
+                        stamp
+                    }
+                };
+                for _ in from..k {
                     model.advance(&mut self.tmp, &s.x_bar, &s.u, &s.f_a_hat);
                     s.x_bar.copy_from(&self.tmp);
                 }
+                s.x_cached.copy_from(&s.x_bar);
+                s.cached_at = Some(k.max(stamp));
+            } else {
+                s.x_bar.copy_from(&s.x_hat);
             }
         }
         let horizon = if pred { self.seq.len() } else { 1 };
@@ -382,6 +404,47 @@ mod tests {
             assert!((u - want).norm() < 1e-12, "{u} vs {want}");
             a4 = adv(a4, *u);
             a2 = adv(a2, u2);
+        }
+    }
+
+    /// The cached prediction of a silent source (advanced one step per
+    /// computation) gives the same bits as predicting from its stamp anew.
+    #[test]
+    fn cached_prediction_is_bit_identical_to_a_fresh_rollout() {
+        let (sc, model) = paper();
+        let x2 = Vector2::new(0.5, -1.0);
+        let u2 = Vector2::new(0.2, -0.1);
+        let f2 = Vector2::new(0.05, 0.0);
+        let z = Vector2::zeros();
+        let silent = |c: &mut Controller<Const<2>>, now: u64| {
+            c.receive(
+                now,
+                PacketRef {
+                    agent: 2,
+                    stamp: 2,
+                    x_hat: &x2,
+                    f_a_hat: &f2,
+                    u: &u2,
+                },
+            );
+        };
+        let mut kept = Controller::new(&sc, &model, 4);
+        silent(&mut kept, 3);
+        for k in 4..400u64 {
+            let x4 = Vector2::new(1.0 + k as f64 * 1e-3, 2.0 - k as f64 * 2e-3);
+            kept.receive(k, pkt(4, k - 1, &x4, &z));
+            let a = kept.step(&model, k).unwrap().to_vec();
+            let mut fresh = Controller::new(&sc, &model, 4);
+            silent(&mut fresh, k);
+            fresh.receive(k, pkt(4, k - 1, &x4, &z));
+            let b = fresh.step(&model, k).unwrap().to_vec();
+            for (ua, ub) in a.iter().zip(&b) {
+                assert_eq!(
+                    ua.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    ub.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "step {k}"
+                );
+            }
         }
     }
 }

@@ -101,7 +101,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn launch_rate(a: &DdsBenchArgs, container: bool, domain: u16) -> Result<f64, String> {
+fn launch_rate(
+    a: &DdsBenchArgs,
+    container: bool,
+    record: bool,
+    domain: u16,
+) -> Result<f64, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let dir =
         std::env::temp_dir().join(format!("ftc-bench-dds-{}-{container}", std::process::id()));
@@ -119,6 +124,9 @@ fn launch_rate(a: &DdsBenchArgs, container: bool, domain: u16) -> Result<f64, St
         .arg(&dir);
     if container {
         cmd.arg("--container");
+    }
+    if !record {
+        cmd.arg("--no-record");
     }
     let out = cmd
         .env("ROS_DOMAIN_ID", domain.to_string())
@@ -143,10 +151,12 @@ fn launch_rate(a: &DdsBenchArgs, container: bool, domain: u16) -> Result<f64, St
 pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
     let domain = ftc_rosnode::domain_id().unwrap_or(0);
     let mut report = Vec::new();
-    for container in [false, true] {
+    // The graph as `ftc launch --out` runs it (with the recorder writing
+    // the bag), and without the recorder (the control graph alone).
+    for (container, record) in [(false, true), (false, false), (true, true), (true, false)] {
         let mut rates = Vec::new();
         for _ in 0..a.repeat.max(1) {
-            match launch_rate(&a, container, domain) {
+            match launch_rate(&a, container, record, domain) {
                 Ok(r) => rates.push(r),
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -154,7 +164,11 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
                 }
             }
         }
-        let label = if container { "container" } else { "processes" };
+        let label = format!(
+            "{}, {}",
+            if container { "container" } else { "processes" },
+            if record { "recorder on" } else { "no recorder" }
+        );
         println!(
             "lockstep steps/s ({label}): {:.0} (runs: {:?})",
             median(rates.clone()),

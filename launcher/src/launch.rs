@@ -637,9 +637,14 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         // Lockstep flow control: tell the relay how far the rows are complete.
         if let Some(p) = &collected_pub {
             let n = collector.complete_steps();
-            // Again every 200 ms: a lost report must not stall the relay.
-            let again = n > 0 && collected_at.elapsed() > Duration::from_millis(200);
-            if n > collected_reported || again {
+            // Every 8 steps (the relay may run 32 ahead), sooner when the
+            // run is slow, and again every 200 ms (a lost report must not
+            // stall the relay).
+            let since = collected_at.elapsed();
+            let due = n >= collected_reported + 8
+                || (n > collected_reported && since > Duration::from_millis(20))
+                || (n > 0 && since > Duration::from_millis(200));
+            if due {
                 collected_reported = n;
                 collected_at = Instant::now();
                 let k = n - 1;

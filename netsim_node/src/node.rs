@@ -605,10 +605,13 @@ async fn run_relay(
             _ = tokio::time::sleep_until(wake) => {},
             _ = stopped(&mut stop) => break,
         }
-        // Forget duplicate guards far in the past.
+        // Forget duplicate guards far in the past (ordered by step: a split,
+        // not a scan of the whole set on every event).
         if closed > 256 {
             let horizon = closed - 256;
-            seen.retain(|(s, _, _)| *s >= horizon);
+            if seen.first().is_some_and(|&(s, _, _)| s < horizon) {
+                seen = seen.split_off(&(horizon, 0, false));
+            }
         }
     }
     let last = closed.saturating_sub(1);
