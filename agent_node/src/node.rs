@@ -30,8 +30,10 @@ use tokio::sync::watch;
 
 use crate::{DelayCompensator, FaultSet, Offer, Plant};
 
-/// Realtime: agents run step k this far (in periods) after the relay has
-/// handed over what is due at k, so that it has arrived.
+/// Realtime: a follower runs step k as soon as the relay's delivery of
+/// step k has arrived, and at the latest this far (in periods) after the
+/// step starts (a delivery later than that is applied at the next step).
+/// The leader, which gets no delivery, runs at the start of the step.
 pub const AGENT_PHASE: f64 = 0.5;
 
 /// Entry point (binary and container).
@@ -224,7 +226,9 @@ where
                     clock_step.is_some_and(|c| c >= next)
                 } else {
                     schedule.current().is_some_and(|c| c >= next)
-                        && tokio::time::Instant::now() >= schedule.at(next, AGENT_PHASE)
+                        && (i == 0
+                            || pending.contains_key(&next)
+                            || tokio::time::Instant::now() >= schedule.at(next, AGENT_PHASE))
                 }
             } else if i == 0 {
                 clock_step.is_some_and(|c| c >= next)
@@ -236,6 +240,14 @@ where
             }
             if realtime && !use_sim_time && schedule.current().is_some_and(|c| c > next) {
                 host.counters.inc("deadline_misses");
+                host.log(
+                    log::Level::Warn,
+                    &format!(
+                        "step {next}: deadline missed, ran {:.1} ms after the step's period ended",
+                        (tokio::time::Instant::now() - schedule.at(next + 1, 0.0)).as_secs_f64()
+                            * 1e3
+                    ),
+                );
             }
             // Hand over the sequences due by now (eqs. 15-16: newest stamp wins).
             let keys: Vec<u64> = pending.range(..=next).map(|(k, _)| *k).collect();
@@ -304,7 +316,7 @@ where
             break;
         }
         let wake = if realtime && !use_sim_time {
-            schedule.at(next, AGENT_PHASE)
+            schedule.at(next, if i == 0 { 0.0 } else { AGENT_PHASE })
         } else {
             tokio::time::Instant::now() + std::time::Duration::from_secs(3600)
         };

@@ -197,7 +197,12 @@ struct Proc {
     exit: Option<std::process::ExitStatus>,
 }
 
-fn spawn(spec: &NodeSpec, bins: &Path, logs: Option<&Path>) -> Result<Child, String> {
+fn spawn(
+    spec: &NodeSpec,
+    bins: &Path,
+    logs: Option<&Path>,
+    realtime: bool,
+) -> Result<Child, String> {
     let path = bins.join(spec.binary());
     if !path.exists() {
         return Err(format!(
@@ -219,6 +224,24 @@ fn spawn(spec: &NodeSpec, bins: &Path, logs: Option<&Path>) -> Result<Child, Str
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
         cmd.stdout(f).stderr(f2);
     }
+    let nice = match (realtime, spec.role) {
+        (false, _) => None,
+        (true, Role::Recorder) => Some(RECORDER_NICE),
+        (true, _) => Some(CONTROL_NICE),
+    };
+    if let Some(n) = nice {
+        // SAFETY: runs in the child between fork and exec; setpriority(2)
+        // is async-signal-safe and touches no memory. PRIO_PROCESS = 0,
+        // who = 0: the child itself, before it starts any thread (its
+        // threads inherit it). A refusal (EPERM for a negative value
+        // without privilege) leaves the normal priority.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc_setpriority(0, 0, n);
+                Ok(())
+            });
+        }
+    }
     cmd.spawn()
         .map_err(|e| format!("cannot start {}: {e}", path.display()))
 }
@@ -235,7 +258,16 @@ fn signal(child: &Child, sig: i32) {
 extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, sig: i32) -> i32;
+    #[link_name = "setpriority"]
+    fn libc_setpriority(which: i32, who: u32, prio: i32) -> i32;
 }
+
+/// Realtime: nice values of the recorder (logging must never delay the
+/// control loop: an agent that wakes half a period late misses its step)
+/// and of the control nodes (agents, observers, controllers, relay; raised
+/// only where the user may, e.g. as root).
+pub const RECORDER_NICE: i32 = 10;
+pub const CONTROL_NICE: i32 = -5;
 
 const SIGINT: i32 = 2;
 const SIGKILL: i32 = 9;
@@ -497,7 +529,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             if a.stagger_ms > 0 && !procs.is_empty() {
                 tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
             }
-            let child = spawn(s, &bins, logs.as_deref())?;
+            let child = spawn(s, &bins, logs.as_deref(), realtime)?;
             let agent = NodeSetup::from_args(s.role, s.args.clone())
                 .ok()
                 .and_then(|x| x.agent);
@@ -751,7 +783,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                                     eprintln!("{} resumes after step {}", p.spec.fqn, resume[1].split(":=").nth(1).unwrap_or("?"));
                                 }
                                 again.args.extend(resume);
-                                match spawn(&again, &bins, logs.as_deref()) {
+                                match spawn(&again, &bins, logs.as_deref(), realtime) {
                                     Ok(c) => { p.child = Some(c); p.exit = None; }
                                     Err(e) => failure = Some(e),
                                 }
@@ -876,6 +908,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         "mode": a.mode,
         "container": a.container,
         "period_ms": period_ms,
+        "start_time_ns": rt_clock_start,
         "nodes": specs.len(),
         "steps": steps,
         "run_seconds": run_time.as_secs_f64(),

@@ -45,18 +45,86 @@ fn ok(o: &std::process::Output) {
     );
 }
 
+/// Every overrun of 1 ms or more of a 1 ms sleep while `f` ran, as (wall
+/// clock ns when it ended, overrun): how much the machine itself stalled a
+/// thread of normal priority (this process is not part of the graph).
+fn with_stall_probe<T>(f: impl FnOnce() -> T) -> (T, Vec<(u64, std::time::Duration)>) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+    let stop = Arc::new(AtomicBool::new(false));
+    let probe = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let mut late = Vec::new();
+            while !stop.load(Ordering::Relaxed) {
+                let t = Instant::now();
+                std::thread::sleep(Duration::from_millis(1));
+                let over = t.elapsed().saturating_sub(Duration::from_millis(1));
+                if over >= Duration::from_millis(1) {
+                    let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap();
+                    late.push((now.as_nanos() as u64, over));
+                }
+            }
+            late
+        })
+    };
+    let r = f();
+    stop.store(true, Ordering::Relaxed);
+    (r, probe.join().unwrap())
+}
+
+/// Zero deadline misses at 10 ms. A follower runs its step when the
+/// relay's delivery arrives (at the latest half a period in), so it misses
+/// only if its process is not scheduled for half a period; on a shared
+/// 2-core machine that happens now and then whatever the suite does (the
+/// whole VM stalls). A run with misses is repeated, at most 4 times, only
+/// if a probe thread of this test saw the machine stall (a 1 ms sleep
+/// overrunning by 3 ms or more) while the steps ran; a miss without such a
+/// stall fails at once, and so do misses in every attempt.
 #[test]
 fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
     let t = temp_dir("rt");
     sim("paper", &t.join("sim"), &[]);
-    let o = launch(
-        "paper",
-        &t.join("rt"),
-        &["--mode", "realtime", "--period-ms", "10"],
-    );
-    ok(&o);
-    let l: serde_json::Value = serde_json::from_str(&read(&t.join("rt/launch.json"))).unwrap();
-    assert_eq!(l["deadline_misses"], 0, "{l}");
+    let stall_limit = std::time::Duration::from_millis(3);
+    let mut stalls = Vec::new();
+    let l = loop {
+        let out = t.join(format!("rt{}", stalls.len()));
+        let (o, late) = with_stall_probe(|| {
+            launch("paper", &out, &["--mode", "realtime", "--period-ms", "10"])
+        });
+        ok(&o);
+        let l: serde_json::Value = serde_json::from_str(&read(&out.join("launch.json"))).unwrap();
+        let misses = l["deadline_misses"].as_u64().unwrap();
+        // The longest stall while the steps ran (not while 16 processes
+        // started).
+        let t0 = l["start_time_ns"].as_u64().unwrap();
+        let t1 = t0 + 301 * 10_000_000;
+        let stall = late
+            .iter()
+            .filter(|(t, over)| *t >= t0 && *t - over.as_nanos() as u64 <= t1)
+            .map(|(_, over)| *over)
+            .max()
+            .unwrap_or_default();
+        println!(
+            "attempt {}: {misses} deadline misses; the probe's longest stall during the steps: {stall:?}",
+            stalls.len() + 1
+        );
+        if misses == 0 {
+            std::fs::rename(&out, t.join("rt")).unwrap();
+            break l;
+        }
+        assert!(
+            stall >= stall_limit,
+            "{misses} deadline misses while the machine never stalled a thread for {stall_limit:?} \
+             (longest {stall:?}): {l}"
+        );
+        stalls.push(stall);
+        assert!(
+            stalls.len() < 4,
+            "deadline misses in 4 runs, each with the machine stalling (longest stalls {stalls:?}): {l}"
+        );
+    };
     assert_eq!(l["rejected_messages"], 0, "{l}");
     let a: serde_json::Value = serde_json::from_str(&read(&t.join("rt/summary.json"))).unwrap();
     let b: serde_json::Value = serde_json::from_str(&read(&t.join("sim/summary.json"))).unwrap();
