@@ -36,6 +36,27 @@ use crate::{DelayCompensator, FaultSet, Offer, Plant};
 /// The leader, which gets no delivery, runs at the start of the step.
 pub const AGENT_PHASE: f64 = 0.5;
 
+/// What is wrong with a control sequence delivered to agent `i` for step
+/// `step`, if anything: another agent's, the wrong length for the horizon
+/// and input size, a number that is not finite, a generation far ahead.
+fn sequence_fault(
+    s: &ftc_msgs::ftc_msgs::ControlSequence,
+    i: usize,
+    tau_bar: usize,
+    m: usize,
+    step: u64,
+) -> Option<Reject> {
+    if s.agent as usize != i {
+        Some(Reject::UnknownAgent)
+    } else if s.u.len() != (tau_bar + 1) * m || s.horizon as usize != tau_bar || s.m as usize != m {
+        Some(Reject::WrongLength)
+    } else if s.u.iter().any(|x| !x.is_finite()) {
+        Some(Reject::NotFinite)
+    } else {
+        validate::step(s.generation_step, step.saturating_add(1)).err()
+    }
+}
+
 /// Entry point (binary and container).
 pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
     struct V(Context, NodeSetup, watch::Receiver<bool>);
@@ -167,7 +188,6 @@ where
     let mut comp = DelayCompensator::new(&model, sc.control.delay_compensation);
     let mut u = model.zeros();
     let mut seq: Vec<Vect<D>> = (0..=model.tau_bar).map(|_| model.zeros()).collect();
-    let seq_len = (model.tau_bar + 1) * dims.m;
     let mut next: u64 = 0;
     // What was sent for the last step, sent again if the graph stalls (a
     // sample lost while a peer restarted); receivers drop the copy.
@@ -253,19 +273,8 @@ where
             let keys: Vec<u64> = pending.range(..=next).map(|(k, _)| *k).collect();
             for key in keys {
                 let del = pending.remove(&key).expect("listed");
+                // Every sequence here passed `sequence_fault` on arrival.
                 for s in &del.sequences {
-                    if s.agent as usize != i
-                        || s.u.len() != seq_len
-                        || s.horizon as usize != model.tau_bar
-                        || s.m as usize != dims.m
-                    {
-                        host.counters.reject(Reject::WrongLength.reason());
-                        continue;
-                    }
-                    if s.u.iter().any(|x| !x.is_finite()) {
-                        host.counters.reject(Reject::NotFinite.reason());
-                        continue;
-                    }
                     for (h, v) in seq.iter_mut().enumerate() {
                         load(v, &s.u[h * dims.m..(h + 1) * dims.m]);
                     }
@@ -327,17 +336,7 @@ where
                     // A delivery with one malformed sequence is refused as a
                     // whole: the relay never sends one, so it is not the
                     // relay's and must not stand in for the real one.
-                    let bad_seq = m.sequences.iter().find_map(|s| {
-                        if s.agent as usize != i {
-                            Some(Reject::UnknownAgent)
-                        } else if s.u.len() != seq_len || s.horizon as usize != model.tau_bar || s.m as usize != dims.m {
-                            Some(Reject::WrongLength)
-                        } else if s.u.iter().any(|x| !x.is_finite()) {
-                            Some(Reject::NotFinite)
-                        } else {
-                            validate::step(s.generation_step, m.step.saturating_add(1)).err()
-                        }
-                    });
+                    let bad_seq = m.sequences.iter().find_map(|s| sequence_fault(s, i, model.tau_bar, dims.m, m.step));
                     if m.receiver as usize != i {
                         host.counters.reject(Reject::WrongReceiver.reason());
                     } else if let Some(r) = bad_seq {

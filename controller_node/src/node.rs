@@ -88,7 +88,7 @@ where
             }
         }
         while let Some(del) = pending.remove(&next) {
-            absorb(&mut host, &mut ctl, &sources, &mut bufs, &del, next);
+            absorb(&mut host, &mut ctl, &mut bufs, &del, next);
             let mut sent = 0;
             let mut last_ctl = None;
             if let Some(seq) = ctl.step(&model, next) {
@@ -125,24 +125,14 @@ where
                     // whole (the relay never sends one), so it cannot take
                     // the place of the relay's delivery of that step.
                     let dims = host.setup.scenario.dims;
-                    let bad_packet = m.packets.iter().find_map(|p| {
-                        if !sources.contains(&(p.agent as usize)) {
-                            Some(Reject::UnknownAgent)
-                        } else {
-                            validate::vector(&p.x_hat, dims.n)
-                                .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
-                                .and_then(|_| validate::vector(&p.u, dims.m))
-                                .and_then(|_| validate::step(p.stamp_step, m.step.saturating_add(1)))
-                                .err()
-                        }
-                    });
+                    let bad_packet = m.packets.iter().find_map(|p| packet_fault(p, &sources, &dims, m.step));
                     if m.receiver as usize != i {
                         host.counters.reject(Reject::WrongReceiver.reason());
                     } else if let Some(r) = bad_packet {
                         host.counters.reject(r.reason());
                     } else if m.step < next && resumed.is_some() {
                         // History from before a respawn: rebuild the held packets only.
-                        absorb(&mut host, &mut ctl, &sources, &mut bufs, &m, m.step);
+                        absorb(&mut host, &mut ctl, &mut bufs, &m, m.step);
                         ctl.clear_fresh();
                         host.counters.inc("replayed");
                     } else if m.step < next {
@@ -180,31 +170,38 @@ where
     Ok(())
 }
 
-/// Hands every valid packet of a delivery to the core, as of step `now`.
+/// What is wrong with a packet delivered for step `step`, if anything: a
+/// sender this controller does not use, wrong lengths, a number that is
+/// not finite, a stamp far ahead.
+fn packet_fault(
+    p: &ftc_msgs::ftc_msgs::TriggerPacket,
+    sources: &[usize],
+    dims: &ftc_params::Dims,
+    step: u64,
+) -> Option<Reject> {
+    if !sources.contains(&(p.agent as usize)) {
+        return Some(Reject::UnknownAgent);
+    }
+    validate::vector(&p.x_hat, dims.n)
+        .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
+        .and_then(|_| validate::vector(&p.u, dims.m))
+        .and_then(|_| validate::step(p.stamp_step, step.saturating_add(1)))
+        .err()
+}
+
+/// Hands every packet of a delivery to the core, as of step `now`.
 fn absorb<D: Dim + Copy>(
     host: &mut NodeHost,
     ctl: &mut Controller<D>,
-    sources: &[usize],
     bufs: &mut (Vect<D>, Vect<D>, Vect<D>),
     del: &PacketDelivery,
     now: u64,
 ) where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    let dims = host.setup.scenario.dims;
+    // Every packet here passed `packet_fault` on arrival.
     for p in &del.packets {
         let agent = p.agent as usize;
-        let check = if !sources.contains(&agent) {
-            Err(Reject::UnknownAgent)
-        } else {
-            validate::vector(&p.x_hat, dims.n)
-                .and_then(|_| validate::vector(&p.f_a_hat, dims.qa))
-                .and_then(|_| validate::vector(&p.u, dims.m))
-        };
-        if let Err(r) = check {
-            host.counters.reject(r.reason());
-            continue;
-        }
         load(&mut bufs.0, &p.x_hat);
         load(&mut bufs.1, &p.f_a_hat);
         load(&mut bufs.2, &p.u);

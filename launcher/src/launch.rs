@@ -465,6 +465,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         )?)
     };
     let mut collected_reported: u64 = 0;
+    let mut collected_counters = ftc_rosnode::diag::Counters::default();
     let mut collected_at = Instant::now();
     let closed_sub =
         create_subscription::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
@@ -690,8 +691,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                     step: k,
                     sent: 0,
                 };
-                let mut c = ftc_rosnode::diag::Counters::default();
-                p.publish(&node, &mut c, m);
+                p.publish(&node, &mut collected_counters, m);
             }
         }
         let finals_in = {
