@@ -153,3 +153,78 @@ fn unescape_q(v: &str) -> String {
     }
     out
 }
+
+/// `ftc sim SCENARIO EXTRA -q --out OUT`, where SCENARIO is a path or the
+/// name of a file in `params/`; panics with its error output if it fails.
+pub fn sim(scenario: &str, out: &Path, extra: &[&str]) {
+    let o = std::process::Command::new(binary("ftc"))
+        .arg("sim")
+        .arg(scenario_file(scenario))
+        .args(extra)
+        .args(["-q", "--out"])
+        .arg(out)
+        .output()
+        .expect("run ftc sim");
+    assert!(
+        o.status.success(),
+        "ftc sim {scenario} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// `ftc launch SCENARIO EXTRA -q --out OUT` in a ROS_DOMAIN_ID of its own.
+pub fn launch(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
+    let d = domain();
+    std::process::Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(scenario_file(scenario))
+        .args(extra)
+        .args(["-q", "--out"])
+        .arg(out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .expect("run ftc launch")
+}
+
+/// Asserts that an `ftc launch` succeeded, showing its output if not.
+pub fn assert_launched(o: &std::process::Output) {
+    assert!(
+        o.status.success(),
+        "launch failed: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A file's text, or a panic naming the file.
+pub fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// A scenario given by path, or by the name of a file in `params/`.
+fn scenario_file(scenario: &str) -> PathBuf {
+    if scenario.ends_with(".yaml") {
+        PathBuf::from(scenario)
+    } else {
+        repo().join("params").join(format!("{scenario}.yaml"))
+    }
+}
+
+/// Integer fields of every message of `topic` in a bag, read by the
+/// independent Python reader (`tests/python/bag_field.py`, rosbags with
+/// the types of `msgs/msg`): one row per message, `fields` comma-separated.
+pub fn bag_fields(bag: &Path, topic: &str, fields: &str) -> Vec<Vec<i64>> {
+    let v = std::process::Command::new(ros_python())
+        .arg(repo().join("tests/python/bag_field.py"))
+        .arg(bag)
+        .arg(topic)
+        .arg(fields)
+        .arg("--msg-dir")
+        .arg(repo().join("msgs/msg"))
+        .envs(ros_env())
+        .current_dir(repo().join("tests/python"))
+        .output()
+        .expect("run bag_field.py");
+    assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
+    serde_json::from_slice(&v.stdout).expect("bag_field.py prints JSON rows")
+}

@@ -8,7 +8,7 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{binary, domain, repo, ros_env, ros_python, temp_dir};
+use ftc_tests::{bag_fields, binary, domain, repo, ros_env, ros_python, temp_dir};
 
 fn status(p: &std::path::Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
@@ -113,19 +113,11 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     );
     // While /follower_3/controller was down, agent 3 held its sequence:
     // a constant stamp k*, index min(k - k*, tau_bar).
-    let v = Command::new(ros_python())
-        .arg(repo().join("tests/python/bag_field.py"))
-        .arg(out.join("bag"))
-        .arg("/follower_3/output")
-        .arg("step,control_stamp,control_index")
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ros_env())
-        .current_dir(repo().join("tests/python"))
-        .output()
-        .unwrap();
-    assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
-    let outs: Vec<Vec<i64>> = serde_json::from_slice(&v.stdout).unwrap();
+    let outs = bag_fields(
+        &out.join("bag"),
+        "/follower_3/output",
+        "step,control_stamp,control_index",
+    );
     let mut longest_hold = 0;
     let mut run = 0;
     let mut prev = -2i64;

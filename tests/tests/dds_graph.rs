@@ -5,36 +5,7 @@
 
 use std::process::Command;
 
-use ftc_tests::{binary, domain, repo, temp_dir};
-
-fn sim(scenario: &str, out: &std::path::Path, extra: &[&str]) {
-    let st = Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args(extra)
-        .args(["-q", "--out"])
-        .arg(out)
-        .status()
-        .unwrap();
-    assert!(st.success());
-}
-
-fn launch(scenario: &str, out: &std::path::Path, extra: &[&str]) -> std::process::Output {
-    let d = domain();
-    Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args(extra)
-        .args(["-q", "--out"])
-        .arg(out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap()
-}
-
-fn read(p: &std::path::Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
+use ftc_tests::{assert_launched, binary, domain, launch, read, repo, sim, temp_dir};
 
 fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
     assert!(
@@ -51,21 +22,12 @@ fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
     );
 }
 
-fn ok(o: &std::process::Output) {
-    assert!(
-        o.status.success(),
-        "launch failed: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
 #[test]
 fn lockstep_paper_equals_sim_byte_for_byte() {
     let t = temp_dir("ls-paper");
     sim("paper", &t.join("sim"), &[]);
     let o = launch("paper", &t.join("dds"), &["--mode", "lockstep"]);
-    ok(&o);
+    assert_launched(&o);
     assert_same_run(&t.join("sim"), &t.join("dds"));
 }
 
@@ -74,7 +36,7 @@ fn lockstep_general_equals_sim_byte_for_byte() {
     let t = temp_dir("ls-general");
     sim("general", &t.join("sim"), &[]);
     let o = launch("general", &t.join("dds"), &["--mode", "lockstep"]);
-    ok(&o);
+    assert_launched(&o);
     assert_same_run(&t.join("sim"), &t.join("dds"));
 }
 
@@ -87,7 +49,7 @@ fn container_equals_processes_and_sim() {
         &t.join("container"),
         &["--mode", "lockstep", "--container", "--plot"],
     );
-    ok(&o);
+    assert_launched(&o);
     assert_same_run(&t.join("sim"), &t.join("container"));
     // --plot drew the run's figures.
     for fig in [
@@ -146,7 +108,7 @@ fn ablations_and_overrides_reach_every_node() {
     let mut args = vec!["--mode", "lockstep"];
     args.extend(extra);
     let o = launch("paper", &t.join("dds"), &args);
-    ok(&o);
+    assert_launched(&o);
     assert_same_run(&t.join("sim"), &t.join("dds"));
 }
 

@@ -3,47 +3,7 @@
 //! tolerances of lockstep's. Alone in its test binary, so no other DDS test
 //! competes with it for the two cores while it runs against the wall clock.
 
-use std::process::Command;
-
-use ftc_tests::{binary, domain, repo, temp_dir};
-
-fn sim(scenario: &str, out: &std::path::Path, extra: &[&str]) {
-    let st = Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args(extra)
-        .args(["-q", "--out"])
-        .arg(out)
-        .status()
-        .unwrap();
-    assert!(st.success());
-}
-
-fn launch(scenario: &str, out: &std::path::Path, extra: &[&str]) -> std::process::Output {
-    let d = domain();
-    Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args(extra)
-        .args(["-q", "--out"])
-        .arg(out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap()
-}
-
-fn read(p: &std::path::Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
-
-fn ok(o: &std::process::Output) {
-    assert!(
-        o.status.success(),
-        "launch failed: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+use ftc_tests::{assert_launched, launch, read, sim, temp_dir};
 
 /// Every overrun of 1 ms or more of a 1 ms sleep while `f` ran, as (wall
 /// clock ns when it ended, overrun): how much the machine itself stalled a
@@ -93,7 +53,7 @@ fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
         let (o, late) = with_stall_probe(|| {
             launch("paper", &out, &["--mode", "realtime", "--period-ms", "10"])
         });
-        ok(&o);
+        assert_launched(&o);
         let l: serde_json::Value = serde_json::from_str(&read(&out.join("launch.json"))).unwrap();
         let misses = l["deadline_misses"].as_u64().unwrap();
         // The longest stall while the steps ran (not while 16 processes

@@ -7,7 +7,7 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{binary, domain, repo, temp_dir};
+use ftc_tests::{binary, domain, repo, sim, temp_dir};
 
 struct Run {
     child: Child,
@@ -89,21 +89,10 @@ fn finish(run: Run) -> (std::path::PathBuf, serde_json::Value) {
     (run.out, l)
 }
 
-fn sim(scenario: &str, out: &std::path::Path, steps: u64) {
-    assert!(Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args(["-q", "--steps", &steps.to_string(), "--out"])
-        .arg(out)
-        .status()
-        .unwrap()
-        .success());
-}
-
 fn kill_and_compare(scenario: &str, fqn: &str, at: u64) {
     let t = temp_dir(&format!("respawn-{}", fqn.replace('/', "_")));
     let steps = 400;
-    sim(scenario, &t.join("sim"), steps);
+    sim(scenario, &t.join("sim"), &["--steps", &steps.to_string()]);
     let run = start(scenario, &t, steps);
     let pid = pid_after(&run, at, fqn);
     kill9(pid);

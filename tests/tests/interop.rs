@@ -256,6 +256,11 @@ impl Rig {
     /// Stops a probe (SIGTERM: drain and check) and returns (exit ok, output).
     fn finish_probe(&self, p: &mut Proc, timeout: Duration) -> (bool, String) {
         p.terminate();
+        self.wait_probe(p, timeout)
+    }
+
+    /// Waits for a probe to exit by itself; returns (exit ok, output).
+    fn wait_probe(&self, p: &mut Proc, timeout: Duration) -> (bool, String) {
         let st = p.wait(timeout);
         let out = p.output();
         println!(
@@ -400,13 +405,7 @@ fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
             rig.s("graph.json"),
         ],
     );
-    let st = probe.wait(Duration::from_secs(120));
-    let out = probe.output();
-    println!(
-        "[{:6.1} s] graph probe: {st:?}\n{}",
-        rig.elapsed(),
-        out.trim_end()
-    );
+    let (probe_ok, out) = rig.wait_probe(&mut probe, Duration::from_secs(120));
     println!(
         "run still going when the probe was done: {}",
         launch.running()
@@ -415,7 +414,7 @@ fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
     // subject (under heavy load it loses rows: see the report).
     rig.finish_launch(&mut launch, Duration::from_secs(120));
     assert!(
-        st.is_some_and(|s| s.success()),
+        probe_ok,
         "the graph differs from `ftc topics`:\n{}",
         fails(&out)
     );
@@ -452,24 +451,14 @@ fn parameters_rclpy_lists_gets_describes_and_sets_suite_parameters() {
             rig.s("params.json"),
         ],
     );
-    let st = probe.wait(Duration::from_secs(150));
-    let out = probe.output();
-    println!(
-        "[{:6.1} s] params probe: {st:?}\n{}",
-        rig.elapsed(),
-        out.trim_end()
-    );
+    let (probe_ok, out) = rig.wait_probe(&mut probe, Duration::from_secs(150));
     println!(
         "run still going when the probe was done: {}",
         launch.running()
     );
     // Printed, not asserted (as in the graph test).
     rig.finish_launch(&mut launch, Duration::from_secs(120));
-    assert!(
-        st.is_some_and(|s| s.success()),
-        "parameter services:\n{}",
-        fails(&out)
-    );
+    assert!(probe_ok, "parameter services:\n{}", fails(&out));
 }
 
 // ------------------------------------------------------------------ 4. drive
@@ -502,20 +491,10 @@ fn drive_rclpy_fault_command_is_injected_and_estimated() {
             rig.s("drive.json"),
         ],
     );
-    let st = probe.wait(Duration::from_secs(120));
-    let out = probe.output();
-    println!(
-        "[{:6.1} s] drive probe: {st:?}\n{}",
-        rig.elapsed(),
-        out.trim_end()
-    );
+    let (probe_ok, out) = rig.wait_probe(&mut probe, Duration::from_secs(120));
     // Printed, not asserted (as in the graph test).
     rig.finish_launch(&mut launch, Duration::from_secs(120));
-    assert!(
-        st.is_some_and(|s| s.success()),
-        "fault injection:\n{}",
-        fails(&out)
-    );
+    assert!(probe_ok, "fault injection:\n{}", fails(&out));
 }
 
 // ------------------------------------------------------------------ 5. time
@@ -747,14 +726,7 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
     );
     // For information: how far the run is from the suite's own controller.
     let sim = rig.path("sim");
-    assert!(Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(scenario_path("paper_tuned"))
-        .args(["-q", "--out"])
-        .arg(&sim)
-        .status()
-        .unwrap()
-        .success());
+    ftc_tests::sim("paper_tuned", &sim, &[]);
     let sim_s = rig.json("sim/summary.json");
     let (rows, max_diff) = max_abs_diff(&run.join("trajectory.csv"), &sim.join("trajectory.csv"));
     println!("trajectory.csv vs ftc sim: {rows} rows, largest difference of a value {max_diff:e}");
@@ -934,12 +906,7 @@ fn started_before(name: &str, container: bool) {
     rig.wait_suite_ready(&mut launch, 1);
     std::fs::write(&go, "go\n").unwrap();
     // The probe publishes READY after its grace period; the run then goes.
-    let st = launch.wait(Duration::from_secs(180));
-    println!(
-        "[{:6.1} s] ftc launch: {st:?}\n{}",
-        rig.elapsed(),
-        launch.output()
-    );
+    rig.finish_launch(&mut launch, Duration::from_secs(180));
     let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
     assert!(ok, "an rclpy node started first:\n{}", fails(&out));
 }
@@ -958,14 +925,7 @@ fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
     let fqn = "/interop_rogue";
     let steps = 1000u64;
     let sim_dir = rig.path("sim");
-    let o = Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(repo().join("params/paper.yaml"))
-        .args(["-q", "--steps", &steps.to_string(), "--out"])
-        .arg(&sim_dir)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ftc_tests::sim("paper", &sim_dir, &["--steps", &steps.to_string()]);
     let sc =
         ftc_params::Scenario::load(&repo().join("params/paper.yaml"), &Default::default()).unwrap();
     let d = sc.dims;

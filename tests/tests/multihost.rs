@@ -7,7 +7,7 @@
 
 use std::process::{Child, Command, Stdio};
 
-use ftc_tests::{binary, domain, repo, temp_dir};
+use ftc_tests::{binary, domain, repo, sim, temp_dir};
 
 fn ip(args: &[&str]) {
     let o = Command::new("ip").args(args).output().expect("ip(8) runs");
@@ -104,14 +104,7 @@ fn three_hosts_give_the_one_host_result() {
     let hosts = make_hosts(d.id);
     let scenario = repo().join("params/paper.yaml");
     // One host, for reference.
-    assert!(Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(&scenario)
-        .args(["-q", "--out"])
-        .arg(t.join("sim"))
-        .status()
-        .unwrap()
-        .success());
+    sim("paper", &t.join("sim"), &[]);
     // The graph, from `ftc launch --dry-run`.
     let plan = Command::new(binary("ftc"))
         .arg("launch")

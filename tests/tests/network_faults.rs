@@ -6,7 +6,7 @@
 
 use std::process::Command;
 
-use ftc_tests::{binary, domain, repo, ros_env, ros_python, temp_dir};
+use ftc_tests::{bag_fields, binary, domain, repo, temp_dir};
 
 #[test]
 fn loss_sweep_stays_bounded() {
@@ -99,19 +99,11 @@ fn over_dds_no_control_sequence_is_applied_out_of_order() {
         "duplication must make duplicates: {arr}"
     );
     for i in 1..=4 {
-        let v = Command::new(ros_python())
-            .arg(repo().join("tests/python/bag_field.py"))
-            .arg(out.join("bag"))
-            .arg(format!("/follower_{i}/output"))
-            .arg("step,control_stamp,control_index")
-            .arg("--msg-dir")
-            .arg(repo().join("msgs/msg"))
-            .envs(ros_env())
-            .current_dir(repo().join("tests/python"))
-            .output()
-            .unwrap();
-        assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
-        let rows: Vec<Vec<i64>> = serde_json::from_slice(&v.stdout).unwrap();
+        let rows = bag_fields(
+            &out.join("bag"),
+            &format!("/follower_{i}/output"),
+            "step,control_stamp,control_index",
+        );
         assert_eq!(rows.len(), 300);
         let mut last = -1i64;
         for r in rows {
