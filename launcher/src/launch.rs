@@ -521,7 +521,10 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         let setup =
             NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
         let fut = node_fn(s.role)(ctx.clone(), setup, stop.clone());
-        Ok(tokio::task::spawn_local(fut))
+        Ok(tokio::task::spawn_local(ftc_rosnode::run::flushed(
+            fut,
+            ftc_rosnode::run::FLUSH_WAIT,
+        )))
     };
     for s in specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
         if a.container {

@@ -131,7 +131,7 @@ fn depth(qos: QosClass) -> usize {
 
 /// A publisher: DDS, plus the bus in a container.
 pub struct Pub<M: RosMsg> {
-    pub dds: Publisher<M>,
+    pub dds: Arc<Publisher<M>>,
     local: Option<Arc<Mutex<Channel<M>>>>,
     name: String,
 }
@@ -139,6 +139,11 @@ pub struct Pub<M: RosMsg> {
 impl<M: RosMsg> Pub<M> {
     pub fn new(dds: Publisher<M>, name: &str, qos: QosClass) -> Pub<M> {
         let local = local(qos).then(|| channel::<M>(name, depth(qos)));
+        let dds = Arc::new(dds);
+        crate::run::register_writer(Arc::new(Writer {
+            dds: dds.clone(),
+            name: name.to_string(),
+        }));
         Pub {
             dds,
             local,
@@ -170,6 +175,23 @@ impl<M: RosMsg> Pub<M> {
                 log::warn!("publish failed: {e:?}");
             }
         }
+    }
+}
+
+/// A publisher's DDS writer as [`crate::run::flushed`] waits for it.
+struct Writer<M: RosMsg> {
+    dds: Arc<Publisher<M>>,
+    name: String,
+}
+
+impl<M: RosMsg> crate::run::Flush for Writer<M> {
+    fn topic(&self) -> &str {
+        &self.name
+    }
+    fn acknowledged(&self) -> std::pin::Pin<Box<dyn std::future::Future<Output = ()> + '_>> {
+        Box::pin(async move {
+            let _ = self.dds.async_wait_for_acknowledgments().await;
+        })
     }
 }
 

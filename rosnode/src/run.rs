@@ -1,9 +1,12 @@
 //! Running a node: as its own process (`node_main`), or many in one
 //! process on one shared Context (`spawn_in`, the launcher's container).
 
+use std::cell::RefCell;
 use std::future::Future;
 use std::pin::Pin;
 use std::process::ExitCode;
+use std::rc::Rc;
+use std::sync::Arc;
 
 use ros2_client::Context;
 use tokio::sync::watch;
@@ -61,7 +64,10 @@ pub fn node_main(role: Role, body: NodeFn) -> ExitCode {
             let _ = tx.send(true);
         });
         let local = tokio::task::LocalSet::new();
-        local.run_until(body(ctx, setup, rx)).await
+        // `ctx` outlives the body: the flush needs the participant.
+        local
+            .run_until(flushed(body(ctx.clone(), setup, rx), FLUSH_WAIT))
+            .await
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -70,6 +76,63 @@ pub fn node_main(role: Role, body: NodeFn) -> ExitCode {
             ExitCode::from(1)
         }
     }
+}
+
+/// How long a node, once its body has ended, waits for its readers to
+/// acknowledge what it published (all writers at once).
+pub const FLUSH_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// A writer that can wait for its readers' acknowledgements.
+pub trait Flush {
+    /// The topic, for the log.
+    fn topic(&self) -> &str;
+    /// Resolves once every matched reliable reader has acknowledged
+    /// everything written so far.
+    fn acknowledged(&self) -> Pin<Box<dyn Future<Output = ()> + '_>>;
+}
+
+tokio::task_local! {
+    static WRITERS: Rc<RefCell<Vec<Arc<dyn Flush>>>>;
+}
+
+/// Called by every suite publisher (`bus::Pub`): inside [`flushed`], the
+/// writer is kept until its samples are acknowledged; outside, nothing.
+pub(crate) fn register_writer(w: Arc<dyn Flush>) {
+    let _ = WRITERS.try_with(|v| v.borrow_mut().push(w));
+}
+
+/// Runs a node's body, then waits (at most `max_wait`) until every
+/// reliable reader has acknowledged what the body's publishers sent.
+/// Without it a node that exits right after its last step leaves a reader
+/// that lost a datagram of that step (the recorder on a loaded machine)
+/// without the repair: the sample is gone with the writer. The caller must
+/// keep the node's `Context` alive until this returns.
+pub async fn flushed<F: Future>(body: F, max_wait: std::time::Duration) -> F::Output {
+    let reg: Rc<RefCell<Vec<Arc<dyn Flush>>>> = Rc::default();
+    let out = WRITERS.scope(reg.clone(), body).await;
+    let writers = std::mem::take(&mut *reg.borrow_mut());
+    let done: RefCell<Vec<bool>> = RefCell::new(vec![false; writers.len()]);
+    let waits = writers.iter().enumerate().map(|(i, w)| {
+        let done = &done;
+        async move {
+            w.acknowledged().await;
+            done.borrow_mut()[i] = true;
+        }
+    });
+    let res = tokio::time::timeout(max_wait, futures::future::join_all(waits)).await;
+    if res.is_err() {
+        let left: Vec<&str> = writers
+            .iter()
+            .zip(done.borrow().iter())
+            .filter(|(_, d)| !**d)
+            .map(|(w, _)| w.topic())
+            .collect();
+        log::warn!(
+            "leaving with samples not acknowledged after {:?} on {left:?} (a reader may be gone)",
+            max_wait
+        );
+    }
+    out
 }
 
 /// SIGINT or SIGTERM.

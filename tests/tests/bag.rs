@@ -35,22 +35,9 @@ fn json(p: &std::path::Path) -> serde_json::Value {
     .unwrap()
 }
 
-#[test]
-fn lockstep_bag_holds_everything_the_suite_published() {
-    let d = domain();
-    let t = temp_dir("bag-lockstep");
-    let out = t.join("run");
-    let o = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper.yaml"))
-        .args(["--mode", "lockstep", "-q", "--out"])
-        .arg(&out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v = check_bag(&out.join("bag"));
-    let s = json(&out.join("summary.json"));
+/// Every suite topic in the bag has one message per step (packets: one
+/// per transmission; control: one per control packet of the summary).
+fn assert_counts(v: &serde_json::Value, s: &serde_json::Value) {
     let steps = s["steps"].as_u64().unwrap();
     let c = &v["metadata_counts"];
     for (i, ns) in [
@@ -83,6 +70,27 @@ fn lockstep_bag_holds_everything_the_suite_published() {
     assert_eq!(control, s["overall"]["control_packets"].as_u64().unwrap());
     assert_eq!(c["/clock"], steps);
     assert_eq!(c["/ftc/step_closed"], steps);
+}
+
+#[test]
+fn lockstep_bag_holds_everything_the_suite_published() {
+    let d = domain();
+    let t = temp_dir("bag-lockstep");
+    let out = t.join("run");
+    let o = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["--mode", "lockstep", "-q", "--out"])
+        .arg(&out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = check_bag(&out.join("bag"));
+    let s = json(&out.join("summary.json"));
+    let steps = s["steps"].as_u64().unwrap();
+    assert_counts(&v, &s);
+    let c = &v["metadata_counts"];
     assert!(c["/diagnostics"].as_u64().unwrap() > 0 && c["/rosout"].as_u64().unwrap() > 0);
     assert_eq!(v["types"]["/follower_1/estimate"], "ftc_msgs/msg/Estimate");
     assert_eq!(v["types"]["/clock"], "rosgraph_msgs/msg/Clock");
@@ -149,6 +157,59 @@ fn lockstep_bag_holds_everything_the_suite_published() {
     );
     assert!(per_node.values().all(|&n| n == steps), "{per_node:?}");
     assert_eq!(c["/ftc/step_done"], steps * 9 + launcher);
+}
+
+/// A recorder that stalls (SIGSTOP) while the run ends still gets every
+/// message: what overflowed its socket is repaired by the writers, which
+/// wait for their readers' acknowledgements before they leave.
+#[test]
+fn a_recorder_stalled_as_the_run_ends_loses_no_message() {
+    let d = domain();
+    let t = temp_dir("bag-stalled");
+    let out = t.join("run");
+    let status = t.join("status.json");
+    let child = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["--mode", "lockstep", "-q", "--status-file"])
+        .arg(&status)
+        .arg("--out")
+        .arg(&out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(90);
+    let pid = loop {
+        assert!(Instant::now() < deadline, "the run did not reach step 20");
+        let v = std::fs::read_to_string(&status)
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
+        if let Some(v) = v {
+            if v["closed"].as_u64().is_some_and(|c| c >= 20) {
+                break v["pids"]["/recorder"].as_u64().expect("recorder pid");
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let pid = pid.to_string();
+    assert!(Command::new("kill")
+        .args(["-STOP", &pid])
+        .status()
+        .unwrap()
+        .success());
+    // The rest of the run (280 steps) and the nodes' shutdown happen now.
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(Command::new("kill")
+        .args(["-CONT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = check_bag(&out.join("bag"));
+    assert_counts(&v, &json(&out.join("summary.json")));
 }
 
 #[test]
