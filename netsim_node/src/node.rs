@@ -242,9 +242,15 @@ fn deliver(
             receiver: i as u32,
             sequences,
         };
-        host.publish(&outs.packets[i - 1], p.clone());
-        host.publish(&outs.control[i - 1], c.clone());
         sent.push((p, c));
+    }
+    // Agents first: their step is the longer path to the step's end
+    // (agent, observer, relay); controllers answer the relay directly.
+    for (i, (_, c)) in sent.iter().enumerate() {
+        host.publish(&outs.control[i], c.clone());
+    }
+    for (i, (p, _)) in sent.iter().enumerate() {
+        host.publish(&outs.packets[i], p.clone());
     }
     sent
 }
@@ -400,6 +406,7 @@ async fn run_relay(
     );
     let subscribers = sc.subscriber_lists();
     let steps = sc.steps;
+    let mut closed_msgs: Vec<StepDone> = Vec::new();
     loop {
         // Hand over what is due, and close steps, as far as possible.
         loop {
@@ -459,7 +466,7 @@ async fn run_relay(
                             step: k,
                             sent: 0,
                         };
-                        host.publish(&closed_pub, m);
+                        closed_msgs.push(m);
                     }
                     host.counters.last_step = Some(k);
                     closed += 1;
@@ -477,6 +484,11 @@ async fn run_relay(
             if !progressed {
                 break;
             }
+        }
+        // After the next step's deliveries: the launcher's collector reads
+        // these, no node of the step waits for them.
+        for m in closed_msgs.drain(..) {
+            host.publish(&closed_pub, m);
         }
         if closed >= steps {
             break;

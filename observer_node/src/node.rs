@@ -195,8 +195,8 @@ where
             } else if st.fired {
                 host.counters.warning = None;
             }
-            host.publish(&est_pub, e.clone());
-            host.publish(&trig_pub, t.clone());
+            // What the relay waits for first (the step's critical path),
+            // then what the collector and the recorder read.
             let packet_copy = packet.clone();
             let sent = if let Some(p) = packet {
                 host.publish(&packet_pub, p);
@@ -206,6 +206,8 @@ where
                 0
             };
             host.step_done(next, sent);
+            host.publish(&est_pub, e.clone());
+            host.publish(&trig_pub, t.clone());
             last_sent = Some((e, t, packet_copy, sent));
             next += 1;
         }
