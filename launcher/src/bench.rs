@@ -244,7 +244,7 @@ fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Vec<f64>, String> {
         let mut node = ctx
             .new_node(
                 ros2_client::NodeName::new("/", "ftc_bench").map_err(|e| e.to_string())?,
-                ros2_client::NodeOptions::new(),
+                ros2_client::NodeOptions::new().sim_time_reader(false),
             )
             .map_err(|e| format!("{e:?}"))?;
         let publ = create_publisher::<TriggerPacket>(&mut node, "/leader/packet", QosClass::Step)?;

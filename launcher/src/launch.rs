@@ -451,7 +451,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let mut node = ctx
         .new_node(
             NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,
-            NodeOptions::new().enable_rosout(true),
+            NodeOptions::new()
+                .enable_rosout(true)
+                .sim_time_reader(false),
         )
         .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
     let ready_sub = create_subscription::<StepDone>(&mut node, topics::READY, QosClass::Step)?;

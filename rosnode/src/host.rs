@@ -77,8 +77,12 @@ impl NodeHost {
         let (tx, params_rx) = mpsc::unbounded_channel();
         let live = Arc::new(AtomicBool::new(false));
         let live_v = live.clone();
+        // The nodes read /clock themselves (as rosgraph_msgs/Clock) where
+        // they need it; ros2-client's own reader would be one more reader
+        // of every /clock sample per node.
         let mut opts = NodeOptions::new()
             .enable_rosout(true)
+            .sim_time_reader(false)
             .parameter_validator(Box::new(move |name, value| {
                 if !live_v.load(Ordering::SeqCst) {
                     return Ok(()); // declaration of the initial values

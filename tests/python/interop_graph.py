@@ -24,9 +24,9 @@ Counting rule (how a table cell becomes a set of nodes):
   * then the probe itself: +1 subscriber on every suite topic (it subscribes
     to all of them) and +1 publisher on /rosout and on /parameter_events
     (rclpy's own publishers there).
-For /clock only the endpoints typed rosgraph_msgs/msg/Clock are counted
-against the table: ros2-client's spinner adds a reader typed
-builtin_interfaces/msg/Time to /clock in every node (reported as a note).
+/clock is counted like every other topic: the suite's nodes turn off
+ros2-client's own /clock reader (typed builtin_interfaces/msg/Time), so
+every endpoint on /clock is a rosgraph_msgs/msg/Clock one.
 """
 
 import argparse
@@ -192,15 +192,11 @@ def main():
                 absent.append(name)
                 continue
             types = names_types[name]
-            if name == "/clock":
-                if t["type"] not in types:
-                    bad_types.append((name, types))
-            elif types != [t["type"]]:
+            if types != [t["type"]]:
                 bad_types.append((name, types))
         res.append((not absent, "get_topic_names_and_types() lists every suite topic",
                     f"absent {absent}" if absent else f"{len(topics)} topics"))
-        res.append((not bad_types, "each suite topic has the table's type "
-                    "(/clock: rosgraph_msgs/msg/Clock among its types)",
+        res.append((not bad_types, "each suite topic has the table's type, and only it",
                     f"{bad_types}" if bad_types else f"/clock types {clock_types}"))
         count_bad, who_bad, qos_bad = [], [], []
         for name, t in sorted(topics.items()):
@@ -208,12 +204,7 @@ def main():
             want_sub = len(t["subs"]) + 1
             pinfo = node.get_publishers_info_by_topic(name)
             sinfo = node.get_subscriptions_info_by_topic(name)
-            if name == "/clock":
-                pinfo = [i for i in pinfo if i.topic_type == t["type"]]
-                sinfo = [i for i in sinfo if i.topic_type == t["type"]]
-                npub, nsub = len(pinfo), len(sinfo)
-            else:
-                npub, nsub = node.count_publishers(name), node.count_subscribers(name)
+            npub, nsub = node.count_publishers(name), node.count_subscribers(name)
             if npub != want_pub or nsub != want_sub:
                 count_bad.append(f"{name}: publishers {npub} (table {want_pub}), "
                                  f"subscribers {nsub} (table {want_sub})")
@@ -271,11 +262,6 @@ def main():
     c.note(f"topics not in the table: {extra}")
     for x in extra:
         c.note(f"  {x}: {node.count_publishers(x)} publishers, {node.count_subscribers(x)} subscribers")
-    times = [i for i in node.get_subscriptions_info_by_topic("/clock")
-             if i.topic_type == "builtin_interfaces/msg/Time"]
-    c.note(f"/clock also has {len(times)} readers typed builtin_interfaces/msg/Time "
-           f"(node {sorted({(i.node_namespace, i.node_name) for i in times})}): ros2-client's "
-           f"spinner; count_subscribers('/clock') = {node.count_subscribers('/clock')}")
     return c.finish(a.result)
 
 
