@@ -94,6 +94,9 @@ pub struct DdsBenchArgs {
     /// Pings through the relay for the latency measurement.
     #[arg(long, default_value_t = 2000)]
     pings: usize,
+    /// Only the latency measurement (no lockstep runs).
+    #[arg(long)]
+    latency_only: bool,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -153,7 +156,12 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
     let mut report = Vec::new();
     // The graph as `ftc launch --out` runs it (with the recorder writing
     // the bag), and without the recorder (the control graph alone).
-    for (container, record) in [(false, true), (false, false), (true, true), (true, false)] {
+    let configs: &[(bool, bool)] = if a.latency_only {
+        &[]
+    } else {
+        &[(false, true), (false, false), (true, true), (true, false)]
+    };
+    for &(container, record) in configs {
         let mut rates = Vec::new();
         for _ in 0..a.repeat.max(1) {
             match launch_rate(&a, container, record, domain) {
@@ -177,16 +185,30 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         report.push(median(rates));
     }
     match relay_latency(&a, domain) {
-        Ok(mut lat) => {
-            lat.sort_by(|x, y| x.total_cmp(y));
-            let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
+        Ok(lat) => {
+            let q = |v: &[f64], p: f64| {
+                let mut v = v.to_vec();
+                v.sort_by(|x, y| x.total_cmp(y));
+                v[((v.len() - 1) as f64 * p).round() as usize]
+            };
+            for (label, v) in [
+                ("through the relay (2 DDS hops)", &lat.relay),
+                ("direct, no relay (1 DDS hop)", &lat.direct),
+            ] {
+                println!(
+                    "latency {label} (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
+                    q(v, 0.5),
+                    q(v, 0.9),
+                    q(v, 0.99),
+                    q(v, 1.0),
+                    v.len()
+                );
+            }
             println!(
-                "relay latency per hop, passthrough (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
-                q(0.5),
-                q(0.9),
-                q(0.99),
-                lat[lat.len() - 1],
-                lat.len()
+                "relay's added latency per hop (us): p50 {:.0}, p90 {:.0}, p99 {:.0} (relay path minus direct path, quantile by quantile)",
+                q(&lat.relay, 0.5) - q(&lat.direct, 0.5),
+                q(&lat.relay, 0.9) - q(&lat.direct, 0.9),
+                q(&lat.relay, 0.99) - q(&lat.direct, 0.99)
             );
         }
         Err(e) => {
@@ -215,11 +237,19 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown CPU".into())
 }
 
-/// One-way latency of packets through a relay in passthrough mode: this
-/// process publishes a trigger packet of the leader, the relay (its own
-/// process) forwards it at once to follower 1's packets_in, this process
-/// receives it. Microseconds per packet.
-fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Vec<f64>, String> {
+/// One-way latencies, microseconds: through a relay in passthrough mode
+/// (this process publishes a trigger packet of the leader on one DDS
+/// participant, the relay, its own process, forwards it at once to
+/// follower 1's packets_in, which this process reads on a second
+/// participant) and, as the baseline, direct (the same packet from the
+/// first participant to the second, no relay). Pings alternate between
+/// the two paths, so both see the same machine.
+pub struct Latency {
+    pub relay: Vec<f64>,
+    pub direct: Vec<f64>,
+}
+
+fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Latency, String> {
     use ftc_msgs::ftc_msgs::{PacketDelivery, TriggerPacket};
     use ftc_rosnode::host::{create_publisher, create_subscription};
     use ftc_rosnode::topics::QosClass;
@@ -240,25 +270,37 @@ fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Vec<f64>, String> {
         .build()
         .map_err(|e| e.to_string())?;
     let result = rt.block_on(async {
-        let ctx = ftc_rosnode::context()?;
-        let mut node = ctx
-            .new_node(
-                ros2_client::NodeName::new("/", "ftc_bench").map_err(|e| e.to_string())?,
+        let node = |ctx: &ros2_client::Context, name: &str| {
+            ctx.new_node(
+                ros2_client::NodeName::new("/", name).map_err(|e| e.to_string())?,
                 ros2_client::NodeOptions::new().sim_time_reader(false),
             )
-            .map_err(|e| format!("{e:?}"))?;
-        let publ = create_publisher::<TriggerPacket>(&mut node, "/leader/packet", QosClass::Step)?;
+            .map_err(|e| format!("{e:?}"))
+        };
+        let ctx_tx = ftc_rosnode::context()?;
+        let ctx_rx = ftc_rosnode::context()?;
+        let mut tx = node(&ctx_tx, "ftc_bench_tx")?;
+        let mut rx = node(&ctx_rx, "ftc_bench_rx")?;
+        let publ = create_publisher::<TriggerPacket>(&mut tx, "/leader/packet", QosClass::Step)?;
+        let direct_pub =
+            create_publisher::<TriggerPacket>(&mut tx, "/ftc_bench/direct", QosClass::Step)?;
         let sub = create_subscription::<PacketDelivery>(
-            &mut node,
+            &mut rx,
             "/follower_1/packets_in",
             QosClass::Deliveries,
         )?;
-        let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
-        tokio::spawn(async move {
-            let _ = spinner.spin().await;
-        });
+        let direct_sub =
+            create_subscription::<TriggerPacket>(&mut rx, "/ftc_bench/direct", QosClass::Step)?;
+        for n in [&mut tx, &mut rx] {
+            let spinner = n.spinner().map_err(|e| format!("{e:?}"))?;
+            tokio::spawn(async move {
+                let _ = spinner.spin().await;
+            });
+        }
         let stream = sub.async_stream();
         futures::pin_mut!(stream);
+        let direct_stream = direct_sub.async_stream();
+        futures::pin_mut!(direct_stream);
         let packet = |k: u64| TriggerPacket {
             agent: 0,
             stamp_step: k,
@@ -267,37 +309,59 @@ fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Vec<f64>, String> {
             u: vec![0.0],
             ..Default::default()
         };
-        // Warm up until the path works (discovery).
+        // Warm up until both paths work (discovery).
         let deadline = Instant::now() + std::time::Duration::from_secs(30);
         let mut k = 0u64;
-        'warm: loop {
+        let (mut relay_up, mut direct_up) = (false, false);
+        while !(relay_up && direct_up) {
             if Instant::now() > deadline {
-                return Err("no answer from the relay within 30 s".to_string());
+                return Err(format!(
+                    "no answer within 30 s (relay path {relay_up}, direct path {direct_up})"
+                ));
             }
             k += 1;
             let _ = publ.publish(packet(k));
+            let _ = direct_pub.publish(packet(k));
             let until = tokio::time::sleep(std::time::Duration::from_millis(200));
             tokio::pin!(until);
             loop {
                 tokio::select! {
-                    Some(Ok((m, _))) = stream.next() => if m.step == k { break 'warm; },
+                    Some(Ok((m, _))) = stream.next() => if m.step == k { relay_up = true; },
+                    Some(Ok((m, _))) = direct_stream.next() => if m.stamp_step == k { direct_up = true; },
                     _ = &mut until => break,
+                }
+                if relay_up && direct_up {
+                    break;
                 }
             }
         }
-        let mut lat = Vec::with_capacity(a.pings);
+        let mut lat = Latency {
+            relay: Vec::with_capacity(a.pings),
+            direct: Vec::with_capacity(a.pings),
+        };
+        let timeout = std::time::Duration::from_secs(5);
         for _ in 0..a.pings {
             k += 1;
             let t = Instant::now();
             publ.publish(packet(k)).map_err(|e| format!("{e:?}"))?;
             loop {
-                match tokio::time::timeout(std::time::Duration::from_secs(5), stream.next()).await {
+                match tokio::time::timeout(timeout, stream.next()).await {
                     Ok(Some(Ok((m, _)))) if m.step == k => break,
                     Ok(_) => continue,
-                    Err(_) => return Err(format!("ping {k} lost")),
+                    Err(_) => return Err(format!("relay ping {k} lost")),
                 }
             }
-            lat.push(t.elapsed().as_secs_f64() * 1e6);
+            lat.relay.push(t.elapsed().as_secs_f64() * 1e6);
+            let t = Instant::now();
+            direct_pub.publish(packet(k)).map_err(|e| format!("{e:?}"))?;
+            loop {
+                match tokio::time::timeout(timeout, direct_stream.next()).await {
+                    Ok(Some(Ok((m, _)))) if m.stamp_step == k => break,
+                    Ok(_) => continue,
+                    Err(_) => return Err(format!("direct ping {k} lost")),
+                }
+            }
+            lat.direct.push(t.elapsed().as_secs_f64() * 1e6);
         }
         Ok(lat)
     });
