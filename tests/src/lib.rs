@@ -228,3 +228,37 @@ pub fn bag_fields(bag: &Path, topic: &str, fields: &str) -> Vec<Vec<i64>> {
     assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
     serde_json::from_slice(&v.stdout).expect("bag_field.py prints JSON rows")
 }
+
+/// What `ftc launch --status-file` last wrote once the relay has closed
+/// `step` (the run's pids are in it); panics after 90 s.
+pub fn status_when_closed(status: &Path, step: u64) -> serde_json::Value {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+    loop {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the run did not reach step {step}"
+        );
+        let v = std::fs::read_to_string(status)
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
+        if let Some(v) = v {
+            if v["closed"].as_u64().is_some_and(|c| c >= step) {
+                return v;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// Stops process `pid` (SIGSTOP) for `d`, then continues it (SIGCONT).
+pub fn stall(pid: u32, d: std::time::Duration) {
+    let pid = pid.to_string();
+    for (sig, wait) in [("-STOP", d), ("-CONT", std::time::Duration::ZERO)] {
+        let ok = std::process::Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(ok, "kill {sig} {pid} failed");
+        std::thread::sleep(wait);
+    }
+}

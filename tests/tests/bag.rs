@@ -8,7 +8,7 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{binary, domain, repo, ros_env, ros_python, temp_dir};
+use ftc_tests::{binary, domain, repo, ros_env, ros_python, stall, status_when_closed, temp_dir};
 
 fn check_bag(bag: &std::path::Path) -> serde_json::Value {
     let out = Command::new(ros_python())
@@ -180,32 +180,11 @@ fn a_recorder_stalled_as_the_run_ends_loses_no_message() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(90);
-    let pid = loop {
-        assert!(Instant::now() < deadline, "the run did not reach step 20");
-        let v = std::fs::read_to_string(&status)
-            .ok()
-            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
-        if let Some(v) = v {
-            if v["closed"].as_u64().is_some_and(|c| c >= 20) {
-                break v["pids"]["/recorder"].as_u64().expect("recorder pid");
-            }
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
-    let pid = pid.to_string();
-    assert!(Command::new("kill")
-        .args(["-STOP", &pid])
-        .status()
-        .unwrap()
-        .success());
+    let pid = status_when_closed(&status, 20)["pids"]["/recorder"]
+        .as_u64()
+        .expect("recorder pid");
     // The rest of the run (280 steps) and the nodes' shutdown happen now.
-    std::thread::sleep(Duration::from_millis(1500));
-    assert!(Command::new("kill")
-        .args(["-CONT", &pid])
-        .status()
-        .unwrap()
-        .success());
+    stall(pid as u32, Duration::from_millis(1500));
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v = check_bag(&out.join("bag"));

@@ -5,7 +5,9 @@
 
 use std::process::Command;
 
-use ftc_tests::{assert_launched, binary, domain, launch, read, repo, sim, temp_dir};
+use ftc_tests::{
+    assert_launched, binary, domain, launch, read, repo, sim, stall, status_when_closed, temp_dir,
+};
 
 fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
     assert!(
@@ -213,7 +215,7 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
 #[test]
 fn a_stalled_collector_loses_no_row() {
     use std::process::Stdio;
-    use std::time::{Duration, Instant};
+    use std::time::Duration;
     let t = temp_dir("stalled-collector");
     sim("paper_tuned", &t.join("sim"), &["--steps", "1000"]);
     let d = domain();
@@ -238,30 +240,8 @@ fn a_stalled_collector_loses_no_row() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(90);
-    loop {
-        assert!(Instant::now() < deadline, "the run did not reach step 100");
-        let closed = std::fs::read_to_string(&status)
-            .ok()
-            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
-            .and_then(|v| v["closed"].as_u64());
-        if closed.is_some_and(|c| c >= 100) {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let pid = child.id().to_string();
-    assert!(Command::new("kill")
-        .args(["-STOP", &pid])
-        .status()
-        .unwrap()
-        .success());
-    std::thread::sleep(Duration::from_secs(2));
-    assert!(Command::new("kill")
-        .args(["-CONT", &pid])
-        .status()
-        .unwrap()
-        .success());
+    status_when_closed(&status, 100);
+    stall(child.id(), Duration::from_secs(2));
     let o = child.wait_with_output().unwrap();
     assert!(
         o.status.success(),
