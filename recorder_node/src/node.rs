@@ -231,7 +231,7 @@ async fn run_recorder(
                     if !want {
                         continue;
                     }
-                    // ros2-client's own /clock reader uses another type: record the ROS one.
+                    // A ros2-client node outside the suite may read /clock typed builtin_interfaces/Time: record the ROS one.
                     if name == topics::CLOCK && ty != "rosgraph_msgs/msg/Clock" {
                         continue;
                     }
