@@ -16,7 +16,7 @@ use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, ControlDelivery, FaultCommand}
 use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_params::model::load;
 use ftc_params::{Fault, FaultKind, FaultShape, Model, Vect};
-use ftc_rosnode::run::{linger, stopped, NodeFuture};
+use ftc_rosnode::run::{linger, stopped};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::time::{step_of, Schedule};
 use ftc_rosnode::topics::{self, QosClass};
@@ -57,21 +57,10 @@ fn sequence_fault(
     }
 }
 
-/// Entry point (binary and container).
-pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
-    struct V(Context, NodeSetup, watch::Receiver<bool>);
-    impl ftc_params::DimVisitor for V {
-        type Output = NodeFuture;
-        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> NodeFuture
-        where
-            DefaultAllocator: Allocator<D, D> + Allocator<D>,
-        {
-            Box::pin(run_dim(self.0, self.1, self.2, d))
-        }
-    }
-    let max = setup.scenario.dims.max_dim();
-    ftc_params::dispatch(max, V(ctx, setup, stop))
-}
+ftc_rosnode::dim_node!(
+    /// Entry point (binary and container).
+    pub fn run => run_dim
+);
 
 /// A run-time fault command as a fault, checked against the scenario.
 pub fn fault_of_command(

@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery};
 use ftc_params::model::load;
 use ftc_params::{Model, Vect};
-use ftc_rosnode::run::{linger, stopped, NodeFuture};
+use ftc_rosnode::run::{linger, stopped};
 use ftc_rosnode::setup::NodeSetup;
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::validate::{self, Reject};
@@ -24,20 +24,7 @@ use tokio::sync::watch;
 
 use crate::{Controller, PacketRef, Receive};
 
-pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
-    struct V(Context, NodeSetup, watch::Receiver<bool>);
-    impl ftc_params::DimVisitor for V {
-        type Output = NodeFuture;
-        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> NodeFuture
-        where
-            DefaultAllocator: Allocator<D, D> + Allocator<D>,
-        {
-            Box::pin(run_dim(self.0, self.1, self.2, d))
-        }
-    }
-    let max = setup.scenario.dims.max_dim();
-    ftc_params::dispatch(max, V(ctx, setup, stop))
-}
+ftc_rosnode::dim_node!(pub fn run => run_dim);
 
 async fn run_dim<D: Dim + Copy + 'static>(
     ctx: Context,

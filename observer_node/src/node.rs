@@ -14,7 +14,7 @@ use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, TriggerPacket, TriggerStatus};
 use ftc_params::model::load;
 use ftc_params::{Model, TriggerLaw};
 use ftc_rosnode::host::as_f64;
-use ftc_rosnode::run::{linger, stopped, NodeFuture};
+use ftc_rosnode::run::{linger, stopped};
 use ftc_rosnode::setup::NodeSetup;
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::validate::{self, Reject};
@@ -64,20 +64,7 @@ pub fn validate_param(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
-pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
-    struct V(Context, NodeSetup, watch::Receiver<bool>);
-    impl ftc_params::DimVisitor for V {
-        type Output = NodeFuture;
-        fn visit<D: Dim + Copy + Send + Sync + 'static>(self, d: D) -> NodeFuture
-        where
-            DefaultAllocator: Allocator<D, D> + Allocator<D>,
-        {
-            Box::pin(run_dim(self.0, self.1, self.2, d))
-        }
-    }
-    let max = setup.scenario.dims.max_dim();
-    ftc_params::dispatch(max, V(ctx, setup, stop))
-}
+ftc_rosnode::dim_node!(pub fn run => run_dim);
 
 async fn run_dim<D: Dim + Copy + 'static>(
     ctx: Context,

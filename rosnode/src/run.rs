@@ -13,6 +13,43 @@ use tokio::sync::watch;
 
 use crate::setup::{NodeSetup, Role};
 
+/// `pub fn run(ctx, setup, stop) -> NodeFuture` of a node whose body
+/// `run_dim(ctx, setup, stop, d)` is generic over the model's padded
+/// dimension `d`: picks the dimension for the scenario
+/// (`ftc_params::dispatch`) and boxes the body.
+#[macro_export]
+macro_rules! dim_node {
+    ($(#[$m:meta])* $vis:vis fn $run:ident => $body:ident) => {
+        $(#[$m])*
+        $vis fn $run(
+            ctx: ::ros2_client::Context,
+            setup: $crate::setup::NodeSetup,
+            stop: ::tokio::sync::watch::Receiver<bool>,
+        ) -> $crate::run::NodeFuture {
+            struct V(
+                ::ros2_client::Context,
+                $crate::setup::NodeSetup,
+                ::tokio::sync::watch::Receiver<bool>,
+            );
+            impl ::ftc_params::DimVisitor for V {
+                type Output = $crate::run::NodeFuture;
+                fn visit<D: ::nalgebra::Dim + Copy + Send + Sync + 'static>(
+                    self,
+                    d: D,
+                ) -> $crate::run::NodeFuture
+                where
+                    ::nalgebra::DefaultAllocator:
+                        ::nalgebra::allocator::Allocator<D, D> + ::nalgebra::allocator::Allocator<D>,
+                {
+                    Box::pin($body(self.0, self.1, self.2, d))
+                }
+            }
+            let max = setup.scenario.dims.max_dim();
+            ::ftc_params::dispatch(max, V(ctx, setup, stop))
+        }
+    };
+}
+
 /// A node's body: runs until its last step, or until `stop` turns true.
 pub type NodeFuture = Pin<Box<dyn Future<Output = Result<(), String>>>>;
 pub type NodeFn = fn(Context, NodeSetup, watch::Receiver<bool>) -> NodeFuture;
