@@ -21,8 +21,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from ftc_msgs.msg import AgentState  # noqa: E402
 
@@ -42,11 +40,7 @@ def main():
     sns = ic.sample_ns(sc)
 
     stop = ic.Stop()
-    ic.init_rclpy()
-    ns, name = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(name, namespace=ns or "/")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(a.fqn)
     act = ic.Activity()
     pub = node.create_publisher(Clock, "/clock", ic.CLOCK_PUB)
     member = ic.Member(node, a.fqn, announce=False)

@@ -19,9 +19,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
 from rclpy.clock import ClockType  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from ftc_msgs.msg import AgentState, StepDone  # noqa: E402
@@ -39,12 +37,8 @@ def main():
     sns = ic.sample_ns(sc)
 
     stop = ic.Stop()
-    ic.init_rclpy()
-    ns, name = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(name, namespace=ns or "/", parameter_overrides=[
+    node, ex = ic.start_node(a.fqn, parameter_overrides=[
         Parameter("use_sim_time", Parameter.Type.BOOL, True)])
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
     act = ic.Activity()
     clocks, leader = [], set()
     member = ic.Member(node, a.fqn, announce=False)

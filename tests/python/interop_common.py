@@ -22,6 +22,7 @@ import time
 try:
     import rclpy
     from rclpy.clock import Clock, ClockType
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -130,6 +131,17 @@ def init_rclpy():
         sys.exit(2)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     return int(os.environ["ROS_DOMAIN_ID"])
+
+
+def start_node(fqn, **options):
+    """init_rclpy(), then the node `fqn` ("/ns/name", "/name" or "name";
+    `options` go to rclpy.create_node) on its own executor: (node, executor)."""
+    init_rclpy()
+    ns, _, name = fqn.rpartition("/")
+    node = rclpy.create_node(name, namespace=ns or "/", **options)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    return node, ex
 
 
 def touch(path, text="up\n"):

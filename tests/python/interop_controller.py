@@ -25,8 +25,6 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
 import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from ftc_msgs.msg import ControlSequence, PacketDelivery, StepDone  # noqa: E402
 
 
@@ -165,10 +163,7 @@ def main():
           f"prediction {law.prediction}, ftc {law.ftc}, feedforward {law.feedforward}", flush=True)
 
     stop = ic.Stop()
-    ic.init_rclpy()
-    node = rclpy.create_node("controller", namespace=ns)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(fqn)
     member = ic.Member(node, fqn, hardware_id=ic.agent_name(me), announce=False)
     cnt = member.counters
     for k in ("messages_in", "messages_out", "sequences", "arrivals_accepted", "arrivals_stale",

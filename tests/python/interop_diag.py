@@ -25,8 +25,6 @@ from collections import defaultdict
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rcl_interfaces.msg import Log  # noqa: E402
 from ftc_msgs.msg import StepDone  # noqa: E402
@@ -50,11 +48,7 @@ def main():
     nodes = a.nodes.split(",")
 
     stop = ic.Stop()
-    ic.init_rclpy()
-    pns, pname = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(pname, namespace=pns or "/")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(a.fqn)
     act = ic.Activity()
     diags = defaultdict(list)  # node -> [(header, status)]
     logs = []

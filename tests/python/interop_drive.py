@@ -20,8 +20,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rcl_interfaces.msg import Log  # noqa: E402
 from ftc_msgs.msg import AgentState, Estimate, FaultCommand  # noqa: E402
 
@@ -45,10 +43,7 @@ def main():
     # The agent's own scenario faults on actuator component 0 would add to ours.
     own = [k for k in sc if k.startswith("faults.") and k.endswith(".agent") and sc[k] == i
            and sc.get(k[:-len("agent")] + "kind") == "actuator"]
-    ic.init_rclpy()
-    node = rclpy.create_node("interop_drive")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node("interop_drive")
     c = ic.Checks("interop_drive")
     c.check(not own, f"{ic.agent_name(i)} has no actuator fault of its own in the scenario",
             f"{own}")

@@ -20,8 +20,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rcl_interfaces.msg import Log  # noqa: E402
 from ftc_msgs.msg import AgentState, StepDone  # noqa: E402
@@ -39,11 +37,7 @@ def main():
     a = ap.parse_args()
     nodes = a.nodes.split(",")
     stop = ic.Stop()
-    ic.init_rclpy()
-    ns, name = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(name, namespace=ns or "/")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(a.fqn)
     member = ic.Member(node, a.fqn, announce=False)
     ready_from = set()
 

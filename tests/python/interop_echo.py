@@ -20,8 +20,6 @@ from collections import defaultdict
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rcl_interfaces.msg import Log  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -48,11 +46,7 @@ def main():
     suite = a.nodes.split(",") if a.nodes else ic.suite_nodes(nf)
 
     stop = ic.Stop()
-    ic.init_rclpy()
-    ns, name = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(name, namespace=ns or "/")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(a.fqn)
     act = ic.Activity()
     got = defaultdict(list)  # (topic, agent or None) -> [msg]
 

@@ -39,8 +39,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 
 UNKNOWN = ("_NODE_NAME_UNKNOWN_", "_CREATED_BY_BARE_DDS_APP_")
@@ -159,11 +157,8 @@ def main():
     c.check(not unknown_terms, "every publishers/subscribers cell can be read with the counting rule",
             f"unknown terms {unknown_terms}" if unknown_terms else f"{len(topics)} topics")
 
-    ic.init_rclpy()
-    node = rclpy.create_node("interop_graph")
+    node, ex = ic.start_node("interop_graph")
     me = node.get_fully_qualified_name()
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
     subs = []
     for name, t in sorted(topics.items()):
         try:

@@ -23,8 +23,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import (DescribeParameters, GetParameters, ListParameters,  # noqa: E402
                                 SetParameters)
@@ -93,10 +91,7 @@ def main():
     nf = int(sc["topology.followers"])
     tau_bar = int(sc.get("network.tau_bar", 1))
     ns = ic.agent_ns(a.agent)
-    ic.init_rclpy()
-    node = rclpy.create_node("interop_params")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node("interop_params")
     c = ic.Checks("interop_params")
 
     trig, est, stats, deliveries = {}, {}, [], []

@@ -14,8 +14,6 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import interop_common as ic  # noqa: E402
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from ftc_msgs.msg import StepDone  # noqa: E402
 
 
@@ -26,11 +24,7 @@ def main():
     ap.add_argument("--result")
     a = ap.parse_args()
     stop = ic.Stop()
-    ic.init_rclpy()
-    ns, name = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(name, namespace=ns or "/")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(a.fqn)
     member = ic.Member(node, a.fqn, diagnostics=False, announce=False)
     closed = []
 

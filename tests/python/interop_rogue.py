@@ -32,7 +32,6 @@ import interop_common as ic  # noqa: E402
 
 import rclpy  # noqa: E402
 import rclpy.signals  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Header, String  # noqa: E402
@@ -79,11 +78,7 @@ def main():
     n, m, p, qa, tau, nf = (int(x) for x in a.dims.split(","))
     sns = ic.sample_ns(sc)
     stop = ic.Stop()
-    ic.init_rclpy()
-    ns, name = a.fqn.rsplit("/", 1)
-    node = rclpy.create_node(name, namespace=ns or "/")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = ic.start_node(a.fqn)
     member = ic.Member(node, a.fqn, announce=False)
     exp_pre = Expect()   # sent before the run starts: every one must be counted
     exp_run = Expect()   # sent during the run (some may reach a node as it stops)
@@ -114,7 +109,7 @@ def main():
     # (one participant cannot hold two types under one name).
     ctx2 = rclpy.Context()
     rclpy.init(context=ctx2, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node2 = rclpy.create_node(name + "_wrong_type", namespace=ns or "/", context=ctx2)
+    node2 = rclpy.create_node(node.get_name() + "_wrong_type", namespace=node.get_namespace(), context=ctx2)
     wrong_type = [node2.create_publisher(String, t, ic.STEP_PUB)
                   for t in ("/follower_1/output", "/follower_1/control_in", "/ftc/step_done")]
 
