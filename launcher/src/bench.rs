@@ -185,12 +185,11 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         report.push(median(rates));
     }
     match relay_latency(&a, domain) {
-        Ok(lat) => {
-            let q = |v: &[f64], p: f64| {
-                let mut v = v.to_vec();
-                v.sort_by(|x, y| x.total_cmp(y));
-                v[((v.len() - 1) as f64 * p).round() as usize]
-            };
+        Ok(mut lat) => {
+            lat.relay.sort_by(|x, y| x.total_cmp(y));
+            lat.direct.sort_by(|x, y| x.total_cmp(y));
+            // Quantile of a sorted sample.
+            let q = |v: &[f64], p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
             for (label, v) in [
                 ("through the relay (2 DDS hops)", &lat.relay),
                 ("direct, no relay (1 DDS hop)", &lat.direct),
@@ -247,6 +246,26 @@ fn cpu_model() -> String {
 pub struct Latency {
     pub relay: Vec<f64>,
     pub direct: Vec<f64>,
+}
+
+/// Reads `stream` until the message of step `k` (at most 5 s).
+async fn until_step<M, I, E, S>(
+    stream: &mut S,
+    k: u64,
+    step: impl Fn(&M) -> u64,
+    path: &str,
+) -> Result<(), String>
+where
+    S: futures::Stream<Item = Result<(M, I), E>> + Unpin,
+{
+    use futures::StreamExt;
+    loop {
+        match tokio::time::timeout(std::time::Duration::from_secs(5), stream.next()).await {
+            Ok(Some(Ok((m, _)))) if step(&m) == k => return Ok(()),
+            Ok(_) => continue,
+            Err(_) => return Err(format!("{path} ping {k} lost")),
+        }
+    }
 }
 
 fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Latency, String> {
@@ -339,28 +358,15 @@ fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Latency, String> {
             relay: Vec::with_capacity(a.pings),
             direct: Vec::with_capacity(a.pings),
         };
-        let timeout = std::time::Duration::from_secs(5);
         for _ in 0..a.pings {
             k += 1;
             let t = Instant::now();
             publ.publish(packet(k)).map_err(|e| format!("{e:?}"))?;
-            loop {
-                match tokio::time::timeout(timeout, stream.next()).await {
-                    Ok(Some(Ok((m, _)))) if m.step == k => break,
-                    Ok(_) => continue,
-                    Err(_) => return Err(format!("relay ping {k} lost")),
-                }
-            }
+            until_step(&mut stream, k, |m| m.step, "relay").await?;
             lat.relay.push(t.elapsed().as_secs_f64() * 1e6);
             let t = Instant::now();
             direct_pub.publish(packet(k)).map_err(|e| format!("{e:?}"))?;
-            loop {
-                match tokio::time::timeout(timeout, direct_stream.next()).await {
-                    Ok(Some(Ok((m, _)))) if m.stamp_step == k => break,
-                    Ok(_) => continue,
-                    Err(_) => return Err(format!("direct ping {k} lost")),
-                }
-            }
+            until_step(&mut direct_stream, k, |m| m.stamp_step, "direct").await?;
             lat.direct.push(t.elapsed().as_secs_f64() * 1e6);
         }
         Ok(lat)

@@ -148,21 +148,13 @@ pub async fn flushed<F: Future>(body: F, max_wait: std::time::Duration) -> F::Ou
     let reg: Rc<RefCell<Vec<Arc<dyn Flush>>>> = Rc::default();
     let out = WRITERS.scope(reg.clone(), body).await;
     let writers = std::mem::take(&mut *reg.borrow_mut());
-    let done: RefCell<Vec<bool>> = RefCell::new(vec![false; writers.len()]);
-    let waits = writers.iter().enumerate().map(|(i, w)| {
-        let done = &done;
-        async move {
-            w.acknowledged().await;
-            done.borrow_mut()[i] = true;
-        }
-    });
-    let res = tokio::time::timeout(max_wait, futures::future::join_all(waits)).await;
-    if res.is_err() {
+    let waits = futures::future::join_all(writers.iter().map(|w| w.acknowledged()));
+    if tokio::time::timeout(max_wait, waits).await.is_err() {
+        use futures::FutureExt;
         let left: Vec<&str> = writers
             .iter()
-            .zip(done.borrow().iter())
-            .filter(|(_, d)| !**d)
-            .map(|(w, _)| w.topic())
+            .filter(|w| w.acknowledged().now_or_never().is_none())
+            .map(|w| w.topic())
             .collect();
         log::warn!(
             "leaving with samples not acknowledged after {:?} on {left:?} (a reader may be gone)",
