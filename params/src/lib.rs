@@ -16,6 +16,7 @@ pub mod reader;
 pub mod rng;
 pub mod rosparams;
 pub mod scenario;
+pub mod validate;
 
 pub use error::ParamError;
 pub use model::{dispatch, padded_dim, DimVisitor, Mat, Model, Vect};

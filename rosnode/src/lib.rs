@@ -17,7 +17,7 @@ pub mod run;
 pub mod setup;
 pub mod time;
 pub mod topics;
-pub mod validate;
+pub use ftc_params::validate;
 
 pub use args::{ArgError, RosArgs};
 pub use diag::Counters;

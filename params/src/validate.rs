@@ -1,5 +1,6 @@
-//! Checks on incoming messages. A message that fails is refused and
-//! counted under `rejected:<reason>`; it never reaches a core.
+//! Checks on incoming messages, shared by the nodes and their state
+//! machines (no I/O). A message that fails is refused and counted under
+//! `rejected:<reason>`; it never reaches a core.
 
 /// Why a message was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
