@@ -33,7 +33,10 @@
     trigger:
       law: predictive
       lambda: 1.0
-      mu: 0.1                  # the paper: 1; with mu / lambda = 1 the threshold outgrows ||e|| once ||x_hat|| > 1
+      mu: 0.05                 # the paper: 1; with mu / lambda = 1 the threshold outgrows ||e|| once ||x_hat|| > 1
+                               # (0.1 before c was certified over the network: with the smaller c = 0.195
+                               # it leaves follower 2's ramp sensor fault silent with ||e|| just above eps
+                               # for 50 steps in 3 of seeds 1..6; 0.05 in none)
       h: 1.0
       sigma0: 0.5
       eps: 0.02

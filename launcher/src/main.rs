@@ -8,6 +8,7 @@ mod export_bag;
 mod launch;
 mod plot;
 mod report;
+mod stability;
 mod sweep;
 
 use std::path::PathBuf;
@@ -51,6 +52,8 @@ enum Cmd {
     Plot(plot::PlotArgs),
     /// Run a scenario and its ablations, draw every figure, write report.md.
     Report(report::ReportArgs),
+    /// The networked loop's certified radius against c and tau_bar.
+    Stability(stability::StabilityArgs),
 }
 
 #[derive(Args)]
@@ -123,6 +126,15 @@ impl ScenarioArgs {
         let file = ParamFile::load(&self.scenario)?;
         Scenario::from_file(&file, &self.overrides()?)
     }
+
+    /// `load` with `allow_unstable: true`: for commands that study
+    /// unstable loops rather than run them.
+    pub fn load_unchecked(&self) -> Result<Scenario, ParamError> {
+        let file = ParamFile::load(&self.scenario)?;
+        let mut o = self.overrides()?;
+        o.insert("allow_unstable".into(), ParamValue::Bool(true));
+        Scenario::from_file(&file, &o)
+    }
 }
 
 #[derive(Args)]
@@ -146,7 +158,7 @@ struct CheckArgs {
     scenario: ScenarioArgs,
 }
 
-fn fail_input(e: impl std::fmt::Display) -> ExitCode {
+pub(crate) fn fail_input(e: impl std::fmt::Display) -> ExitCode {
     eprintln!("error: {e}");
     ExitCode::from(2)
 }
@@ -227,8 +239,13 @@ fn cmd_check(a: CheckArgs) -> ExitCode {
                 sc.network.tau_bar
             );
             println!(
-                "spectral radii: observer {:.4}, A - BK {:.4}, consensus {:.4}",
-                sc.radii.observer, sc.radii.controller, sc.radii.consensus
+                "spectral radii: observer {:.4}, A - BK {:.4}, consensus {:.4}, network {:.4} at {}, network_random {:.4}",
+                sc.radii.observer,
+                sc.radii.controller,
+                sc.radii.consensus,
+                sc.radii.network,
+                sc.radii.network_pair,
+                ftc_sim::certify::network_random(&sc)
             );
             println!("{}", sc.coupling_note());
             ExitCode::SUCCESS
@@ -299,6 +316,7 @@ fn main() -> ExitCode {
         Cmd::Design(a) => cmd_design(a),
         Cmd::Plot(a) => plot::run(a),
         Cmd::Report(a) => report::run(a),
+        Cmd::Stability(a) => stability::run(a),
         Cmd::Export(ExportArgs {
             scenario,
             csv: Some(dir),

@@ -50,7 +50,19 @@ fn sim_writes_outputs_and_same_seed_gives_same_bytes() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(a.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["steps"], 300);
-    assert!((summary["coupling"].as_f64().unwrap() - 0.582).abs() < 1e-9);
+    // `auto`: the c minimising the networked loop's radius (docs/model.md).
+    assert!((summary["coupling"].as_f64().unwrap() - 0.195).abs() < 1e-9);
+    let radii = &summary["spectral_radii"];
+    assert!(
+        (radii["network"].as_f64().unwrap() - 0.7926).abs() < 1e-4,
+        "{radii}"
+    );
+    assert_eq!(radii["network_pair"], serde_json::json!([3, 1]));
+    let random = radii["network_random"].as_f64().unwrap();
+    assert!(
+        random > radii["observer"].as_f64().unwrap() && random < 1.0,
+        "{radii}"
+    );
     let csv = std::fs::read_to_string(a.join("trajectory.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 300 * 5);
 }
@@ -183,7 +195,9 @@ fn check_reports_radii_and_c() {
     let s = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success());
     assert!(
-        s.contains("consensus 0.7760") && s.contains("c = 0.582"),
+        s.contains("consensus 0.7922")
+            && s.contains("network 0.7926 at (tau_s, tau_a) = (3, 1)")
+            && s.contains("c = 0.195"),
         "{s}"
     );
 }

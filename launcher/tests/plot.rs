@@ -124,9 +124,10 @@ fn report_on_paper_writes_runs_figures_and_markdown() {
     for r in runs {
         assert!(md.contains(&format!("\n| {r} | `")), "no table row for {r}");
     }
-    // The main run of paper.yaml: 1161 of 1200 follower-steps, 1 stall.
+    // The main run of paper.yaml (c = 0.195, certified over the network):
+    // 1173 of 1200 follower-steps, 1 stall.
     assert!(
-        md.contains("| main | `-` | 1161 / 1200 (96.8%) |"),
+        md.contains("| main | `-` | 1173 / 1200 (97.8%) |"),
         "main row: {md}"
     );
     assert!(md.contains("| periodic | `--trigger periodic` | 1200 / 1200 (100.0%) |"));

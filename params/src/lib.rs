@@ -12,6 +12,7 @@ pub mod error;
 pub mod fpu;
 pub mod linalg;
 pub mod model;
+pub mod netloop;
 pub mod reader;
 pub mod rng;
 pub mod rosparams;

@@ -10,6 +10,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::error::{did_you_mean, ParamError};
 use crate::linalg;
+use crate::netloop::{self, DelayPair, NetLoop};
 use crate::reader::Reader;
 use crate::rosparams::{ParamFile, ParamMap, ParamValue};
 
@@ -274,6 +275,14 @@ pub struct Radii {
     pub consensus: f64,
     /// The same at c = 1 (the paper as printed).
     pub consensus_c1: f64,
+    /// The networked loop's radius (docs/model.md, "Stability of the
+    /// networked loop"): the worst over the constant delay pairs the
+    /// scenario's laws can produce, the observer's radius included.
+    pub network: f64,
+    /// The same without the observer (what `coupling: auto` minimises).
+    pub network_loop: f64,
+    /// The delay pair that gives it.
+    pub network_pair: DelayPair,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -386,6 +395,73 @@ fn unique_eigs(ls: &DMatrix<f64>) -> Vec<f64> {
         }
     }
     out
+}
+
+/// `gains.coupling`: `auto` (the default) or a number > 0.
+fn read_coupling_mode(r: &Reader) -> Result<CouplingMode, ParamError> {
+    match r.string_opt("gains.coupling") {
+        Ok(Some("auto")) | Ok(None) => Ok(CouplingMode::Auto),
+        Ok(Some(other)) => Err(err(
+            "gains.coupling",
+            format!("value '{other}' is neither 'auto' nor a number > 0"),
+        )),
+        Err(_) => {
+            let c = r.f64_req("gains.coupling")?;
+            if c <= 0.0 {
+                return Err(err(
+                    "gains.coupling",
+                    format!("value {c} must be > 0, or 'auto'"),
+                ));
+            }
+            Ok(CouplingMode::Fixed(c))
+        }
+    }
+}
+
+/// Refuses a loop that cannot work: an unstable observer, A - BK, the
+/// undelayed consensus, or the networked loop at its worst delay pair.
+fn check_radii(
+    radii: &Radii,
+    coupling: f64,
+    lbar_name: &str,
+    net_loop: &NetLoop,
+    pairs: &[DelayPair],
+) -> Result<(), ParamError> {
+    if radii.observer >= 1.0 {
+        return Err(err(
+            lbar_name,
+            format!("gives spectral radius rho(Abar - Lbar Cbar) = {:.4} >= 1: the observer diverges (set allow_unstable: true to run it anyway)", radii.observer),
+        ));
+    }
+    if radii.controller >= 1.0 {
+        return Err(err(
+            "gains.K",
+            format!("gives spectral radius rho(A - B K) = {:.4} >= 1 (set allow_unstable: true to run it anyway)", radii.controller),
+        ));
+    }
+    if radii.consensus >= 1.0 {
+        return Err(err(
+            "gains.coupling",
+            format!(
+                "c = {coupling} gives consensus spectral radius rho(I (x) A - c L_s (x) B K) = {:.4} >= 1: the closed loop diverges (use 'auto', or set allow_unstable: true)", radii.consensus
+            ),
+        ));
+    }
+    if radii.network >= 1.0 {
+        let c_max = coupling.max(1.0);
+        let hint = match net_loop.largest_stable_coupling(pairs, c_max) {
+            Some(c) => format!("the largest stable c is {c}"),
+            None => format!("no c in (0, {c_max}] is stable: redesign K (ftc design --network)"),
+        };
+        return Err(err(
+            "gains.coupling",
+            format!(
+                "c = {coupling} gives networked-loop spectral radius {:.4} >= 1 at the worst delay pair {}: the loop diverges over the network; {hint} (or set allow_unstable: true)",
+                radii.network, radii.network_pair
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The c in (0, 1] (grid of step 0.001) that minimises the consensus radius.
@@ -992,59 +1068,6 @@ impl Scenario {
         let bk = &b * &k_gain;
         let rho_ctl = linalg::spectral_radius(&(&a - &bk));
         let eigs = unique_eigs(&l_s);
-        let coupling_mode = match r.string_opt("gains.coupling") {
-            Ok(Some("auto")) | Ok(None) => CouplingMode::Auto,
-            Ok(Some(other)) => {
-                return Err(err(
-                    "gains.coupling",
-                    format!("value '{other}' is neither 'auto' nor a number > 0"),
-                ))
-            }
-            Err(_) => {
-                let c = r.f64_req("gains.coupling")?;
-                if c <= 0.0 {
-                    return Err(err(
-                        "gains.coupling",
-                        format!("value {c} must be > 0, or 'auto'"),
-                    ));
-                }
-                CouplingMode::Fixed(c)
-            }
-        };
-        let (coupling, rho_cons) = match coupling_mode {
-            CouplingMode::Auto => best_coupling(&a, &bk, &eigs),
-            CouplingMode::Fixed(c) => (c, consensus_radius(&a, &bk, &eigs, c)),
-        };
-        let rho_c1 = consensus_radius(&a, &bk, &eigs, 1.0);
-        let radii = Radii {
-            observer: rho_obs,
-            controller: rho_ctl,
-            consensus: rho_cons,
-            consensus_c1: rho_c1,
-        };
-        if !allow_unstable {
-            if rho_obs >= 1.0 {
-                return Err(err(
-                    lbar_name,
-                    format!("gives spectral radius rho(Abar - Lbar Cbar) = {rho_obs:.4} >= 1: the observer diverges (set allow_unstable: true to run it anyway)"),
-                ));
-            }
-            if rho_ctl >= 1.0 {
-                return Err(err(
-                    "gains.K",
-                    format!("gives spectral radius rho(A - B K) = {rho_ctl:.4} >= 1 (set allow_unstable: true to run it anyway)"),
-                ));
-            }
-            if rho_cons >= 1.0 {
-                return Err(err(
-                    "gains.coupling",
-                    format!(
-                        "c = {coupling} gives consensus spectral radius rho(I (x) A - c L_s (x) B K) = {rho_cons:.4} >= 1: the closed loop diverges (use 'auto', or set allow_unstable: true)"
-                    ),
-                ));
-            }
-        }
-
         // Trigger, network, control options.
         let trigger0 = read_trigger(&r, None)?;
         let tau_bar_i = r.i64_opt("network.tau_bar")?.unwrap_or(1);
@@ -1080,6 +1103,43 @@ impl Scenario {
             delay_compensation: r.bool("control.delay_compensation", true)?,
             ftc: r.bool("control.ftc", true)?,
         };
+
+        // The coupling gain c and the loop's radii: without the network
+        // (consensus) and with it (docs/model.md, "Stability of the
+        // networked loop").
+        let coupling_mode = read_coupling_mode(&r)?;
+        let net_loop = NetLoop::new(
+            &a,
+            &b,
+            &k_gain,
+            &adjacency,
+            &pinning,
+            network.tau_bar,
+            control.prediction,
+            control.delay_compensation,
+        );
+        let pairs = netloop::pairs_of(&network);
+        let (coupling, loop_radius, worst_pair) = match coupling_mode {
+            CouplingMode::Auto => net_loop.best_coupling(&pairs),
+            CouplingMode::Fixed(c) => {
+                let (r, d) = net_loop.worst(c, &pairs);
+                (c, r, d)
+            }
+        };
+        let rho_cons = consensus_radius(&a, &bk, &eigs, coupling);
+        let rho_c1 = consensus_radius(&a, &bk, &eigs, 1.0);
+        let radii = Radii {
+            observer: rho_obs,
+            controller: rho_ctl,
+            consensus: rho_cons,
+            consensus_c1: rho_c1,
+            network: loop_radius.max(rho_obs),
+            network_loop: loop_radius,
+            network_pair: worst_pair,
+        };
+        if !allow_unstable {
+            check_radii(&radii, coupling, lbar_name, &net_loop, &pairs)?;
+        }
 
         let dims = Dims {
             n,
@@ -1208,16 +1268,15 @@ impl Scenario {
 
     /// One-line description of the c used, for logs.
     pub fn coupling_note(&self) -> String {
-        match self.coupling_mode {
-            CouplingMode::Auto => format!(
-                "coupling c = {} chosen automatically: consensus spectral radius {:.4} (c = 1, the paper as printed, gives {:.4})",
-                self.coupling, self.radii.consensus, self.radii.consensus_c1
-            ),
-            CouplingMode::Fixed(c) => format!(
-                "coupling c = {c} (fixed): consensus spectral radius {:.4}",
-                self.radii.consensus
-            ),
-        }
+        let r = &self.radii;
+        let how = match self.coupling_mode {
+            CouplingMode::Auto => "chosen automatically to minimise the networked loop's radius",
+            CouplingMode::Fixed(_) => "fixed",
+        };
+        format!(
+            "coupling c = {} ({how}): networked loop {:.4} at the worst delay pair {} (periodic transmission; observer {:.4}), consensus without the network {:.4} (c = 1, the paper as printed: {:.4})",
+            self.coupling, r.network, r.network_pair, r.observer, r.consensus, r.consensus_c1
+        )
     }
 }
 

@@ -82,8 +82,32 @@ fn consensus_radii_and_auto_coupling() {
         "{:?}",
         sc.radii
     );
-    assert!((sc.coupling - 0.58).abs() < 0.01, "{}", sc.coupling);
-    assert!((sc.radii.consensus - 0.776).abs() < 1e-3, "{:?}", sc.radii);
+    // The c minimising the radius without the network is 0.582 (radius
+    // 0.776); `auto` minimises the networked loop's radius instead, whose
+    // worst delay pair (3, 1) is unstable at 0.582 (docs/model.md).
+    let bk = &sc.b * &sc.k_gain;
+    let eigs: Vec<f64> = sc
+        .l_s
+        .clone()
+        .symmetric_eigenvalues()
+        .iter()
+        .copied()
+        .collect();
+    let (c_undelayed, rho_undelayed) = ftc_params::scenario::best_coupling(&sc.a, &bk, &eigs);
+    assert!((c_undelayed - 0.582).abs() < 1e-9, "{c_undelayed}");
+    assert!((rho_undelayed - 0.776).abs() < 1e-3, "{rho_undelayed}");
+    assert!(sc.coupling < 0.4, "{}", sc.coupling);
+    assert!(sc.radii.network < 1.0, "{:?}", sc.radii);
+    assert_eq!(
+        (sc.radii.network_pair.sensor, sc.radii.network_pair.actuator),
+        (3, 1)
+    );
+    assert!(
+        (sc.radii.consensus
+            - ftc_params::scenario::consensus_radius(&sc.a, &bk, &eigs, sc.coupling))
+        .abs()
+            < 1e-12
+    );
     // The blockwise radius equals the radius of the full Kronecker matrix.
     let n_f = sc.dims.followers;
     let full = linalg::kron(&DMatrix::identity(n_f, n_f), &sc.a)

@@ -8,6 +8,7 @@
 //! its trigger and sends packets; each controller reads what has arrived
 //! and sends control sequences; the agents apply x(k+1).
 
+pub mod certify;
 pub mod export;
 pub mod output;
 pub mod ring;

@@ -139,6 +139,12 @@ pub struct RadiiOut {
     pub controller: f64,
     pub consensus: f64,
     pub consensus_at_c_1: f64,
+    /// The networked loop, worst constant delay pair (docs/model.md).
+    pub network: f64,
+    /// That pair, [tau_s, tau_a].
+    pub network_pair: [u32; 2],
+    /// Per-step growth under the scenario's random network (certify.rs).
+    pub network_random: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -336,6 +342,9 @@ impl Summary {
                 controller: sc.radii.controller,
                 consensus: sc.radii.consensus,
                 consensus_at_c_1: sc.radii.consensus_c1,
+                network: sc.radii.network,
+                network_pair: [sc.radii.network_pair.sensor, sc.radii.network_pair.actuator],
+                network_random: crate::certify::network_random(sc),
             },
             overall: Overall {
                 follower_transmissions: follower_tx,
@@ -383,7 +392,7 @@ impl Summary {
         let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
         let mut s = String::new();
         s += &format!(
-            "scenario {}: {} steps, {} followers, c = {} ({}), radii: observer {:.4}, A-BK {:.4}, consensus {:.4} (c = 1: {:.4})\n",
+            "scenario {}: {} steps, {} followers, c = {} ({}), radii: observer {:.4}, A-BK {:.4}, consensus {:.4} (c = 1: {:.4}), networked loop {:.4} at (tau_s, tau_a) = ({}, {}), under the random network {:.4}\n",
             self.scenario,
             self.steps,
             self.followers,
@@ -392,7 +401,11 @@ impl Summary {
             self.spectral_radii.observer,
             self.spectral_radii.controller,
             self.spectral_radii.consensus,
-            self.spectral_radii.consensus_at_c_1
+            self.spectral_radii.consensus_at_c_1,
+            self.spectral_radii.network,
+            self.spectral_radii.network_pair[0],
+            self.spectral_radii.network_pair[1],
+            self.spectral_radii.network_random
         );
         s += "agent        law         tx   rate    rms err  max err  max err k>=settle  stalls\n";
         for a in &self.per_agent {

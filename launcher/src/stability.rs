@@ -1,0 +1,84 @@
+//! `ftc stability`: the networked loop's certified radius (docs/model.md,
+//! "Stability of the networked loop") against the coupling gain c and the
+//! delay bound tau_bar, and what `coupling: auto` chooses for each tau_bar.
+
+use std::process::ExitCode;
+
+use clap::Args;
+use ftc_params::netloop::{all_pairs, NetLoop, Predictor};
+
+use crate::ScenarioArgs;
+
+#[derive(Args)]
+pub struct StabilityArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Values of c (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0])]
+    pub c: Vec<f64>,
+    /// Values of tau_bar (comma-separated); each row takes every delay pair
+    /// in 1..=tau_bar, the bound of Assumption 3.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2, 3, 4, 5])]
+    pub tau_bar: Vec<u32>,
+    /// The predictor: `held` (the suite's: a source's u held at its
+    /// packet's value) or `known` (receivers know every neighbour's real
+    /// future inputs: the bound of what packets carrying control sequences
+    /// could give).
+    #[arg(long, default_value = "held", value_parser = ["held", "known"])]
+    pub predictor: String,
+    /// Markdown table.
+    #[arg(long)]
+    pub markdown: bool,
+}
+
+pub fn run(a: StabilityArgs) -> ExitCode {
+    let sc = match a.scenario.load_unchecked() {
+        Ok(s) => s,
+        Err(e) => return crate::fail_input(e),
+    };
+    let mut nl = NetLoop::of(&sc);
+    if a.predictor == "known" {
+        nl.predictor = Predictor::KnownInput;
+    }
+    let obs = sc.radii.observer;
+    println!(
+        "{}: networked-loop radius (worst over (tau_s, tau_a) in 1..=tau_bar, periodic transmission, observer {:.4} included), predictor {}",
+        sc.name, obs, a.predictor
+    );
+    let sep = if a.markdown { " | " } else { "  " };
+    let mut head = vec!["tau_bar".to_string()];
+    head.extend(a.c.iter().map(|c| format!("c = {c}")));
+    head.extend(["auto c".into(), "radius".into(), "largest stable c".into()]);
+    let line = |cells: &[String]| {
+        if a.markdown {
+            format!("| {} |", cells.join(sep))
+        } else {
+            cells
+                .iter()
+                .map(|c| format!("{c:>9}"))
+                .collect::<Vec<_>>()
+                .join(sep)
+        }
+    };
+    println!("{}", line(&head));
+    if a.markdown {
+        println!("|{}", "---|".repeat(head.len()));
+    }
+    for &tb in &a.tau_bar {
+        nl.tau_bar = tb;
+        let pairs = all_pairs(tb);
+        let mut row = vec![tb.to_string()];
+        for &c in &a.c {
+            row.push(format!("{:.4}", nl.worst(c, &pairs).0.max(obs)));
+        }
+        let (c, r, _) = nl.best_coupling(&pairs);
+        row.push(format!("{c}"));
+        row.push(format!("{:.4}", r.max(obs)));
+        row.push(
+            nl.largest_stable_coupling(&pairs, 1.0)
+                .map_or("none".into(), |c| format!("{c}")),
+        );
+        println!("{}", line(&row));
+    }
+    ExitCode::SUCCESS
+}
