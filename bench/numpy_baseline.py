@@ -39,7 +39,7 @@ Scenario JSON: the output of `ftc export` or `ftc bench --write-scenario`.
 
 Equation numbers: eq. 3 plant, eqs. 5-8 observer, eqs. 10-12 trigger,
 eqs. 13-14 / 41 control law, eqs. 15-18 delay compensator, eqs. 35-36
-model predictor (MODEL.md / the paper).
+model predictor (docs/model.md / the paper).
 
 Requires Python >= 3.11 and numpy (nothing else).
 """

@@ -1,4 +1,4 @@
-//! `ftc`: run, benchmark (and, in later commands, launch and plot) ftc-mas
+//! `ftc`: run, benchmark, launch over DDS, sweep, plot and report ftc-mas
 //! scenarios. Exit codes: 0 success, 1 run-time failure (I/O), 2 bad
 //! input (usage, scenario, parameters).
 

@@ -42,7 +42,7 @@ fn periodic_with_feedforward_tracks_exactly() {
 
 #[test]
 fn without_feedforward_even_periodic_keeps_a_steady_error() {
-    // MODEL.md: ~3.8, the followers cannot know the faulty leader's input.
+    // docs/model.md (leader feed-forward): ~3.8, the followers cannot know the faulty leader's input.
     let (s, _) = run(&scenario("paper", &["trigger.law:=periodic"]));
     let e = s.overall.max_tracking_error_settled.unwrap();
     assert!((3.0..4.5).contains(&e), "{e}");
