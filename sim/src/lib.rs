@@ -64,7 +64,7 @@ pub struct NoRecorder;
 impl Recorder for NoRecorder {}
 
 /// Counts of what receivers did with arrivals.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ArrivalCounts {
     pub accepted: u64,
     pub stale: u64,

@@ -5,7 +5,7 @@
 use ftc_params::{CouplingMode, FaultKind, Scenario};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::{ArrivalCounts, Sim};
 
@@ -125,7 +125,7 @@ impl Metrics {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Options {
     pub feedforward: bool,
     pub prediction: bool,
@@ -133,7 +133,7 @@ pub struct Options {
     pub ftc: bool,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RadiiOut {
     pub observer: f64,
     pub controller: f64,
@@ -141,7 +141,7 @@ pub struct RadiiOut {
     pub consensus_at_c_1: f64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Overall {
     pub follower_transmissions: u64,
     pub follower_steps: u64,
@@ -161,7 +161,7 @@ pub struct Overall {
     pub actuator_arrivals: ArrivalCounts,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentSummary {
     pub agent: usize,
     pub name: String,
@@ -175,7 +175,7 @@ pub struct AgentSummary {
     pub max_tracking_error_settled: Option<f64>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FaultSummary {
     pub name: String,
     pub agent: usize,
@@ -194,12 +194,13 @@ pub struct FaultSummary {
     pub final_error: Option<f64>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LinkSummary {
     pub channel: String,
     pub from: usize,
     pub to: usize,
     pub sent: u64,
+    #[serde(default)]
     pub dropped: u64,
     pub duplicated: u64,
     pub reordered: u64,
@@ -207,13 +208,14 @@ pub struct LinkSummary {
     pub delay_histogram: Vec<u64>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     pub scenario: String,
     pub steps: u64,
     pub agents: usize,
     pub followers: usize,
     pub settle_step: u64,
+    #[serde(default)]
     pub fault_settle_steps: u64,
     pub tau_bar: u32,
     pub seed: u64,
@@ -223,7 +225,9 @@ pub struct Summary {
     pub spectral_radii: RadiiOut,
     pub overall: Overall,
     pub per_agent: Vec<AgentSummary>,
+    #[serde(default)]
     pub faults: Vec<FaultSummary>,
+    #[serde(default)]
     pub links: Vec<LinkSummary>,
 }
 

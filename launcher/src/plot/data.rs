@@ -5,85 +5,16 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use ftc_sim::summary::Summary;
+use netsim_node::Channel;
 
 use super::{input_err, PlotError};
-
-/// What the figures need from `summary.json` (other fields are ignored).
-#[derive(Debug, Clone, Deserialize)]
-pub struct RunSummary {
-    pub scenario: String,
-    pub steps: u64,
-    pub followers: usize,
-    pub settle_step: u64,
-    #[serde(default)]
-    pub fault_settle_steps: u64,
-    pub tau_bar: u32,
-    pub seed: u64,
-    pub options: RunOptions,
-    pub coupling: f64,
-    pub overall: Overall,
-    pub per_agent: Vec<AgentInfo>,
-    #[serde(default)]
-    pub faults: Vec<FaultInfo>,
-    #[serde(default)]
-    pub links: Vec<LinkInfo>,
-}
-
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
-pub struct RunOptions {
-    pub feedforward: bool,
-    pub prediction: bool,
-    pub delay_compensation: bool,
-    pub ftc: bool,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-pub struct Overall {
-    pub follower_transmissions: u64,
-    pub follower_steps: u64,
-    pub transmission_rate: f64,
-    pub rms_tracking_error: Option<f64>,
-    pub max_tracking_error: Option<f64>,
-    pub max_tracking_error_settled: Option<f64>,
-    pub stalls: u64,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-pub struct AgentInfo {
-    pub trigger_law: String,
-    pub transmissions: u64,
-    pub transmission_rate: f64,
-    pub stalls: u64,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-pub struct FaultInfo {
-    pub name: String,
-    pub agent: usize,
-    pub kind: String,
-    pub component: usize,
-    pub shape: String,
-    pub onset: u64,
-    pub end: Option<u64>,
-    pub max_error_settled: Option<f64>,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-pub struct LinkInfo {
-    pub channel: String,
-    pub from: usize,
-    pub to: usize,
-    #[serde(default)]
-    pub dropped: u64,
-    pub delay_histogram: Vec<u64>,
-}
 
 /// One row of `packets.csv`.
 #[derive(Debug, Clone, Copy)]
 pub struct Packet {
     pub step: u64,
-    pub sensor: bool,
+    pub channel: Channel,
     pub from: usize,
     pub to: usize,
     /// None: lost.
@@ -103,7 +34,7 @@ pub struct Dims {
 /// A run directory, loaded.
 pub struct RunData {
     pub dir: PathBuf,
-    pub summary: RunSummary,
+    pub summary: Summary,
     pub dims: Dims,
     pub agents: usize,
     /// The steps k, ascending.
@@ -128,7 +59,7 @@ impl RunData {
         }
         let sp = dir.join("summary.json");
         let text = std::fs::read_to_string(&sp).map_err(|e| input_err(&sp, e))?;
-        let summary: RunSummary = serde_json::from_str(&text)
+        let summary: Summary = serde_json::from_str(&text)
             .map_err(|e| input_err(&sp, format!("malformed summary: {e}")))?;
         let tp = dir.join("trajectory.csv");
         let text = std::fs::read_to_string(&tp).map_err(|e| input_err(&tp, e))?;
@@ -232,7 +163,7 @@ impl RunData {
     }
 }
 
-fn parse_trajectory(path: &Path, text: &str, summary: RunSummary) -> Result<RunData, PlotError> {
+fn parse_trajectory(path: &Path, text: &str, summary: Summary) -> Result<RunData, PlotError> {
     let mut lines = text.lines().enumerate();
     let header = match lines.next() {
         Some((_, h)) => h,
@@ -398,11 +329,10 @@ fn parse_packets(path: &Path, text: &str, agents: usize) -> Result<Vec<Packet>, 
             return Err(bad(&format!("{} fields, expected 6", f.len())));
         }
         let step = f[0].parse().map_err(|_| bad("bad step"))?;
-        let sensor = match f[1] {
-            "sensor" => true,
-            "actuator" => false,
-            other => return Err(bad(&format!("unknown channel `{other}`"))),
-        };
+        let channel = [Channel::Sensor, Channel::Actuator]
+            .into_iter()
+            .find(|c| c.name() == f[1])
+            .ok_or_else(|| bad(&format!("unknown channel `{}`", f[1])))?;
         let from: usize = f[2].parse().map_err(|_| bad("bad sender"))?;
         let to: usize = f[3].parse().map_err(|_| bad("bad receiver"))?;
         if from >= agents || to >= agents {
@@ -415,7 +345,7 @@ fn parse_packets(path: &Path, text: &str, agents: usize) -> Result<Vec<Packet>, 
         };
         out.push(Packet {
             step,
-            sensor,
+            channel,
             from,
             to,
             delay,

@@ -1,5 +1,6 @@
 //! Fig. 4: the injected faults and the observers' estimates of them.
 
+use ftc_params::FaultKind;
 use plotters::style::BLACK;
 
 use super::data::RunData;
@@ -12,9 +13,10 @@ pub fn fig04_faults(run: &RunData) -> Figure {
     let mut panels = Vec::new();
     for a in 0..run.agents {
         for (kind, truth, est, q, sym) in [
-            ("actuator", "f_a", "f_a_hat", run.dims.qa, "f_a"),
-            ("sensor", "f_s", "f_s_hat", run.dims.qs, "f_s"),
+            (FaultKind::Actuator, "f_a", "f_a_hat", run.dims.qa, "f_a"),
+            (FaultKind::Sensor, "f_s", "f_s_hat", run.dims.qs, "f_s"),
         ] {
+            let kind = kind.name();
             for j in 0..q {
                 let t = run.series(a, truth, j);
                 if !t.iter().any(|v| *v != 0.0) {

@@ -2,7 +2,10 @@
 
 use std::collections::BTreeSet;
 
-use super::data::{LinkInfo, Packet, RunData};
+use ftc_sim::summary::LinkSummary;
+use netsim_node::Channel;
+
+use super::data::{Packet, RunData};
 use super::figure::{agent_color, fig_no, x_span, Figure, Panel, Series, Style, ESTIMATE_RED};
 use super::layout::grid_for;
 
@@ -15,7 +18,10 @@ pub fn fig03_delays(run: &RunData) -> Figure {
     if let Some(packets) = &run.packets {
         caption = "Delay of every sensor-channel packet over time, one panel per sending agent, one colour per receiver (crosses at 0: lost).".to_string();
         for s in 0..run.agents {
-            let mine: Vec<&Packet> = packets.iter().filter(|p| p.sensor && p.from == s).collect();
+            let mine: Vec<&Packet> = packets
+                .iter()
+                .filter(|p| p.channel == Channel::Sensor && p.from == s)
+                .collect();
             let receivers: BTreeSet<usize> = mine.iter().map(|p| p.to).collect();
             let nr = receivers.len();
             let mut series = Vec::new();
@@ -88,11 +94,11 @@ pub fn fig03_delays(run: &RunData) -> Figure {
     } else {
         caption = "Histogram of sensor-channel delays per link, one panel per sending agent (no packets.csv in this run).".to_string();
         for s in 0..run.agents {
-            let links: Vec<&LinkInfo> = run
+            let links: Vec<&LinkSummary> = run
                 .summary
                 .links
                 .iter()
-                .filter(|l| l.channel == "sensor" && l.from == s)
+                .filter(|l| l.channel == Channel::Sensor.name() && l.from == s)
                 .collect();
             let nl = links.len().max(1);
             let w = 0.8 / nl as f64;

@@ -1,7 +1,9 @@
 //! Figs. 5-10: the states and outputs of every agent, per run, and an
 //! ablation's outputs beside the full scheme's.
 
-use super::data::{RunData, RunOptions};
+use ftc_sim::summary::Options;
+
+use super::data::RunData;
 use super::figure::{agent_color, fig_no, line, onset_series, x_span, xy, Figure, Panel, Series};
 use super::layout::{grid_for, panel_ranges};
 
@@ -66,7 +68,7 @@ pub fn states_figure_named(run: &RunData, file: &str, what: &str) -> Figure {
 }
 
 /// The file name and words of an outputs figure for a run's options.
-pub fn outputs_name(o: &RunOptions) -> (String, String) {
+pub fn outputs_name(o: &Options) -> (String, String) {
     match (o.prediction, o.delay_compensation, o.ftc) {
         (true, true, true) => (
             "fig10_outputs_compensated".into(),
