@@ -4,24 +4,32 @@
 //! /clock when every node has finished the step; realtime: each node on
 //! its own wall-clock timer), collects what the nodes publish, shuts down
 //! cleanly, and writes `trajectory.csv`, `summary.json` and `launch.json`.
+//!
+//! One function a phase: [`plan`] (pure: every node and its arguments,
+//! what `--dry-run` prints), [`start`] (the launcher's own node, then the
+//! nodes), [`Run::run`] (the loop until every row is in: discovery, steps,
+//! respawns, flow control, timeouts), [`Nodes::shutdown`], [`outputs`].
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::Args;
 use ftc_msgs::diagnostic_msgs::DiagnosticArray;
 use ftc_msgs::ftc_msgs::{
     AgentOutput, AgentState, Estimate, LinkStatsArray, StepDone, TriggerStatus,
 };
+use ftc_msgs::RosMsg;
 use ftc_params::{agent_namespace, ParamValue, Scenario};
-use ftc_rosnode::host::make_sub as create_subscription;
-use ftc_rosnode::setup::{NodeSetup, Role};
+use ftc_rosnode::bus::{Pub, Sub};
+use ftc_rosnode::host::{make_pub, make_sub};
+use ftc_rosnode::setup::{Mode, NodeSetup, Role};
 use ftc_rosnode::topics::{self, QosClass};
 use futures::stream::select_all;
 use futures::StreamExt;
-use ros2_client::{Context, NodeName, NodeOptions};
+use ros2_client::{Context, Node, NodeName, NodeOptions};
 use tokio::process::{Child, Command};
 use tokio::sync::watch;
 
@@ -34,8 +42,8 @@ pub struct LaunchArgs {
     pub scenario: ScenarioArgs,
     /// lockstep: /clock advances when every node has finished the step (the
     /// result equals `ftc sim`); realtime: each node on a wall-clock timer.
-    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
-    pub mode: String,
+    #[arg(long, default_value = "lockstep", value_parser = mode_parser())]
+    pub mode: Mode,
     /// Realtime period in milliseconds (default: the scenario's sample_time).
     #[arg(long)]
     pub period_ms: Option<f64>,
@@ -90,8 +98,22 @@ pub struct LaunchArgs {
     pub plot: bool,
 }
 
+/// `--mode`: the names of [`Mode`], parsed into it.
+fn mode_parser() -> impl TypedValueParser<Value = Mode> {
+    PossibleValuesParser::new([Mode::Lockstep.name(), Mode::Realtime.name()]).map(|s| {
+        if s == Mode::Realtime.name() {
+            Mode::Realtime
+        } else {
+            Mode::Lockstep
+        }
+    })
+}
+
 /// The launcher's own node (coordinator and collector).
 pub const COLLECTOR: &str = "/ftc_launch";
+
+/// The recorder (started with `--out`, unless `--no-record`).
+const RECORDER: &str = "/recorder";
 
 /// One node of the graph and its command line.
 #[derive(Debug, Clone)]
@@ -119,13 +141,13 @@ pub fn graph(
     sc: &Scenario,
     scenario_file: &Path,
     params: &[String],
-    mode: &str,
+    mode: Mode,
     period_ms: f64,
     start_ns: Option<u64>,
 ) -> Vec<NodeSpec> {
     let mut common: Vec<String> = vec![
         "-p".into(),
-        format!("mode:={mode}"),
+        format!("mode:={}", mode.name()),
         "-p".into(),
         format!("period_ms:={period_ms:?}"),
     ];
@@ -187,14 +209,6 @@ fn bin_dir() -> Result<PathBuf, String> {
         return Ok(dir.parent().unwrap_or(dir).to_path_buf());
     }
     Ok(dir.to_path_buf())
-}
-
-struct Proc {
-    spec: NodeSpec,
-    agent: Option<usize>,
-    child: Option<Child>,
-    restarts: u32,
-    exit: Option<std::process::ExitStatus>,
 }
 
 fn spawn(
@@ -326,12 +340,98 @@ fn cli_value(v: &ParamValue) -> String {
     }
 }
 
+/// The phases in order: plan, start, run, shut down, outputs.
 async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     let t_start = Instant::now();
-    let realtime = a.mode == "realtime";
-    let period_ms = a.period_ms.unwrap_or(sc.sample_time * 1000.0);
     let scenario_file = std::fs::canonicalize(&a.scenario.scenario)
         .map_err(|e| format!("{}: {e}", a.scenario.scenario.display()))?;
+    let bag = a.out.as_ref().filter(|_| records(&a)).map(|out| {
+        std::fs::canonicalize(out)
+            .unwrap_or_else(|_| out.clone())
+            .join("bag")
+    });
+    let plan = plan(
+        &a,
+        &sc,
+        &scenario_file,
+        bag.as_deref(),
+        ftc_rosnode::time::wall_ns(),
+    )?;
+    if a.dry_run {
+        println!("{}", plan.dry_run_json());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let (launcher, mut nodes) = start(&a, &sc, &plan).await?;
+    let mut run = Run::new(&a, &plan, &sc, t_start);
+    run.run(launcher, &mut nodes).await?;
+    // The run ends with its last step (shutting the nodes down is not part of it).
+    let run_time = run.started.map(|t| t.elapsed()).unwrap_or_default();
+    if let Some(b) = &run.bar {
+        b.finish_and_clear();
+    }
+    nodes.shutdown().await;
+    if run.interrupted {
+        eprintln!("interrupted: nodes stopped");
+        return Ok(ExitCode::from(130));
+    }
+    if let Some(f) = run.failure {
+        return Err(f);
+    }
+    outputs(&a, &sc, &plan, &run.collector, run_time, &nodes)
+}
+
+// ---------------------------------------------------------------------------
+// Plan
+
+/// Whether this launch runs the recorder (into OUT/bag).
+fn records(a: &LaunchArgs) -> bool {
+    a.out.is_some() && !a.no_record && !a.dry_run
+}
+
+/// What a launch runs, decided before anything starts: every node with
+/// its arguments, and whom step 0 waits for.
+pub struct Plan {
+    pub mode: Mode,
+    pub period_ms: f64,
+    /// Realtime: the wall-clock time (ns since the Unix epoch) of step 0.
+    pub start_ns: Option<u64>,
+    pub specs: Vec<NodeSpec>,
+    /// Every node that must announce READY before step 0: the graph's, the
+    /// recorder, the `--expect-node` ones.
+    pub expected: BTreeSet<String>,
+    /// The nodes whose last step on /diagnostics ends the run: those this
+    /// launcher starts, but the recorder (it finishes after the nodes are
+    /// told to stop); nodes run by someone else need only READY.
+    pub reporters: Vec<String>,
+}
+
+impl Plan {
+    /// The graph as `--dry-run` prints it.
+    pub fn dry_run_json(&self) -> String {
+        let v: Vec<serde_json::Value> = self
+            .specs
+            .iter()
+            .map(|s| serde_json::json!({"fqn": s.fqn, "binary": s.binary(), "args": s.args}))
+            .collect();
+        serde_json::to_string_pretty(&v).expect("json")
+    }
+
+    fn realtime(&self) -> bool {
+        self.mode == Mode::Realtime
+    }
+}
+
+/// The plan of a launch (pure): `scenario_file` canonical, `bag` the
+/// recorder's directory (None: no recorder), `now_ns` the wall clock.
+pub fn plan(
+    a: &LaunchArgs,
+    sc: &Scenario,
+    scenario_file: &Path,
+    bag: Option<&Path>,
+    now_ns: u64,
+) -> Result<Plan, String> {
+    let realtime = a.mode == Mode::Realtime;
+    let period_ms = a.period_ms.unwrap_or(sc.sample_time * 1000.0);
     let mut params = node_params(&a.scenario)?;
     if a.use_sim_time {
         if !realtime {
@@ -340,86 +440,103 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         params.push("use_sim_time:=true".into());
     }
     let mut waits: Vec<String> = a.expect_node.clone();
-    let record = a.out.is_some() && !a.no_record && !a.dry_run;
-    if record {
-        waits.push("/recorder".to_string());
+    if bag.is_some() {
+        waits.push(RECORDER.to_string());
     }
-    let provisional = graph(&sc, &scenario_file, &params, &a.mode, period_ms, None);
-    let n_nodes = provisional.len();
+    let n_nodes = graph(sc, scenario_file, &params, a.mode, period_ms, None).len();
     // Realtime: step 0 starts once every node has had time to come up.
-    let start_ns = (realtime && !a.dry_run).then(|| {
-        ftc_rosnode::time::wall_ns()
-            + 2_000_000_000
-            + (100 + a.stagger_ms) * 1_000_000 * n_nodes as u64
-    });
-    let mut specs = graph(&sc, &scenario_file, &params, &a.mode, period_ms, start_ns);
-    if record {
-        let dir = a.out.as_ref().expect("record needs --out").join("bag");
-        if dir.exists() {
-            std::fs::remove_dir_all(&dir)
-                .map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
-        }
-        let dir = std::fs::canonicalize(a.out.as_ref().expect("out"))
-            .unwrap_or_else(|_| a.out.clone().expect("out"))
-            .join("bag");
-        let mut args = vec![
-            "--ros-args".to_string(),
-            "--params-file".to_string(),
-            scenario_file.display().to_string(),
-            "-p".to_string(),
-            format!("output_dir:={}", dir.display()),
-        ];
-        if let Some(r) = &a.record_regex {
-            args.extend(["-p".to_string(), format!("record_regex:={r}")]);
-        }
-        for p in &params {
-            args.extend(["-p".to_string(), p.clone()]);
-        }
-        specs.push(NodeSpec {
-            role: Role::Recorder,
-            fqn: "/recorder".to_string(),
-            args,
-        });
+    let start_ns = (realtime && !a.dry_run)
+        .then(|| now_ns + 2_000_000_000 + (100 + a.stagger_ms) * 1_000_000 * n_nodes as u64);
+    let mut specs = graph(sc, scenario_file, &params, a.mode, period_ms, start_ns);
+    if let Some(dir) = bag {
+        specs.push(recorder_spec(
+            scenario_file,
+            dir,
+            a.record_regex.as_deref(),
+            &params,
+        ));
     }
     for e in &a.external {
         if !specs.iter().any(|s| &s.fqn == e) {
             return Err(format!("--external {e}: the graph has no such node"));
         }
     }
+    let mut relay_args = Vec::new();
     if !waits.is_empty() {
-        let list = format!(
-            "[{}]",
-            waits
-                .iter()
-                .map(|w| format!("'{w}'"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-        for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
-            s.args
-                .extend(["-p".to_string(), format!("expected_nodes:={list}")]);
-        }
-    }
-    if a.dry_run {
-        let v: Vec<serde_json::Value> = specs
-            .iter()
-            .map(|s| serde_json::json!({"fqn": s.fqn, "binary": s.binary(), "args": s.args}))
-            .collect();
-        println!("{}", serde_json::to_string_pretty(&v).expect("json"));
-        return Ok(ExitCode::SUCCESS);
+        let list: Vec<String> = waits.iter().map(|w| format!("'{w}'")).collect();
+        relay_args.push(format!("expected_nodes:=[{}]", list.join(", ")));
     }
     // Lockstep: the relay lets this launcher's collector fall at most a
     // window of steps behind (it reports complete steps on /ftc/step_done),
     // so no row can fall out of the writers' history. Not in the dry-run
     // graph: a graph started by someone else has no collector.
-    if !realtime {
-        for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
-            s.args
-                .extend(["-p".to_string(), format!("collector:={COLLECTOR}")]);
+    if !realtime && !a.dry_run {
+        relay_args.push(format!("collector:={COLLECTOR}"));
+    }
+    for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
+        for p in &relay_args {
+            s.args.extend(["-p".to_string(), p.clone()]);
         }
     }
-    // Check every node's arguments here, so a bad one fails before anything starts.
-    for s in &specs {
+    let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
+    expected.extend(waits);
+    let reporters = expected
+        .iter()
+        .filter(|n| n.as_str() != RECORDER && !a.external.contains(n) && !a.expect_node.contains(n))
+        .cloned()
+        .collect();
+    Ok(Plan {
+        mode: a.mode,
+        period_ms,
+        start_ns,
+        specs,
+        expected,
+        reporters,
+    })
+}
+
+/// The recorder, writing the bag into `dir`.
+fn recorder_spec(
+    scenario_file: &Path,
+    dir: &Path,
+    regex: Option<&str>,
+    params: &[String],
+) -> NodeSpec {
+    let mut args = vec![
+        "--ros-args".to_string(),
+        "--params-file".to_string(),
+        scenario_file.display().to_string(),
+        "-p".to_string(),
+        format!("output_dir:={}", dir.display()),
+    ];
+    if let Some(r) = regex {
+        args.extend(["-p".to_string(), format!("record_regex:={r}")]);
+    }
+    for p in params {
+        args.extend(["-p".to_string(), p.clone()]);
+    }
+    NodeSpec {
+        role: Role::Recorder,
+        fqn: RECORDER.to_string(),
+        args,
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Start
+
+/// Starts the plan: clears the old bag and logs, checks every node's
+/// arguments (so a bad one fails before anything starts), brings up the
+/// launcher's own node, then every node of the graph.
+async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, Nodes), String> {
+    if let (true, Some(out)) = (records(a), &a.out) {
+        let dir = out.join("bag");
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir)
+                .map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
+        }
+    }
+    for s in &plan.specs {
         NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
     }
     let logs = match &a.out {
@@ -432,7 +549,6 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         }
         None => None,
     };
-
     // The container: intra-process transport between its nodes (and the
     // collector); DDS still carries everything to readers outside.
     if a.container {
@@ -443,103 +559,218 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         }
         ftc_rosnode::bus::enable(false);
     }
-    // The launcher's own node: coordinator and collector.
     let ctx = ftc_rosnode::context()?;
     if a.container {
         ftc_rosnode::bus::set_participant(ctx.domain_participant());
     }
-    let mut node = ctx
-        .new_node(
-            NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,
-            NodeOptions::new()
-                .enable_rosout(true)
-                .sim_time_reader(false),
-        )
-        .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
-    let ready_sub = create_subscription::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
-    let collected_pub = if realtime {
-        None
-    } else {
-        Some(ftc_rosnode::host::make_pub::<StepDone>(
-            &mut node,
-            topics::STEP_DONE,
-            QosClass::Step,
-        )?)
-    };
-    let mut collected_reported: u64 = 0;
-    let mut collected_counters = ftc_rosnode::diag::Counters::default();
-    let mut collected_at = Instant::now();
-    let closed_sub =
-        create_subscription::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
-    let stats_sub =
-        create_subscription::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
-    let diag_sub = create_subscription::<DiagnosticArray>(
-        &mut node,
-        topics::DIAGNOSTICS,
-        QosClass::Diagnostics,
-    )?;
-    let mut state_subs = Vec::new();
-    let mut output_subs = Vec::new();
-    let mut est_subs = Vec::new();
-    let mut trig_subs = Vec::new();
-    for i in 0..sc.dims.agents() {
-        let ns = agent_namespace(i);
-        state_subs.push(create_subscription::<AgentState>(
-            &mut node,
-            &format!("{ns}/{}", topics::STATE),
-            QosClass::Step,
-        )?);
-        output_subs.push(create_subscription::<AgentOutput>(
-            &mut node,
-            &format!("{ns}/{}", topics::OUTPUT),
-            QosClass::Step,
-        )?);
-        est_subs.push(create_subscription::<Estimate>(
-            &mut node,
-            &format!("{ns}/{}", topics::ESTIMATE),
-            QosClass::Step,
-        )?);
-        trig_subs.push(create_subscription::<TriggerStatus>(
-            &mut node,
-            &format!("{ns}/{}", topics::TRIGGER),
-            QosClass::Step,
-        )?);
+    let launcher = Launcher::new(&ctx, sc, plan.mode)?;
+    let nodes = Nodes::start(ctx, a, plan, logs).await?;
+    if !a.quiet {
+        eprintln!(
+            "launched {} nodes ({}, {} mode{}) in domain {}",
+            plan.specs.len(),
+            if a.container {
+                "one process"
+            } else {
+                "one process each"
+            },
+            plan.mode.name(),
+            if plan.realtime() {
+                format!(", period {} ms", plan.period_ms)
+            } else {
+                String::new()
+            },
+            ftc_rosnode::domain_id()?
+        );
     }
-    let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
-    tokio::spawn(async move {
-        let _ = spinner.spin().await;
-    });
+    Ok((launcher, nodes))
+}
 
-    // Start the nodes.
-    let (stop_tx, stop_rx) = watch::channel(false);
-    let mut procs: Vec<Proc> = Vec::new();
-    let bins = bin_dir()?;
-    let mut container_tasks: Vec<(NodeSpec, tokio::task::JoinHandle<Result<(), String>>)> =
-        Vec::new();
-    let start_container_node = |s: &NodeSpec,
-                                ctx: &Context,
-                                stop: &watch::Receiver<bool>|
-     -> Result<tokio::task::JoinHandle<Result<(), String>>, String> {
-        let setup =
-            NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
-        let fut = node_fn(s.role)(ctx.clone(), setup, stop.clone());
-        Ok(tokio::task::spawn_local(ftc_rosnode::run::flushed(
-            fut,
-            ftc_rosnode::run::FLUSH_WAIT,
-        )))
-    };
-    for s in specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
-        if a.container {
-            container_tasks.push((s.clone(), start_container_node(s, &ctx, &stop_rx)?));
-        } else {
-            if a.stagger_ms > 0 && !procs.is_empty() {
+/// The launcher's own node `/ftc_launch` (coordinator and collector): what
+/// it subscribes to and, in lockstep, its reports of complete rows.
+struct Launcher {
+    node: Node,
+    ready: Sub<StepDone>,
+    closed: Sub<StepDone>,
+    stats: Sub<LinkStatsArray>,
+    diag: Sub<DiagnosticArray>,
+    states: Vec<Sub<AgentState>>,
+    outputs: Vec<Sub<AgentOutput>>,
+    estimates: Vec<Sub<Estimate>>,
+    triggers: Vec<Sub<TriggerStatus>>,
+    flow: Option<FlowControl>,
+}
+
+impl Launcher {
+    fn new(ctx: &Context, sc: &Scenario, mode: Mode) -> Result<Launcher, String> {
+        let mut node = ctx
+            .new_node(
+                NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,
+                NodeOptions::new()
+                    .enable_rosout(true)
+                    .sim_time_reader(false),
+            )
+            .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
+        let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
+        let flow = match mode {
+            Mode::Realtime => None,
+            Mode::Lockstep => Some(FlowControl::new(&mut node, sc.sample_time)?),
+        };
+        let closed = make_sub::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
+        let stats = make_sub::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
+        let diag =
+            make_sub::<DiagnosticArray>(&mut node, topics::DIAGNOSTICS, QosClass::Diagnostics)?;
+        let (mut states, mut outputs, mut estimates, mut triggers) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for i in 0..sc.dims.agents() {
+            let ns = agent_namespace(i);
+            let topic = |t: &str| format!("{ns}/{t}");
+            states.push(make_sub(&mut node, &topic(topics::STATE), QosClass::Step)?);
+            outputs.push(make_sub(&mut node, &topic(topics::OUTPUT), QosClass::Step)?);
+            estimates.push(make_sub(
+                &mut node,
+                &topic(topics::ESTIMATE),
+                QosClass::Step,
+            )?);
+            triggers.push(make_sub(
+                &mut node,
+                &topic(topics::TRIGGER),
+                QosClass::Step,
+            )?);
+        }
+        let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
+        tokio::spawn(async move {
+            let _ = spinner.spin().await;
+        });
+        Ok(Launcher {
+            node,
+            ready,
+            closed,
+            stats,
+            diag,
+            states,
+            outputs,
+            estimates,
+            triggers,
+            flow,
+        })
+    }
+}
+
+/// Lockstep flow control: the launcher reports on /ftc/step_done the last
+/// step whose rows it has in full; the relay runs at most a window ahead.
+struct FlowControl {
+    publisher: Pub<StepDone>,
+    counters: ftc_rosnode::diag::Counters,
+    reported: u64,
+    at: Instant,
+    sample_ns: u64,
+}
+
+impl FlowControl {
+    fn new(node: &mut Node, sample_time: f64) -> Result<FlowControl, String> {
+        Ok(FlowControl {
+            publisher: make_pub::<StepDone>(node, topics::STEP_DONE, QosClass::Step)?,
+            counters: ftc_rosnode::diag::Counters::default(),
+            reported: 0,
+            at: Instant::now(),
+            sample_ns: ftc_rosnode::sample_ns(sample_time),
+        })
+    }
+
+    /// Reports `complete` steps every 8 steps (the relay may run 32
+    /// ahead), sooner when the run is slow, and again every 200 ms (a lost
+    /// report must not stall the relay).
+    fn report(&mut self, node: &Node, complete: u64) {
+        let since = self.at.elapsed();
+        let due = complete >= self.reported + 8
+            || (complete > self.reported && since > Duration::from_millis(20))
+            || (complete > 0 && since > Duration::from_millis(200));
+        if !due {
+            return;
+        }
+        self.reported = complete;
+        self.at = Instant::now();
+        let k = complete - 1;
+        let m = StepDone {
+            header: ftc_msgs::std_msgs::Header::of_step(k, self.sample_ns, ""),
+            node: COLLECTOR.to_string(),
+            step: k,
+            sent: 0,
+        };
+        self.publisher.publish(node, &mut self.counters, m);
+    }
+}
+
+/// One node started as a child process.
+struct Proc {
+    spec: NodeSpec,
+    agent: Option<usize>,
+    child: Option<Child>,
+    restarts: u32,
+    exit: Option<std::process::ExitStatus>,
+}
+
+type Task = tokio::task::JoinHandle<Result<(), String>>;
+
+/// The nodes this launcher runs: child processes, or the container's
+/// tasks on the launcher's participant.
+struct Nodes {
+    procs: Vec<Proc>,
+    tasks: Vec<(NodeSpec, Task)>,
+    ctx: Context,
+    stop_tx: watch::Sender<bool>,
+    stop_rx: watch::Receiver<bool>,
+    bins: PathBuf,
+    logs: Option<PathBuf>,
+    realtime: bool,
+}
+
+/// Starts `s` as a task of the container.
+fn start_task(s: &NodeSpec, ctx: &Context, stop: &watch::Receiver<bool>) -> Result<Task, String> {
+    let setup =
+        NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
+    let fut = node_fn(s.role)(ctx.clone(), setup, stop.clone());
+    Ok(tokio::task::spawn_local(ftc_rosnode::run::flushed(
+        fut,
+        ftc_rosnode::run::FLUSH_WAIT,
+    )))
+}
+
+impl Nodes {
+    /// Starts every node of the plan but the `--external` ones (processes
+    /// `--stagger-ms` apart).
+    async fn start(
+        ctx: Context,
+        a: &LaunchArgs,
+        plan: &Plan,
+        logs: Option<PathBuf>,
+    ) -> Result<Nodes, String> {
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let mut nodes = Nodes {
+            procs: Vec::new(),
+            tasks: Vec::new(),
+            ctx,
+            stop_tx,
+            stop_rx,
+            bins: bin_dir()?,
+            logs,
+            realtime: plan.realtime(),
+        };
+        for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
+            if a.container {
+                let task = start_task(s, &nodes.ctx, &nodes.stop_rx)?;
+                nodes.tasks.push((s.clone(), task));
+                continue;
+            }
+            if a.stagger_ms > 0 && !nodes.procs.is_empty() {
                 tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
             }
-            let child = spawn(s, &bins, logs.as_deref(), realtime)?;
+            let child = spawn(s, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
             let agent = NodeSetup::from_args(s.role, s.args.clone())
                 .ok()
                 .and_then(|x| x.agent);
-            procs.push(Proc {
+            nodes.procs.push(Proc {
                 spec: s.clone(),
                 agent,
                 child: Some(child),
@@ -547,383 +778,456 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
                 exit: None,
             });
         }
-    }
-    if !a.quiet {
-        eprintln!(
-            "launched {} nodes ({}, {} mode{}) in domain {}",
-            specs.len(),
-            if a.container {
-                "one process"
-            } else {
-                "one process each"
-            },
-            a.mode,
-            if realtime {
-                format!(", period {period_ms} ms")
-            } else {
-                String::new()
-            },
-            ftc_rosnode::domain_id()?
-        );
+        Ok(nodes)
     }
 
-    let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
-    expected.extend(waits.iter().cloned());
-    let mut ready: BTreeSet<String> = BTreeSet::new();
-    // Lockstep: the relay closes step k once every observer and controller
-    // is done with it (which implies the agents are).
-    let mut closed: Option<u64> = None;
-    let mut collector = Collector::new(&sc);
-    let steps = sc.steps;
-    let mut k: Option<u64> = None; // the step /clock shows
-    let mut finished_steps = false;
-    let mut failure: Option<String> = None;
-    let mut last_progress = Instant::now();
-    let discovery_deadline = Instant::now() + Duration::from_secs_f64(a.discovery_timeout);
-    let mut interrupted = false;
+    fn restarts(&self) -> u32 {
+        self.procs.iter().map(|p| p.restarts).sum()
+    }
 
-    let ready_stream = ready_sub.stream();
-    futures::pin_mut!(ready_stream);
-    let closed_stream = closed_sub.stream();
-    futures::pin_mut!(closed_stream);
-    let stats_stream = stats_sub.stream();
-    futures::pin_mut!(stats_stream);
-    let diag_stream = diag_sub.stream();
-    futures::pin_mut!(diag_stream);
-    let states = select_all(
-        state_subs
-            .iter()
-            .enumerate()
-            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
-    );
-    futures::pin_mut!(states);
-    let outputs = select_all(
-        output_subs
-            .iter()
-            .enumerate()
-            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
-    );
-    futures::pin_mut!(outputs);
-    let ests = select_all(
-        est_subs
-            .iter()
-            .enumerate()
-            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
-    );
-    futures::pin_mut!(ests);
-    let trigs = select_all(
-        trig_subs
-            .iter()
-            .enumerate()
-            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
-    );
-    futures::pin_mut!(trigs);
-    let mut tick = tokio::time::interval(Duration::from_millis(50));
-    let bar = (!a.quiet).then(|| crate::progress_bar(steps, "steps"));
-    let ctrl_c = ftc_rosnode::run::wait_for_signal();
-    futures::pin_mut!(ctrl_c);
-    let rt_clock_start = start_ns;
-    let mut step_times: Vec<Duration> = Vec::new();
-    let mut run_started: Option<Instant> = None;
+    /// A child process that has exited: with `--respawn`, before the last
+    /// step, restarted where it stopped (its resume arguments from what the
+    /// collector has); otherwise a failure if it failed. Returns the last
+    /// failure.
+    fn check_procs(
+        &mut self,
+        a: &LaunchArgs,
+        collector: &Collector,
+        closed: Option<u64>,
+        finished_steps: bool,
+    ) -> Option<String> {
+        let mut failure = None;
+        for p in &mut self.procs {
+            let Some(c) = p.child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = c.try_wait() else {
+                continue;
+            };
+            p.child = None;
+            p.exit = Some(status);
+            let early = !finished_steps || !status.success();
+            if early && a.respawn && !finished_steps {
+                p.restarts += 1;
+                if !a.quiet {
+                    eprintln!(
+                        "{} exited ({status}); restarting it (restart {})",
+                        p.spec.fqn, p.restarts
+                    );
+                }
+                // Continue exactly where the dead process stopped.
+                let mut again = p.spec.clone();
+                let resume = collector.resume_args(p.spec.role, p.agent, closed);
+                if !a.quiet && !resume.is_empty() {
+                    eprintln!(
+                        "{} resumes after step {}",
+                        p.spec.fqn,
+                        resume[1].split(":=").nth(1).unwrap_or("?")
+                    );
+                }
+                again.args.extend(resume);
+                match spawn(&again, &self.bins, self.logs.as_deref(), self.realtime) {
+                    Ok(c) => {
+                        p.child = Some(c);
+                        p.exit = None;
+                    }
+                    Err(e) => failure = Some(e),
+                }
+            } else if early && !status.success() {
+                failure = Some(format!("{} failed ({status})", p.spec.fqn));
+            }
+        }
+        failure
+    }
 
-    loop {
-        // Advance the run as far as it can go.
-        if k.is_none() && ready.is_superset(&expected) {
-            if !a.quiet {
+    /// A container task that has ended before the last step: restarted
+    /// (`--respawn`, afresh) or the run's failure.
+    fn check_tasks(
+        &mut self,
+        a: &LaunchArgs,
+        finished_steps: bool,
+    ) -> Result<Option<String>, String> {
+        let mut failure = None;
+        for (spec, h) in &mut self.tasks {
+            if !h.is_finished() || finished_steps {
+                continue;
+            }
+            let msg = match futures::FutureExt::now_or_never(&mut *h) {
+                Some(Ok(Ok(()))) => format!("{} stopped early", spec.fqn),
+                Some(Ok(Err(e))) => format!("{} failed: {e}", spec.fqn),
+                Some(Err(e)) => format!("{} panicked: {e}", spec.fqn),
+                None => continue,
+            };
+            if a.respawn {
+                if !a.quiet {
+                    eprintln!("{msg}; restarting it");
+                }
+                *h = start_task(spec, &self.ctx, &self.stop_rx)?;
+            } else {
+                failure = Some(msg);
+            }
+        }
+        Ok(failure)
+    }
+
+    /// Asks the nodes to stop, waits, then kills what is left. The
+    /// recorder goes last, once every publisher has flushed and left.
+    async fn shutdown(&mut self) {
+        let _ = self.stop_tx.send(true);
+        for last in [false, true] {
+            let batch = |p: &Proc| (p.spec.role == Role::Recorder) == last;
+            for p in self.procs.iter().filter(|p| batch(p)) {
+                if let Some(c) = &p.child {
+                    signal(c, SIGINT);
+                }
+            }
+            let deadline = Instant::now() + Duration::from_secs(if last { 10 } else { 5 });
+            for p in self.procs.iter_mut().filter(|p| batch(p)) {
+                if let Some(c) = p.child.as_mut() {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    match tokio::time::timeout(left, c.wait()).await {
+                        Ok(Ok(st)) => p.exit = Some(st),
+                        _ => {
+                            signal(c, SIGKILL);
+                            let _ = c.wait().await;
+                        }
+                    }
+                }
+            }
+        }
+        for (_, h) in std::mem::take(&mut self.tasks) {
+            let _ = tokio::time::timeout(Duration::from_secs(5), h).await;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Run
+
+/// The run as the launcher follows it: who is up, which step /clock
+/// shows, what has been collected, what went wrong.
+struct Run<'a> {
+    a: &'a LaunchArgs,
+    plan: &'a Plan,
+    steps: u64,
+    t_start: Instant,
+    ready: BTreeSet<String>,
+    /// Lockstep: the relay closes step k once every observer and controller
+    /// is done with it (which implies the agents are).
+    closed: Option<u64>,
+    collector: Collector,
+    /// The step /clock shows.
+    k: Option<u64>,
+    finished_steps: bool,
+    failure: Option<String>,
+    interrupted: bool,
+    last_progress: Instant,
+    discovery_deadline: Instant,
+    /// Realtime: the wait for the last rows after the last step has begun.
+    final_wait: bool,
+    started: Option<Instant>,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+/// The messages of one topic per agent, as one stream of (agent, message).
+fn per_agent<M: RosMsg>(
+    subs: &[Sub<M>],
+) -> impl futures::Stream<Item = (usize, Result<(M, ()), String>)> + '_ {
+    select_all(
+        subs.iter()
+            .enumerate()
+            .map(|(i, s)| s.stream().map(move |r| (i, r)).boxed_local()),
+    )
+}
+
+impl<'a> Run<'a> {
+    fn new(a: &'a LaunchArgs, plan: &'a Plan, sc: &Scenario, t_start: Instant) -> Run<'a> {
+        Run {
+            a,
+            plan,
+            steps: sc.steps,
+            t_start,
+            ready: BTreeSet::new(),
+            closed: None,
+            collector: Collector::new(sc),
+            k: None,
+            finished_steps: false,
+            failure: None,
+            interrupted: false,
+            last_progress: Instant::now(),
+            discovery_deadline: Instant::now() + Duration::from_secs_f64(a.discovery_timeout),
+            final_wait: false,
+            started: None,
+            bar: (!a.quiet).then(|| crate::progress_bar(sc.steps, "steps")),
+        }
+    }
+
+    /// Until every row and final report is in, a failure, or a signal.
+    async fn run(&mut self, mut launcher: Launcher, nodes: &mut Nodes) -> Result<(), String> {
+        let mut flow = launcher.flow.take();
+        let node = &launcher.node;
+        let ready = launcher.ready.stream();
+        let closed = launcher.closed.stream();
+        let stats = launcher.stats.stream();
+        let diag = launcher.diag.stream();
+        let states = per_agent(&launcher.states);
+        let outputs = per_agent(&launcher.outputs);
+        let ests = per_agent(&launcher.estimates);
+        let trigs = per_agent(&launcher.triggers);
+        futures::pin_mut!(ready, closed, stats, diag, states, outputs, ests, trigs);
+        let mut tick = tokio::time::interval(Duration::from_millis(50));
+        let ctrl_c = ftc_rosnode::run::wait_for_signal();
+        futures::pin_mut!(ctrl_c);
+        loop {
+            self.advance();
+            if let Some(f) = &mut flow {
+                f.report(node, self.collector.complete_steps());
+            }
+            if self.done() || self.failure.is_some() || self.interrupted {
+                return Ok(());
+            }
+            tokio::select! {
+                Some(r) = ready.next() => if let Ok((d, _)) = r { self.on_ready(d) },
+                Some(r) = closed.next() => if let Ok((d, _)) = r { self.on_closed(d) },
+                Some((i, r)) = states.next() => if let Ok((m, _)) = r { self.collector.state(i, m) },
+                Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { self.collector.output(i, m) },
+                Some((i, r)) = ests.next() => if let Ok((m, _)) = r { self.collector.estimate(i, m) },
+                Some((i, r)) = trigs.next() => if let Ok((m, _)) = r { self.collector.trigger(i, m) },
+                Some(r) = stats.next() => if let Ok((m, _)) = r { self.on_link_stats(m) },
+                Some(r) = diag.next() => if let Ok((m, _)) = r { self.on_diagnostics(m) },
+                _ = tick.tick() => self.on_tick(nodes)?,
+                _ = &mut ctrl_c => self.interrupted = true,
+            }
+        }
+    }
+
+    /// Advances the run as far as it can go: step 0 once every node is up,
+    /// then as the relay closes steps (lockstep), as every row is in (an
+    /// external /clock), or with the wall clock (realtime).
+    fn advance(&mut self) {
+        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) {
+            if !self.a.quiet {
                 eprintln!(
                     "all {} nodes up after {:.1} s",
-                    expected.len(),
-                    t_start.elapsed().as_secs_f64()
+                    self.plan.expected.len(),
+                    self.t_start.elapsed().as_secs_f64()
                 );
             }
-            run_started = Some(Instant::now());
-            k = Some(0);
-            last_progress = Instant::now();
+            self.started = Some(Instant::now());
+            self.k = Some(0);
+            self.last_progress = Instant::now();
         }
-        // Progress: the relay advances /clock; the launcher follows it.
-        if let Some(cur) = k {
-            if !realtime && !finished_steps && closed.is_some_and(|c| c >= cur) {
-                let c = closed.unwrap_or(cur);
-                step_times.push(last_progress.elapsed());
-                last_progress = Instant::now();
-                if c + 1 < steps {
-                    k = Some(c + 1);
-                } else {
-                    finished_steps = true;
-                }
-            }
-            if a.use_sim_time && !finished_steps {
-                // Someone else's /clock drives the run: done when every row is in.
-                if collector.missing() == 0 {
-                    finished_steps = true;
-                    last_progress = Instant::now();
-                }
-            } else if realtime && !finished_steps {
-                let now_step = rt_clock_start.and_then(|t0| {
-                    let now = ftc_rosnode::time::wall_ns();
-                    (now >= t0).then(|| (now - t0) / (period_ms * 1e6) as u64)
-                });
-                if let Some(s) = now_step {
-                    k = Some(s.max(cur));
-                    if s >= steps {
-                        finished_steps = true;
-                        last_progress = Instant::now();
-                    }
-                }
-            }
-        }
-        // Lockstep flow control: tell the relay how far the rows are complete.
-        if let Some(p) = &collected_pub {
-            let n = collector.complete_steps();
-            // Every 8 steps (the relay may run 32 ahead), sooner when the
-            // run is slow, and again every 200 ms (a lost report must not
-            // stall the relay).
-            let since = collected_at.elapsed();
-            let due = n >= collected_reported + 8
-                || (n > collected_reported && since > Duration::from_millis(20))
-                || (n > 0 && since > Duration::from_millis(200));
-            if due {
-                collected_reported = n;
-                collected_at = Instant::now();
-                let k = n - 1;
-                let m = StepDone {
-                    header: ftc_msgs::std_msgs::Header::of_step(
-                        k,
-                        ftc_rosnode::sample_ns(sc.sample_time),
-                        "",
-                    ),
-                    node: COLLECTOR.to_string(),
-                    step: k,
-                    sent: 0,
-                };
-                p.publish(&node, &mut collected_counters, m);
-            }
-        }
-        let finals_in = {
-            let last = steps.saturating_sub(1);
-            let stats_ok = collector.links.as_ref().is_some_and(|l| l.step >= last);
-            // The nodes this launcher started report their last step on
-            // /diagnostics (the recorder finishes after the nodes are told
-            // to stop); nodes run by someone else need only READY.
-            let diags_ok = expected
-                .iter()
-                .filter(|n| {
-                    n.as_str() != "/recorder"
-                        && !a.external.contains(n)
-                        && !a.expect_node.contains(n)
-                })
-                .all(|n| {
-                    collector.diagnostics.get(n).is_some_and(|st| {
-                        st.values.iter().any(|kv| {
-                            kv.key == "last_step"
-                                && kv.value.parse::<u64>().is_ok_and(|v| v >= last)
-                        })
-                    })
-                });
-            stats_ok && diags_ok
+        let Some(cur) = self.k else {
+            return;
         };
-        if finished_steps && collector.missing() == 0 && finals_in {
-            break;
+        let realtime = self.plan.realtime();
+        if !realtime && !self.finished_steps && self.closed.is_some_and(|c| c >= cur) {
+            let c = self.closed.unwrap_or(cur);
+            self.last_progress = Instant::now();
+            if c + 1 < self.steps {
+                self.k = Some(c + 1);
+            } else {
+                self.finished_steps = true;
+            }
         }
-        if failure.is_some() || interrupted {
-            break;
-        }
-        tokio::select! {
-            Some(r) = ready_stream.next() => if let Ok((d, _)) = r {
-                if d.step == StepDone::READY { ready.insert(d.node); }
-            },
-            Some(r) = closed_stream.next() => if let Ok((d, _)) = r {
-                // Only the relay closes steps, and only steps of the run.
-                if d.node == topics::NETSIM && d.step < steps {
-                    closed = Some(closed.map_or(d.step, |c: u64| c.max(d.step)));
-                } else {
-                    collector.rejected += 1;
+        if self.a.use_sim_time && !self.finished_steps {
+            // Someone else's /clock drives the run: done when every row is in.
+            if self.collector.missing() == 0 {
+                self.finished_steps = true;
+                self.last_progress = Instant::now();
+            }
+        } else if realtime && !self.finished_steps {
+            let now_step = self.plan.start_ns.and_then(|t0| {
+                let now = ftc_rosnode::time::wall_ns();
+                (now >= t0).then(|| (now - t0) / (self.plan.period_ms * 1e6) as u64)
+            });
+            if let Some(s) = now_step {
+                self.k = Some(s.max(cur));
+                if s >= self.steps {
+                    self.finished_steps = true;
+                    self.last_progress = Instant::now();
                 }
-            },
-            Some((i, r)) = states.next() => if let Ok((m, _)) = r { collector.state(i, m) },
-            Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { collector.output(i, m) },
-            Some((i, r)) = ests.next() => if let Ok((m, _)) = r { collector.estimate(i, m) },
-            Some((i, r)) = trigs.next() => if let Ok((m, _)) = r { collector.trigger(i, m) },
-            Some(r) = stats_stream.next() => if let Ok((m, _)) = r {
-                if collector.links.as_ref().is_none_or(|l| m.step >= l.step) { collector.links = Some(m); }
-            },
-            Some(r) = diag_stream.next() => if let Ok((m, _)) = r {
-                for st in m.status { collector.diagnostics.insert(st.name.clone(), st); }
-            },
-            _ = tick.tick() => {
-                if let (Some(b), Some(cur)) = (&bar, k) {
-                    b.set_position(cur.min(steps));
-                }
-                if let Some(f) = &a.status_file {
-                    let st = serde_json::json!({
-                        "ready": ready.len(),
-                        "nodes": expected.len(),
-                        "step": k,
-                        "closed": closed,
-                        "rows_missing": collector.missing(),
-                        "restarts": procs.iter().map(|p| p.restarts).sum::<u32>(),
-                        "pids": procs.iter().filter_map(|p| p.child.as_ref().and_then(|c| c.id()).map(|id| (p.spec.fqn.clone(), id))).collect::<BTreeMap<_, _>>(),
-                    });
-                    let tmp = f.with_extension("tmp");
-                    if std::fs::write(&tmp, st.to_string()).is_ok() {
-                        let _ = std::fs::rename(&tmp, f);
-                    }
-                }
-                // Children: respawn or fail.
-                for p in &mut procs {
-                    if let Some(c) = p.child.as_mut() {
-                        if let Ok(Some(status)) = c.try_wait() {
-                            p.child = None;
-                            p.exit = Some(status);
-                            let early = !finished_steps || !status.success();
-                            if early && a.respawn && !finished_steps {
-                                p.restarts += 1;
-                                if !a.quiet {
-                                    eprintln!("{} exited ({status}); restarting it (restart {})", p.spec.fqn, p.restarts);
-                                }
-                                // Continue exactly where the dead process stopped.
-                                let mut again = p.spec.clone();
-                                let resume = collector.resume_args(p.spec.role, p.agent, closed);
-                                if !a.quiet && !resume.is_empty() {
-                                    eprintln!("{} resumes after step {}", p.spec.fqn, resume[1].split(":=").nth(1).unwrap_or("?"));
-                                }
-                                again.args.extend(resume);
-                                match spawn(&again, &bins, logs.as_deref(), realtime) {
-                                    Ok(c) => { p.child = Some(c); p.exit = None; }
-                                    Err(e) => failure = Some(e),
-                                }
-                            } else if early && !status.success() {
-                                failure = Some(format!("{} failed ({status})", p.spec.fqn));
-                            }
-                        }
-                    }
-                }
-                for (spec, h) in &mut container_tasks {
-                    if h.is_finished() && !finished_steps {
-                        let res = futures::FutureExt::now_or_never(&mut *h);
-                        let msg = match res {
-                            Some(Ok(Ok(()))) => format!("{} stopped early", spec.fqn),
-                            Some(Ok(Err(e))) => format!("{} failed: {e}", spec.fqn),
-                            Some(Err(e)) => format!("{} panicked: {e}", spec.fqn),
-                            None => continue,
-                        };
-                        if a.respawn {
-                            if !a.quiet { eprintln!("{msg}; restarting it"); }
-                            *h = start_container_node(spec, &ctx, &stop_rx)?;
-                        } else {
-                            failure = Some(msg);
-                        }
-                    }
-                }
-                if k.is_none() && Instant::now() > discovery_deadline {
-                    let missing: Vec<&String> = expected.difference(&ready).collect();
-                    let mut msg = format!("nodes not up after {} s: {missing:?}", a.discovery_timeout);
-                    // What those nodes said, so the cause is in the error.
-                    if let Some(dir) = &logs {
-                        for fqn in &missing {
-                            let name = fqn.trim_start_matches('/').replace('/', ".");
-                            if let Ok(text) = std::fs::read_to_string(dir.join(format!("{name}.log"))) {
-                                let lines: Vec<&str> = text.lines().filter(|l| !l.contains("Inconsistent topic update")).collect();
-                                let tail = lines[lines.len().saturating_sub(8)..].join("\n  ");
-                                msg.push_str(&format!("\n{fqn} log (last lines):\n  {tail}"));
-                            }
-                        }
-                    }
-                    failure = Some(msg);
-                }
-                if !realtime && k.is_some() && !finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) {
-                    let cur = k.unwrap_or(0);
-                    let late: Vec<String> = collector.late_nodes(cur);
-                    failure = Some(format!("step {cur} not finished after {} s (no row yet from: {late:?})", a.step_timeout));
-                }
-                if finished_steps && last_progress.elapsed() > Duration::from_secs_f64(a.step_timeout) + Duration::from_secs(if realtime { 5 } else { 0 }) {
-                    let what = collector.first_missing().map(|(s, i, w)| format!("{w} of {} at step {s}", ftc_params::agent_name(i))).unwrap_or_else(|| "final statistics".into());
-                    failure = Some(format!("run finished but {} rows are missing (first: {what})", collector.missing()));
-                }
-                if realtime && finished_steps && step_times.is_empty() {
-                    step_times.push(Duration::ZERO);
-                    last_progress = Instant::now();
-                }
-            },
-            _ = &mut ctrl_c => { interrupted = true; },
+            }
         }
     }
 
-    // The run ends with its last step (shutting the nodes down is not part of it).
-    let run_time = run_started.map(|t| t.elapsed()).unwrap_or_default();
-    if let Some(b) = &bar {
-        b.finish_and_clear();
+    /// Every step run, every row in, the relay's last statistics and every
+    /// started node's last step on /diagnostics.
+    fn done(&self) -> bool {
+        let last = self.steps.saturating_sub(1);
+        let c = &self.collector;
+        let stats_ok = c.links.as_ref().is_some_and(|l| l.step >= last);
+        let diags_ok = self.plan.reporters.iter().all(|n| {
+            c.diagnostics.get(n).is_some_and(|st| {
+                st.values.iter().any(|kv| {
+                    kv.key == "last_step" && kv.value.parse::<u64>().is_ok_and(|v| v >= last)
+                })
+            })
+        });
+        self.finished_steps && c.missing() == 0 && stats_ok && diags_ok
     }
-    // Shut down: ask nodes to stop, wait, then kill what is left. The
-    // recorder goes last, once every publisher has flushed and left.
-    let _ = stop_tx.send(true);
-    for last in [false, true] {
-        let batch = |p: &Proc| (p.spec.role == Role::Recorder) == last;
-        for p in procs.iter().filter(|p| batch(p)) {
-            if let Some(c) = &p.child {
-                signal(c, SIGINT);
-            }
-        }
-        let deadline = Instant::now() + Duration::from_secs(if last { 10 } else { 5 });
-        for p in procs.iter_mut().filter(|p| batch(p)) {
-            if let Some(c) = p.child.as_mut() {
-                let left = deadline.saturating_duration_since(Instant::now());
-                match tokio::time::timeout(left, c.wait()).await {
-                    Ok(Ok(st)) => p.exit = Some(st),
-                    _ => {
-                        signal(c, SIGKILL);
-                        let _ = c.wait().await;
-                    }
-                }
-            }
+
+    fn on_ready(&mut self, d: StepDone) {
+        if d.step == StepDone::READY {
+            self.ready.insert(d.node);
         }
     }
-    for (_, h) in container_tasks {
-        let _ = tokio::time::timeout(Duration::from_secs(5), h).await;
+
+    /// Only the relay closes steps, and only steps of the run.
+    fn on_closed(&mut self, d: StepDone) {
+        if d.node == topics::NETSIM && d.step < self.steps {
+            self.closed = Some(self.closed.map_or(d.step, |c| c.max(d.step)));
+        } else {
+            self.collector.rejected += 1;
+        }
     }
-    if interrupted {
-        eprintln!("interrupted: nodes stopped");
-        return Ok(ExitCode::from(130));
+
+    fn on_link_stats(&mut self, m: LinkStatsArray) {
+        if self
+            .collector
+            .links
+            .as_ref()
+            .is_none_or(|l| m.step >= l.step)
+        {
+            self.collector.links = Some(m);
+        }
     }
-    if let Some(f) = failure {
-        return Err(f);
+
+    fn on_diagnostics(&mut self, m: DiagnosticArray) {
+        for st in m.status {
+            self.collector.diagnostics.insert(st.name.clone(), st);
+        }
     }
-    let (csv, summary) = collector.finish(&sc);
-    let mut counters: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
-    for (name, st) in &collector.diagnostics {
-        counters.insert(
-            name.clone(),
-            st.values
-                .iter()
-                .map(|kv| (kv.key.clone(), kv.value.clone()))
-                .collect(),
+
+    /// Every 50 ms: progress, the status file, dead nodes, timeouts.
+    fn on_tick(&mut self, nodes: &mut Nodes) -> Result<(), String> {
+        if let (Some(b), Some(cur)) = (&self.bar, self.k) {
+            b.set_position(cur.min(self.steps));
+        }
+        if let Some(f) = &self.a.status_file {
+            self.write_status(f, nodes);
+        }
+        let closed = self.closed;
+        if let Some(f) = nodes.check_procs(self.a, &self.collector, closed, self.finished_steps) {
+            self.failure = Some(f);
+        }
+        if let Some(f) = nodes.check_tasks(self.a, self.finished_steps)? {
+            self.failure = Some(f);
+        }
+        if self.k.is_none() && Instant::now() > self.discovery_deadline {
+            self.failure = Some(self.not_up(nodes.logs.as_deref()));
+        }
+        self.check_timeouts();
+        Ok(())
+    }
+
+    /// The run's progress as a small JSON file (written whole, then renamed).
+    fn write_status(&self, f: &Path, nodes: &Nodes) {
+        let pids: BTreeMap<String, u32> = nodes
+            .procs
+            .iter()
+            .filter_map(|p| {
+                let id = p.child.as_ref().and_then(|c| c.id())?;
+                Some((p.spec.fqn.clone(), id))
+            })
+            .collect();
+        let st = serde_json::json!({
+            "ready": self.ready.len(),
+            "nodes": self.plan.expected.len(),
+            "step": self.k,
+            "closed": self.closed,
+            "rows_missing": self.collector.missing(),
+            "restarts": nodes.restarts(),
+            "pids": pids,
+        });
+        let tmp = f.with_extension("tmp");
+        if std::fs::write(&tmp, st.to_string()).is_ok() {
+            let _ = std::fs::rename(&tmp, f);
+        }
+    }
+
+    /// The error of a discovery timeout, with the last lines of the log of
+    /// every node not up (so the cause is in the error).
+    fn not_up(&self, logs: Option<&Path>) -> String {
+        let missing: Vec<&String> = self.plan.expected.difference(&self.ready).collect();
+        let mut msg = format!(
+            "nodes not up after {} s: {missing:?}",
+            self.a.discovery_timeout
         );
+        let Some(dir) = logs else {
+            return msg;
+        };
+        for fqn in &missing {
+            let name = fqn.trim_start_matches('/').replace('/', ".");
+            if let Ok(text) = std::fs::read_to_string(dir.join(format!("{name}.log"))) {
+                let lines: Vec<&str> = text
+                    .lines()
+                    .filter(|l| !l.contains("Inconsistent topic update"))
+                    .collect();
+                let tail = lines[lines.len().saturating_sub(8)..].join("\n  ");
+                msg.push_str(&format!("\n{fqn} log (last lines):\n  {tail}"));
+            }
+        }
+        msg
     }
-    let deadline_misses: u64 = collector
-        .diagnostics
-        .values()
-        .map(|st| ftc_rosnode::diag::value_of(st, "deadline_misses").unwrap_or(0))
-        .sum();
-    let rejected: u64 = collector
-        .diagnostics
-        .values()
-        .map(|st| ftc_rosnode::diag::value_of(st, "rejected").unwrap_or(0))
-        .sum();
-    let launch = serde_json::json!({
-        "mode": a.mode,
-        "container": a.container,
-        "period_ms": period_ms,
-        "start_time_ns": rt_clock_start,
-        "nodes": specs.len(),
-        "steps": steps,
-        "run_seconds": run_time.as_secs_f64(),
-        "steps_per_second": if run_time.as_secs_f64() > 0.0 { steps as f64 / run_time.as_secs_f64() } else { 0.0 },
-        "deadline_misses": deadline_misses,
-        "rejected_messages": rejected,
-        "collector_rejected": collector.rejected,
-        "restarts": procs.iter().map(|p| (p.spec.fqn.clone(), p.restarts)).filter(|(_, r)| *r > 0).collect::<BTreeMap<_, _>>(),
-        "node_counters": counters,
-    });
+
+    /// A lockstep step that takes too long; rows still missing well after
+    /// the last step; realtime: the wait for the last rows begins.
+    fn check_timeouts(&mut self) {
+        let realtime = self.plan.realtime();
+        let step_timeout = Duration::from_secs_f64(self.a.step_timeout);
+        if !realtime
+            && self.k.is_some()
+            && !self.finished_steps
+            && self.last_progress.elapsed() > step_timeout
+        {
+            let cur = self.k.unwrap_or(0);
+            let late: Vec<String> = self.collector.late_nodes(cur);
+            self.failure = Some(format!(
+                "step {cur} not finished after {} s (no row yet from: {late:?})",
+                self.a.step_timeout
+            ));
+        }
+        let grace = Duration::from_secs(if realtime { 5 } else { 0 });
+        if self.finished_steps && self.last_progress.elapsed() > step_timeout + grace {
+            let what = self
+                .collector
+                .first_missing()
+                .map(|(s, i, w)| format!("{w} of {} at step {s}", ftc_params::agent_name(i)))
+                .unwrap_or_else(|| "final statistics".into());
+            self.failure = Some(format!(
+                "run finished but {} rows are missing (first: {what})",
+                self.collector.missing()
+            ));
+        }
+        if realtime && self.finished_steps && !self.final_wait {
+            self.final_wait = true;
+            self.last_progress = Instant::now();
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Outputs
+
+/// Writes trajectory.csv, summary.json and launch.json (with --out),
+/// prints the summary, draws the figures (with --plot).
+fn outputs(
+    a: &LaunchArgs,
+    sc: &Scenario,
+    plan: &Plan,
+    collector: &Collector,
+    run_time: Duration,
+    nodes: &Nodes,
+) -> Result<ExitCode, String> {
+    let (csv, summary) = collector.finish(sc);
+    let restarts: BTreeMap<&String, u32> = nodes
+        .procs
+        .iter()
+        .filter(|p| p.restarts > 0)
+        .map(|p| (&p.spec.fqn, p.restarts))
+        .collect();
+    let launch = launch_json(plan, a.container, sc.steps, collector, run_time, &restarts);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
@@ -939,12 +1243,12 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         print!("{}", summary.table());
         println!(
             "{} mode: {} steps in {:.2} s ({:.0} steps/s), {} deadline misses, {} rejected messages",
-            a.mode,
-            steps,
+            plan.mode.name(),
+            sc.steps,
             run_time.as_secs_f64(),
             launch["steps_per_second"].as_f64().unwrap_or(0.0),
-            deadline_misses,
-            rejected
+            launch["deadline_misses"],
+            launch["rejected_messages"]
         );
         if let Some(d) = &a.out {
             println!(
@@ -964,4 +1268,135 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// launch.json: mode, rate, deadline misses, rejected messages, restarts,
+/// every node's counters.
+fn launch_json(
+    plan: &Plan,
+    container: bool,
+    steps: u64,
+    collector: &Collector,
+    run_time: Duration,
+    restarts: &BTreeMap<&String, u32>,
+) -> serde_json::Value {
+    let counters: BTreeMap<&String, BTreeMap<&String, &String>> = collector
+        .diagnostics
+        .iter()
+        .map(|(name, st)| {
+            (
+                name,
+                st.values.iter().map(|kv| (&kv.key, &kv.value)).collect(),
+            )
+        })
+        .collect();
+    let total = |key: &str| -> u64 {
+        collector
+            .diagnostics
+            .values()
+            .map(|st| ftc_rosnode::diag::value_of(st, key).unwrap_or(0))
+            .sum()
+    };
+    let secs = run_time.as_secs_f64();
+    serde_json::json!({
+        "mode": plan.mode.name(),
+        "container": container,
+        "period_ms": plan.period_ms,
+        "start_time_ns": plan.start_ns,
+        "nodes": plan.specs.len(),
+        "steps": steps,
+        "run_seconds": secs,
+        "steps_per_second": if secs > 0.0 { steps as f64 / secs } else { 0.0 },
+        "deadline_misses": total("deadline_misses"),
+        "rejected_messages": total("rejected"),
+        "collector_rejected": collector.rejected,
+        "restarts": restarts,
+        "node_counters": counters,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        a: LaunchArgs,
+    }
+
+    /// The plan of `ftc launch params/paper.yaml ARGS` at wall-clock time 1000 ns.
+    fn try_plan(args: &[&str], bag: Option<&Path>) -> Result<Plan, String> {
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .expect("repo");
+        let file = repo.join("params/paper.yaml");
+        let words = ["ftc", file.to_str().expect("path")]
+            .into_iter()
+            .chain(args.iter().copied());
+        let a = Cli::try_parse_from(words).map_err(|e| e.to_string())?.a;
+        let sc = a.scenario.load().map_err(|e| e.to_string())?;
+        plan(&a, &sc, &file, bag, 1_000)
+    }
+
+    fn relay(p: &Plan) -> &NodeSpec {
+        p.specs
+            .iter()
+            .find(|s| s.role == Role::Netsim)
+            .expect("relay")
+    }
+
+    fn has(s: &NodeSpec, arg: &str) -> bool {
+        s.args.iter().any(|x| x == arg)
+    }
+
+    #[test]
+    fn lockstep_relay_waits_for_the_collector_except_in_a_dry_run() {
+        let p = try_plan(&[], None).unwrap();
+        assert_eq!(p.mode, Mode::Lockstep);
+        assert!(has(relay(&p), "collector:=/ftc_launch"));
+        assert_eq!(p.start_ns, None);
+        let d = try_plan(&["--dry-run"], None).unwrap();
+        assert!(!has(relay(&d), "collector:=/ftc_launch"));
+    }
+
+    #[test]
+    fn the_recorder_and_expected_nodes_are_waited_for_but_not_for_a_last_step() {
+        // The paper's 4 followers: 3N + 3 = 15 nodes.
+        assert_eq!(try_plan(&[], None).unwrap().specs.len(), 15);
+        let p = try_plan(&["--expect-node", "/mine"], Some(Path::new("/o/bag"))).unwrap();
+        assert_eq!(p.specs.len(), 16);
+        let rec = p.specs.iter().find(|s| s.fqn == RECORDER).unwrap();
+        assert!(has(rec, "output_dir:=/o/bag"));
+        assert!(has(relay(&p), "expected_nodes:=['/mine', '/recorder']"));
+        assert_eq!(p.expected.len(), 17);
+        assert_eq!(p.reporters.len(), 15);
+        assert!(!p.reporters.iter().any(|n| n == RECORDER || n == "/mine"));
+    }
+
+    #[test]
+    fn realtime_step_0_leaves_every_node_time_to_come_up() {
+        let p = try_plan(&["--mode", "realtime", "--stagger-ms", "0"], None).unwrap();
+        // now + 2 s + 100 ms a node.
+        let t0 = 1_000 + 2_000_000_000 + 15 * 100_000_000;
+        assert_eq!(p.start_ns, Some(t0));
+        assert!(has(relay(&p), &format!("start_time_ns:={t0}")));
+        assert!(has(relay(&p), "mode:=realtime"));
+        assert!(!has(relay(&p), "collector:=/ftc_launch"));
+    }
+
+    #[test]
+    fn sim_time_in_lockstep_and_an_unknown_external_node_are_refused() {
+        let e = try_plan(&["--use-sim-time"], None).err().unwrap();
+        assert!(e.contains("--use-sim-time needs --mode realtime"), "{e}");
+        let e = try_plan(&["--external", "/nope"], None).err().unwrap();
+        assert!(
+            e.contains("--external /nope: the graph has no such node"),
+            "{e}"
+        );
+        let p = try_plan(&["--external", "/follower_2/controller"], None).unwrap();
+        assert!(!p.reporters.iter().any(|n| n == "/follower_2/controller"));
+    }
 }
