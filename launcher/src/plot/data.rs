@@ -163,12 +163,73 @@ impl RunData {
     }
 }
 
+/// One row of trajectory.csv: step, agent, the values after them.
+type Row = (u64, usize, Vec<f64>);
+
 fn parse_trajectory(path: &Path, text: &str, summary: Summary) -> Result<RunData, PlotError> {
     let mut lines = text.lines().enumerate();
     let header = match lines.next() {
         Some((_, h)) => h,
         None => return Err(input_err(path, "empty file (no header)")),
     };
+    let Header {
+        names,
+        columns,
+        dims,
+    } = parse_header(path, header)?;
+    let width = names.len();
+    let rows = lines
+        .filter(|(_, line)| !line.trim().is_empty())
+        .map(|(i, line)| parse_row(path, i + 1, line, &names))
+        .collect::<Result<Vec<Row>, PlotError>>()?;
+    if rows.is_empty() {
+        return Err(input_err(path, "no rows after the header"));
+    }
+    let agents = rows.iter().map(|r| r.1).max().unwrap_or(0) + 1;
+    if agents < 2 {
+        return Err(input_err(path, "no follower rows (agents 1..N)"));
+    }
+    if summary.per_agent.len() != agents {
+        return Err(input_err(
+            path,
+            format!(
+                "{agents} agents, but summary.json describes {}",
+                summary.per_agent.len()
+            ),
+        ));
+    }
+    let step_set: BTreeSet<u64> = rows.iter().map(|r| r.0).collect();
+    let index: HashMap<u64, usize> = step_set.iter().enumerate().map(|(i, &k)| (k, i)).collect();
+    let ns = step_set.len();
+    let mut values = vec![vec![vec![f64::NAN; ns]; width - 2]; agents];
+    for (k, a, vals) in rows {
+        let s = index[&k];
+        for (c, v) in vals.into_iter().enumerate() {
+            values[a][c][s] = v;
+        }
+    }
+    Ok(RunData {
+        dir: PathBuf::new(),
+        summary,
+        dims,
+        agents,
+        steps: step_set.into_iter().map(|k| k as f64).collect(),
+        columns,
+        values,
+        packets: None,
+    })
+}
+
+/// The header of trajectory.csv.
+struct Header<'t> {
+    names: Vec<&'t str>,
+    /// Column name -> index after `step,agent`.
+    columns: HashMap<String, usize>,
+    /// The dimensions the columns show.
+    dims: Dims,
+}
+
+fn parse_header<'t>(path: &Path, header: &'t str) -> Result<Header<'t>, PlotError> {
     let names: Vec<&str> = header.split(',').map(str::trim).collect();
     if names.len() < 2 || names[0] != "step" || names[1] != "agent" {
         return Err(input_err(
@@ -230,81 +291,47 @@ fn parse_trajectory(path: &Path, text: &str, summary: Summary) -> Result<RunData
             ));
         }
     }
+    Ok(Header {
+        names,
+        columns,
+        dims,
+    })
+}
+
+/// Line `n` (1-based) of trajectory.csv, under the header `names`.
+fn parse_row(path: &Path, n: usize, line: &str, names: &[&str]) -> Result<Row, PlotError> {
     let width = names.len();
-    let mut rows: Vec<(u64, usize, Vec<f64>)> = Vec::new();
-    for (i, line) in lines {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() != width {
-            return Err(input_err(
-                path,
-                format!("line {}: {} fields, expected {width}", i + 1, fields.len()),
-            ));
-        }
-        let step: u64 = fields[0]
-            .trim()
-            .parse()
-            .map_err(|_| input_err(path, format!("line {}: bad step `{}`", i + 1, fields[0])))?;
-        let agent: usize = fields[1]
-            .trim()
-            .parse()
-            .map_err(|_| input_err(path, format!("line {}: bad agent `{}`", i + 1, fields[1])))?;
-        if agent > 100_000 {
-            return Err(input_err(
-                path,
-                format!("line {}: agent {agent} out of range", i + 1),
-            ));
-        }
-        let mut vals = Vec::with_capacity(width - 2);
-        for (c, f) in fields[2..].iter().enumerate() {
-            let v: f64 = f.trim().parse().map_err(|_| {
-                input_err(
-                    path,
-                    format!("line {}: column {}: bad number `{f}`", i + 1, names[c + 2]),
-                )
-            })?;
-            vals.push(v);
-        }
-        rows.push((step, agent, vals));
-    }
-    if rows.is_empty() {
-        return Err(input_err(path, "no rows after the header"));
-    }
-    let agents = rows.iter().map(|r| r.1).max().unwrap_or(0) + 1;
-    if agents < 2 {
-        return Err(input_err(path, "no follower rows (agents 1..N)"));
-    }
-    if summary.per_agent.len() != agents {
+    let fields: Vec<&str> = line.split(',').collect();
+    if fields.len() != width {
         return Err(input_err(
             path,
-            format!(
-                "{agents} agents, but summary.json describes {}",
-                summary.per_agent.len()
-            ),
+            format!("line {n}: {} fields, expected {width}", fields.len()),
         ));
     }
-    let step_set: BTreeSet<u64> = rows.iter().map(|r| r.0).collect();
-    let index: HashMap<u64, usize> = step_set.iter().enumerate().map(|(i, &k)| (k, i)).collect();
-    let ns = step_set.len();
-    let mut values = vec![vec![vec![f64::NAN; ns]; width - 2]; agents];
-    for (k, a, vals) in rows {
-        let s = index[&k];
-        for (c, v) in vals.into_iter().enumerate() {
-            values[a][c][s] = v;
-        }
+    let step: u64 = fields[0]
+        .trim()
+        .parse()
+        .map_err(|_| input_err(path, format!("line {n}: bad step `{}`", fields[0])))?;
+    let agent: usize = fields[1]
+        .trim()
+        .parse()
+        .map_err(|_| input_err(path, format!("line {n}: bad agent `{}`", fields[1])))?;
+    if agent > 100_000 {
+        return Err(input_err(
+            path,
+            format!("line {n}: agent {agent} out of range"),
+        ));
     }
-    Ok(RunData {
-        dir: PathBuf::new(),
-        summary,
-        dims,
-        agents,
-        steps: step_set.into_iter().map(|k| k as f64).collect(),
-        columns,
-        values,
-        packets: None,
-    })
+    let vals = fields[2..]
+        .iter()
+        .zip(&names[2..])
+        .map(|(f, name)| {
+            f.trim()
+                .parse()
+                .map_err(|_| input_err(path, format!("line {n}: column {name}: bad number `{f}`")))
+        })
+        .collect::<Result<Vec<f64>, PlotError>>()?;
+    Ok((step, agent, vals))
 }
 
 fn parse_packets(path: &Path, text: &str, agents: usize) -> Result<Vec<Packet>, PlotError> {

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use plotters::chart::SeriesAnno;
+use plotters::coord::cartesian::Cartesian2d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -42,6 +44,9 @@ fn s_<E: std::fmt::Debug>(e: E) -> String {
     format!("{e:?}")
 }
 
+/// plotters' chart of a panel: f64 on both axes.
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     p: &Panel,
@@ -50,25 +55,12 @@ fn draw_panel<DB: DrawingBackend>(
     let (xr, mut yr) = panel_ranges(p);
     let y_area = if p.y_names.is_some() { 100 } else { 72 };
     let (aw, ah) = area.dim_in_pixel();
-    // Where the legend goes: a free corner, or headroom made above the data.
-    let labels: Vec<&String> = p.series.iter().filter_map(|s| s.label.as_ref()).collect();
-    let mut corner = SeriesLabelPosition::UpperRight;
-    if legend && !labels.is_empty() {
-        let plot_w = (aw as f64 - y_area as f64 - 22.0).max(50.0);
-        let plot_h = (ah as f64 - 80.0).max(50.0);
-        let text_w = labels
-            .iter()
-            .map(|l| glyph::text_width(l, 13.0, false))
-            .fold(0.0, f64::max);
-        let w = ((text_w + 60.0) / plot_w).min(1.0);
-        let h = ((labels.len() as f64 * 19.0 + 22.0) / plot_h).min(0.8);
-        let (pos, n) = best_corner(p, xr, yr, w, h);
-        corner = pos;
-        if n > 0 && p.y_range.is_none() {
-            yr.1 = yr.0 + (yr.1 - yr.0) / (1.0 - h);
-            corner = SeriesLabelPosition::UpperRight;
-        }
-    }
+    let legend = legend && p.series.iter().any(|s| s.label.is_some());
+    let corner = if legend {
+        legend_corner(p, (aw, ah), y_area, xr, &mut yr)
+    } else {
+        SeriesLabelPosition::UpperRight
+    };
     let csize = fit_size(&p.title, aw as f64 - 12.0, 15.0, 10.0, false);
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, (FONT, csize))
@@ -78,6 +70,58 @@ fn draw_panel<DB: DrawingBackend>(
         .y_label_area_size(y_area)
         .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
         .map_err(s)?;
+    draw_mesh(&mut chart, p, xr, yr)?;
+    for ser in &p.series {
+        draw_series(&mut chart, ser, xr, yr, legend)?;
+    }
+    if legend {
+        chart
+            .configure_series_labels()
+            .position(corner)
+            .background_style(WHITE.mix(0.88))
+            .border_style(RGBColor(170, 170, 170))
+            .label_font((FONT, 13))
+            .margin(8)
+            .legend_area_size(34)
+            .draw()
+            .map_err(s)?;
+    }
+    Ok(())
+}
+
+/// Where the legend goes in an area of `(aw, ah)` pixels: a free corner,
+/// or headroom made above the data (`yr` raised).
+fn legend_corner(
+    p: &Panel,
+    (aw, ah): (u32, u32),
+    y_area: u32,
+    xr: (f64, f64),
+    yr: &mut (f64, f64),
+) -> SeriesLabelPosition {
+    let labels: Vec<&String> = p.series.iter().filter_map(|s| s.label.as_ref()).collect();
+    let plot_w = (aw as f64 - y_area as f64 - 22.0).max(50.0);
+    let plot_h = (ah as f64 - 80.0).max(50.0);
+    let text_w = labels
+        .iter()
+        .map(|l| glyph::text_width(l, 13.0, false))
+        .fold(0.0, f64::max);
+    let w = ((text_w + 60.0) / plot_w).min(1.0);
+    let h = ((labels.len() as f64 * 19.0 + 22.0) / plot_h).min(0.8);
+    let (pos, n) = best_corner(p, xr, *yr, w, h);
+    if n > 0 && p.y_range.is_none() {
+        yr.1 = yr.0 + (yr.1 - yr.0) / (1.0 - h);
+        return SeriesLabelPosition::UpperRight;
+    }
+    pos
+}
+
+/// The grid, the axis labels and the tick labels (names for a raster).
+fn draw_mesh<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    p: &Panel,
+    xr: (f64, f64),
+    yr: (f64, f64),
+) -> Result<(), String> {
     // Steps are integers.
     let x_fmt = tick_formatter(xr, p.integer_ticks.0 || p.x_label == "step k");
     let y_fmt = tick_formatter(yr, p.integer_ticks.1);
@@ -90,117 +134,111 @@ fn draw_panel<DB: DrawingBackend>(
             String::new()
         }
     };
-    {
-        let mut mesh = chart.configure_mesh();
-        mesh.x_desc(&p.x_label)
-            .y_desc(&p.y_label)
-            .label_style((FONT, 13))
-            .axis_desc_style((FONT, 14))
-            .bold_line_style(RGBColor(215, 215, 215))
-            .light_line_style(RGBColor(243, 243, 243))
-            .max_light_lines(1)
-            .x_labels(10)
-            .x_label_formatter(&x_fmt);
-        if p.y_names.is_none() {
-            mesh.y_label_formatter(&y_fmt);
-        }
-        if let Some(n) = &p.y_names {
-            mesh.y_label_formatter(&name_fmt)
-                .y_labels(2 * n.len() + 1)
-                .disable_y_mesh();
-        }
-        mesh.draw().map_err(s)?;
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(&p.x_label)
+        .y_desc(&p.y_label)
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 14))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(243, 243, 243))
+        .max_light_lines(1)
+        .x_labels(10)
+        .x_label_formatter(&x_fmt);
+    if p.y_names.is_none() {
+        mesh.y_label_formatter(&y_fmt);
     }
-    for ser in &p.series {
-        let c = ser.color;
-        let mut first = true;
-        let annotate = |anno: &mut SeriesAnno<DB>, first: &mut bool| {
-            if let (true, Some(l)) = (*first && legend, &ser.label) {
-                let sc = ser.clone();
-                anno.label(l.clone()).legend(move |(x, y)| LegendGlyph {
-                    series: sc.clone(),
-                    at: (x, y),
-                });
-            }
-            *first = false;
-        };
-        match ser.style {
-            Style::Line { width, dashed } => {
-                for seg in split_finite(&ser.points) {
-                    let st = c.stroke_width(width);
-                    let anno = if dashed {
-                        chart.draw_series(DashedLineSeries::new(seg, 9, 5, st))
-                    } else {
-                        chart.draw_series(LineSeries::new(seg, st))
-                    }
-                    .map_err(s)?;
-                    annotate(anno, &mut first);
-                }
-            }
-            Style::Points { size, cross } => {
-                let pts = split_finite(&ser.points).concat();
-                let anno = if cross {
-                    chart.draw_series(
-                        pts.iter()
-                            .map(|&q| Cross::new(q, size as i32, c.stroke_width(2)).into_dyn()),
-                    )
+    if let Some(n) = &p.y_names {
+        mesh.y_label_formatter(&name_fmt)
+            .y_labels(2 * n.len() + 1)
+            .disable_y_mesh();
+    }
+    mesh.draw().map_err(s)
+}
+
+/// One series in its style; its first element carries the legend entry.
+fn draw_series<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    ser: &Series,
+    xr: (f64, f64),
+    yr: (f64, f64),
+    legend: bool,
+) -> Result<(), String> {
+    let c = ser.color;
+    let mut first = true;
+    let annotate = |anno: &mut SeriesAnno<DB>, first: &mut bool| {
+        if let (true, Some(l)) = (*first && legend, &ser.label) {
+            let sc = ser.clone();
+            anno.label(l.clone()).legend(move |(x, y)| LegendGlyph {
+                series: sc.clone(),
+                at: (x, y),
+            });
+        }
+        *first = false;
+    };
+    match ser.style {
+        Style::Line { width, dashed } => {
+            for seg in split_finite(&ser.points) {
+                let st = c.stroke_width(width);
+                let anno = if dashed {
+                    chart.draw_series(DashedLineSeries::new(seg, 9, 5, st))
                 } else {
-                    chart.draw_series(
-                        pts.iter()
-                            .map(|&q| Circle::new(q, size, c.filled()).into_dyn()),
-                    )
+                    chart.draw_series(LineSeries::new(seg, st))
                 }
                 .map_err(s)?;
                 annotate(anno, &mut first);
             }
-            Style::Ticks { half } => {
-                let anno = chart
-                    .draw_series(ser.points.iter().map(|&(x, y)| {
-                        PathElement::new(vec![(x, y - half), (x, y + half)], c.stroke_width(2))
-                    }))
-                    .map_err(s)?;
-                annotate(anno, &mut first);
+        }
+        Style::Points { size, cross } => {
+            let pts = split_finite(&ser.points).concat();
+            let anno = if cross {
+                chart.draw_series(
+                    pts.iter()
+                        .map(|&q| Cross::new(q, size as i32, c.stroke_width(2)).into_dyn()),
+                )
+            } else {
+                chart.draw_series(
+                    pts.iter()
+                        .map(|&q| Circle::new(q, size, c.filled()).into_dyn()),
+                )
             }
-            Style::Bars { width } => {
-                let anno = chart
-                    .draw_series(ser.points.iter().map(|&(x, y)| {
-                        Rectangle::new(
-                            [(x - width / 2.0, 0.0), (x + width / 2.0, y)],
-                            c.mix(0.85).filled(),
-                        )
-                    }))
-                    .map_err(s)?;
-                annotate(anno, &mut first);
-            }
-            Style::VLine => {
-                for &(x, _) in &ser.points {
-                    if x < xr.0 || x > xr.1 {
-                        continue;
-                    }
-                    let anno = chart
-                        .draw_series(DashedLineSeries::new(
-                            vec![(x, yr.0), (x, yr.1)],
-                            6,
-                            4,
-                            c.stroke_width(1),
-                        ))
-                        .map_err(s)?;
-                    annotate(anno, &mut first);
+            .map_err(s)?;
+            annotate(anno, &mut first);
+        }
+        Style::Ticks { half } => {
+            let anno = chart
+                .draw_series(ser.points.iter().map(|&(x, y)| {
+                    PathElement::new(vec![(x, y - half), (x, y + half)], c.stroke_width(2))
+                }))
+                .map_err(s)?;
+            annotate(anno, &mut first);
+        }
+        Style::Bars { width } => {
+            let anno = chart
+                .draw_series(ser.points.iter().map(|&(x, y)| {
+                    Rectangle::new(
+                        [(x - width / 2.0, 0.0), (x + width / 2.0, y)],
+                        c.mix(0.85).filled(),
+                    )
+                }))
+                .map_err(s)?;
+            annotate(anno, &mut first);
+        }
+        Style::VLine => {
+            for &(x, _) in &ser.points {
+                if x < xr.0 || x > xr.1 {
+                    continue;
                 }
+                let anno = chart
+                    .draw_series(DashedLineSeries::new(
+                        vec![(x, yr.0), (x, yr.1)],
+                        6,
+                        4,
+                        c.stroke_width(1),
+                    ))
+                    .map_err(s)?;
+                annotate(anno, &mut first);
             }
         }
-    }
-    if legend && !labels.is_empty() {
-        chart
-            .configure_series_labels()
-            .position(corner)
-            .background_style(WHITE.mix(0.88))
-            .border_style(RGBColor(170, 170, 170))
-            .label_font((FONT, 13))
-            .margin(8)
-            .legend_area_size(34)
-            .draw()
-            .map_err(s)?;
     }
     Ok(())
 }
