@@ -45,10 +45,31 @@ pub struct SweepArgs {
     pub quiet: bool,
 }
 
+/// The loss of a sweep's runs: independent, or in bursts of the same
+/// mean rate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LossModel {
+    Bernoulli,
+    /// Gilbert-Elliott: every packet lost in the bad state.
+    Burst,
+}
+
+impl LossModel {
+    pub const ALL: [LossModel; 2] = [LossModel::Bernoulli, LossModel::Burst];
+
+    /// The name in sweep.csv and sweep.md.
+    pub fn name(self) -> &'static str {
+        match self {
+            LossModel::Bernoulli => "bernoulli",
+            LossModel::Burst => "burst",
+        }
+    }
+}
+
 /// One run of the sweep.
 #[derive(Debug, Clone)]
 pub struct Point {
-    pub model: &'static str,
+    pub model: LossModel,
     pub loss: f64,
     pub seed: u64,
     pub dropped_rate: f64,
@@ -60,7 +81,7 @@ pub struct Point {
 
 fn overrides(
     base: &ScenarioArgs,
-    model: &str,
+    model: LossModel,
     loss: f64,
     seed: u64,
     burst: f64,
@@ -80,7 +101,7 @@ fn overrides(
     p("network.seed", ParamValue::Integer(seed as i64));
     p("network.reorder", ParamValue::Double(reorder));
     p("network.duplicate", ParamValue::Double(duplicate));
-    if model == "bernoulli" {
+    if model == LossModel::Bernoulli {
         p("network.loss_model", ParamValue::String("bernoulli".into()));
         p("network.loss", ParamValue::Double(loss));
     } else {
@@ -108,7 +129,7 @@ fn overrides(
 /// Runs the sweep (in-process, deterministic).
 pub fn sweep(a: &SweepArgs) -> Result<Vec<Point>, String> {
     let mut out = Vec::new();
-    for model in ["bernoulli", "burst"] {
+    for model in LossModel::ALL {
         for &loss in &a.loss {
             if !(0.0..=1.0).contains(&loss) {
                 return Err(format!("--loss {loss} is not a probability"));
@@ -159,7 +180,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// The medians per (model, loss), as a Markdown table.
 pub fn table(points: &[Point]) -> String {
     let mut s = String::from("| loss model | loss | packets dropped | follower transmissions | rms tracking error | max tracking error, settled |\n|---|---|---|---|---|---|\n");
-    let mut keys: Vec<(&str, f64)> = Vec::new();
+    let mut keys: Vec<(LossModel, f64)> = Vec::new();
     for p in points {
         if !keys.iter().any(|(m, l)| *m == p.model && *l == p.loss) {
             keys.push((p.model, p.loss));
@@ -173,7 +194,8 @@ pub fn table(points: &[Point]) -> String {
         let med = |f: fn(&Point) -> f64| median(sel.iter().map(|p| f(p)).collect());
         let _ = writeln!(
             s,
-            "| {m} | {:.0}% | {:.1}% | {:.1}% | {:.4} | {:.4} |",
+            "| {} | {:.0}% | {:.1}% | {:.1}% | {:.4} | {:.4} |",
+            m.name(),
             100.0 * l,
             100.0 * med(|p| p.dropped_rate),
             100.0 * med(|p| p.transmission_rate),
@@ -191,8 +213,16 @@ pub fn figure(points: &[Point], scenario: &str, seeds: u64, burst: f64) -> crate
     use crate::plot::{Figure, Panel, Series, Style};
     use plotters::style::RGBColor;
     let models = [
-        ("bernoulli", "Bernoulli loss", RGBColor(31, 119, 180)),
-        ("burst", "Gilbert-Elliott bursts", RGBColor(214, 39, 40)),
+        (
+            LossModel::Bernoulli,
+            "Bernoulli loss",
+            RGBColor(31, 119, 180),
+        ),
+        (
+            LossModel::Burst,
+            "Gilbert-Elliott bursts",
+            RGBColor(214, 39, 40),
+        ),
     ];
     let metric = |f: fn(&Point) -> f64, log: bool| {
         let mut series = Vec::new();
@@ -223,7 +253,7 @@ pub fn figure(points: &[Point], scenario: &str, seeds: u64, burst: f64) -> crate
                 color,
                 style: Style::Points {
                     size: 3,
-                    cross: m == "burst",
+                    cross: m == LossModel::Burst,
                 },
                 points: sel.iter().map(|p| (100.0 * p.loss, tr(f(p)))).collect(),
             });
@@ -283,7 +313,7 @@ pub fn run(a: SweepArgs) -> ExitCode {
         let _ = writeln!(
             csv,
             "{},{:?},{},{:?},{:?},{:?},{:?},{}",
-            p.model,
+            p.model.name(),
             p.loss,
             p.seed,
             p.dropped_rate,
