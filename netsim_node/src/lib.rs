@@ -1,15 +1,24 @@
-//! The relay's core: a seeded model of each (sender, receiver) link that
-//! decides each packet's fate (lost, or delivered after tau in
+//! The relay, without I/O: a seeded model of each (sender, receiver) link
+//! that decides each packet's fate (lost, or delivered after tau in
 //! 1..=tau_bar steps, possibly held back so later packets overtake it,
-//! possibly duplicated), and a timing wheel that hands packets over when
-//! they are due. Pure: no DDS, no clock.
+//! possibly duplicated); the network of a scenario's links with the timing
+//! wheels that hand copies over when they are due (`network.rs`, shared by
+//! the node and `ftc sim`); and the relay's protocol as a state machine
+//! (`relay.rs`: lockstep clock, step closing, flow control, refusals,
+//! resume). The ROS 2 node `/netsim` (`node.rs`, feature `node`) is only
+//! its transport.
 //!
 //! Each link has its own random stream, seeded from (seed, channel,
 //! sender, receiver), and every packet consumes the same six draws
 //! whatever the parameters: changing the loss rate does not change the
 //! delays (common random numbers, for fair sweeps).
 
+pub mod network;
+#[cfg(feature = "node")]
 pub mod node;
+pub mod relay;
+
+pub use network::{Arrival, Handed, Handover, Network};
 
 use ftc_params::rng::{stream_seed, Rng};
 use ftc_params::{ChannelParams, DelayDist, LossModel};
@@ -191,8 +200,9 @@ impl Link {
     }
 }
 
-/// Holds items until their step comes: slot (k + tau) mod (tau_bar + 1).
-/// Slots keep their capacity, so a warm wheel does not allocate.
+/// Holds items until their step comes: slot (step mod slots), with
+/// tau_bar + 1 slots for items sent at the current step. Slots keep their
+/// capacity, so a warm wheel does not allocate.
 #[derive(Debug, Clone)]
 pub struct Wheel<T> {
     slots: Vec<Vec<T>>,
@@ -200,8 +210,14 @@ pub struct Wheel<T> {
 
 impl<T> Wheel<T> {
     pub fn new(tau_bar: u32) -> Wheel<T> {
+        Wheel::with_slots(tau_bar as usize + 1)
+    }
+
+    /// A wheel for items due up to `slots - 1` steps after the first step
+    /// not drained yet.
+    pub fn with_slots(slots: usize) -> Wheel<T> {
         Wheel {
-            slots: (0..=tau_bar).map(|_| Vec::new()).collect(),
+            slots: (0..slots).map(|_| Vec::new()).collect(),
         }
     }
 
@@ -209,8 +225,20 @@ impl<T> Wheel<T> {
     #[inline]
     pub fn schedule(&mut self, now: u64, delay: u32, item: T) {
         debug_assert!(delay >= 1 && (delay as usize) < self.slots.len());
+        self.schedule_at(now + 1, now + delay as u64, item);
+    }
+
+    /// Schedules `item` for step `due`, while `next` is the first step not
+    /// drained yet (next <= due < next + slots).
+    #[inline]
+    pub fn schedule_at(&mut self, next: u64, due: u64, item: T) {
         let n = self.slots.len() as u64;
-        self.slots[((now + delay as u64) % n) as usize].push(item);
+        assert!(
+            due >= next && due - next < n,
+            "step {due} is outside the wheel (steps {next}..{})",
+            next + n
+        );
+        self.slots[(due % n) as usize].push(item);
     }
 
     /// The items due at step `now`, in the order they were scheduled.
@@ -219,6 +247,22 @@ impl<T> Wheel<T> {
     pub fn due(&mut self, now: u64) -> std::vec::Drain<'_, T> {
         let n = self.slots.len() as u64;
         self.slots[(now % n) as usize].drain(..)
+    }
+
+    /// The items due at step `now`, ordered by `key` (a stable sort, skipped
+    /// when they were scheduled in that order).
+    #[inline]
+    pub fn due_sorted_by_key<K: Ord>(
+        &mut self,
+        now: u64,
+        mut key: impl FnMut(&T) -> K,
+    ) -> std::vec::Drain<'_, T> {
+        let n = self.slots.len() as u64;
+        let slot = &mut self.slots[(now % n) as usize];
+        if !slot.is_sorted_by_key(&mut key) {
+            slot.sort_by_key(key);
+        }
+        slot.drain(..)
     }
 
     /// Items in flight.

@@ -18,7 +18,7 @@ use controller_node::{Controller, PacketRef, Receive};
 use ftc_params::{DimVisitor, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
-use netsim_node::{Channel, Fate, Link, Wheel};
+use netsim_node::{Channel, Fate, Handover, Network};
 use observer_node::{Observer, Trigger};
 
 pub use summary::{LinkSummary, Metrics, RunCounts, Summary};
@@ -105,11 +105,8 @@ where
     controllers: Vec<Controller<D>>,
     us: Vec<Vect<D>>,
     x_leader: Vect<D>,
-    pub sensor_links: Vec<Link>,
-    sensor_out: Vec<Vec<usize>>,
-    pub actuator_links: Vec<Link>,
-    sensor_wheel: Wheel<(u32, u64)>,
-    actuator_wheel: Wheel<(u32, u64)>,
+    /// The relay's links and wheels; payloads stay in the rings below.
+    pub network: Network<(), ()>,
     packet_ring: Vec<Vec<PacketSlot<D>>>,
     control_ring: Vec<Vec<ControlSlot<D>>>,
     ring: u64,
@@ -146,7 +143,6 @@ where
         let model = Model::new(sc, d);
         let na = sc.dims.agents();
         let tau_bar = sc.network.tau_bar;
-        let seed = sc.network.seed;
         let plants = (0..na)
             .map(|i| Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i)))
             .collect();
@@ -160,25 +156,6 @@ where
             .map(|i| Trigger::new(&model, sc.trigger[i].clone()))
             .collect();
         let controllers = (1..na).map(|i| Controller::new(sc, &model, i)).collect();
-        let mut sensor_links = Vec::new();
-        let mut sensor_out = vec![Vec::new(); na];
-        let subscribers = sc.subscriber_lists();
-        for (j, out) in sensor_out.iter_mut().enumerate() {
-            for &i in &subscribers[j] {
-                out.push(sensor_links.len());
-                sensor_links.push(Link::new(
-                    Channel::Sensor,
-                    j,
-                    i,
-                    &sc.network.sensor,
-                    tau_bar,
-                    seed,
-                ));
-            }
-        }
-        let actuator_links = (1..na)
-            .map(|i| Link::new(Channel::Actuator, i, i, &sc.network.actuator, tau_bar, seed))
-            .collect();
         let ring = tau_bar as u64 + 1;
         let packet_ring = (0..na)
             .map(|_| {
@@ -214,11 +191,8 @@ where
             triggers,
             controllers,
             us,
-            sensor_links,
-            sensor_out,
-            actuator_links,
-            sensor_wheel: Wheel::new(tau_bar),
-            actuator_wheel: Wheel::new(tau_bar),
+            // Packets are sent at the step being run only.
+            network: Network::new(sc, 0),
             packet_ring,
             control_ring,
             ring,
@@ -245,15 +219,15 @@ where
         let model = &self.model;
         let ring = self.ring;
         // 1. The relay delivers what is due at k.
-        for (link, stamp) in self.sensor_wheel.due(k) {
-            let l = &self.sensor_links[link as usize];
-            let slot = &self.packet_ring[l.from][(stamp % ring) as usize];
-            debug_assert_eq!(slot.stamp, stamp);
-            let r = self.controllers[l.to - 1].receive(
+        let Handover { sensor, actuator } = self.network.hand_over(k);
+        for a in sensor {
+            let slot = &self.packet_ring[a.from][(a.stamp % ring) as usize];
+            debug_assert_eq!(slot.stamp, a.stamp);
+            let r = self.controllers[a.to - 1].receive(
                 k,
                 PacketRef {
-                    agent: l.from,
-                    stamp,
+                    agent: a.from,
+                    stamp: a.stamp,
                     x_hat: &slot.x_hat,
                     f_a_hat: &slot.f_a_hat,
                     u: &slot.u,
@@ -261,10 +235,10 @@ where
             );
             count_receive(&mut self.sensor_arrivals, r);
         }
-        for (i, stamp) in self.actuator_wheel.due(k) {
-            let slot = &self.control_ring[i as usize - 1][(stamp % ring) as usize];
-            debug_assert_eq!(slot.stamp, stamp);
-            let r = self.comps[i as usize].offer(k, stamp, &slot.seq);
+        for a in actuator {
+            let slot = &self.control_ring[a.to - 1][(a.stamp % ring) as usize];
+            debug_assert_eq!(slot.stamp, a.stamp);
+            let r = self.comps[a.to].offer(k, a.stamp, &slot.seq);
             count_offer(&mut self.actuator_arrivals, r);
         }
         // The leader's x(k), for the tracking errors after it has advanced.
@@ -294,20 +268,15 @@ where
                 slot.x_hat.copy_from(&est.x_hat);
                 slot.f_a_hat.copy_from(&est.f_a_hat);
                 slot.u.copy_from(&self.us[i]);
-                for &li in &self.sensor_out[i] {
-                    let link = &mut self.sensor_links[li];
-                    let fate = link.transmit();
+                self.network.send_packet(i, k, &(), |link, fate| {
                     rec.packet(&PacketEvent {
                         step: k,
                         channel: Channel::Sensor,
                         from: i,
                         to: link.to,
                         fate,
-                    });
-                    for d in fate.delays() {
-                        self.sensor_wheel.schedule(k, d, (li as u32, k));
-                    }
-                }
+                    })
+                });
             }
             // 4. Its controller reads what has arrived and sends its sequence.
             if i > 0 {
@@ -319,7 +288,7 @@ where
                         dst.copy_from(src);
                     }
                     self.control_packets += 1;
-                    let fate = self.actuator_links[c].transmit();
+                    let fate = self.network.send_sequence(i, k, &());
                     rec.packet(&PacketEvent {
                         step: k,
                         channel: Channel::Actuator,
@@ -327,9 +296,6 @@ where
                         to: i,
                         fate,
                     });
-                    for d in fate.delays() {
-                        self.actuator_wheel.schedule(k, d, (i as u32, k));
-                    }
                 }
             }
             // 5. Record, then x(k+1).

@@ -262,12 +262,7 @@ impl Summary {
         let counts = RunCounts {
             steps: sim.steps_run(),
             triggers: sim.trigger_counts(),
-            links: sim
-                .sensor_links
-                .iter()
-                .chain(&sim.actuator_links)
-                .map(LinkSummary::from_link)
-                .collect(),
+            links: sim.network.links().map(LinkSummary::from_link).collect(),
             control_packets: sim.control_packets,
             sensor_arrivals: sim.sensor_arrivals.clone(),
             actuator_arrivals: sim.actuator_arrivals.clone(),
