@@ -7,6 +7,7 @@ use ftc_msgs::diagnostic_msgs::DiagnosticStatus;
 use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, Estimate, LinkStatsArray, TriggerStatus};
 use ftc_params::Scenario;
 use ftc_rosnode::diag::value_of;
+use ftc_sim::divergence::{Event, Watch};
 use ftc_sim::summary::{LinkSummary, Metrics, RunCounts};
 use ftc_sim::{ArrivalCounts, Row, Summary};
 
@@ -49,6 +50,10 @@ pub struct Collector {
     pub rejected: u64,
     pub links: Option<LinkStatsArray>,
     pub diagnostics: BTreeMap<String, DiagnosticStatus>,
+    /// Steps already seen by the divergence watch, and the step that
+    /// diverged (the outputs end with it).
+    watched: u64,
+    pub diverged: Option<u64>,
 }
 
 impl Collector {
@@ -65,6 +70,8 @@ impl Collector {
             rejected: 0,
             links: None,
             diagnostics: BTreeMap::new(),
+            watched: 0,
+            diverged: None,
         }
     }
 
@@ -142,6 +149,52 @@ impl Collector {
     pub fn trigger(&mut self, agent: usize, m: TriggerStatus) {
         let ok = m.err_norm.is_finite() && m.sigma.is_finite();
         self.update(m.step, agent, ok, m, |c| &mut c.trigger);
+    }
+
+    /// Applies the divergence watch (the rule of `ftc sim`, in its order:
+    /// step by step, leader first) to the complete steps it has not seen.
+    pub fn watch(&mut self, w: &mut Watch) -> Vec<Event> {
+        let mut events = Vec::new();
+        while self.watched < self.prefix && self.diverged.is_none() {
+            let k = self.watched;
+            let leader = self.at(k, 0).state.as_ref().map(|s| s.x.clone());
+            for i in 0..self.agents {
+                let (Some(row), Some(x0)) = (self.row(k, i), &leader) else {
+                    break;
+                };
+                let track = if i == 0 { 0.0 } else { distance(row.x, x0) };
+                if let Some(e) = w.observe(&row, track) {
+                    events.push(e);
+                }
+            }
+            self.diverged = w.diverged;
+            self.watched += 1;
+        }
+        events
+    }
+
+    /// The row of agent i at step k, if complete.
+    fn row(&self, k: u64, i: usize) -> Option<Row<'_>> {
+        let c = self.at(k, i);
+        let (Some(s), Some(o), Some(e), Some(t)) = (&c.state, &c.output, &c.estimate, &c.trigger)
+        else {
+            return None;
+        };
+        Some(Row {
+            step: k,
+            agent: i,
+            x: &s.x,
+            y: &o.y,
+            u: &o.u,
+            x_hat: &e.x_hat,
+            f_a: &s.f_a,
+            f_a_hat: &e.f_a_hat,
+            f_s: &s.f_s,
+            f_s_hat: &e.f_s_hat,
+            triggered: t.fired,
+            sigma: t.sigma,
+            err_norm: t.err_norm,
+        })
     }
 
     /// Rows still missing.
@@ -289,48 +342,33 @@ impl Collector {
         let mut metrics = Metrics::new(sc);
         let mut triggers = vec![(0u64, 0u64); self.agents];
         let mut steps_seen = 0;
-        for k in 0..self.steps {
-            let row0 = &self.cells[k as usize * self.agents];
-            let Some(leader) = row0.state.as_ref() else {
+        // A diverged run ends with the step that diverged.
+        let last = self
+            .diverged
+            .map_or(self.steps, |d| (d + 1).min(self.steps));
+        for k in 0..last {
+            let Some(leader) = self.at(k, 0).state.as_ref() else {
                 break;
             };
             let leader_x = leader.x.clone();
             let mut all = true;
             for (i, tr) in triggers.iter_mut().enumerate() {
-                let c = &self.cells[k as usize * self.agents + i];
-                let (Some(s), Some(o), Some(e), Some(t)) =
-                    (&c.state, &c.output, &c.estimate, &c.trigger)
-                else {
+                let Some(row) = self.row(k, i) else {
                     all = false;
                     break;
-                };
-                let row = Row {
-                    step: k,
-                    agent: i,
-                    x: &s.x,
-                    y: &o.y,
-                    u: &o.u,
-                    x_hat: &e.x_hat,
-                    f_a: &s.f_a,
-                    f_a_hat: &e.f_a_hat,
-                    f_s: &s.f_s,
-                    f_s_hat: &e.f_s_hat,
-                    triggered: t.fired,
-                    sigma: t.sigma,
-                    err_norm: t.err_norm,
                 };
                 ftc_sim::output::format_row(&mut csv, &row);
                 csv.push('\n');
                 let track = if i == 0 {
                     0.0
                 } else {
-                    distance(&s.x, &leader_x)
+                    distance(row.x, &leader_x)
                 };
-                metrics.observe(k, i, track, &s.f_a, &s.f_s, &e.f_a_hat, &e.f_s_hat);
-                if t.fired {
+                metrics.observe(k, i, track, row.f_a, row.f_s, row.f_a_hat, row.f_s_hat);
+                if row.triggered {
                     tr.0 += 1;
                 }
-                if t.stall {
+                if self.at(k, i).trigger.as_ref().is_some_and(|t| t.stall) {
                     tr.1 += 1;
                 }
             }
@@ -382,6 +420,7 @@ impl Collector {
             control_packets,
             sensor_arrivals: arrivals("/controller"),
             actuator_arrivals: arrivals("/agent"),
+            diverged: self.diverged,
         };
         (csv, Summary::from_parts(sc, &metrics, &counts))
     }

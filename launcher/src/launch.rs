@@ -10,6 +10,7 @@
 //! nodes), [`Run::run`] (the loop until every row is in: discovery, steps,
 //! respawns, flow control, timeouts), [`Nodes::shutdown`], [`outputs`].
 
+use ftc_sim::divergence::{Event, Watch};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -360,6 +361,9 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     if a.dry_run {
         println!("{}", plan.dry_run_json());
         return Ok(ExitCode::SUCCESS);
+    }
+    if !a.quiet {
+        eprintln!("{}", sc.coupling_note());
     }
     let (launcher, mut nodes) = start(&a, &sc, &plan).await?;
     let mut run = Run::new(&a, &plan, &sc, t_start);
@@ -927,6 +931,9 @@ struct Run<'a> {
     final_wait: bool,
     started: Option<Instant>,
     bar: Option<indicatif::ProgressBar>,
+    /// Divergence (the rule of `ftc sim`, on the collected rows).
+    watch: Watch,
+    network_radius: f64,
 }
 
 /// The messages of one topic per agent, as one stream of (agent, message).
@@ -959,6 +966,8 @@ impl<'a> Run<'a> {
             final_wait: false,
             started: None,
             bar: (!a.quiet).then(|| crate::progress_bar(sc.steps, "steps")),
+            watch: Watch::new(sc),
+            network_radius: sc.radii.network,
         }
     }
 
@@ -983,6 +992,7 @@ impl<'a> Run<'a> {
             if let Some(f) = &mut flow {
                 f.report(node, self.collector.complete_steps());
             }
+            self.watch_divergence();
             if self.done() || self.failure.is_some() || self.interrupted {
                 return Ok(());
             }
@@ -1051,9 +1061,26 @@ impl<'a> Run<'a> {
         }
     }
 
+    /// Prints what the divergence watch sees in the newly complete steps.
+    fn watch_divergence(&mut self) {
+        for e in self.collector.watch(&mut self.watch) {
+            let error = matches!(e, Event::Diverged { .. });
+            if !self.a.quiet || error {
+                if let Some(b) = &self.bar {
+                    b.suspend(|| eprintln!("{}", e.message(self.network_radius)));
+                } else {
+                    eprintln!("{}", e.message(self.network_radius));
+                }
+            }
+        }
+    }
+
     /// Every step run, every row in, the relay's last statistics and every
-    /// started node's last step on /diagnostics.
+    /// started node's last step on /diagnostics; or the loop diverged.
     fn done(&self) -> bool {
+        if self.collector.diverged.is_some() {
+            return true;
+        }
         let last = self.steps.saturating_sub(1);
         let c = &self.collector;
         let stats_ok = c.links.as_ref().is_some_and(|l| l.step >= last);
@@ -1266,6 +1293,9 @@ fn outputs(
         if !a.quiet {
             println!("wrote {}/*.png, *.svg", figs.display());
         }
+    }
+    if summary.diverged {
+        return Ok(ExitCode::from(crate::DIVERGED));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,6 @@
 //! `ftc`: run, benchmark, launch over DDS, sweep, plot and report ftc-mas
 //! scenarios. Exit codes: 0 success, 1 run-time failure (I/O), 2 bad
-//! input (usage, scenario, parameters).
+//! input (usage, scenario, parameters), 3 the loop diverged (the run ended early).
 
 mod bench;
 mod collect;
@@ -179,7 +179,7 @@ fn cmd_sim(a: SimArgs) -> ExitCode {
             .then(|| progress_bar(sc.steps, "steps"));
         let chunk = (sc.steps / 100).max(1);
         let mut done = 0;
-        while done < sc.steps {
+        while done < sc.steps && sim.diverged().is_none() {
             let n = chunk.min(sc.steps - done);
             sim.run_steps(n);
             done += n;
@@ -198,6 +198,11 @@ fn cmd_sim(a: SimArgs) -> ExitCode {
                 "warning: step {k}: {} has not transmitted for {silent} steps while ||e|| = {err:.4} > eps: the trigger has stalled",
                 ftc_params::agent_name(*agent)
             );
+        }
+    }
+    for e in &rec.divergence {
+        if !a.quiet || matches!(e, ftc_sim::divergence::Event::Diverged { .. }) {
+            eprintln!("{}", e.message(sc.radii.network));
         }
     }
     if let Err(e) = rec.write(&a.out, &summary) {
@@ -221,8 +226,14 @@ fn cmd_sim(a: SimArgs) -> ExitCode {
             println!("wrote {}/*.png, *.svg", figs.display());
         }
     }
+    if summary.diverged {
+        return ExitCode::from(DIVERGED);
+    }
     ExitCode::SUCCESS
 }
+
+/// Exit code of a run that diverged (and ended early).
+pub const DIVERGED: u8 = 3;
 
 fn cmd_check(a: CheckArgs) -> ExitCode {
     match a.scenario.load() {

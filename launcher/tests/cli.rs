@@ -320,3 +320,123 @@ fn independent_recomputation_catches_a_corrupted_value() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("step 100"));
 }
+
+/// The overrides that hold the paper's example at its worst delay pair:
+/// 3 steps on every sensor link, 1 on every actuator link.
+const WORST_PAIR: [&str; 8] = [
+    "-p",
+    "network.sensor.delay:=fixed",
+    "-p",
+    "network.sensor.delay_fixed:=3",
+    "-p",
+    "network.actuator.delay:=fixed",
+    "-p",
+    "network.actuator.delay_fixed:=1",
+];
+
+#[test]
+fn a_loop_certified_unstable_over_the_network_is_refused() {
+    // c = 0.582 minimises the radius without the network (0.776), but the
+    // networked loop diverges at (tau_s, tau_a) = (3, 1).
+    let out = ftc()
+        .arg("sim")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["-p", "gains.coupling:=0.582", "--out"])
+        .arg(tmp("refused"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+    assert!(
+        err.contains("gains.coupling")
+            && err.contains("networked-loop spectral radius 1.0510")
+            && err.contains("(tau_s, tau_a) = (3, 1)")
+            && err.contains("the largest stable c is 0.49"),
+        "{err}"
+    );
+    // 0.49 is stable, as the message says.
+    let ok = ftc()
+        .arg("check")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["-p", "gains.coupling:=0.49"])
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+}
+
+#[test]
+fn an_allowed_unstable_loop_ends_early_with_exit_3_once_it_diverges() {
+    let d = tmp("diverged");
+    let out = ftc()
+        .arg("sim")
+        .arg(repo().join("params/paper_as_printed.yaml"))
+        .args(["--trigger", "periodic"])
+        .args(WORST_PAIR)
+        .arg("--out")
+        .arg(&d)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{err}");
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["diverged"], true);
+    let k = s["diverged_at_step"].as_u64().unwrap();
+    assert!(k > 50 && k < 300, "{k}");
+    assert_eq!(s["steps"].as_u64(), Some(k + 1));
+    // The outputs hold the steps that ran, the one that diverged included.
+    let csv = std::fs::read_to_string(d.join("trajectory.csv")).unwrap();
+    assert_eq!(csv.lines().count() as u64, 1 + (k + 1) * 5);
+    // A warning first (tracking error past 1e3 times its initial maximum),
+    // once, naming the agent, the step and the certified radius; then the end.
+    let warn: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("may be diverging"))
+        .collect();
+    assert_eq!(warn.len(), 1, "{err}");
+    assert!(
+        warn[0].contains("follower_") && warn[0].contains("radius 1.2308"),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!("error: step {k}: the state x of follower_")),
+        "{err}"
+    );
+    // Under the paper's own law the agents stall: it runs to the end.
+    let out = ftc()
+        .arg("sim")
+        .arg(repo().join("params/paper_as_printed.yaml"))
+        .arg("--out")
+        .arg(tmp("printed"))
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+}
+
+#[test]
+fn stable_loops_never_warn_of_divergence() {
+    for (f, extra) in [
+        ("paper", vec![]),
+        ("paper_tuned", vec![]),
+        ("general", vec![]),
+        ("paper", vec!["--trigger", "periodic"]),
+        ("paper_tuned", WORST_PAIR.to_vec()),
+    ] {
+        let out = ftc()
+            .arg("sim")
+            .arg(repo().join(format!("params/{f}.yaml")))
+            .args(&extra)
+            .arg("--out")
+            .arg(tmp(&format!("stable-{f}")))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{f} {extra:?}: {err}");
+        assert!(!err.contains("diverg"), "{f} {extra:?}: {err}");
+    }
+}

@@ -9,6 +9,7 @@
 //! and sends control sequences; the agents apply x(k+1).
 
 pub mod certify;
+pub mod divergence;
 pub mod export;
 pub mod output;
 pub mod ring;
@@ -58,6 +59,8 @@ pub trait Recorder {
     fn packet(&mut self, _p: &PacketEvent) {}
     /// An agent has been silent for `trigger.stall_steps` with ||e|| > eps.
     fn stall(&mut self, _step: u64, _agent: usize, _silent_steps: u64, _err_norm: f64) {}
+    /// The loop looks divergent (a warning) or has diverged (the run ends).
+    fn divergence(&mut self, _e: &divergence::Event) {}
 }
 
 /// Records nothing (benchmarks).
@@ -113,6 +116,8 @@ where
     ring: u64,
     k: u64,
     pub metrics: Metrics,
+    /// Divergence at run time (a warning, the end of the run).
+    pub watch: divergence::Watch,
     pub sensor_arrivals: ArrivalCounts,
     pub actuator_arrivals: ArrivalCounts,
     pub control_packets: u64,
@@ -199,6 +204,7 @@ where
             ring,
             k: 0,
             metrics: Metrics::new(sc),
+            watch: divergence::Watch::new(sc),
             sensor_arrivals: ArrivalCounts::default(),
             actuator_arrivals: ArrivalCounts::default(),
             control_packets: 0,
@@ -301,7 +307,7 @@ where
             }
             // 5. Record, then x(k+1).
             let p = &self.plants[i];
-            rec.row(&Row {
+            let row = Row {
                 step: k,
                 agent: i,
                 x: &p.x.as_slice()[..dm.n],
@@ -315,12 +321,16 @@ where
                 triggered: st.fired,
                 sigma: st.sigma,
                 err_norm: st.err_norm,
-            });
+            };
+            rec.row(&row);
             let track = if i == 0 {
                 0.0
             } else {
                 p.x.metric_distance(&self.x_leader)
             };
+            if let Some(e) = self.watch.observe(&row, track) {
+                rec.divergence(&e);
+            }
             self.metrics.observe(
                 k,
                 i,
@@ -345,12 +355,17 @@ where
 pub trait Stepper {
     /// Runs one step.
     fn step(&mut self);
-    /// Runs `n` steps.
+    /// Runs `n` steps, or fewer if the loop diverges.
     fn run_steps(&mut self, n: u64) {
         for _ in 0..n {
+            if self.diverged().is_some() {
+                return;
+            }
             self.step();
         }
     }
+    /// The step at which the loop diverged (the run ends after it).
+    fn diverged(&self) -> Option<u64>;
     fn summary(&self) -> Summary;
 }
 
@@ -372,8 +387,14 @@ where
     }
     fn run_steps(&mut self, n: u64) {
         for _ in 0..n {
+            if self.sim.watch.diverged.is_some() {
+                return;
+            }
             self.sim.step(&mut self.rec);
         }
+    }
+    fn diverged(&self) -> Option<u64> {
+        self.sim.watch.diverged
     }
     fn summary(&self) -> Summary {
         self.sim.summary(self.sc)
@@ -415,6 +436,9 @@ impl<R: Recorder + ?Sized> Recorder for &mut R {
     }
     fn packet(&mut self, p: &PacketEvent) {
         (**self).packet(p)
+    }
+    fn divergence(&mut self, e: &divergence::Event) {
+        (**self).divergence(e)
     }
     fn stall(&mut self, step: u64, agent: usize, silent: u64, err: f64) {
         (**self).stall(step, agent, silent, err)

@@ -61,6 +61,8 @@ pub struct CsvRecorder {
     pub trajectory: String,
     pub packets: String,
     pub stalls: Vec<(u64, usize, u64, f64)>,
+    /// Divergence warnings and the end of a diverged run.
+    pub divergence: Vec<crate::divergence::Event>,
 }
 
 impl CsvRecorder {
@@ -71,6 +73,7 @@ impl CsvRecorder {
             trajectory,
             packets: "step,channel,from,to,delay,copy_delay\n".to_string(),
             stalls: Vec::new(),
+            divergence: Vec::new(),
         }
     }
 
@@ -113,5 +116,9 @@ impl Recorder for CsvRecorder {
 
     fn stall(&mut self, step: u64, agent: usize, silent: u64, err: f64) {
         self.stalls.push((step, agent, silent, err));
+    }
+
+    fn divergence(&mut self, e: &crate::divergence::Event) {
+        self.divergence.push(e.clone());
     }
 }

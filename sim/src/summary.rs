@@ -229,6 +229,12 @@ pub struct Summary {
     pub coupling: f64,
     pub coupling_mode: String,
     pub spectral_radii: RadiiOut,
+    /// The run ended early: a state or estimate was not finite or above
+    /// 1e12 (divergence.rs) at `diverged_at_step`.
+    #[serde(default)]
+    pub diverged: bool,
+    #[serde(default)]
+    pub diverged_at_step: Option<u64>,
     pub overall: Overall,
     pub per_agent: Vec<AgentSummary>,
     #[serde(default)]
@@ -247,6 +253,8 @@ pub struct RunCounts {
     pub control_packets: u64,
     pub sensor_arrivals: ArrivalCounts,
     pub actuator_arrivals: ArrivalCounts,
+    /// The step at which the loop diverged (the run ended after it).
+    pub diverged: Option<u64>,
 }
 
 impl LinkSummary {
@@ -276,6 +284,7 @@ impl Summary {
             control_packets: sim.control_packets,
             sensor_arrivals: sim.sensor_arrivals.clone(),
             actuator_arrivals: sim.actuator_arrivals.clone(),
+            diverged: sim.watch.diverged,
         };
         Summary::from_parts(sc, &sim.metrics, &counts)
     }
@@ -345,6 +354,8 @@ impl Summary {
                 network_pair: [sc.radii.network_pair.sensor, sc.radii.network_pair.actuator],
                 network_random: crate::certify::network_random(sc),
             },
+            diverged: c.diverged.is_some(),
+            diverged_at_step: c.diverged,
             overall: Overall {
                 follower_transmissions: follower_tx,
                 follower_steps,

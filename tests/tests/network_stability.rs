@@ -420,3 +420,55 @@ fn debug_seed() {
         println!("{k} {v:.3e} {prev:.4}");
     }
 }
+
+/// The same divergence rule over DDS: a lockstep graph of a loop that
+/// diverges ends at the same step as `ftc sim`, with exit code 3 and the
+/// same rows.
+#[test]
+fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
+    use ftc_tests::{binary, launch, read, temp_dir};
+    let t = temp_dir("diverge");
+    let args = [
+        "--trigger",
+        "periodic",
+        "-p",
+        "network.sensor.delay:=fixed",
+        "-p",
+        "network.sensor.delay_fixed:=3",
+        "-p",
+        "network.actuator.delay:=fixed",
+        "-p",
+        "network.actuator.delay_fixed:=1",
+    ];
+    let sim = std::process::Command::new(binary("ftc"))
+        .arg("sim")
+        .arg(ftc_tests::repo().join("params/paper_as_printed.yaml"))
+        .args(args)
+        .args(["-q", "--out"])
+        .arg(t.join("sim"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        sim.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let mut extra = vec!["--mode", "lockstep"];
+    extra.extend(args);
+    let o = launch("paper_as_printed", &t.join("dds"), &extra);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(err.contains("the loop diverged"), "{err}");
+    assert_eq!(
+        read(&t.join("sim/trajectory.csv")),
+        read(&t.join("dds/trajectory.csv"))
+    );
+    let step = |d: &str| -> serde_json::Value {
+        let s: serde_json::Value =
+            serde_json::from_str(&read(&t.join(d).join("summary.json"))).unwrap();
+        s["diverged_at_step"].clone()
+    };
+    assert!(step("sim").is_u64());
+    assert_eq!(step("sim"), step("dds"));
+}

@@ -1,0 +1,115 @@
+//! Divergence at run time, the same rule for `ftc sim` and for every node
+//! graph (the launcher applies it to the rows it collects, in the same
+//! order): a warning, once, when a follower's tracking error passes
+//! `WARN_FACTOR` times the initial maximum (at least 1); the end of the run
+//! when any state or estimate is not finite or above `DIVERGED_ABOVE`. The
+//! outputs hold the steps that ran (the step that diverged included) and
+//! `summary.json` says `"diverged": true` with the step. Pure: the caller
+//! prints and stops.
+
+use ftc_params::Scenario;
+
+use crate::Row;
+
+/// Warn when a tracking error passes this many times its initial maximum.
+pub const WARN_FACTOR: f64 = 1e3;
+/// A state or estimate above this (in absolute value) ends the run.
+pub const DIVERGED_ABOVE: f64 = 1e12;
+
+/// What the watch saw.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// Follower `agent`'s tracking error `err` at `step` passed `threshold`.
+    Warn {
+        step: u64,
+        agent: usize,
+        err: f64,
+        threshold: f64,
+    },
+    /// `what` of `agent` at `step` is not finite or above DIVERGED_ABOVE.
+    Diverged {
+        step: u64,
+        agent: usize,
+        what: &'static str,
+    },
+}
+
+impl Event {
+    /// The line printed on stderr (`radius`: the certified network radius).
+    pub fn message(&self, radius: f64) -> String {
+        match self {
+            Event::Warn {
+                step,
+                agent,
+                err,
+                threshold,
+            } => format!(
+                "warning: step {step}: {} has tracking error {err:.4e}, past {threshold:.4e} ({WARN_FACTOR:e} times the initial maximum): the loop may be diverging (certified network radius {radius:.4})",
+                ftc_params::agent_name(*agent)
+            ),
+            Event::Diverged { step, agent, what } => format!(
+                "error: step {step}: {what} of {} is not finite or above {DIVERGED_ABOVE:e}: the loop diverged (certified network radius {radius:.4}); the run ends here",
+                ftc_params::agent_name(*agent)
+            ),
+        }
+    }
+}
+
+/// The watch over one run.
+#[derive(Debug, Clone)]
+pub struct Watch {
+    threshold: f64,
+    warned: bool,
+    /// The step that diverged.
+    pub diverged: Option<u64>,
+}
+
+impl Watch {
+    pub fn new(sc: &Scenario) -> Watch {
+        let x0 = &sc.x0[0];
+        let initial = sc.x0[1..]
+            .iter()
+            .map(|x| (x - x0).norm())
+            .fold(0.0, f64::max);
+        Watch {
+            threshold: WARN_FACTOR * initial.max(1.0),
+            warned: false,
+            diverged: None,
+        }
+    }
+
+    /// One row and its tracking error ||x_i - x_0|| (0 for the leader).
+    pub fn observe(&mut self, r: &Row<'_>, track: f64) -> Option<Event> {
+        if self.diverged.is_some() {
+            return None;
+        }
+        let bad = |v: &[f64]| v.iter().any(|x| !x.is_finite() || x.abs() > DIVERGED_ABOVE);
+        let what = [
+            ("the state x", r.x),
+            ("the estimate x_hat", r.x_hat),
+            ("the estimate f_a_hat", r.f_a_hat),
+            ("the estimate f_s_hat", r.f_s_hat),
+        ]
+        .into_iter()
+        .find(|(_, v)| bad(v))
+        .map(|(w, _)| w);
+        if let Some(what) = what {
+            self.diverged = Some(r.step);
+            return Some(Event::Diverged {
+                step: r.step,
+                agent: r.agent,
+                what,
+            });
+        }
+        if !self.warned && r.agent > 0 && track > self.threshold {
+            self.warned = true;
+            return Some(Event::Warn {
+                step: r.step,
+                agent: r.agent,
+                err: track,
+                threshold: self.threshold,
+            });
+        }
+        None
+    }
+}
