@@ -6,6 +6,8 @@
 //! after the observer and controller have run, [`Plant::advance`] applies
 //! x(k+1) = A x(k) + B u(k) + E f_a(k).
 
+pub mod machine;
+#[cfg(feature = "node")]
 pub mod node;
 
 use ftc_params::rng::{normal_at, stream_seed};

@@ -3,6 +3,8 @@
 //! predictor of eqs. (35)-(36) that turns delayed, event-triggered packets
 //! into a control sequence U = [u(k|k), ..., u(k + tau_bar | k)]. Pure.
 
+pub mod machine;
+#[cfg(feature = "node")]
 pub mod node;
 
 use ftc_params::{Model, Scenario, Vect};

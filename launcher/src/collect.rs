@@ -162,83 +162,68 @@ impl Collector {
         agent: Option<usize>,
         closed: Option<u64>,
     ) -> Vec<String> {
+        use ftc_rosnode::resume::encode;
         use ftc_rosnode::Role;
-        let vec = |v: &[f64]| {
-            format!(
-                "[{}]",
-                v.iter()
-                    .map(|x| format!("{x:?}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )
-        };
-        let mut a: Vec<(String, String)> = Vec::new();
         match (role, agent) {
-            (Role::Agent, Some(i)) => {
-                let last = (0..self.steps)
-                    .rev()
-                    .find(|&k| self.at(k, i).state.is_some() && self.at(k, i).output.is_some());
-                if let Some(s) = last {
-                    let c = self.at(s, i);
-                    let (st, out) = (
-                        c.state.as_ref().expect("found"),
-                        c.output.as_ref().expect("found"),
-                    );
-                    a.push(("step".into(), s.to_string()));
-                    a.push(("x".into(), vec(&st.x)));
-                    a.push(("f_a".into(), vec(&st.f_a)));
-                    a.push(("u".into(), vec(&out.u)));
-                }
-            }
-            (Role::Observer, Some(i)) => {
-                let last = (0..self.steps).rev().find(|&k| {
-                    let c = self.at(k, i);
-                    c.estimate.is_some() && c.trigger.is_some() && c.output.is_some()
-                });
-                let fired = last.and_then(|s| {
-                    (0..=s)
-                        .rev()
-                        .find(|&k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.fired))
-                });
-                if let (Some(s), Some(kt)) = (last, fired) {
-                    let c = self.at(s, i);
-                    let (e, t, o) = (
-                        c.estimate.as_ref().expect("found"),
-                        c.trigger.as_ref().expect("found"),
-                        c.output.as_ref().expect("found"),
-                    );
-                    let ct = self.at(kt, i);
-                    let (et, ot) = match (ct.estimate.as_ref(), ct.output.as_ref()) {
-                        (Some(e), Some(o)) => (e, o),
-                        _ => return Vec::new(),
-                    };
-                    let in_stall = (kt + 1..=s)
-                        .any(|k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.stall));
-                    a.push(("step".into(), s.to_string()));
-                    a.push(("x_hat".into(), vec(&e.x_hat)));
-                    a.push(("f_a_hat".into(), vec(&e.f_a_hat)));
-                    a.push(("f_s_hat".into(), vec(&e.f_s_hat)));
-                    a.push(("y".into(), vec(&o.y)));
-                    a.push(("u".into(), vec(&o.u)));
-                    a.push(("sigma".into(), format!("{:?}", t.sigma)));
-                    a.push(("err_norm".into(), format!("{:?}", t.err_norm)));
-                    a.push(("last_fire".into(), kt.to_string()));
-                    a.push(("ref_x_hat".into(), vec(&et.x_hat)));
-                    a.push(("ref_f_a_hat".into(), vec(&et.f_a_hat)));
-                    a.push(("ref_u".into(), vec(&ot.u)));
-                    a.push(("in_stall".into(), in_stall.to_string()));
-                }
-            }
+            (Role::Agent, Some(i)) => self.agent_resume(i).map(|r| encode(&r)),
+            (Role::Observer, Some(i)) => self.observer_resume(i).map(|r| encode(&r)),
             (Role::Controller, _) | (Role::Netsim, _) => {
-                if let Some(c) = closed {
-                    a.push(("step".into(), c.to_string()));
-                }
+                closed.map(|step| encode(&controller_node::machine::Resume { step }))
             }
-            _ => {}
+            _ => None,
         }
-        a.into_iter()
-            .flat_map(|(k, v)| ["-p".to_string(), format!("resume.{k}:={v}")])
-            .collect()
+        .unwrap_or_default()
+    }
+
+    /// Agent i's state, input and fault of its last step with both rows.
+    fn agent_resume(&self, i: usize) -> Option<agent_node::machine::Resume> {
+        let s = (0..self.steps)
+            .rev()
+            .find(|&k| self.at(k, i).state.is_some() && self.at(k, i).output.is_some())?;
+        let c = self.at(s, i);
+        let (st, out) = (c.state.as_ref()?, c.output.as_ref()?);
+        Some(agent_node::machine::Resume {
+            step: s,
+            x: st.x.clone(),
+            f_a: st.f_a.clone(),
+            u: out.u.clone(),
+        })
+    }
+
+    /// Observer i's last estimate and trigger, and its last packet.
+    fn observer_resume(&self, i: usize) -> Option<observer_node::machine::Resume> {
+        let s = (0..self.steps).rev().find(|&k| {
+            let c = self.at(k, i);
+            c.estimate.is_some() && c.trigger.is_some() && c.output.is_some()
+        })?;
+        let kt = (0..=s)
+            .rev()
+            .find(|&k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.fired))?;
+        let c = self.at(s, i);
+        let (e, t, o) = (
+            c.estimate.as_ref()?,
+            c.trigger.as_ref()?,
+            c.output.as_ref()?,
+        );
+        let ct = self.at(kt, i);
+        let (et, ot) = (ct.estimate.as_ref()?, ct.output.as_ref()?);
+        let in_stall =
+            (kt + 1..=s).any(|k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.stall));
+        Some(observer_node::machine::Resume {
+            step: s,
+            x_hat: e.x_hat.clone(),
+            f_a_hat: e.f_a_hat.clone(),
+            f_s_hat: e.f_s_hat.clone(),
+            y: o.y.clone(),
+            u: o.u.clone(),
+            sigma: t.sigma,
+            err_norm: t.err_norm,
+            last_fire: kt,
+            ref_x_hat: et.x_hat.clone(),
+            ref_f_a_hat: et.f_a_hat.clone(),
+            ref_u: ot.u.clone(),
+            in_stall,
+        })
     }
 
     /// Which agents' nodes have not delivered their rows of step k.

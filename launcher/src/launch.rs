@@ -889,13 +889,21 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
         return Err(f);
     }
     let (csv, summary) = collector.finish(&sc);
-    let mut counters: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    // Counters as numbers (`"arrivals_accepted": 95`); a value that is not
+    // one (`last_step` before the first step: "-") stays text.
+    let mut counters: BTreeMap<String, BTreeMap<String, serde_json::Value>> = BTreeMap::new();
     for (name, st) in &collector.diagnostics {
         counters.insert(
             name.clone(),
             st.values
                 .iter()
-                .map(|kv| (kv.key.clone(), kv.value.clone()))
+                .map(|kv| {
+                    let v = kv.value.parse::<u64>().map_or_else(
+                        |_| serde_json::Value::from(kv.value.clone()),
+                        serde_json::Value::from,
+                    );
+                    (kv.key.clone(), v)
+                })
                 .collect(),
         );
     }

@@ -5,6 +5,8 @@
 //! u(k) applied, it completes the estimate of step k and prepares k + 1.
 //! [`Trigger::step`] then decides on that estimate whether to transmit.
 
+pub mod machine;
+#[cfg(feature = "node")]
 pub mod node;
 
 use ftc_params::{Model, TriggerLaw, TriggerParams, Vect};
@@ -149,6 +151,24 @@ pub struct TriggerStatus {
     pub stall_started: bool,
 }
 
+/// Where a trigger continues from: the last firing was at k_t with packet
+/// (x_hat, f_a_hat, u); step s (>= k_t) used sigma(s), saw ||e(s)|| and
+/// had (or not) reported a stall since k_t.
+#[derive(Debug, Clone, Copy)]
+pub struct TriggerResume<'a, D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub k_t: u64,
+    pub x_hat_t: &'a Vect<D>,
+    pub f_a_hat_t: &'a Vect<D>,
+    pub u_t: &'a Vect<D>,
+    pub s: u64,
+    pub sigma_s: f64,
+    pub err_s: f64,
+    pub in_stall: bool,
+}
+
 /// The adaptive event trigger of eqs. (10)-(12), with the three laws.
 #[derive(Debug, Clone)]
 pub struct Trigger<D: Dim>
@@ -195,35 +215,23 @@ where
         self.last_fire
     }
 
-    /// Continues a run: the last firing was at k_t with packet
-    /// (x_hat, f_a_hat, u); step s (>= k_t) used sigma(s) and saw ||e(s)||.
-    /// Leaves the trigger ready for step s + 1 exactly as `step` would have.
-    #[allow(clippy::too_many_arguments)]
-    pub fn resume(
-        &mut self,
-        model: &Model<D>,
-        k_t: u64,
-        x_hat_t: &Vect<D>,
-        f_a_hat_t: &Vect<D>,
-        u_t: &Vect<D>,
-        s: u64,
-        sigma_s: f64,
-        err_s: f64,
-        in_stall: bool,
-    ) {
-        self.reference.copy_from(x_hat_t);
-        self.u_t.copy_from(u_t);
-        self.f_a_t.copy_from(f_a_hat_t);
+    /// Continues a run (see [`TriggerResume`]). Leaves the trigger ready
+    /// for step s + 1 exactly as `step` would have.
+    pub fn resume(&mut self, model: &Model<D>, r: &TriggerResume<'_, D>) {
+        self.reference.copy_from(r.x_hat_t);
+        self.u_t.copy_from(r.u_t);
+        self.f_a_t.copy_from(r.f_a_hat_t);
         if self.params.law == TriggerLaw::Predictive {
-            for _ in k_t..s {
+            for _ in r.k_t..r.s {
                 model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
                 self.reference.copy_from(&self.tmp);
             }
         }
+        let (sigma_s, err_s) = (r.sigma_s, r.err_s);
         self.sigma =
             sigma_s + self.params.h * (-self.params.lambda * sigma_s + self.params.mu * err_s);
-        self.last_fire = Some(k_t);
-        self.in_stall = in_stall;
+        self.last_fire = Some(r.k_t);
+        self.in_stall = r.in_stall;
     }
 
     /// Decides, at step k, on the estimate of step k and the u(k) applied.

@@ -1,31 +1,26 @@
 //! The observer as a ROS 2 node (`/leader/observer`, `/follower_i/observer`):
-//! fault estimator and event trigger.
+//! the topic wiring of [`ObserverMachine`] (`machine.rs` has the protocol).
 //!
 //! In: `output` (ftc_msgs/AgentOutput of its agent). Out: `estimate`,
 //! `trigger` (every step), `packet` (when the trigger fires),
 //! `/ftc/step_done` (with the number of packets sent), `/diagnostics`.
-//! Runs step k when its agent's output of step k has arrived, in both modes.
 //! Settable at run time: trigger.eps, trigger.lambda, trigger.mu,
 //! trigger.h, trigger.max_silence, trigger.stall_steps, trigger.law.
 
-use std::collections::BTreeMap;
-
 use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, TriggerPacket, TriggerStatus};
-use ftc_params::model::load;
-use ftc_params::{Model, TriggerLaw};
+use ftc_params::{Model, ParamValue, TriggerLaw};
+use ftc_rosnode::bus::Pub;
 use ftc_rosnode::host::as_f64;
-use ftc_rosnode::run::{linger, stopped};
-use ftc_rosnode::setup::NodeSetup;
+use ftc_rosnode::runner::{self, Machine, Wiring};
+use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::topics::{self, QosClass};
-use ftc_rosnode::validate::{self, Reject};
 use ftc_rosnode::NodeHost;
-use futures::StreamExt;
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 use ros2_client::{Context, ParameterValue};
 use tokio::sync::watch;
 
-use crate::{Observer, Trigger};
+use crate::machine::{self as m, ObserverIn, ObserverMachine, ObserverOut, Resume};
 
 /// Parameters a user may change while the node runs.
 pub const SETTABLE: &[&str] = &[
@@ -64,207 +59,135 @@ pub fn validate_param(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
+impl<D: Dim + Copy> Machine for ObserverMachine<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    type Input = ObserverIn;
+    type Output = ObserverOut;
+    fn handle(&mut self, input: ObserverIn, now_ns: u64) {
+        ObserverMachine::handle(self, input, now_ns)
+    }
+    fn poll_output(&mut self) -> Option<ObserverOut> {
+        ObserverMachine::poll_output(self)
+    }
+    fn next_wakeup(&self) -> Option<u64> {
+        None
+    }
+    fn wakeup() -> ObserverIn {
+        ObserverIn::Wakeup
+    }
+    fn tick() -> ObserverIn {
+        ObserverIn::Tick
+    }
+    fn finished(&self) -> bool {
+        ObserverMachine::finished(self)
+    }
+    fn last_step(&self) -> Option<u64> {
+        ObserverMachine::last_step(self)
+    }
+    fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        ObserverMachine::counters(self).for_each(f)
+    }
+    fn warning(&self) -> Option<&str> {
+        ObserverMachine::warning(self)
+    }
+}
+
+/// Where the observer's outputs go.
+struct Topics<D> {
+    estimate: Pub<Estimate>,
+    trigger: Pub<TriggerStatus>,
+    packet: Pub<TriggerPacket>,
+    _d: std::marker::PhantomData<D>,
+}
+
+impl<D: Dim + Copy> Wiring for Topics<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    type M = ObserverMachine<D>;
+    fn publish(&mut self, host: &mut NodeHost, out: ObserverOut) {
+        match out {
+            ObserverOut::Packet(p) => {
+                let msg = TriggerPacket {
+                    header: host.header(p.stamp_step),
+                    agent: p.agent,
+                    stamp_step: p.stamp_step,
+                    x_hat: p.x_hat,
+                    f_a_hat: p.f_a_hat,
+                    u: p.u,
+                };
+                host.publish(&self.packet, msg);
+            }
+            ObserverOut::StepDone { step, sent } => host.step_done(step, sent),
+            ObserverOut::Estimate(e) => {
+                let msg = Estimate {
+                    header: host.header(e.step),
+                    step: e.step,
+                    x_hat: e.x_hat,
+                    f_a_hat: e.f_a_hat,
+                    f_s_hat: e.f_s_hat,
+                    residual: e.residual,
+                };
+                host.publish(&self.estimate, msg);
+            }
+            ObserverOut::Trigger(t) => {
+                let msg = TriggerStatus {
+                    header: host.header(t.step),
+                    step: t.step,
+                    fired: t.fired,
+                    err_norm: t.err_norm,
+                    threshold: t.threshold,
+                    sigma: t.sigma,
+                    silent_steps: t.silent_steps,
+                    stall: t.stall,
+                };
+                host.publish(&self.trigger, msg);
+            }
+            ObserverOut::Log(level, text) => host.log(level, &text),
+        }
+    }
+
+    fn param(&self, name: &str, value: &ParamValue) -> Option<ObserverIn> {
+        Some(ObserverIn::SetParam(name.to_string(), value.clone()))
+    }
+}
+
 ftc_rosnode::dim_node!(pub fn run => run_dim);
 
 async fn run_dim<D: Dim + Copy + 'static>(
     ctx: Context,
     setup: NodeSetup,
-    mut stop: watch::Receiver<bool>,
+    stop: watch::Receiver<bool>,
     d: D,
 ) -> Result<(), String>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    let sc = setup.scenario.clone();
-    let dims = sc.dims;
     let i = setup.agent.expect("an observer has an agent");
-    let model = Model::new(&sc, d);
     let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
-    let est_pub = host.publisher::<Estimate>(topics::ESTIMATE, QosClass::Step)?;
-    let trig_pub = host.publisher::<TriggerStatus>(topics::TRIGGER, QosClass::Step)?;
-    let packet_pub = host.publisher::<TriggerPacket>(topics::PACKET, QosClass::Step)?;
-    let out_sub = host.subscription::<AgentOutput>(topics::OUTPUT, QosClass::Step)?;
-
-    let mut observer = Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i]);
-    let mut trigger = Trigger::new(&model, sc.trigger[i].clone());
-    let mut y = model.zeros();
-    let mut u = model.zeros();
-    let mut next: u64 = 0;
-    let realtime = setup.mode == ftc_rosnode::Mode::Realtime;
-    // What was sent for the last step, sent again if the graph stalls.
-    let mut last_sent: Option<(Estimate, TriggerStatus, Option<TriggerPacket>, u32)> = None;
-    let mut progress_mark = u64::MAX;
-    // Respawned: continue after the last step the previous process completed.
-    let resumed = setup.resume_step();
-    if let Some(s) = resumed {
-        let mut est = observer.estimate().clone();
-        load(&mut est.x_hat, &setup.resume_vec("x_hat")?);
-        load(&mut est.f_a_hat, &setup.resume_vec("f_a_hat")?);
-        load(&mut est.f_s_hat, &setup.resume_vec("f_s_hat")?);
-        load(&mut y, &setup.resume_vec("y")?);
-        load(&mut u, &setup.resume_vec("u")?);
-        observer.resume(&model, &est, &y, &u);
-        let (mut xt, mut ft, mut ut) = (model.zeros(), model.zeros(), model.zeros());
-        load(&mut xt, &setup.resume_vec("ref_x_hat")?);
-        load(&mut ft, &setup.resume_vec("ref_f_a_hat")?);
-        load(&mut ut, &setup.resume_vec("ref_u")?);
-        trigger.resume(
-            &model,
-            setup.resume_u64("last_fire")?,
-            &xt,
-            &ft,
-            &ut,
-            s,
-            setup.resume_f64("sigma")?,
-            setup.resume_f64("err_norm")?,
-            setup.resume_bool("in_stall"),
-        );
-        next = s + 1;
-    }
-    let mut pending: BTreeMap<u64, AgentOutput> = BTreeMap::new();
-    let stream = out_sub.stream();
-    futures::pin_mut!(stream);
-    let mut diag = tokio::time::interval(std::time::Duration::from_millis(1000));
-    host.ready();
-
-    while next < sc.steps {
-        // Realtime: a node that (re)starts mid-run, or an input that never
-        // comes, must not block it: go on with the oldest step at hand.
-        if realtime && !pending.contains_key(&next) {
-            if let Some((&k, _)) = pending.iter().next() {
-                if k > next {
-                    host.counters.add("skipped_steps", k - next);
-                    next = k;
-                }
-            }
-        }
-        while let Some(o) = pending.remove(&next) {
-            load(&mut y, &o.y);
-            load(&mut u, &o.u);
-            let est = observer.step(&model, &y, &u);
-            let st = trigger.step(&model, next, est, &u);
-            let header = host.header(next);
-            let e = Estimate {
-                header: header.clone(),
-                step: next,
-                x_hat: est.x_hat.as_slice()[..dims.n].to_vec(),
-                f_a_hat: est.f_a_hat.as_slice()[..dims.qa].to_vec(),
-                f_s_hat: est.f_s_hat.as_slice()[..dims.qs].to_vec(),
-                residual: est.residual.as_slice()[..dims.p].to_vec(),
-            };
-            let packet = st.fired.then(|| TriggerPacket {
-                header: header.clone(),
-                agent: i as u32,
-                stamp_step: next,
-                x_hat: e.x_hat.clone(),
-                f_a_hat: e.f_a_hat.clone(),
-                u: o.u.clone(),
-            });
-            let t = TriggerStatus {
-                header,
-                step: next,
-                fired: st.fired,
-                err_norm: st.err_norm,
-                threshold: st.threshold,
-                sigma: st.sigma,
-                silent_steps: st.silent_steps,
-                stall: st.stall_started,
-            };
-            if st.stall_started {
-                host.counters.warning = Some(format!(
-                    "trigger stalled at step {next}: silent {} steps with ||e|| = {:.4}",
-                    st.silent_steps, st.err_norm
-                ));
-                host.log(log::Level::Warn, &format!(
-                    "step {next}: no transmission for {} steps while ||e|| = {:.4} > eps: the trigger has stalled",
-                    st.silent_steps, st.err_norm
-                ));
-            } else if st.fired {
-                host.counters.warning = None;
-            }
-            // What the relay waits for first (the step's critical path),
-            // then what the collector and the recorder read.
-            let packet_copy = packet.clone();
-            let sent = if let Some(p) = packet {
-                host.publish(&packet_pub, p);
-                host.counters.inc("transmissions");
-                1
-            } else {
-                0
-            };
-            host.step_done(next, sent);
-            host.publish(&est_pub, e.clone());
-            host.publish(&trig_pub, t.clone());
-            last_sent = Some((e, t, packet_copy, sent));
-            next += 1;
-        }
-        if next >= sc.steps {
-            break;
-        }
-        tokio::select! {
-            Some(r) = stream.next() => match r {
-                Ok((m, _)) => {
-                    host.counters.inc("messages_in");
-                    let check = validate::vector(&m.y, dims.p)
-                        .and_then(|_| validate::vector(&m.u, dims.m))
-                        .and_then(|_| validate::step(m.step, next))
-                        .and(validate::refuse(m.step < next && resumed.is_none(), Reject::Stale))
-                        .and(validate::refuse(pending.contains_key(&m.step), Reject::Duplicate));
-                    match check {
-                        Ok(()) if m.step < next => host.counters.inc("replayed_ignored"),
-                        Ok(()) => { pending.insert(m.step, m); }
-                        Err(r) => host.counters.reject(r.reason()),
-                    }
-                }
-                Err(_) => host.counters.reject("undecodable"),
-            },
-            Some((name, value)) = host.next_param() => {
-                apply_param(&mut trigger, &name, &value);
-                host.log(log::Level::Info, &format!("parameter {name} set to {value:?}"));
-            },
-            _ = diag.tick() => {
-                host.tick();
-                if progress_mark == next {
-                    if let Some((e, t, p, sent)) = &last_sent {
-                        let step = e.step;
-                        host.publish(&est_pub, e.clone());
-                        host.publish(&trig_pub, t.clone());
-                        if let Some(p) = p {
-                            host.publish(&packet_pub, p.clone());
-                        }
-                        host.step_done(step, *sent);
-                        host.counters.inc("republished");
-                    }
-                }
-                progress_mark = next;
-            },
-            _ = stopped(&mut stop) => break,
-        }
-    }
-    host.publish_diagnostics();
-    linger(&mut stop).await;
-    Ok(())
-}
-
-fn apply_param<D: Dim>(t: &mut Trigger<D>, name: &str, v: &ParameterValue)
-where
-    DefaultAllocator: Allocator<D>,
-{
-    let p = &mut t.params;
-    match (name, v) {
-        ("trigger.law", ParameterValue::String(s)) => p.law = TriggerLaw::parse(s).unwrap_or(p.law),
-        ("trigger.max_silence", ParameterValue::Integer(i)) => p.max_silence = *i as u64,
-        ("trigger.stall_steps", ParameterValue::Integer(i)) => p.stall_steps = *i as u64,
-        (_, v) => {
-            if let Some(x) = as_f64(v) {
-                match name {
-                    "trigger.eps" => p.eps = x,
-                    "trigger.lambda" => p.lambda = x,
-                    "trigger.mu" => p.mu = x,
-                    "trigger.h" => p.h = x,
-                    _ => {}
-                }
-            }
-        }
-    }
+    let topics = Topics::<D> {
+        estimate: host.publisher(topics::ESTIMATE, QosClass::Step)?,
+        trigger: host.publisher(topics::TRIGGER, QosClass::Step)?,
+        packet: host.publisher(topics::PACKET, QosClass::Step)?,
+        _d: std::marker::PhantomData,
+    };
+    let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
+    let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+    let machine = ObserverMachine::new(
+        &setup.scenario,
+        Model::new(&setup.scenario, d),
+        i,
+        setup.mode == Mode::Realtime,
+        resume.as_ref(),
+    );
+    let inputs = runner::input(&out_sub, |o: AgentOutput| {
+        ObserverIn::Output(m::AgentOutput {
+            step: o.step,
+            y: o.y,
+            u: o.u,
+        })
+    });
+    runner::run(host, machine, topics, inputs, stop).await
 }

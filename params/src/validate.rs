@@ -16,6 +16,32 @@ pub enum Reject {
 }
 
 impl Reject {
+    /// Every reason, in the order of [`Rejections`]' counts.
+    pub const ALL: [Reject; 8] = [
+        Reject::WrongLength,
+        Reject::NotFinite,
+        Reject::UnknownAgent,
+        Reject::FromFuture,
+        Reject::Stale,
+        Reject::Duplicate,
+        Reject::WrongReceiver,
+        Reject::BadField,
+    ];
+
+    /// The counter of this reason on `/diagnostics`: `rejected:<reason>`.
+    pub fn key(&self) -> &'static str {
+        match self {
+            Reject::WrongLength => "rejected:wrong_length",
+            Reject::NotFinite => "rejected:not_finite",
+            Reject::UnknownAgent => "rejected:unknown_agent",
+            Reject::FromFuture => "rejected:from_future",
+            Reject::Stale => "rejected:stale",
+            Reject::Duplicate => "rejected:duplicate",
+            Reject::WrongReceiver => "rejected:wrong_receiver",
+            Reject::BadField => "rejected:bad_field",
+        }
+    }
+
     pub fn reason(&self) -> &'static str {
         match self {
             Reject::WrongLength => "wrong_length",
@@ -29,6 +55,48 @@ impl Reject {
         }
     }
 }
+
+/// Refused messages counted by reason: what a state machine reports as
+/// `rejected` (the total) and `rejected:<reason>` on `/diagnostics`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rejections {
+    counts: [u64; Reject::ALL.len()],
+}
+
+impl Rejections {
+    pub fn count(&mut self, r: Reject) {
+        self.counts[r as usize] += 1;
+    }
+
+    pub fn of(&self, r: Reject) -> u64 {
+        self.counts[r as usize]
+    }
+
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+
+    /// `rejected` and each `rejected:<reason>` that is not 0.
+    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        if self.total() > 0 {
+            f("rejected", self.total());
+        }
+        for r in Reject::ALL {
+            if self.of(r) > 0 {
+                f(r.key(), self.of(r));
+            }
+        }
+    }
+}
+
+// `Reject as usize` indexes the counts: ALL lists the variants in order.
+const _: () = {
+    let mut i = 0;
+    while i < Reject::ALL.len() {
+        assert!(Reject::ALL[i] as usize == i);
+        i += 1;
+    }
+};
 
 /// A vector of exactly `len` finite numbers.
 pub fn vector(v: &[f64], len: usize) -> Result<(), Reject> {
@@ -75,5 +143,26 @@ mod tests {
         assert_eq!(step(10, 10), Ok(()));
         assert_eq!(step(10 + FUTURE_WINDOW, 10), Err(Reject::FromFuture));
         assert_eq!(step(u64::MAX, 10), Err(Reject::FromFuture));
+    }
+
+    #[test]
+    fn rejections_by_reason() {
+        let mut r = Rejections::default();
+        r.count(Reject::Stale);
+        r.count(Reject::Stale);
+        r.count(Reject::WrongReceiver);
+        let mut got = Vec::new();
+        r.for_each(&mut |k, v| got.push((k, v)));
+        assert_eq!(
+            got,
+            [
+                ("rejected", 3),
+                ("rejected:stale", 2),
+                ("rejected:wrong_receiver", 1)
+            ]
+        );
+        for x in Reject::ALL {
+            assert_eq!(x.key(), format!("rejected:{}", x.reason()));
+        }
     }
 }

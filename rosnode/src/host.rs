@@ -37,6 +37,21 @@ pub fn to_ros(v: &ParamValue) -> ParameterValue {
     }
 }
 
+/// A scenario value of a ROS 2 parameter value (a run-time change).
+pub fn from_ros(v: &ParameterValue) -> ParamValue {
+    match v {
+        ParameterValue::Boolean(b) => ParamValue::Bool(*b),
+        ParameterValue::Integer(i) => ParamValue::Integer(*i),
+        ParameterValue::Double(d) => ParamValue::Double(*d),
+        ParameterValue::String(s) => ParamValue::String(s.clone()),
+        ParameterValue::BooleanArray(v) => ParamValue::BoolArray(v.clone()),
+        ParameterValue::IntegerArray(v) => ParamValue::IntegerArray(v.clone()),
+        ParameterValue::DoubleArray(v) => ParamValue::DoubleArray(v.clone()),
+        ParameterValue::StringArray(v) => ParamValue::StringArray(v.clone()),
+        other => ParamValue::String(format!("{other:?}")),
+    }
+}
+
 /// A number from a ROS 2 parameter value (integers accepted).
 pub fn as_f64(v: &ParameterValue) -> Option<f64> {
     match v {
@@ -250,6 +265,14 @@ impl NodeHost {
         let arr = self
             .counters
             .array(self.header(step), &self.fqn, &self.setup.frame_id());
+        self.diag_pub.publish(&self.node, &mut self.counters, arr);
+    }
+
+    /// Publishes `c` (a state machine's counters with the transport's) as
+    /// this node's status on /diagnostics.
+    pub fn publish_counters(&mut self, c: &Counters) {
+        let step = c.last_step.unwrap_or(0);
+        let arr = c.array(self.header(step), &self.fqn, &self.setup.frame_id());
         self.diag_pub.publish(&self.node, &mut self.counters, arr);
     }
 

@@ -4,7 +4,8 @@
 //! QoS, parameter declaration and run-time setting, `/diagnostics`,
 //! `/rosout`, `/clock` as `rosgraph_msgs/Clock`, and the lockstep protocol.
 //!
-//! A node is an async function over a [`NodeHost`]; the node binaries run
+//! A node is a state machine (in its own crate, no I/O) that [`runner::run`]
+//! drives over a [`NodeHost`]; the node binaries run
 //! one each in its own process, the launcher's container runs them all on
 //! one shared [`ros2_client::Context`].
 
@@ -13,7 +14,9 @@ pub mod bus;
 pub mod diag;
 pub mod host;
 pub mod names;
+pub mod resume;
 pub mod run;
+pub mod runner;
 pub mod setup;
 pub mod time;
 pub mod topics;

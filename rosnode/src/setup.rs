@@ -68,9 +68,18 @@ pub struct NodeSetup {
     pub use_sim_time: bool,
     pub log_level: log::LevelFilter,
     pub params_files: Vec<PathBuf>,
+    /// Period of `/diagnostics` (and of READY until the first step, and of
+    /// the republish-on-stall check): `diagnostics_period_ms`.
+    pub diagnostics_period_ms: u64,
+    /// How long the node waits after start-up before it announces READY.
+    pub start_delay_ms: u64,
 }
 
 impl NodeSetup {
+    pub fn diagnostics_period(&self) -> std::time::Duration {
+        std::time::Duration::from_millis(self.diagnostics_period_ms)
+    }
+
     pub fn fqn(&self) -> String {
         if self.namespace == "/" {
             format!("/{}", self.name)
@@ -203,6 +212,34 @@ impl NodeSetup {
                 ))
             }
         };
+        if let Some(v) = params.get("role") {
+            if *v != ParamValue::String(role.default_name().to_string()) {
+                return Err(format!(
+                    "parameter 'role': value {v} is not this node's role ({}); the binary decides \
+                     the role (agent_node, observer_node, ...): remove the parameter or set it to {}",
+                    role.default_name(),
+                    role.default_name()
+                ));
+            }
+        }
+        let diagnostics_period_ms = match params.get("diagnostics_period_ms") {
+            None => 1000,
+            Some(ParamValue::Integer(i)) if *i > 0 => *i as u64,
+            Some(v) => {
+                return Err(format!(
+                    "parameter 'diagnostics_period_ms': value {v} must be an integer > 0 (ms)"
+                ))
+            }
+        };
+        let start_delay_ms = match params.get("start_delay_ms") {
+            None => 0,
+            Some(ParamValue::Integer(i)) if *i >= 0 => *i as u64,
+            Some(v) => {
+                return Err(format!(
+                    "parameter 'start_delay_ms': value {v} must be an integer >= 0 (ms)"
+                ))
+            }
+        };
         Ok(NodeSetup {
             role,
             agent,
@@ -217,6 +254,8 @@ impl NodeSetup {
             use_sim_time,
             log_level: args.log_level.unwrap_or(log::LevelFilter::Info),
             params_files: args.params_files.clone(),
+            diagnostics_period_ms,
+            start_delay_ms,
         })
     }
 }
@@ -256,43 +295,6 @@ impl NodeSetup {
             Some(ParamValue::Integer(i)) if *i >= 0 => Some(*i as u64),
             _ => None,
         }
-    }
-
-    /// A vector of the resume state.
-    pub fn resume_vec(&self, name: &str) -> Result<Vec<f64>, String> {
-        let key = format!("resume.{name}");
-        match self.params.get(&key) {
-            Some(ParamValue::DoubleArray(v)) => Ok(v.clone()),
-            Some(ParamValue::IntegerArray(v)) => Ok(v.iter().map(|&i| i as f64).collect()),
-            Some(ParamValue::Double(d)) => Ok(vec![*d]),
-            Some(ParamValue::Integer(i)) => Ok(vec![*i as f64]),
-            _ => Err(format!(
-                "resume: parameter '{key}' is missing or not numbers"
-            )),
-        }
-    }
-
-    pub fn resume_f64(&self, name: &str) -> Result<f64, String> {
-        self.resume_vec(name)?
-            .first()
-            .copied()
-            .ok_or_else(|| format!("resume.{name} is empty"))
-    }
-
-    pub fn resume_u64(&self, name: &str) -> Result<u64, String> {
-        match self.params.get(&format!("resume.{name}")) {
-            Some(ParamValue::Integer(i)) if *i >= 0 => Ok(*i as u64),
-            _ => Err(format!(
-                "resume: parameter 'resume.{name}' is missing or not an integer >= 0"
-            )),
-        }
-    }
-
-    pub fn resume_bool(&self, name: &str) -> bool {
-        matches!(
-            self.params.get(&format!("resume.{name}")),
-            Some(ParamValue::Bool(true))
-        )
     }
 }
 
@@ -382,6 +384,44 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("trigger.eps"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!(
+                "--ros-args --params-file {} -p agent:=1 -p role:=observer",
+                paper()
+            )),
+        )
+        .unwrap_err();
+        assert!(e.contains("'role'") && e.contains("(agent)"), "{e}");
+        let e = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!(
+                "--ros-args --params-file {} -p agent:=1 -p diagnostics_period_ms:=0",
+                paper()
+            )),
+        )
+        .unwrap_err();
+        assert!(e.contains("'diagnostics_period_ms'"), "{e}");
+    }
+
+    #[test]
+    fn run_time_parameters() {
+        let s = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!(
+                "--ros-args --params-file {} -p agent:=1 -p role:=agent \
+                 -p diagnostics_period_ms:=250 -p start_delay_ms:=40",
+                paper()
+            )),
+        )
+        .unwrap();
+        assert_eq!((s.diagnostics_period_ms, s.start_delay_ms), (250, 40));
+        let s = NodeSetup::from_args(
+            Role::Agent,
+            argv(&format!("--ros-args --params-file {} -p agent:=1", paper())),
+        )
+        .unwrap();
+        assert_eq!((s.diagnostics_period_ms, s.start_delay_ms), (1000, 0));
     }
 
     #[test]

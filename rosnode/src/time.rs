@@ -12,6 +12,19 @@ pub fn wall_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// The tokio instant of a wall-clock time (ns since the Unix epoch).
+pub fn instant_of_wall_ns(target: u64) -> tokio::time::Instant {
+    let now = wall_ns();
+    let now_i = tokio::time::Instant::now();
+    if target >= now {
+        now_i + Duration::from_nanos(target - now)
+    } else {
+        now_i
+            .checked_sub(Duration::from_nanos(now - target))
+            .unwrap_or(now_i)
+    }
+}
+
 /// The wall-clock schedule of a realtime run.
 #[derive(Debug, Clone, Copy)]
 pub struct Schedule {
@@ -29,16 +42,9 @@ impl Schedule {
 
     /// When step k starts, plus `phase` of a period.
     pub fn at(&self, k: u64, phase: f64) -> tokio::time::Instant {
-        let target = self.start_ns + k * self.period_ns + (phase * self.period_ns as f64) as u64;
-        let now = wall_ns();
-        let now_i = tokio::time::Instant::now();
-        if target >= now {
-            now_i + Duration::from_nanos(target - now)
-        } else {
-            now_i
-                .checked_sub(Duration::from_nanos(now - target))
-                .unwrap_or(now_i)
-        }
+        instant_of_wall_ns(
+            self.start_ns + k * self.period_ns + (phase * self.period_ns as f64) as u64,
+        )
     }
 
     /// The step the wall clock is in (None before step 0).

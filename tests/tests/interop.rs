@@ -1000,9 +1000,9 @@ fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
         if node == "/ftc_launch" {
             l[reason].as_u64().unwrap_or(0)
         } else {
+            // launch.json carries the counters as numbers.
             counters[node][format!("rejected:{reason}")]
-                .as_str()
-                .and_then(|s| s.parse::<u64>().ok())
+                .as_u64()
                 .unwrap_or(0)
         }
     };

@@ -1,0 +1,904 @@
+//! The agent's protocol as a state machine with no I/O (quinn-proto's
+//! shape): [`AgentMachine::handle`] takes one input and the wall-clock time
+//! (ns since the Unix epoch), [`AgentMachine::poll_output`] gives what to
+//! send, [`AgentMachine::next_wakeup`] when to call it again without an
+//! input. Every rule that is not transport lives here: when a step is due,
+//! what is refused and why, late deliveries, deadline misses, resume after
+//! a restart, republish on a stall, fault commands. The ROS node
+//! (`node.rs`, feature `node`) only moves messages in and out.
+//!
+//! Lockstep: a follower runs step k when the relay's delivery of step k has
+//! arrived; the leader when /clock reaches k. Realtime: the leader runs at
+//! the start of step k (start + k periods), a follower when the delivery
+//! of k has arrived, at the latest [`AGENT_PHASE`] of a period in; with
+//! use_sim_time every agent runs when /clock reaches k.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use ftc_params::model::load;
+use ftc_params::validate::{self, Reject, Rejections};
+use ftc_params::{Dims, Fault, FaultKind, FaultShape, Model, Scenario, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+use serde::{Deserialize, Serialize};
+
+use crate::{DelayCompensator, FaultSet, Offer, Plant};
+
+/// Realtime: a follower runs step k as soon as the relay's delivery of
+/// step k has arrived, and at the latest this far (in periods) after the
+/// step starts (a delivery later than that is applied at the next step).
+/// The leader, which gets no delivery, runs at the start of the step.
+pub const AGENT_PHASE: f64 = 0.5;
+
+/// What makes a step due.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clocking {
+    /// Followers on the relay's deliveries, the leader on /clock.
+    Lockstep,
+    /// The wall clock: step k starts at `start_ns + k * period_ns`.
+    Schedule { start_ns: u64, period_ns: u64 },
+    /// Realtime on someone else's /clock (`use_sim_time`).
+    SimTime,
+}
+
+impl Clocking {
+    pub fn realtime(&self) -> bool {
+        *self != Clocking::Lockstep
+    }
+
+    /// Whether the agent `agent` reads /clock.
+    pub fn wants_clock(&self, agent: usize) -> bool {
+        match self {
+            Clocking::Lockstep => agent == 0,
+            Clocking::Schedule { .. } => false,
+            Clocking::SimTime => true,
+        }
+    }
+}
+
+/// When step k starts, plus `phase` of a period (ns since the epoch).
+pub fn step_start_ns(start_ns: u64, period_ns: u64, k: u64, phase: f64) -> u64 {
+    start_ns + k * period_ns + (phase * period_ns as f64) as u64
+}
+
+/// The step the wall clock is in (None before step 0).
+pub fn current_step(start_ns: u64, period_ns: u64, now_ns: u64) -> Option<u64> {
+    (now_ns >= start_ns).then(|| (now_ns - start_ns) / period_ns)
+}
+
+/// A control sequence as the agent reads it (the node's message type, or
+/// [`Sequence`] in tests): no copy between the transport and the machine.
+pub trait SequenceView {
+    fn agent(&self) -> u32;
+    fn generation_step(&self) -> u64;
+    fn horizon(&self) -> u32;
+    fn m(&self) -> u32;
+    fn u(&self) -> &[f64];
+}
+
+/// A control sequence U = [u(k|k) .. u(k + tau_bar|k)], flat.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Sequence {
+    pub agent: u32,
+    pub generation_step: u64,
+    pub horizon: u32,
+    pub m: u32,
+    pub u: Vec<f64>,
+}
+
+impl SequenceView for Sequence {
+    fn agent(&self) -> u32 {
+        self.agent
+    }
+    fn generation_step(&self) -> u64 {
+        self.generation_step
+    }
+    fn horizon(&self) -> u32 {
+        self.horizon
+    }
+    fn m(&self) -> u32 {
+        self.m
+    }
+    fn u(&self) -> &[f64] {
+        &self.u
+    }
+}
+
+/// The sequences the relay hands over to agent `receiver` at `step`.
+#[derive(Debug, Clone, Default)]
+pub struct Delivery<S> {
+    pub step: u64,
+    pub receiver: u32,
+    pub sequences: Vec<S>,
+}
+
+/// A run-time fault command (ftc_msgs/FaultCommand without its header).
+#[derive(Debug, Clone, Default)]
+pub struct FaultCommand {
+    pub agent: u32,
+    pub kind: String,
+    pub component: u32,
+    pub shape: String,
+    /// < 0: the next step.
+    pub onset: i64,
+    /// < 0: never.
+    pub end: i64,
+    pub amplitude: f64,
+    pub frequency: f64,
+    pub phase: f64,
+    pub offset: f64,
+    pub period: u32,
+    pub duty: f64,
+    pub tau: f64,
+}
+
+/// What the agent is given.
+#[derive(Debug, Clone)]
+pub enum AgentIn<S> {
+    Delivery(Delivery<S>),
+    /// /clock reached this step.
+    Clock(u64),
+    Fault(FaultCommand),
+    /// The time [`AgentMachine::next_wakeup`] named has come (or the start).
+    Wakeup,
+    /// The diagnostics period: republish the last step if nothing moved.
+    Tick,
+}
+
+/// y(k) and u(k) (ftc_msgs/AgentOutput without its header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputRow {
+    pub step: u64,
+    pub y: Vec<f64>,
+    pub u: Vec<f64>,
+    /// k* of the applied sequence, -1 before any.
+    pub control_stamp: i64,
+    /// The index into U applied, -1 before any.
+    pub control_index: i32,
+}
+
+/// The ground truth of step k (ftc_msgs/AgentState without its header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateRow {
+    pub step: u64,
+    pub x: Vec<f64>,
+    pub f_a: Vec<f64>,
+    pub f_s: Vec<f64>,
+}
+
+/// What the agent sends.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AgentOut {
+    Output(OutputRow),
+    State(StateRow),
+    Log(log::Level, String),
+}
+
+/// The agent's counters, on /diagnostics under these names.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AgentCounters {
+    pub messages_in: u64,
+    pub arrivals_accepted: u64,
+    pub arrivals_stale: u64,
+    pub arrivals_duplicate: u64,
+    pub arrivals_refused: u64,
+    pub late_deliveries: u64,
+    pub deadline_misses: u64,
+    pub faults_injected: u64,
+    pub republished: u64,
+    pub rejected: Rejections,
+}
+
+impl AgentCounters {
+    /// Every counter that is not 0, by its /diagnostics name.
+    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        for (k, v) in [
+            ("messages_in", self.messages_in),
+            ("arrivals_accepted", self.arrivals_accepted),
+            ("arrivals_stale", self.arrivals_stale),
+            ("arrivals_duplicate", self.arrivals_duplicate),
+            ("arrivals_refused", self.arrivals_refused),
+            ("late_deliveries", self.late_deliveries),
+            ("deadline_misses", self.deadline_misses),
+            ("faults_injected", self.faults_injected),
+            ("republished", self.republished),
+        ] {
+            if v > 0 {
+                f(k, v);
+            }
+        }
+        self.rejected.for_each(f);
+    }
+}
+
+/// What a respawned agent continues from: x, u and f_a of its last
+/// completed step (`-p resume.*`, given by the launcher).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Resume {
+    pub step: u64,
+    pub x: Vec<f64>,
+    pub f_a: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+/// What is wrong with a control sequence delivered to agent `i` for step
+/// `step`, if anything: another agent's, the wrong length for the horizon
+/// and input size, a number that is not finite, a generation far ahead.
+pub fn sequence_fault<S: SequenceView>(
+    s: &S,
+    i: usize,
+    tau_bar: usize,
+    m: usize,
+    step: u64,
+) -> Option<Reject> {
+    if s.agent() as usize != i {
+        Some(Reject::UnknownAgent)
+    } else if s.u().len() != (tau_bar + 1) * m
+        || s.horizon() as usize != tau_bar
+        || s.m() as usize != m
+    {
+        Some(Reject::WrongLength)
+    } else if s.u().iter().any(|x| !x.is_finite()) {
+        Some(Reject::NotFinite)
+    } else {
+        validate::step(s.generation_step(), step.saturating_add(1)).err()
+    }
+}
+
+/// A run-time fault command as a fault, checked against the scenario.
+pub fn fault_of_command(
+    c: &FaultCommand,
+    agent: usize,
+    next_step: u64,
+    dims: &Dims,
+) -> Result<Fault, String> {
+    if c.agent as usize != agent {
+        return Err(format!("agent {} is not this agent ({agent})", c.agent));
+    }
+    let kind = match c.kind.as_str() {
+        "actuator" => FaultKind::Actuator,
+        "sensor" => FaultKind::Sensor,
+        k => return Err(format!("kind '{k}' is not actuator or sensor")),
+    };
+    let width = if kind == FaultKind::Actuator {
+        dims.qa
+    } else {
+        dims.qs
+    };
+    if c.component as usize >= width {
+        return Err(format!(
+            "component {} is out of range 0..{}",
+            c.component, width
+        ));
+    }
+    let shape = FaultShape::parse(&c.shape).ok_or_else(|| {
+        format!(
+            "shape '{}' is not one of {}",
+            c.shape,
+            FaultShape::NAMES.join(", ")
+        )
+    })?;
+    for (name, v) in [
+        ("amplitude", c.amplitude),
+        ("frequency", c.frequency),
+        ("phase", c.phase),
+        ("offset", c.offset),
+        ("duty", c.duty),
+        ("tau", c.tau),
+    ] {
+        if !v.is_finite() {
+            return Err(format!("{name} is not finite"));
+        }
+    }
+    let onset = if c.onset < 0 {
+        next_step
+    } else {
+        c.onset as u64
+    };
+    let end = if c.end < 0 { None } else { Some(c.end as u64) };
+    if end.is_some_and(|e| e <= onset) {
+        return Err(format!("end {} is not after onset {onset}", c.end));
+    }
+    if shape == FaultShape::Square && (c.period == 0 || !(0.0..=1.0).contains(&c.duty)) {
+        return Err("a square fault needs period >= 1 and duty in [0, 1]".into());
+    }
+    if shape == FaultShape::Exponential && c.tau <= 0.0 {
+        return Err("an exponential fault needs tau > 0".into());
+    }
+    Ok(Fault {
+        name: format!("injected@{onset}"),
+        agent,
+        kind,
+        component: c.component as usize,
+        shape,
+        onset,
+        end,
+        amplitude: c.amplitude,
+        frequency: c.frequency,
+        phase: c.phase,
+        offset: c.offset,
+        period: c.period.max(1) as u64,
+        duty: c.duty,
+        tau: if c.tau > 0.0 { c.tau } else { 10.0 },
+        seed: 0,
+    })
+}
+
+/// One agent's protocol around its core (plant, faults, compensator).
+pub struct AgentMachine<D: Dim, S>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    model: Model<D>,
+    dims: Dims,
+    steps: u64,
+    i: usize,
+    clocking: Clocking,
+    plant: Plant<D>,
+    comp: DelayCompensator<D>,
+    u: Vect<D>,
+    seq: Vec<Vect<D>>,
+    next: u64,
+    resumed: bool,
+    /// Sequences by the step they are due at.
+    pending: BTreeMap<u64, Vec<S>>,
+    clock_step: Option<u64>,
+    /// What was sent for the last step, sent again if the graph stalls (a
+    /// sample lost while a peer restarted); receivers drop the copy.
+    last_sent: Option<(OutputRow, StateRow)>,
+    progress_mark: u64,
+    out: VecDeque<AgentOut>,
+    counters: AgentCounters,
+    last_step: Option<u64>,
+}
+
+impl<D: Dim + Copy, S: SequenceView> AgentMachine<D, S>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    /// Agent `i` of the scenario, from step 0 or after `resume`.
+    pub fn new(
+        sc: &Scenario,
+        model: Model<D>,
+        i: usize,
+        clocking: Clocking,
+        resume: Option<&Resume>,
+    ) -> AgentMachine<D, S> {
+        let mut plant = Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i));
+        let comp = DelayCompensator::new(&model, sc.control.delay_compensation);
+        let mut u = model.zeros();
+        let mut next = 0;
+        // Respawned: continue after the last step the previous process completed.
+        if let Some(r) = resume {
+            load(&mut plant.x, &r.x);
+            load(&mut plant.f_a, &r.f_a);
+            load(&mut u, &r.u);
+            plant.advance(&model, &u);
+            next = r.step + 1;
+        }
+        AgentMachine {
+            seq: (0..=model.tau_bar).map(|_| model.zeros()).collect(),
+            dims: sc.dims,
+            steps: sc.steps,
+            i,
+            clocking,
+            plant,
+            comp,
+            u,
+            next,
+            resumed: resume.is_some(),
+            pending: BTreeMap::new(),
+            clock_step: None,
+            last_sent: None,
+            progress_mark: u64::MAX,
+            out: VecDeque::with_capacity(8),
+            counters: AgentCounters::default(),
+            last_step: None,
+            model,
+        }
+    }
+
+    pub fn handle(&mut self, input: AgentIn<S>, now_ns: u64) {
+        match input {
+            AgentIn::Delivery(d) => self.on_delivery(d),
+            AgentIn::Clock(k) => self.on_clock(k),
+            AgentIn::Fault(c) => self.on_fault(&c),
+            AgentIn::Tick => self.on_tick(),
+            AgentIn::Wakeup => {}
+        }
+        self.run_due(now_ns);
+    }
+
+    /// What to send next, in order.
+    pub fn poll_output(&mut self) -> Option<AgentOut> {
+        self.out.pop_front()
+    }
+
+    /// When a step may become due with no input (realtime on the wall clock).
+    pub fn next_wakeup(&self) -> Option<u64> {
+        match self.clocking {
+            Clocking::Schedule {
+                start_ns,
+                period_ns,
+            } if !self.finished() => {
+                let phase = if self.i == 0 { 0.0 } else { AGENT_PHASE };
+                Some(step_start_ns(start_ns, period_ns, self.next, phase))
+            }
+            _ => None,
+        }
+    }
+
+    pub fn finished(&self) -> bool {
+        self.next >= self.steps
+    }
+
+    /// The step the agent runs next.
+    pub fn next_step(&self) -> u64 {
+        self.next
+    }
+
+    pub fn last_step(&self) -> Option<u64> {
+        self.last_step
+    }
+
+    pub fn counters(&self) -> &AgentCounters {
+        &self.counters
+    }
+
+    pub fn wants_clock(&self) -> bool {
+        self.clocking.wants_clock(self.i)
+    }
+
+    fn reject(&mut self, r: Reject) {
+        self.counters.rejected.count(r);
+    }
+
+    fn on_delivery(&mut self, d: Delivery<S>) {
+        self.counters.messages_in += 1;
+        let next = self.next;
+        let realtime = self.clocking.realtime();
+        // A delivery with one malformed sequence is refused as a whole:
+        // the relay never sends one, so it is not the relay's and must not
+        // stand in for the real one.
+        let (i, tau_bar, m) = (self.i, self.model.tau_bar, self.dims.m);
+        let bad_seq = d
+            .sequences
+            .iter()
+            .find_map(|s| sequence_fault(s, i, tau_bar, m, d.step));
+        let due = if d.receiver as usize != i {
+            Err(Reject::WrongReceiver)
+        } else if let Some(r) = bad_seq {
+            Err(r)
+        } else if d.step < next && !realtime && !self.resumed {
+            Err(Reject::Stale)
+        } else if let Err(r) = validate::step(d.step, next) {
+            Err(r)
+        } else if realtime && d.step < next {
+            // Late in realtime: apply at the next step.
+            self.counters.late_deliveries += 1;
+            Ok(next)
+        } else {
+            Ok(d.step)
+        };
+        match due {
+            Err(r) => self.reject(r),
+            Ok(k) => match self.pending.entry(k) {
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    e.insert(d.sequences);
+                }
+                std::collections::btree_map::Entry::Occupied(mut e) => {
+                    e.get_mut().extend(d.sequences);
+                }
+            },
+        }
+    }
+
+    fn on_clock(&mut self, k: u64) {
+        // Lockstep: a clock far ahead of this agent would run it through
+        // every step at once: refused and counted. (With use_sim_time the
+        // agent follows whatever clock it gets.)
+        let check = if self.clocking.realtime() {
+            Ok(())
+        } else {
+            validate::step(k, self.next)
+        };
+        match check {
+            Err(r) => self.reject(r),
+            Ok(()) => self.clock_step = Some(self.clock_step.map_or(k, |s| s.max(k))),
+        }
+    }
+
+    fn on_fault(&mut self, c: &FaultCommand) {
+        match fault_of_command(c, self.i, self.next, &self.dims) {
+            Ok(f) => {
+                self.out.push_back(AgentOut::Log(
+                    log::Level::Info,
+                    format!(
+                        "fault injected: {} {} component {} {} from step {}",
+                        f.shape.name(),
+                        f.kind.name(),
+                        f.component,
+                        f.amplitude,
+                        f.onset
+                    ),
+                ));
+                self.counters.faults_injected += 1;
+                self.plant.faults.inject(f);
+            }
+            Err(e) => {
+                self.reject(Reject::BadField);
+                self.out.push_back(AgentOut::Log(
+                    log::Level::Warn,
+                    format!("fault command refused: {e}"),
+                ));
+            }
+        }
+    }
+
+    /// Once per diagnostics period: no step since the last one, so the
+    /// last step's messages go out again.
+    fn on_tick(&mut self) {
+        if self.progress_mark == self.next {
+            if let Some((o, s)) = &self.last_sent {
+                self.out.push_back(AgentOut::Output(o.clone()));
+                self.out.push_back(AgentOut::State(s.clone()));
+                self.counters.republished += 1;
+            }
+        }
+        self.progress_mark = self.next;
+    }
+
+    /// Whether step `next` can run at `now_ns`.
+    fn due(&self, now_ns: u64) -> bool {
+        let next = self.next;
+        match self.clocking {
+            Clocking::Lockstep if self.i != 0 => self.pending.contains_key(&next),
+            Clocking::Lockstep | Clocking::SimTime => self.clock_step.is_some_and(|c| c >= next),
+            Clocking::Schedule {
+                start_ns,
+                period_ns,
+            } => {
+                current_step(start_ns, period_ns, now_ns).is_some_and(|c| c >= next)
+                    && (self.i == 0
+                        || self.pending.contains_key(&next)
+                        || now_ns >= step_start_ns(start_ns, period_ns, next, AGENT_PHASE))
+            }
+        }
+    }
+
+    /// Runs every step that can run now.
+    fn run_due(&mut self, now_ns: u64) {
+        while !self.finished() && self.due(now_ns) {
+            if let Clocking::Schedule {
+                start_ns,
+                period_ns,
+            } = self.clocking
+            {
+                if current_step(start_ns, period_ns, now_ns).is_some_and(|c| c > self.next) {
+                    self.counters.deadline_misses += 1;
+                    let end = step_start_ns(start_ns, period_ns, self.next + 1, 0.0);
+                    self.out.push_back(AgentOut::Log(
+                        log::Level::Warn,
+                        format!(
+                            "step {}: deadline missed, ran {:.1} ms after the step's period ended",
+                            self.next,
+                            now_ns.saturating_sub(end) as f64 * 1e-6
+                        ),
+                    ));
+                }
+            }
+            self.hand_over();
+            self.step();
+        }
+    }
+
+    /// Hands over the sequences due by now (eqs. 15-16: newest stamp wins).
+    fn hand_over(&mut self) {
+        let m = self.dims.m;
+        while let Some(e) = self.pending.first_entry() {
+            if *e.key() > self.next {
+                break;
+            }
+            // Every sequence here passed `sequence_fault` on arrival.
+            for s in e.remove() {
+                for (h, v) in self.seq.iter_mut().enumerate() {
+                    load(v, &s.u()[h * m..(h + 1) * m]);
+                }
+                match self.comp.offer(self.next, s.generation_step(), &self.seq) {
+                    Offer::Accepted => self.counters.arrivals_accepted += 1,
+                    Offer::Stale => self.counters.arrivals_stale += 1,
+                    Offer::Duplicate => self.counters.arrivals_duplicate += 1,
+                    Offer::FromFuture | Offer::WrongLength => {
+                        self.counters.arrivals_refused += 1;
+                        self.counters.rejected.count(Reject::FromFuture);
+                    }
+                }
+            }
+        }
+    }
+
+    /// u(k) (eq. 18), y(k) (eq. 3), the messages of step k, x(k+1).
+    fn step(&mut self) {
+        let (next, dims) = (self.next, self.dims);
+        if self.i == 0 {
+            self.u.fill(0.0);
+        } else {
+            self.comp.control(next, &mut self.u);
+        }
+        self.plant.output(&self.model, next);
+        let idx = self.comp.index(next);
+        let out = OutputRow {
+            step: next,
+            y: self.plant.y.as_slice()[..dims.p].to_vec(),
+            u: self.u.as_slice()[..dims.m].to_vec(),
+            control_stamp: self.comp.newest.map_or(-1, |s| s as i64),
+            control_index: idx.map_or(-1, |x| x as i32),
+        };
+        let state = StateRow {
+            step: next,
+            x: self.plant.x.as_slice()[..dims.n].to_vec(),
+            f_a: self.plant.f_a.as_slice()[..dims.qa].to_vec(),
+            f_s: self.plant.f_s.as_slice()[..dims.qs].to_vec(),
+        };
+        self.out.push_back(AgentOut::Output(out.clone()));
+        self.out.push_back(AgentOut::State(state.clone()));
+        self.last_sent = Some((out, state));
+        self.plant.advance(&self.model, &self.u);
+        self.last_step = Some(next);
+        self.next += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The protocol with a virtual clock (ns), no DDS.
+    use super::*;
+    use nalgebra::Const;
+
+    const T0: u64 = 1_000_000_000;
+    const PERIOD: u64 = 10_000_000;
+
+    fn scenario() -> Scenario {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        Scenario::load(&path, &Default::default()).unwrap()
+    }
+
+    fn agent(
+        i: usize,
+        clocking: Clocking,
+        resume: Option<&Resume>,
+    ) -> AgentMachine<Const<2>, Sequence> {
+        let sc = scenario();
+        AgentMachine::new(&sc, Model::new(&sc, Const::<2>), i, clocking, resume)
+    }
+
+    fn seq(agent: u32, stamp: u64, value: f64) -> Sequence {
+        Sequence {
+            agent,
+            generation_step: stamp,
+            horizon: 3,
+            m: 1,
+            u: vec![value; 4],
+        }
+    }
+
+    fn delivery(step: u64, receiver: u32, sequences: Vec<Sequence>) -> AgentIn<Sequence> {
+        AgentIn::Delivery(Delivery {
+            step,
+            receiver,
+            sequences,
+        })
+    }
+
+    /// The steps of the output rows sent since the last call.
+    fn steps_sent(a: &mut AgentMachine<Const<2>, Sequence>) -> Vec<u64> {
+        let mut v = Vec::new();
+        while let Some(o) = a.poll_output() {
+            if let AgentOut::Output(r) = o {
+                v.push(r.step);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn lockstep_follower_runs_on_deliveries_in_step_order() {
+        let mut a = agent(1, Clocking::Lockstep, None);
+        a.handle(AgentIn::Wakeup, 0);
+        assert_eq!(a.next_wakeup(), None);
+        // Step 1's delivery before step 0's: held until step 0 has run.
+        a.handle(delivery(1, 1, vec![seq(1, 0, 2.0)]), 0);
+        assert_eq!(steps_sent(&mut a), Vec::<u64>::new());
+        a.handle(delivery(0, 1, vec![]), 0);
+        assert_eq!(steps_sent(&mut a), [0, 1]);
+        assert_eq!(a.counters().arrivals_accepted, 1);
+        // The same delivery again, now in the past: stale.
+        a.handle(delivery(1, 1, vec![seq(1, 0, 2.0)]), 0);
+        assert_eq!(a.counters().rejected.of(Reject::Stale), 1);
+        assert_eq!(a.counters().messages_in, 3);
+        assert_eq!(a.last_step(), Some(1));
+    }
+
+    #[test]
+    fn deliveries_refused_whole_with_reasons() {
+        let mut a = agent(2, Clocking::Lockstep, None);
+        a.handle(delivery(0, 1, vec![]), 0);
+        a.handle(delivery(0, 2, vec![seq(2, 0, 1.0), seq(3, 0, 1.0)]), 0);
+        let mut short = seq(2, 0, 1.0);
+        short.u.pop();
+        a.handle(delivery(0, 2, vec![short]), 0);
+        a.handle(delivery(0, 2, vec![seq(2, 0, f64::NAN)]), 0);
+        a.handle(delivery(validate::FUTURE_WINDOW, 2, vec![]), 0);
+        a.handle(
+            delivery(0, 2, vec![seq(2, 1 + validate::FUTURE_WINDOW, 1.0)]),
+            0,
+        );
+        let r = &a.counters().rejected;
+        assert_eq!(
+            [
+                r.of(Reject::WrongReceiver),
+                r.of(Reject::UnknownAgent),
+                r.of(Reject::WrongLength),
+                r.of(Reject::NotFinite),
+                r.of(Reject::FromFuture)
+            ],
+            [1, 1, 1, 1, 2]
+        );
+        assert_eq!(steps_sent(&mut a), Vec::<u64>::new());
+        // A second delivery of a pending step adds its sequences: the
+        // compensator sees the copy as a duplicate.
+        a.handle(delivery(1, 2, vec![seq(2, 0, 1.0)]), 0);
+        a.handle(delivery(1, 2, vec![seq(2, 0, 1.0)]), 0);
+        a.handle(delivery(0, 2, vec![]), 0);
+        assert_eq!(steps_sent(&mut a), [0, 1]);
+        let c = a.counters();
+        assert_eq!((c.arrivals_accepted, c.arrivals_duplicate), (1, 1));
+    }
+
+    #[test]
+    fn lockstep_leader_runs_on_the_clock_and_refuses_a_far_one() {
+        let mut a = agent(0, Clocking::Lockstep, None);
+        assert!(a.wants_clock());
+        a.handle(AgentIn::Clock(validate::FUTURE_WINDOW), 0);
+        assert_eq!(a.counters().rejected.of(Reject::FromFuture), 1);
+        assert_eq!(steps_sent(&mut a), Vec::<u64>::new());
+        a.handle(AgentIn::Clock(2), 0);
+        assert_eq!(steps_sent(&mut a), [0, 1, 2]);
+        // An older clock does not move it back.
+        a.handle(AgentIn::Clock(1), 0);
+        a.handle(AgentIn::Clock(3), 0);
+        assert_eq!(steps_sent(&mut a), [3]);
+    }
+
+    #[test]
+    fn resume_continues_after_the_step_and_replays_history() {
+        let r = Resume {
+            step: 9,
+            x: vec![1.0, 2.0],
+            f_a: vec![0.0],
+            u: vec![0.5],
+        };
+        let mut a = agent(1, Clocking::Lockstep, Some(&r));
+        assert_eq!(a.next_step(), 10);
+        // The relay's history from before the respawn is not stale: its
+        // sequence is applied at the first step.
+        a.handle(delivery(8, 1, vec![seq(1, 7, 3.0)]), 0);
+        assert_eq!(a.counters().rejected.total(), 0);
+        a.handle(delivery(10, 1, vec![]), 0);
+        match (a.poll_output(), a.poll_output()) {
+            (Some(AgentOut::Output(o)), Some(AgentOut::State(s))) => {
+                assert_eq!(
+                    (o.step, o.control_stamp, o.u.as_slice()),
+                    (10, 7, &[3.0][..])
+                );
+                assert_eq!(s.step, 10);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn realtime_schedule_due_rules_and_deadline_misses() {
+        let sch = Clocking::Schedule {
+            start_ns: T0,
+            period_ns: PERIOD,
+        };
+        // A follower: its delivery runs the step at once ...
+        let mut f = agent(1, sch, None);
+        f.handle(AgentIn::Wakeup, T0 - 1);
+        assert_eq!(f.next_wakeup(), Some(T0 + PERIOD / 2));
+        f.handle(delivery(0, 1, vec![]), T0 + 1_000);
+        assert_eq!(steps_sent(&mut f), [0]);
+        // ... without one, half a period in.
+        f.handle(AgentIn::Wakeup, T0 + PERIOD + PERIOD / 2 - 1);
+        assert_eq!(steps_sent(&mut f), Vec::<u64>::new());
+        f.handle(AgentIn::Wakeup, T0 + PERIOD + PERIOD / 2);
+        assert_eq!(steps_sent(&mut f), [1]);
+        // Late (step 0's delivery at step 2): applied at the next step.
+        f.handle(delivery(1, 1, vec![seq(1, 1, 4.0)]), T0 + 2 * PERIOD + 1);
+        assert_eq!(f.counters().late_deliveries, 1);
+        assert_eq!(steps_sent(&mut f), [2]);
+        assert_eq!(f.counters().arrivals_accepted, 1);
+        // The leader at the period start; behind the clock, every step it
+        // runs late is a deadline miss.
+        let mut l = agent(0, sch, None);
+        assert!(!l.wants_clock());
+        assert_eq!(l.next_wakeup(), Some(T0));
+        l.handle(AgentIn::Wakeup, T0 + 2 * PERIOD + PERIOD / 2);
+        assert_eq!(steps_sent(&mut l), [0, 1, 2]);
+        assert_eq!(l.counters().deadline_misses, 2);
+        assert_eq!(l.next_wakeup(), Some(T0 + 3 * PERIOD));
+    }
+
+    #[test]
+    fn sim_time_follows_any_clock() {
+        let mut a = agent(1, Clocking::SimTime, None);
+        assert!(a.wants_clock());
+        a.handle(AgentIn::Clock(validate::FUTURE_WINDOW + 1), 0);
+        assert_eq!(a.counters().rejected.total(), 0);
+        assert_eq!(steps_sent(&mut a).len() as u64, validate::FUTURE_WINDOW + 2);
+    }
+
+    #[test]
+    fn a_stalled_step_is_republished_once_per_quiet_period() {
+        let mut a = agent(1, Clocking::Lockstep, None);
+        a.handle(AgentIn::Tick, 0);
+        a.handle(AgentIn::Tick, 0);
+        assert_eq!(a.poll_output(), None); // nothing sent yet: nothing again
+        a.handle(delivery(0, 1, vec![]), 0);
+        let sent: Vec<AgentOut> = std::iter::from_fn(|| a.poll_output()).collect();
+        a.handle(AgentIn::Tick, 0); // progress since the last tick
+        assert_eq!(a.poll_output(), None);
+        a.handle(AgentIn::Tick, 0); // none: the same messages again
+        let again: Vec<AgentOut> = std::iter::from_fn(|| a.poll_output()).collect();
+        assert_eq!(again, sent);
+        assert_eq!(a.counters().republished, 1);
+    }
+
+    #[test]
+    fn fault_commands_checked_and_injected() {
+        let mut a = agent(1, Clocking::Lockstep, None);
+        let mut c = FaultCommand {
+            agent: 1,
+            kind: "actuator".into(),
+            shape: "step".into(),
+            onset: -1,
+            end: -1,
+            amplitude: 2.0,
+            ..Default::default()
+        };
+        a.handle(AgentIn::Fault(c.clone()), 0);
+        assert!(
+            matches!(a.poll_output(), Some(AgentOut::Log(log::Level::Info, t)) if t.contains("fault injected"))
+        );
+        c.kind = "motor".into();
+        a.handle(AgentIn::Fault(c), 0);
+        assert!(
+            matches!(a.poll_output(), Some(AgentOut::Log(log::Level::Warn, t)) if t.contains("refused"))
+        );
+        assert_eq!(a.counters().faults_injected, 1);
+        assert_eq!(a.counters().rejected.of(Reject::BadField), 1);
+        a.handle(delivery(0, 1, vec![]), 0);
+        let _ = a.poll_output();
+        match a.poll_output() {
+            Some(AgentOut::State(s)) => assert_eq!(s.f_a, [2.0]),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn counters_under_their_diagnostics_names() {
+        let mut a = agent(1, Clocking::Lockstep, None);
+        a.handle(delivery(0, 2, vec![]), 0);
+        let mut got = Vec::new();
+        a.counters().for_each(&mut |k, v| got.push((k, v)));
+        assert_eq!(
+            got,
+            [
+                ("messages_in", 1),
+                ("rejected", 1),
+                ("rejected:wrong_receiver", 1)
+            ]
+        );
+    }
+}

@@ -1,0 +1,505 @@
+//! The controller's protocol as a state machine with no I/O:
+//! [`ControllerMachine::handle`] takes one input,
+//! [`ControllerMachine::poll_output`] gives what to send. It runs step k
+//! when the relay's delivery of step k has arrived, in both modes (in
+//! realtime it skips ahead to the oldest delivery at hand). It owns the
+//! checks on deliveries (receiver, each packet's sender, lengths,
+//! finiteness and stamp, far future, stale, duplicate), resume (the
+//! relay's history rebuilds the held packets) and republish on a stall.
+//! The ROS node (`node.rs`, feature `node`) only moves messages.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use ftc_params::validate::{self, Reject, Rejections};
+use ftc_params::{model::load, Dims, Model, Scenario, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+use serde::{Deserialize, Serialize};
+
+use crate::{Controller, PacketRef, Receive};
+
+/// A trigger packet as the controller reads it (the node's message type,
+/// or [`Packet`] in tests): no copy between the transport and the machine.
+pub trait PacketView {
+    fn agent(&self) -> u32;
+    fn stamp_step(&self) -> u64;
+    fn x_hat(&self) -> &[f64];
+    fn f_a_hat(&self) -> &[f64];
+    fn u(&self) -> &[f64];
+}
+
+/// A trigger packet (ftc_msgs/TriggerPacket without its header).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Packet {
+    pub agent: u32,
+    pub stamp_step: u64,
+    pub x_hat: Vec<f64>,
+    pub f_a_hat: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+impl PacketView for Packet {
+    fn agent(&self) -> u32 {
+        self.agent
+    }
+    fn stamp_step(&self) -> u64 {
+        self.stamp_step
+    }
+    fn x_hat(&self) -> &[f64] {
+        &self.x_hat
+    }
+    fn f_a_hat(&self) -> &[f64] {
+        &self.f_a_hat
+    }
+    fn u(&self) -> &[f64] {
+        &self.u
+    }
+}
+
+/// The packets the relay hands over to controller `receiver` at `step`.
+#[derive(Debug, Clone, Default)]
+pub struct Delivery<P> {
+    pub step: u64,
+    pub receiver: u32,
+    pub packets: Vec<P>,
+}
+
+/// What the controller is given.
+#[derive(Debug, Clone)]
+pub enum ControllerIn<P> {
+    Delivery(Delivery<P>),
+    /// The diagnostics period: republish the last step if nothing moved.
+    Tick,
+    /// The start (the controller has no timer).
+    Wakeup,
+}
+
+/// A control sequence (ftc_msgs/ControlSequence without its header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SequenceOut {
+    pub agent: u32,
+    pub generation_step: u64,
+    pub horizon: u32,
+    pub m: u32,
+    pub u: Vec<f64>,
+}
+
+/// What the controller sends, in this order per step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControllerOut {
+    Sequence(SequenceOut),
+    /// Lockstep: done with `step`, having sent `sent` sequences.
+    StepDone {
+        step: u64,
+        sent: u32,
+    },
+}
+
+/// The controller's counters, on /diagnostics under these names.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ControllerCounters {
+    pub messages_in: u64,
+    pub arrivals_accepted: u64,
+    pub arrivals_stale: u64,
+    pub arrivals_duplicate: u64,
+    pub arrivals_refused: u64,
+    pub sequences: u64,
+    pub skipped_steps: u64,
+    pub replayed: u64,
+    pub republished: u64,
+    pub rejected: Rejections,
+}
+
+impl ControllerCounters {
+    /// Every counter that is not 0, by its /diagnostics name.
+    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        for (k, v) in [
+            ("messages_in", self.messages_in),
+            ("arrivals_accepted", self.arrivals_accepted),
+            ("arrivals_stale", self.arrivals_stale),
+            ("arrivals_duplicate", self.arrivals_duplicate),
+            ("arrivals_refused", self.arrivals_refused),
+            ("sequences", self.sequences),
+            ("skipped_steps", self.skipped_steps),
+            ("replayed", self.replayed),
+            ("republished", self.republished),
+        ] {
+            if v > 0 {
+                f(k, v);
+            }
+        }
+        self.rejected.for_each(f);
+    }
+}
+
+/// What a respawned controller continues after (`-p resume.step`): the
+/// last step the relay closed; the relay's delivery history, replayed,
+/// rebuilds the held packets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Resume {
+    pub step: u64,
+}
+
+/// What is wrong with a packet delivered for step `step`, if anything: a
+/// sender this controller does not use, wrong lengths, a number that is
+/// not finite, a stamp far ahead.
+pub fn packet_fault<P: PacketView>(
+    p: &P,
+    sources: &[usize],
+    dims: &Dims,
+    step: u64,
+) -> Option<Reject> {
+    if !sources.contains(&(p.agent() as usize)) {
+        return Some(Reject::UnknownAgent);
+    }
+    validate::vector(p.x_hat(), dims.n)
+        .and_then(|_| validate::vector(p.f_a_hat(), dims.qa))
+        .and_then(|_| validate::vector(p.u(), dims.m))
+        .and_then(|_| validate::step(p.stamp_step(), step.saturating_add(1)))
+        .err()
+}
+
+/// One controller's protocol around its core.
+pub struct ControllerMachine<D: Dim, P>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    model: Model<D>,
+    dims: Dims,
+    steps: u64,
+    i: usize,
+    realtime: bool,
+    ctl: Controller<D>,
+    sources: Vec<usize>,
+    bufs: (Vect<D>, Vect<D>, Vect<D>),
+    next: u64,
+    resumed: bool,
+    pending: BTreeMap<u64, Delivery<P>>,
+    /// What was sent for the last step, sent again if the graph stalls.
+    last_sent: Option<(u64, Option<SequenceOut>, u32)>,
+    progress_mark: u64,
+    out: VecDeque<ControllerOut>,
+    counters: ControllerCounters,
+    last_step: Option<u64>,
+}
+
+impl<D: Dim + Copy, P: PacketView> ControllerMachine<D, P>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    /// The controller of follower `i`, from step 0 or after `resume`.
+    pub fn new(
+        sc: &Scenario,
+        model: Model<D>,
+        i: usize,
+        realtime: bool,
+        resume: Option<&Resume>,
+    ) -> ControllerMachine<D, P> {
+        let ctl = Controller::new(sc, &model, i);
+        ControllerMachine {
+            sources: ctl.source_agents().collect(),
+            bufs: (model.zeros(), model.zeros(), model.zeros()),
+            ctl,
+            dims: sc.dims,
+            steps: sc.steps,
+            i,
+            realtime,
+            next: resume.map_or(0, |r| r.step + 1),
+            resumed: resume.is_some(),
+            pending: BTreeMap::new(),
+            last_sent: None,
+            progress_mark: u64::MAX,
+            out: VecDeque::with_capacity(4),
+            counters: ControllerCounters::default(),
+            last_step: None,
+            model,
+        }
+    }
+
+    pub fn handle(&mut self, input: ControllerIn<P>, _now_ns: u64) {
+        match input {
+            ControllerIn::Delivery(d) => self.on_delivery(d),
+            ControllerIn::Tick => self.on_tick(),
+            ControllerIn::Wakeup => {}
+        }
+        self.run_due();
+    }
+
+    pub fn poll_output(&mut self) -> Option<ControllerOut> {
+        self.out.pop_front()
+    }
+
+    pub fn finished(&self) -> bool {
+        self.next >= self.steps
+    }
+
+    pub fn next_step(&self) -> u64 {
+        self.next
+    }
+
+    pub fn last_step(&self) -> Option<u64> {
+        self.last_step
+    }
+
+    pub fn counters(&self) -> &ControllerCounters {
+        &self.counters
+    }
+
+    fn on_delivery(&mut self, d: Delivery<P>) {
+        self.counters.messages_in += 1;
+        let next = self.next;
+        // A delivery with one malformed packet is refused as a whole (the
+        // relay never sends one), so it cannot take the place of the
+        // relay's delivery of that step.
+        let bad_packet = d
+            .packets
+            .iter()
+            .find_map(|p| packet_fault(p, &self.sources, &self.dims, d.step));
+        let refused = if d.receiver as usize != self.i {
+            Some(Reject::WrongReceiver)
+        } else if let Some(r) = bad_packet {
+            Some(r)
+        } else if d.step < next && self.resumed {
+            // History from before a respawn: rebuild the held packets only.
+            self.absorb(&d, d.step);
+            self.ctl.clear_fresh();
+            self.counters.replayed += 1;
+            None
+        } else if d.step < next {
+            log::debug!("delivery of step {} refused as stale (next {next})", d.step);
+            Some(Reject::Stale)
+        } else if let Err(r) = validate::step(d.step, next) {
+            Some(r)
+        } else if let std::collections::btree_map::Entry::Vacant(e) = self.pending.entry(d.step) {
+            e.insert(d);
+            None
+        } else {
+            log::debug!(
+                "delivery of step {} refused as duplicate (next {next})",
+                d.step
+            );
+            Some(Reject::Duplicate)
+        };
+        if let Some(r) = refused {
+            self.counters.rejected.count(r);
+        }
+    }
+
+    fn on_tick(&mut self) {
+        if self.progress_mark == self.next {
+            if let Some((step, c, sent)) = &self.last_sent {
+                if let Some(c) = c {
+                    self.out.push_back(ControllerOut::Sequence(c.clone()));
+                }
+                self.out.push_back(ControllerOut::StepDone {
+                    step: *step,
+                    sent: *sent,
+                });
+                self.counters.republished += 1;
+            }
+        }
+        self.progress_mark = self.next;
+    }
+
+    fn run_due(&mut self) {
+        if self.finished() {
+            return;
+        }
+        // Realtime: a node that (re)starts mid-run, or an input that never
+        // comes, must not block it: go on with the oldest step at hand.
+        if self.realtime && !self.pending.contains_key(&self.next) {
+            if let Some((&k, _)) = self.pending.iter().next() {
+                if k > self.next {
+                    self.counters.skipped_steps += k - self.next;
+                    self.next = k;
+                }
+            }
+        }
+        while let Some(del) = self.pending.remove(&self.next) {
+            self.step(&del);
+        }
+    }
+
+    fn step(&mut self, del: &Delivery<P>) {
+        let next = self.next;
+        self.absorb(del, next);
+        let mut sent = 0;
+        let mut last = None;
+        if let Some(seq) = self.ctl.step(&self.model, next) {
+            let m = self.dims.m;
+            let mut flat = Vec::with_capacity(seq.len() * m);
+            for v in seq {
+                flat.extend_from_slice(&v.as_slice()[..m]);
+            }
+            let s = SequenceOut {
+                agent: self.i as u32,
+                generation_step: next,
+                horizon: self.model.tau_bar as u32,
+                m: m as u32,
+                u: flat,
+            };
+            self.out.push_back(ControllerOut::Sequence(s.clone()));
+            last = Some(s);
+            self.counters.sequences += 1;
+            sent = 1;
+        }
+        self.out
+            .push_back(ControllerOut::StepDone { step: next, sent });
+        self.last_sent = Some((next, last, sent));
+        log::trace!("step {next} done, sent {sent}");
+        self.last_step = Some(next);
+        self.next += 1;
+    }
+
+    /// Hands every packet of a delivery to the core, as of step `now`.
+    fn absorb(&mut self, del: &Delivery<P>, now: u64) {
+        // Every packet here passed `packet_fault` on arrival.
+        for p in &del.packets {
+            load(&mut self.bufs.0, p.x_hat());
+            load(&mut self.bufs.1, p.f_a_hat());
+            load(&mut self.bufs.2, p.u());
+            let r = self.ctl.receive(
+                now,
+                PacketRef {
+                    agent: p.agent() as usize,
+                    stamp: p.stamp_step(),
+                    x_hat: &self.bufs.0,
+                    f_a_hat: &self.bufs.1,
+                    u: &self.bufs.2,
+                },
+            );
+            match r {
+                Receive::Accepted => self.counters.arrivals_accepted += 1,
+                Receive::Stale => self.counters.arrivals_stale += 1,
+                Receive::Duplicate => self.counters.arrivals_duplicate += 1,
+                Receive::UnknownSource | Receive::FromFuture => {
+                    self.counters.arrivals_refused += 1;
+                    self.counters.rejected.count(Reject::FromFuture);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The protocol with a virtual clock, no DDS.
+    use super::*;
+    use nalgebra::Const;
+
+    fn scenario() -> Scenario {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        Scenario::load(&path, &Default::default()).unwrap()
+    }
+
+    fn controller(realtime: bool, resume: Option<&Resume>) -> ControllerMachine<Const<2>, Packet> {
+        let sc = scenario();
+        ControllerMachine::new(&sc, Model::new(&sc, Const::<2>), 1, realtime, resume)
+    }
+
+    fn packet(agent: u32, stamp: u64) -> Packet {
+        Packet {
+            agent,
+            stamp_step: stamp,
+            x_hat: vec![1.0, 0.5],
+            f_a_hat: vec![0.0],
+            u: vec![0.0],
+        }
+    }
+
+    fn delivery(step: u64, receiver: u32, packets: Vec<Packet>) -> ControllerIn<Packet> {
+        ControllerIn::Delivery(Delivery {
+            step,
+            receiver,
+            packets,
+        })
+    }
+
+    fn done_steps(c: &mut ControllerMachine<Const<2>, Packet>) -> Vec<u64> {
+        std::iter::from_fn(|| c.poll_output())
+            .filter_map(|o| match o {
+                ControllerOut::StepDone { step, .. } => Some(step),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// A follower's sources: the agents whose packets it uses.
+    fn sources() -> Vec<u32> {
+        let c = controller(false, None);
+        c.sources.iter().map(|&a| a as u32).collect()
+    }
+
+    #[test]
+    fn lockstep_in_step_order_with_refusals() {
+        let src = sources();
+        let stranger = (0..6).find(|a| !src.contains(a)).unwrap();
+        let mut c = controller(false, None);
+        // A packet stamped k arrives at k + 1 at the earliest.
+        c.handle(delivery(1, 1, vec![packet(src[0], 0)]), 0);
+        c.handle(delivery(1, 1, vec![]), 0); // duplicate of a pending step
+        c.handle(delivery(0, 2, vec![]), 0);
+        c.handle(delivery(0, 1, vec![packet(stranger, 0)]), 0);
+        let mut nan = packet(src[0], 0);
+        nan.x_hat[0] = f64::NAN;
+        c.handle(delivery(0, 1, vec![nan]), 0);
+        c.handle(delivery(validate::FUTURE_WINDOW, 1, vec![]), 0);
+        assert_eq!(done_steps(&mut c), Vec::<u64>::new());
+        c.handle(delivery(0, 1, vec![]), 0);
+        assert_eq!(done_steps(&mut c), [0, 1]);
+        c.handle(delivery(0, 1, vec![]), 0); // done already
+        let r = &c.counters().rejected;
+        assert_eq!(
+            [
+                r.of(Reject::Duplicate),
+                r.of(Reject::WrongReceiver),
+                r.of(Reject::UnknownAgent),
+                r.of(Reject::NotFinite),
+                r.of(Reject::FromFuture),
+                r.of(Reject::Stale)
+            ],
+            [1, 1, 1, 1, 1, 1]
+        );
+        assert_eq!(c.counters().arrivals_accepted, 1);
+    }
+
+    #[test]
+    fn resume_rebuilds_held_packets_from_the_relays_history() {
+        let src = sources();
+        let mut c = controller(false, Some(&Resume { step: 4 }));
+        assert_eq!(c.next_step(), 5);
+        c.handle(delivery(3, 1, vec![packet(src[0], 2)]), 0);
+        assert_eq!(c.counters().replayed, 1);
+        assert_eq!(c.counters().rejected.total(), 0);
+        assert_eq!(c.ctl.held_stamp(src[0] as usize), Some(2));
+        assert_eq!(done_steps(&mut c), Vec::<u64>::new());
+        c.handle(delivery(5, 1, vec![]), 0);
+        assert_eq!(done_steps(&mut c), [5]);
+    }
+
+    #[test]
+    fn realtime_skips_ahead() {
+        let mut c = controller(true, None);
+        c.handle(delivery(3, 1, vec![]), 0);
+        assert_eq!(done_steps(&mut c), [3]);
+        assert_eq!(c.counters().skipped_steps, 3);
+    }
+
+    #[test]
+    fn a_stalled_step_is_republished() {
+        let src = sources();
+        let mut c = controller(false, None);
+        let all: Vec<Packet> = src.iter().map(|&a| packet(a, 0)).collect();
+        c.handle(delivery(0, 1, vec![]), 0);
+        let _ = done_steps(&mut c);
+        c.handle(delivery(1, 1, all), 0);
+        let first: Vec<ControllerOut> = std::iter::from_fn(|| c.poll_output()).collect();
+        c.handle(ControllerIn::Tick, 0);
+        assert_eq!(c.poll_output(), None);
+        c.handle(ControllerIn::Tick, 0);
+        let again: Vec<ControllerOut> = std::iter::from_fn(|| c.poll_output()).collect();
+        assert_eq!(again, first);
+        assert!(matches!(&again[0], ControllerOut::Sequence(s) if s.generation_step == 1));
+        assert_eq!(c.counters().republished, 1);
+    }
+}

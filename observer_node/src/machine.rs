@@ -1,0 +1,607 @@
+//! The observer's protocol as a state machine with no I/O:
+//! [`ObserverMachine::handle`] takes one input, [`ObserverMachine::poll_output`]
+//! gives what to send. It runs step k when its agent's output of step k
+//! has arrived, in both modes; in realtime a node that (re)starts mid-run,
+//! or an output that never comes, does not block it: it goes on with the
+//! oldest step at hand (skip-ahead). It owns the checks on the agent's
+//! outputs (lengths, finiteness, far future, stale, duplicate, a replay
+//! after a respawn), resume, republish on a stall and the run-time trigger
+//! parameters. The ROS node (`node.rs`, feature `node`) only moves messages.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use ftc_params::model::load;
+use ftc_params::validate::{self, Reject, Rejections};
+use ftc_params::{Dims, Model, ParamValue, Scenario, TriggerLaw, Vect};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
+use serde::{Deserialize, Serialize};
+
+use crate::{Observer, Trigger, TriggerResume};
+
+/// An agent's output of one step (ftc_msgs/AgentOutput, the fields read).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AgentOutput {
+    pub step: u64,
+    pub y: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+/// What the observer is given.
+#[derive(Debug, Clone)]
+pub enum ObserverIn {
+    Output(AgentOutput),
+    /// A run-time change of a `trigger.*` parameter (already validated).
+    SetParam(String, ParamValue),
+    /// The diagnostics period: republish the last step if nothing moved.
+    Tick,
+    /// The start (the observer has no timer).
+    Wakeup,
+}
+
+/// ftc_msgs/Estimate without its header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateRow {
+    pub step: u64,
+    pub x_hat: Vec<f64>,
+    pub f_a_hat: Vec<f64>,
+    pub f_s_hat: Vec<f64>,
+    pub residual: Vec<f64>,
+}
+
+/// ftc_msgs/TriggerStatus without its header.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriggerRow {
+    pub step: u64,
+    pub fired: bool,
+    pub err_norm: f64,
+    pub threshold: f64,
+    pub sigma: f64,
+    pub silent_steps: u64,
+    pub stall: bool,
+}
+
+/// ftc_msgs/TriggerPacket without its header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Packet {
+    pub agent: u32,
+    pub stamp_step: u64,
+    pub x_hat: Vec<f64>,
+    pub f_a_hat: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+/// What the observer sends, in this order per step: the packet and the
+/// step report (the relay's critical path), then estimate and trigger.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ObserverOut {
+    Packet(Packet),
+    /// Lockstep: done with `step`, having sent `sent` packets.
+    StepDone {
+        step: u64,
+        sent: u32,
+    },
+    Estimate(EstimateRow),
+    Trigger(TriggerRow),
+    Log(log::Level, String),
+}
+
+/// The observer's counters, on /diagnostics under these names.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ObserverCounters {
+    pub messages_in: u64,
+    pub transmissions: u64,
+    pub skipped_steps: u64,
+    pub replayed_ignored: u64,
+    pub republished: u64,
+    pub rejected: Rejections,
+}
+
+impl ObserverCounters {
+    /// Every counter that is not 0, by its /diagnostics name.
+    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        for (k, v) in [
+            ("messages_in", self.messages_in),
+            ("transmissions", self.transmissions),
+            ("skipped_steps", self.skipped_steps),
+            ("replayed_ignored", self.replayed_ignored),
+            ("republished", self.republished),
+        ] {
+            if v > 0 {
+                f(k, v);
+            }
+        }
+        self.rejected.for_each(f);
+    }
+}
+
+/// What a respawned observer continues from (`-p resume.*`): its last
+/// estimate, the output it used, its trigger's sigma and last packet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Resume {
+    pub step: u64,
+    pub x_hat: Vec<f64>,
+    pub f_a_hat: Vec<f64>,
+    pub f_s_hat: Vec<f64>,
+    pub y: Vec<f64>,
+    pub u: Vec<f64>,
+    pub sigma: f64,
+    pub err_norm: f64,
+    pub last_fire: u64,
+    pub ref_x_hat: Vec<f64>,
+    pub ref_f_a_hat: Vec<f64>,
+    pub ref_u: Vec<f64>,
+    #[serde(default)]
+    pub in_stall: bool,
+}
+
+fn set_number(p: &mut ftc_params::TriggerParams, name: &str, x: f64) {
+    match name {
+        "trigger.eps" => p.eps = x,
+        "trigger.lambda" => p.lambda = x,
+        "trigger.mu" => p.mu = x,
+        "trigger.h" => p.h = x,
+        _ => {}
+    }
+}
+
+/// The messages of the last step: sent again when the graph stalls.
+struct Sent {
+    estimate: EstimateRow,
+    trigger: TriggerRow,
+    packet: Option<Packet>,
+    sent: u32,
+}
+
+/// One observer's protocol around its core (observer, trigger).
+pub struct ObserverMachine<D: Dim>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    model: Model<D>,
+    dims: Dims,
+    steps: u64,
+    i: usize,
+    realtime: bool,
+    observer: Observer<D>,
+    trigger: Trigger<D>,
+    y: Vect<D>,
+    u: Vect<D>,
+    next: u64,
+    resumed: bool,
+    pending: BTreeMap<u64, AgentOutput>,
+    last_sent: Option<Sent>,
+    progress_mark: u64,
+    out: VecDeque<ObserverOut>,
+    counters: ObserverCounters,
+    warning: Option<String>,
+    last_step: Option<u64>,
+}
+
+impl<D: Dim + Copy> ObserverMachine<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    /// The observer of agent `i`, from step 0 or after `resume`.
+    pub fn new(
+        sc: &Scenario,
+        model: Model<D>,
+        i: usize,
+        realtime: bool,
+        resume: Option<&Resume>,
+    ) -> ObserverMachine<D> {
+        let mut observer = Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i]);
+        let mut trigger = Trigger::new(&model, sc.trigger[i].clone());
+        let mut y = model.zeros();
+        let mut u = model.zeros();
+        let mut next = 0;
+        // Respawned: continue after the last step the previous process completed.
+        if let Some(r) = resume {
+            let mut est = observer.estimate().clone();
+            load(&mut est.x_hat, &r.x_hat);
+            load(&mut est.f_a_hat, &r.f_a_hat);
+            load(&mut est.f_s_hat, &r.f_s_hat);
+            load(&mut y, &r.y);
+            load(&mut u, &r.u);
+            observer.resume(&model, &est, &y, &u);
+            let (mut xt, mut ft, mut ut) = (model.zeros(), model.zeros(), model.zeros());
+            load(&mut xt, &r.ref_x_hat);
+            load(&mut ft, &r.ref_f_a_hat);
+            load(&mut ut, &r.ref_u);
+            let t = TriggerResume {
+                k_t: r.last_fire,
+                x_hat_t: &xt,
+                f_a_hat_t: &ft,
+                u_t: &ut,
+                s: r.step,
+                sigma_s: r.sigma,
+                err_s: r.err_norm,
+                in_stall: r.in_stall,
+            };
+            trigger.resume(&model, &t);
+            next = r.step + 1;
+        }
+        ObserverMachine {
+            dims: sc.dims,
+            steps: sc.steps,
+            i,
+            realtime,
+            observer,
+            trigger,
+            y,
+            u,
+            next,
+            resumed: resume.is_some(),
+            pending: BTreeMap::new(),
+            last_sent: None,
+            progress_mark: u64::MAX,
+            out: VecDeque::with_capacity(8),
+            counters: ObserverCounters::default(),
+            warning: None,
+            last_step: None,
+            model,
+        }
+    }
+
+    pub fn handle(&mut self, input: ObserverIn, _now_ns: u64) {
+        match input {
+            ObserverIn::Output(o) => self.on_output(o),
+            ObserverIn::SetParam(name, v) => self.set_param(&name, &v),
+            ObserverIn::Tick => self.on_tick(),
+            ObserverIn::Wakeup => {}
+        }
+        self.run_due();
+    }
+
+    pub fn poll_output(&mut self) -> Option<ObserverOut> {
+        self.out.pop_front()
+    }
+
+    pub fn finished(&self) -> bool {
+        self.next >= self.steps
+    }
+
+    pub fn next_step(&self) -> u64 {
+        self.next
+    }
+
+    pub fn last_step(&self) -> Option<u64> {
+        self.last_step
+    }
+
+    pub fn counters(&self) -> &ObserverCounters {
+        &self.counters
+    }
+
+    /// The trigger's stall, while it lasts.
+    pub fn warning(&self) -> Option<&str> {
+        self.warning.as_deref()
+    }
+
+    pub fn trigger(&self) -> &Trigger<D> {
+        &self.trigger
+    }
+
+    fn on_output(&mut self, m: AgentOutput) {
+        self.counters.messages_in += 1;
+        let next = self.next;
+        let check = validate::vector(&m.y, self.dims.p)
+            .and_then(|_| validate::vector(&m.u, self.dims.m))
+            .and_then(|_| validate::step(m.step, next))
+            .and(validate::refuse(
+                m.step < next && !self.resumed,
+                Reject::Stale,
+            ))
+            .and(validate::refuse(
+                self.pending.contains_key(&m.step),
+                Reject::Duplicate,
+            ));
+        match check {
+            // A respawned observer's agent sends its history again.
+            Ok(()) if m.step < next => self.counters.replayed_ignored += 1,
+            Ok(()) => {
+                self.pending.insert(m.step, m);
+            }
+            Err(r) => self.counters.rejected.count(r),
+        }
+    }
+
+    /// A run-time `trigger.*` change (validated by the node).
+    fn set_param(&mut self, name: &str, v: &ParamValue) {
+        let p = &mut self.trigger.params;
+        match (name, v) {
+            ("trigger.law", ParamValue::String(s)) => p.law = TriggerLaw::parse(s).unwrap_or(p.law),
+            ("trigger.max_silence", ParamValue::Integer(i)) => p.max_silence = *i as u64,
+            ("trigger.stall_steps", ParamValue::Integer(i)) => p.stall_steps = *i as u64,
+            (_, ParamValue::Double(x)) => set_number(p, name, *x),
+            (_, ParamValue::Integer(i)) => set_number(p, name, *i as f64),
+            _ => {}
+        }
+    }
+
+    fn on_tick(&mut self) {
+        if self.progress_mark == self.next {
+            if let Some(s) = &self.last_sent {
+                self.out
+                    .push_back(ObserverOut::Estimate(s.estimate.clone()));
+                self.out.push_back(ObserverOut::Trigger(s.trigger));
+                if let Some(p) = &s.packet {
+                    self.out.push_back(ObserverOut::Packet(p.clone()));
+                }
+                self.out.push_back(ObserverOut::StepDone {
+                    step: s.estimate.step,
+                    sent: s.sent,
+                });
+                self.counters.republished += 1;
+            }
+        }
+        self.progress_mark = self.next;
+    }
+
+    fn run_due(&mut self) {
+        if self.finished() {
+            return;
+        }
+        // Realtime: a node that (re)starts mid-run, or an input that never
+        // comes, must not block it: go on with the oldest step at hand.
+        if self.realtime && !self.pending.contains_key(&self.next) {
+            if let Some((&k, _)) = self.pending.iter().next() {
+                if k > self.next {
+                    self.counters.skipped_steps += k - self.next;
+                    self.next = k;
+                }
+            }
+        }
+        while let Some(o) = self.pending.remove(&self.next) {
+            self.step(o);
+        }
+    }
+
+    /// Estimate and trigger of step k on the agent's output of step k.
+    fn step(&mut self, o: AgentOutput) {
+        let (next, dims) = (self.next, self.dims);
+        load(&mut self.y, &o.y);
+        load(&mut self.u, &o.u);
+        let est = self.observer.step(&self.model, &self.y, &self.u);
+        let st = self.trigger.step(&self.model, next, est, &self.u);
+        let e = EstimateRow {
+            step: next,
+            x_hat: est.x_hat.as_slice()[..dims.n].to_vec(),
+            f_a_hat: est.f_a_hat.as_slice()[..dims.qa].to_vec(),
+            f_s_hat: est.f_s_hat.as_slice()[..dims.qs].to_vec(),
+            residual: est.residual.as_slice()[..dims.p].to_vec(),
+        };
+        let packet = st.fired.then(|| Packet {
+            agent: self.i as u32,
+            stamp_step: next,
+            x_hat: e.x_hat.clone(),
+            f_a_hat: e.f_a_hat.clone(),
+            u: o.u,
+        });
+        let t = TriggerRow {
+            step: next,
+            fired: st.fired,
+            err_norm: st.err_norm,
+            threshold: st.threshold,
+            sigma: st.sigma,
+            silent_steps: st.silent_steps,
+            stall: st.stall_started,
+        };
+        if st.stall_started {
+            self.warning = Some(format!(
+                "trigger stalled at step {next}: silent {} steps with ||e|| = {:.4}",
+                st.silent_steps, st.err_norm
+            ));
+            self.out.push_back(ObserverOut::Log(log::Level::Warn, format!(
+                "step {next}: no transmission for {} steps while ||e|| = {:.4} > eps: the trigger has stalled",
+                st.silent_steps, st.err_norm
+            )));
+        } else if st.fired {
+            self.warning = None;
+        }
+        // What the relay waits for first (the step's critical path), then
+        // what the collector and the recorder read.
+        let sent = u32::from(packet.is_some());
+        if let Some(p) = &packet {
+            self.out.push_back(ObserverOut::Packet(p.clone()));
+            self.counters.transmissions += 1;
+        }
+        self.out
+            .push_back(ObserverOut::StepDone { step: next, sent });
+        self.out.push_back(ObserverOut::Estimate(e.clone()));
+        self.out.push_back(ObserverOut::Trigger(t));
+        self.last_sent = Some(Sent {
+            estimate: e,
+            trigger: t,
+            packet,
+            sent,
+        });
+        self.last_step = Some(next);
+        self.next += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The protocol with a virtual clock, no DDS.
+    use super::*;
+    use nalgebra::Const;
+
+    fn scenario() -> Scenario {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        Scenario::load(&path, &Default::default()).unwrap()
+    }
+
+    fn observer(realtime: bool, resume: Option<&Resume>) -> ObserverMachine<Const<2>> {
+        let sc = scenario();
+        ObserverMachine::new(&sc, Model::new(&sc, Const::<2>), 1, realtime, resume)
+    }
+
+    fn output(step: u64) -> ObserverIn {
+        ObserverIn::Output(AgentOutput {
+            step,
+            y: vec![0.1 * step as f64, 0.2],
+            u: vec![0.0],
+        })
+    }
+
+    fn sent(o: &mut ObserverMachine<Const<2>>) -> Vec<ObserverOut> {
+        std::iter::from_fn(|| o.poll_output()).collect()
+    }
+
+    fn estimate_steps(v: &[ObserverOut]) -> Vec<u64> {
+        v.iter()
+            .filter_map(|o| match o {
+                ObserverOut::Estimate(e) => Some(e.step),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_step_sends_packet_and_report_first() {
+        let mut o = observer(false, None);
+        o.handle(output(0), 0);
+        let v = sent(&mut o);
+        // The first step always fires.
+        assert!(matches!(&v[0], ObserverOut::Packet(p) if p.stamp_step == 0 && p.agent == 1));
+        assert_eq!(v[1], ObserverOut::StepDone { step: 0, sent: 1 });
+        assert!(matches!(&v[2], ObserverOut::Estimate(e) if e.step == 0));
+        assert!(matches!(&v[3], ObserverOut::Trigger(t) if t.fired));
+        assert_eq!(v.len(), 4);
+        assert_eq!(o.counters().transmissions, 1);
+    }
+
+    #[test]
+    fn out_of_order_duplicate_stale_and_far_future() {
+        let mut o = observer(false, None);
+        o.handle(output(2), 0);
+        o.handle(output(1), 0);
+        o.handle(output(2), 0); // pending already
+        o.handle(output(validate::FUTURE_WINDOW), 0);
+        o.handle(
+            ObserverIn::Output(AgentOutput {
+                step: 0,
+                y: vec![0.0],
+                u: vec![0.0],
+            }),
+            0,
+        );
+        assert_eq!(estimate_steps(&sent(&mut o)), Vec::<u64>::new());
+        o.handle(output(0), 0);
+        assert_eq!(estimate_steps(&sent(&mut o)), [0, 1, 2]);
+        o.handle(output(1), 0); // done already
+        let r = &o.counters().rejected;
+        assert_eq!(
+            [
+                r.of(Reject::Duplicate),
+                r.of(Reject::FromFuture),
+                r.of(Reject::WrongLength),
+                r.of(Reject::Stale)
+            ],
+            [1, 1, 1, 1]
+        );
+        assert_eq!(o.counters().messages_in, 7);
+    }
+
+    #[test]
+    fn resume_continues_exactly_and_ignores_the_replay() {
+        // A run from step 0 ...
+        let mut a = observer(false, None);
+        for k in 0..6 {
+            a.handle(output(k), 0);
+        }
+        let full = sent(&mut a);
+        let rows = |v: &[ObserverOut], k: u64| -> (EstimateRow, TriggerRow) {
+            let e = v.iter().find_map(|o| match o {
+                ObserverOut::Estimate(e) if e.step == k => Some(e.clone()),
+                _ => None,
+            });
+            let t = v.iter().find_map(|o| match o {
+                ObserverOut::Trigger(t) if t.step == k => Some(*t),
+                _ => None,
+            });
+            (e.unwrap(), t.unwrap())
+        };
+        // ... and one respawned after step 3 (the launcher's resume state).
+        let (e3, t3) = rows(&full, 3);
+        let kt = (0..=3).rev().find(|&k| rows(&full, k).1.fired).unwrap();
+        let (et, _) = rows(&full, kt);
+        let r = Resume {
+            step: 3,
+            x_hat: e3.x_hat,
+            f_a_hat: e3.f_a_hat,
+            f_s_hat: e3.f_s_hat,
+            y: vec![0.1 * 3.0, 0.2], // output(3)
+            u: vec![0.0],
+            sigma: t3.sigma,
+            err_norm: t3.err_norm,
+            last_fire: kt,
+            ref_x_hat: et.x_hat,
+            ref_f_a_hat: et.f_a_hat,
+            ref_u: vec![0.0],
+            in_stall: false,
+        };
+        let mut b = observer(false, Some(&r));
+        assert_eq!(b.next_step(), 4);
+        b.handle(output(2), 0); // the agent's history again
+        assert_eq!(b.counters().replayed_ignored, 1);
+        assert_eq!(b.counters().rejected.total(), 0);
+        b.handle(output(4), 0);
+        b.handle(output(5), 0);
+        let resumed = sent(&mut b);
+        for k in 4..6 {
+            assert_eq!(rows(&resumed, k), rows(&full, k), "step {k}");
+        }
+    }
+
+    #[test]
+    fn realtime_skips_ahead_to_the_oldest_output_at_hand() {
+        let mut o = observer(true, None);
+        o.handle(output(5), 0);
+        assert_eq!(estimate_steps(&sent(&mut o)), [5]);
+        assert_eq!(o.counters().skipped_steps, 5);
+        // Lockstep waits instead.
+        let mut l = observer(false, None);
+        l.handle(output(5), 0);
+        assert_eq!(estimate_steps(&sent(&mut l)), Vec::<u64>::new());
+    }
+
+    #[test]
+    fn a_stalled_step_is_republished_with_its_report() {
+        let mut o = observer(false, None);
+        o.handle(output(0), 0);
+        let _ = sent(&mut o);
+        o.handle(ObserverIn::Tick, 0);
+        assert!(sent(&mut o).is_empty());
+        o.handle(ObserverIn::Tick, 0);
+        let v = sent(&mut o);
+        assert!(matches!(&v[0], ObserverOut::Estimate(e) if e.step == 0));
+        assert!(matches!(&v[1], ObserverOut::Trigger(_)));
+        assert!(matches!(&v[2], ObserverOut::Packet(_)));
+        assert_eq!(v[3], ObserverOut::StepDone { step: 0, sent: 1 });
+        assert_eq!(o.counters().republished, 1);
+    }
+
+    #[test]
+    fn run_time_trigger_parameters() {
+        let mut o = observer(false, None);
+        o.handle(
+            ObserverIn::SetParam("trigger.eps".into(), ParamValue::Integer(2)),
+            0,
+        );
+        o.handle(
+            ObserverIn::SetParam("trigger.law".into(), ParamValue::String("periodic".into())),
+            0,
+        );
+        o.handle(
+            ObserverIn::SetParam("trigger.max_silence".into(), ParamValue::Integer(7)),
+            0,
+        );
+        let p = &o.trigger().params;
+        assert_eq!(
+            (p.eps, p.law, p.max_silence),
+            (2.0, TriggerLaw::Periodic, 7)
+        );
+    }
+}

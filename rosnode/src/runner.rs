@@ -1,0 +1,162 @@
+//! The one loop that drives a node's state machine over DDS (or the
+//! container's bus, `bus.rs`): the runtime half of dora-rs's node loop, the
+//! `quinn` half of quinn-proto. A node kind provides
+//!
+//! - a [`Machine`]: its protocol with no I/O (`handle(input, now)`, then
+//!   `poll_output()` until None, `next_wakeup()`), in its own crate without
+//!   ros2-client, RustDDS or tokio;
+//! - a [`Wiring`]: where each output goes (its publishers) and which
+//!   run-time parameter is which input;
+//! - its inputs as one stream ([`input`] maps a subscription to the
+//!   machine's input type; [`futures::stream::select_all`] merges them).
+//!
+//! [`run`] owns the rest: READY (again every diagnostics period until the
+//! first step), `/diagnostics` every `diagnostics_period_ms` with the
+//! machine's counters and the transport's, the timer the machine asks for,
+//! run-time parameters, `start_delay_ms`, stop, the final diagnostics and
+//! the linger before the node leaves (the flush of its writers is
+//! [`crate::run::flushed`], around the whole node).
+//!
+//! Adopting it for another node (the relay): implement [`Machine`] for the
+//! protocol, [`Wiring`] for the publishers, and call
+//! `runner::run(host, machine, wiring, inputs, stop).await` from the
+//! node's body.
+
+use std::time::Duration;
+
+use ftc_params::ParamValue;
+use futures::stream::{LocalBoxStream, Stream, StreamExt};
+use tokio::sync::watch;
+
+use crate::bus::Sub;
+use crate::diag::Counters;
+use crate::host::{from_ros, NodeHost};
+use crate::run::{linger, stopped};
+use crate::time::{instant_of_wall_ns, wall_ns};
+use ftc_msgs::RosMsg;
+
+/// A node's protocol: a state machine with no I/O. Times are wall-clock
+/// nanoseconds since the Unix epoch (a test gives any numbers it likes).
+pub trait Machine {
+    type Input;
+    type Output;
+    /// One input at `now_ns`; what it causes is queued for [`Machine::poll_output`].
+    fn handle(&mut self, input: Self::Input, now_ns: u64);
+    fn poll_output(&mut self) -> Option<Self::Output>;
+    /// When to hand over [`Machine::wakeup`] with no input, if ever.
+    fn next_wakeup(&self) -> Option<u64>;
+    /// The input for "the time asked for has come" (also given at the start).
+    fn wakeup() -> Self::Input;
+    /// The input given once per diagnostics period (republish on a stall).
+    fn tick() -> Self::Input;
+    /// The node has run its last step.
+    fn finished(&self) -> bool;
+    fn last_step(&self) -> Option<u64>;
+    /// Every counter that is not 0, by its /diagnostics name.
+    fn counters(&self, f: &mut dyn FnMut(&'static str, u64));
+    /// A warning for the diagnostics status, if any.
+    fn warning(&self) -> Option<&str> {
+        None
+    }
+}
+
+/// Where a machine's outputs go.
+pub trait Wiring {
+    type M: Machine;
+    fn publish(&mut self, host: &mut NodeHost, out: <Self::M as Machine>::Output);
+    /// A run-time parameter change (already validated) as an input.
+    fn param(&self, _name: &str, _value: &ParamValue) -> Option<<Self::M as Machine>::Input> {
+        None
+    }
+}
+
+/// A subscription's messages as a machine's inputs (an undecodable
+/// message as the error, counted by [`run`]).
+pub fn input<'a, M: RosMsg, I: 'a>(
+    sub: &'a Sub<M>,
+    mut f: impl FnMut(M) -> I + 'a,
+) -> LocalBoxStream<'a, Result<I, String>> {
+    sub.stream()
+        .map(move |r| r.map(|(m, ())| f(m)))
+        .boxed_local()
+}
+
+/// Drives `machine` until its last step or `stop`, then publishes the
+/// final diagnostics and lingers (so the last samples reach their readers).
+pub async fn run<W: Wiring>(
+    mut host: NodeHost,
+    mut machine: W::M,
+    mut wiring: W,
+    inputs: impl Stream<Item = Result<<W::M as Machine>::Input, String>>,
+    mut stop: watch::Receiver<bool>,
+) -> Result<(), String> {
+    futures::pin_mut!(inputs);
+    if host.setup.start_delay_ms > 0 {
+        let delay = Duration::from_millis(host.setup.start_delay_ms);
+        tokio::select! {
+            _ = tokio::time::sleep(delay) => {},
+            _ = stopped(&mut stop) => return Ok(()),
+        }
+    }
+    let mut diag = tokio::time::interval(host.setup.diagnostics_period());
+    host.ready();
+    machine.handle(W::M::wakeup(), wall_ns());
+    drain(&mut host, &mut machine, &mut wiring);
+    while !machine.finished() {
+        let wake = machine.next_wakeup().map(instant_of_wall_ns);
+        tokio::select! {
+            Some(r) = inputs.next() => match r {
+                Ok(i) => machine.handle(i, wall_ns()),
+                Err(e) => {
+                    host.counters.reject("undecodable");
+                    log::debug!("[{}] undecodable message: {e}", host.fqn());
+                }
+            },
+            Some((name, value)) = host.next_param() => {
+                let value = from_ros(&value);
+                if let Some(i) = wiring.param(&name, &value) {
+                    machine.handle(i, wall_ns());
+                }
+                host.log(log::Level::Info, &format!("parameter {name} set to {value:?}"));
+            },
+            _ = diag.tick() => {
+                // READY again until the first step (a reader that matched
+                // late, or a lost sample, cannot stall the start).
+                if machine.last_step().is_none() {
+                    host.ready();
+                }
+                publish_diagnostics(&mut host, &machine);
+                machine.handle(W::M::tick(), wall_ns());
+            },
+            _ = sleep_until(wake) => machine.handle(W::M::wakeup(), wall_ns()),
+            _ = stopped(&mut stop) => break,
+        }
+        drain(&mut host, &mut machine, &mut wiring);
+    }
+    publish_diagnostics(&mut host, &machine);
+    linger(&mut stop).await;
+    Ok(())
+}
+
+fn drain<W: Wiring>(host: &mut NodeHost, machine: &mut W::M, wiring: &mut W) {
+    while let Some(o) = machine.poll_output() {
+        wiring.publish(host, o);
+    }
+}
+
+async fn sleep_until(at: Option<tokio::time::Instant>) {
+    match at {
+        Some(t) => tokio::time::sleep_until(t).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// The machine's counters and the transport's (`messages_out`,
+/// `publish_errors`, `rejected:undecodable`) as one status on /diagnostics.
+pub fn publish_diagnostics<M: Machine>(host: &mut NodeHost, machine: &M) {
+    let mut c: Counters = host.counters.clone();
+    machine.counters(&mut |k, v| c.add(k, v));
+    c.last_step = machine.last_step();
+    c.warning = machine.warning().map(str::to_string);
+    host.publish_counters(&c);
+}
