@@ -16,7 +16,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use ftc_params::model::load;
-use ftc_params::validate::{self, Reject, Rejections};
+use ftc_params::validate::{self, Reject};
 use ftc_params::{Dims, Fault, FaultKind, FaultShape, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
@@ -86,23 +86,31 @@ pub struct Sequence {
     pub u: Vec<f64>,
 }
 
-impl SequenceView for Sequence {
-    fn agent(&self) -> u32 {
-        self.agent
-    }
-    fn generation_step(&self) -> u64 {
-        self.generation_step
-    }
-    fn horizon(&self) -> u32 {
-        self.horizon
-    }
-    fn m(&self) -> u32 {
-        self.m
-    }
-    fn u(&self) -> &[f64] {
-        &self.u
-    }
+/// `impl SequenceView` for a struct with the fields of [`Sequence`].
+#[macro_export]
+macro_rules! impl_sequence_view {
+    ($t:ty) => {
+        impl $crate::machine::SequenceView for $t {
+            fn agent(&self) -> u32 {
+                self.agent
+            }
+            fn generation_step(&self) -> u64 {
+                self.generation_step
+            }
+            fn horizon(&self) -> u32 {
+                self.horizon
+            }
+            fn m(&self) -> u32 {
+                self.m
+            }
+            fn u(&self) -> &[f64] {
+                &self.u
+            }
+        }
+    };
 }
+
+impl_sequence_view!(Sequence);
 
 /// The sequences the relay hands over to agent `receiver` at `step`.
 #[derive(Debug, Clone, Default)]
@@ -174,40 +182,18 @@ pub enum AgentOut {
     Log(log::Level, String),
 }
 
-/// The agent's counters, on /diagnostics under these names.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct AgentCounters {
-    pub messages_in: u64,
-    pub arrivals_accepted: u64,
-    pub arrivals_stale: u64,
-    pub arrivals_duplicate: u64,
-    pub arrivals_refused: u64,
-    pub late_deliveries: u64,
-    pub deadline_misses: u64,
-    pub faults_injected: u64,
-    pub republished: u64,
-    pub rejected: Rejections,
-}
-
-impl AgentCounters {
-    /// Every counter that is not 0, by its /diagnostics name.
-    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        for (k, v) in [
-            ("messages_in", self.messages_in),
-            ("arrivals_accepted", self.arrivals_accepted),
-            ("arrivals_stale", self.arrivals_stale),
-            ("arrivals_duplicate", self.arrivals_duplicate),
-            ("arrivals_refused", self.arrivals_refused),
-            ("late_deliveries", self.late_deliveries),
-            ("deadline_misses", self.deadline_misses),
-            ("faults_injected", self.faults_injected),
-            ("republished", self.republished),
-        ] {
-            if v > 0 {
-                f(k, v);
-            }
-        }
-        self.rejected.for_each(f);
+ftc_params::counters! {
+    /// The agent's counters, on /diagnostics under these names.
+    pub struct AgentCounters {
+        messages_in,
+        arrivals_accepted,
+        arrivals_stale,
+        arrivals_duplicate,
+        arrivals_refused,
+        late_deliveries,
+        deadline_misses,
+        faults_injected,
+        republished,
     }
 }
 
@@ -443,6 +429,11 @@ where
 
     pub fn counters(&self) -> &AgentCounters {
         &self.counters
+    }
+
+    /// The agent has no warning of its own (deadline misses are counted).
+    pub fn warning(&self) -> Option<&str> {
+        None
     }
 
     pub fn wants_clock(&self) -> bool {

@@ -10,7 +10,7 @@ use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, ControlDelivery, ControlSequen
 use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_params::Model;
 use ftc_rosnode::bus::Pub;
-use ftc_rosnode::runner::{self, Machine, Wiring};
+use ftc_rosnode::runner::{self, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::time::{step_of, wall_ns};
 use ftc_rosnode::topics::{self, QosClass};
@@ -20,61 +20,19 @@ use nalgebra::{DefaultAllocator, Dim};
 use ros2_client::Context;
 use tokio::sync::watch;
 
-use crate::machine::{
-    AgentIn, AgentMachine, AgentOut, Clocking, Delivery, FaultCommand, Resume, SequenceView,
-};
+use crate::machine::{AgentIn, AgentMachine, AgentOut, Clocking, Delivery, FaultCommand, Resume};
 
 pub use crate::machine::AGENT_PHASE;
 
-impl SequenceView for ControlSequence {
-    fn agent(&self) -> u32 {
-        self.agent
-    }
-    fn generation_step(&self) -> u64 {
-        self.generation_step
-    }
-    fn horizon(&self) -> u32 {
-        self.horizon
-    }
-    fn m(&self) -> u32 {
-        self.m
-    }
-    fn u(&self) -> &[f64] {
-        &self.u
-    }
-}
+crate::impl_sequence_view!(ControlSequence);
 
-impl<D: Dim + Copy> Machine for AgentMachine<D, ControlSequence>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type Input = AgentIn<ControlSequence>;
-    type Output = AgentOut;
-    fn handle(&mut self, input: Self::Input, now_ns: u64) {
-        AgentMachine::handle(self, input, now_ns)
-    }
-    fn poll_output(&mut self) -> Option<AgentOut> {
-        AgentMachine::poll_output(self)
-    }
-    fn next_wakeup(&self) -> Option<u64> {
-        AgentMachine::next_wakeup(self)
-    }
-    fn wakeup() -> Self::Input {
-        AgentIn::Wakeup
-    }
-    fn tick() -> Self::Input {
-        AgentIn::Tick
-    }
-    fn finished(&self) -> bool {
-        AgentMachine::finished(self)
-    }
-    fn last_step(&self) -> Option<u64> {
-        AgentMachine::last_step(self)
-    }
-    fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        AgentMachine::counters(self).for_each(f)
-    }
-}
+ftc_rosnode::impl_machine!(
+    AgentMachine<D, ControlSequence>,
+    input = AgentIn<ControlSequence>,
+    output = AgentOut,
+    wakeup = AgentIn::Wakeup,
+    tick = AgentIn::Tick
+);
 
 /// Where the agent's outputs go.
 struct Topics<D> {

@@ -10,7 +10,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use ftc_params::validate::{self, Reject, Rejections};
+use ftc_params::validate::{self, Reject};
 use ftc_params::{model::load, Dims, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
@@ -38,23 +38,31 @@ pub struct Packet {
     pub u: Vec<f64>,
 }
 
-impl PacketView for Packet {
-    fn agent(&self) -> u32 {
-        self.agent
-    }
-    fn stamp_step(&self) -> u64 {
-        self.stamp_step
-    }
-    fn x_hat(&self) -> &[f64] {
-        &self.x_hat
-    }
-    fn f_a_hat(&self) -> &[f64] {
-        &self.f_a_hat
-    }
-    fn u(&self) -> &[f64] {
-        &self.u
-    }
+/// `impl PacketView` for a struct with the fields of [`Packet`].
+#[macro_export]
+macro_rules! impl_packet_view {
+    ($t:ty) => {
+        impl $crate::machine::PacketView for $t {
+            fn agent(&self) -> u32 {
+                self.agent
+            }
+            fn stamp_step(&self) -> u64 {
+                self.stamp_step
+            }
+            fn x_hat(&self) -> &[f64] {
+                &self.x_hat
+            }
+            fn f_a_hat(&self) -> &[f64] {
+                &self.f_a_hat
+            }
+            fn u(&self) -> &[f64] {
+                &self.u
+            }
+        }
+    };
 }
+
+impl_packet_view!(Packet);
 
 /// The packets the relay hands over to controller `receiver` at `step`.
 #[derive(Debug, Clone, Default)]
@@ -95,40 +103,18 @@ pub enum ControllerOut {
     },
 }
 
-/// The controller's counters, on /diagnostics under these names.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct ControllerCounters {
-    pub messages_in: u64,
-    pub arrivals_accepted: u64,
-    pub arrivals_stale: u64,
-    pub arrivals_duplicate: u64,
-    pub arrivals_refused: u64,
-    pub sequences: u64,
-    pub skipped_steps: u64,
-    pub replayed: u64,
-    pub republished: u64,
-    pub rejected: Rejections,
-}
-
-impl ControllerCounters {
-    /// Every counter that is not 0, by its /diagnostics name.
-    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        for (k, v) in [
-            ("messages_in", self.messages_in),
-            ("arrivals_accepted", self.arrivals_accepted),
-            ("arrivals_stale", self.arrivals_stale),
-            ("arrivals_duplicate", self.arrivals_duplicate),
-            ("arrivals_refused", self.arrivals_refused),
-            ("sequences", self.sequences),
-            ("skipped_steps", self.skipped_steps),
-            ("replayed", self.replayed),
-            ("republished", self.republished),
-        ] {
-            if v > 0 {
-                f(k, v);
-            }
-        }
-        self.rejected.for_each(f);
+ftc_params::counters! {
+    /// The controller's counters, on /diagnostics under these names.
+    pub struct ControllerCounters {
+        messages_in,
+        arrivals_accepted,
+        arrivals_stale,
+        arrivals_duplicate,
+        arrivals_refused,
+        sequences,
+        skipped_steps,
+        replayed,
+        republished,
     }
 }
 
@@ -229,6 +215,11 @@ where
         self.out.pop_front()
     }
 
+    /// The controller runs on its inputs only: no timer.
+    pub fn next_wakeup(&self) -> Option<u64> {
+        None
+    }
+
     pub fn finished(&self) -> bool {
         self.next >= self.steps
     }
@@ -243,6 +234,10 @@ where
 
     pub fn counters(&self) -> &ControllerCounters {
         &self.counters
+    }
+
+    pub fn warning(&self) -> Option<&str> {
+        None
     }
 
     fn on_delivery(&mut self, d: Delivery<P>) {

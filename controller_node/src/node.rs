@@ -9,7 +9,7 @@
 use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery, TriggerPacket};
 use ftc_params::Model;
 use ftc_rosnode::bus::Pub;
-use ftc_rosnode::runner::{self, Machine, Wiring};
+use ftc_rosnode::runner::{self, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
@@ -18,59 +18,17 @@ use nalgebra::{DefaultAllocator, Dim};
 use ros2_client::Context;
 use tokio::sync::watch;
 
-use crate::machine::{
-    ControllerIn, ControllerMachine, ControllerOut, Delivery, PacketView, Resume,
-};
+use crate::machine::{ControllerIn, ControllerMachine, ControllerOut, Delivery, Resume};
 
-impl PacketView for TriggerPacket {
-    fn agent(&self) -> u32 {
-        self.agent
-    }
-    fn stamp_step(&self) -> u64 {
-        self.stamp_step
-    }
-    fn x_hat(&self) -> &[f64] {
-        &self.x_hat
-    }
-    fn f_a_hat(&self) -> &[f64] {
-        &self.f_a_hat
-    }
-    fn u(&self) -> &[f64] {
-        &self.u
-    }
-}
+crate::impl_packet_view!(TriggerPacket);
 
-impl<D: Dim + Copy> Machine for ControllerMachine<D, TriggerPacket>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type Input = ControllerIn<TriggerPacket>;
-    type Output = ControllerOut;
-    fn handle(&mut self, input: Self::Input, now_ns: u64) {
-        ControllerMachine::handle(self, input, now_ns)
-    }
-    fn poll_output(&mut self) -> Option<ControllerOut> {
-        ControllerMachine::poll_output(self)
-    }
-    fn next_wakeup(&self) -> Option<u64> {
-        None
-    }
-    fn wakeup() -> Self::Input {
-        ControllerIn::Wakeup
-    }
-    fn tick() -> Self::Input {
-        ControllerIn::Tick
-    }
-    fn finished(&self) -> bool {
-        ControllerMachine::finished(self)
-    }
-    fn last_step(&self) -> Option<u64> {
-        ControllerMachine::last_step(self)
-    }
-    fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        ControllerMachine::counters(self).for_each(f)
-    }
-}
+ftc_rosnode::impl_machine!(
+    ControllerMachine<D, TriggerPacket>,
+    input = ControllerIn<TriggerPacket>,
+    output = ControllerOut,
+    wakeup = ControllerIn::Wakeup,
+    tick = ControllerIn::Tick
+);
 
 /// Where the controller's outputs go.
 struct Topics<D> {

@@ -11,7 +11,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use ftc_params::model::load;
-use ftc_params::validate::{self, Reject, Rejections};
+use ftc_params::validate::{self, Reject};
 use ftc_params::{Dims, Model, ParamValue, Scenario, TriggerLaw, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
@@ -86,32 +86,14 @@ pub enum ObserverOut {
     Log(log::Level, String),
 }
 
-/// The observer's counters, on /diagnostics under these names.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct ObserverCounters {
-    pub messages_in: u64,
-    pub transmissions: u64,
-    pub skipped_steps: u64,
-    pub replayed_ignored: u64,
-    pub republished: u64,
-    pub rejected: Rejections,
-}
-
-impl ObserverCounters {
-    /// Every counter that is not 0, by its /diagnostics name.
-    pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        for (k, v) in [
-            ("messages_in", self.messages_in),
-            ("transmissions", self.transmissions),
-            ("skipped_steps", self.skipped_steps),
-            ("replayed_ignored", self.replayed_ignored),
-            ("republished", self.republished),
-        ] {
-            if v > 0 {
-                f(k, v);
-            }
-        }
-        self.rejected.for_each(f);
+ftc_params::counters! {
+    /// The observer's counters, on /diagnostics under these names.
+    pub struct ObserverCounters {
+        messages_in,
+        transmissions,
+        skipped_steps,
+        replayed_ignored,
+        republished,
     }
 }
 
@@ -255,6 +237,11 @@ where
 
     pub fn poll_output(&mut self) -> Option<ObserverOut> {
         self.out.pop_front()
+    }
+
+    /// The observer runs on its inputs only: no timer.
+    pub fn next_wakeup(&self) -> Option<u64> {
+        None
     }
 
     pub fn finished(&self) -> bool {

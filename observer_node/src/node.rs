@@ -11,7 +11,7 @@ use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, TriggerPacket, TriggerStatus};
 use ftc_params::{Model, ParamValue, TriggerLaw};
 use ftc_rosnode::bus::Pub;
 use ftc_rosnode::host::as_f64;
-use ftc_rosnode::runner::{self, Machine, Wiring};
+use ftc_rosnode::runner::{self, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
@@ -59,40 +59,13 @@ pub fn validate_param(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
-impl<D: Dim + Copy> Machine for ObserverMachine<D>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type Input = ObserverIn;
-    type Output = ObserverOut;
-    fn handle(&mut self, input: ObserverIn, now_ns: u64) {
-        ObserverMachine::handle(self, input, now_ns)
-    }
-    fn poll_output(&mut self) -> Option<ObserverOut> {
-        ObserverMachine::poll_output(self)
-    }
-    fn next_wakeup(&self) -> Option<u64> {
-        None
-    }
-    fn wakeup() -> ObserverIn {
-        ObserverIn::Wakeup
-    }
-    fn tick() -> ObserverIn {
-        ObserverIn::Tick
-    }
-    fn finished(&self) -> bool {
-        ObserverMachine::finished(self)
-    }
-    fn last_step(&self) -> Option<u64> {
-        ObserverMachine::last_step(self)
-    }
-    fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        ObserverMachine::counters(self).for_each(f)
-    }
-    fn warning(&self) -> Option<&str> {
-        ObserverMachine::warning(self)
-    }
-}
+ftc_rosnode::impl_machine!(
+    ObserverMachine<D>,
+    input = ObserverIn,
+    output = ObserverOut,
+    wakeup = ObserverIn::Wakeup,
+    tick = ObserverIn::Tick
+);
 
 /// Where the observer's outputs go.
 struct Topics<D> {

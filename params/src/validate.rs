@@ -89,6 +89,31 @@ impl Rejections {
     }
 }
 
+/// A state machine's counters: a struct of `u64` fields named as they
+/// appear on `/diagnostics`, plus `rejected` ([`Rejections`]), and its
+/// `for_each` over every counter that is not 0 (`rejected` last).
+#[macro_export]
+macro_rules! counters {
+    ($(#[$m:meta])* pub struct $name:ident { $($(#[$fm:meta])* $field:ident),* $(,)? }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        pub struct $name {
+            $($(#[$fm])* pub $field: u64,)*
+            pub rejected: $crate::validate::Rejections,
+        }
+
+        impl $name {
+            /// Every counter that is not 0, by its /diagnostics name.
+            pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
+                $(if self.$field > 0 {
+                    f(stringify!($field), self.$field);
+                })*
+                self.rejected.for_each(f);
+            }
+        }
+    };
+}
+
 // `Reject as usize` indexes the counts: ALL lists the variants in order.
 const _: () = {
     let mut i = 0;

@@ -6,7 +6,12 @@ use std::collections::BTreeMap;
 use ftc_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use ftc_msgs::std_msgs::Header;
 
-/// A node's counters. `rejected:<reason>` keys count refused messages.
+/// Counters by name: the transport's (`messages_out`, `publish_errors`,
+/// `rejected:undecodable`) and those of the nodes that are not state
+/// machines yet (relay, recorder). A state machine's own counters are a
+/// typed struct (`ftc_params::counters!`), merged into one of these only to
+/// be published ([`crate::runner::publish_diagnostics`]).
+/// `rejected:<reason>` keys count refused messages.
 #[derive(Debug, Clone, Default)]
 pub struct Counters {
     values: BTreeMap<String, u64>,

@@ -60,6 +60,51 @@ pub trait Machine {
     }
 }
 
+/// `impl Machine for $ty` of a machine generic over the model's padded
+/// dimension `D`, by its inherent methods of the same names (`handle`,
+/// `poll_output`, `next_wakeup`, `finished`, `last_step`, `counters()
+/// .for_each`, `warning`) and the inputs a timer and the diagnostics period give.
+#[macro_export]
+macro_rules! impl_machine {
+    ($ty:ty, input = $in:ty, output = $out:ty, wakeup = $wake:expr, tick = $tick:expr) => {
+        impl<D: ::nalgebra::Dim + Copy> $crate::runner::Machine for $ty
+        where
+            ::nalgebra::DefaultAllocator:
+                ::nalgebra::allocator::Allocator<D, D> + ::nalgebra::allocator::Allocator<D>,
+        {
+            type Input = $in;
+            type Output = $out;
+            fn handle(&mut self, input: $in, now_ns: u64) {
+                <$ty>::handle(self, input, now_ns)
+            }
+            fn poll_output(&mut self) -> Option<$out> {
+                <$ty>::poll_output(self)
+            }
+            fn next_wakeup(&self) -> Option<u64> {
+                <$ty>::next_wakeup(self)
+            }
+            fn wakeup() -> $in {
+                $wake
+            }
+            fn tick() -> $in {
+                $tick
+            }
+            fn finished(&self) -> bool {
+                <$ty>::finished(self)
+            }
+            fn last_step(&self) -> Option<u64> {
+                <$ty>::last_step(self)
+            }
+            fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
+                <$ty>::counters(self).for_each(f)
+            }
+            fn warning(&self) -> Option<&str> {
+                <$ty>::warning(self)
+            }
+        }
+    };
+}
+
 /// Where a machine's outputs go.
 pub trait Wiring {
     type M: Machine;
