@@ -743,9 +743,9 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
         err < 0.1,
         "follower 2 does not track: max error {err} over k >= 250"
     );
+    // launch.json carries the counters as numbers.
     let accepted: u64 = agent["arrivals_accepted"]
-        .as_str()
-        .and_then(|x| x.parse().ok())
+        .as_u64()
         .expect("arrivals_accepted of /follower_2/agent");
     assert!(
         accepted > 0,
