@@ -1310,14 +1310,20 @@ fn launch_json(
     run_time: Duration,
     restarts: &BTreeMap<&String, u32>,
 ) -> serde_json::Value {
-    let counters: BTreeMap<&String, BTreeMap<&String, &String>> = collector
+    // Counters as numbers (`"arrivals_accepted": 95`); a value that is not
+    // one (`last_step` before the first step: "-") stays text.
+    let counters: BTreeMap<&String, BTreeMap<&String, serde_json::Value>> = collector
         .diagnostics
         .iter()
         .map(|(name, st)| {
-            (
-                name,
-                st.values.iter().map(|kv| (&kv.key, &kv.value)).collect(),
-            )
+            let values = st.values.iter().map(|kv| {
+                let v = kv.value.parse::<u64>().map_or_else(
+                    |_| serde_json::Value::from(kv.value.clone()),
+                    serde_json::Value::from,
+                );
+                (&kv.key, v)
+            });
+            (name, values.collect())
         })
         .collect();
     let total = |key: &str| -> u64 {
