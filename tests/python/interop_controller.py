@@ -12,8 +12,8 @@ Same topics and types as controller_node: in /follower_i/packets_in
 READY on /ftc/ready as /follower_i/controller, /diagnostics as the suite's
 nodes publish them. The control law is controller_node's (eqs. 13-14, 41,
 with the prediction of eqs. 35-36): the gains, B^+ E (numpy pinv),
-topology, pinning, coupling ('auto': the grid search of
-params/src/scenario.rs best_coupling), tau_bar and feed-forward come from
+topology, pinning, coupling ('auto': the search of params/src/netloop.rs
+best_coupling over the networked loop, recomputed here), tau_bar and feed-forward come from
 the scenario file (PyYAML). Stop it with SIGTERM after the launch exits.
 """
 
@@ -40,16 +40,88 @@ def unique_eigs(ls):
     return out
 
 
-def best_coupling(a, bk, eigs):
-    """As params/src/scenario.rs best_coupling: c in (0, 1], step 0.001."""
-    def radius(c):
-        return max(spectral_radius(a - bk * (c * lam)) for lam in eigs)
-    best = (1.0, radius(1.0))
-    for i in range(1, 1000):
-        c = i / 1000
-        r = radius(c)
+def delay_support(sc, channel, tau_bar):
+    """The delays a channel's law can give (tau_bar too if it reorders)."""
+    def get(key, default=None):
+        return sc.get(f"network.{channel}.{key}", sc.get(f"network.{key}", default))
+    kind = get("delay", "uniform")
+    if kind == "fixed":
+        s = [int(get("delay_fixed"))]
+    elif kind == "pmf":
+        w = [float(x) for x in get("delay_pmf")]
+        s = [t for t in range(1, tau_bar + 1) if w[t - 1] > 0.0]
+    else:
+        s = list(range(1, tau_bar + 1))
+    if float(get("reorder", 0.0)) > 0.0 and tau_bar not in s:
+        s.append(tau_bar)
+    return s
+
+
+def network_step(law, c, ts, ta, z):
+    """One step of the networked loop (docs/model.md, "Stability of the
+    networked loop"), relative to the leader, with exact estimates: per
+    follower z = [x(k - ts), u(k - ts), ..., u(k + ta - 1)]. Written from
+    the controller's own rules (this file's Law.step), independently of
+    params/src/netloop.rs."""
+    n, m, nf = law.n, law.m, len(law.adj)
+    blk = n + (ts + ta) * m
+    parts = [z[i * blk:(i + 1) * blk] for i in range(nf)]
+    xs = [p[:n] for p in parts]
+    us = [[p[n + t * m:n + (t + 1) * m] for t in range(ts + ta)] for p in parts]
+    comp = law.prediction and law.delay_compensation
+    idx = min(ta, law.tau_bar) if comp else 0
+
+    def predicted(j):
+        x = xs[j].copy()
+        if law.prediction:
+            for _ in range(ts):
+                x = law.A @ x + law.B @ us[j][0]
+        return x
+    out = []
+    for i in range(nf):
+        nbrs = [j for j in range(nf) if j != i and law.adj[i][j] > 0.0]
+        xi = predicted(i)
+        xj = {j: predicted(j) for j in nbrs}
+        for h in range(idx + 1):
+            phi = law.pin[i] * xi
+            for j in nbrs:
+                phi = phi + law.adj[i][j] * (xi - xj[j])
+            u = -c * (law.K @ phi)
+            if h < idx:
+                xi = law.A @ xi + law.B @ u
+                for j in nbrs:
+                    xj[j] = law.A @ xj[j] + law.B @ us[j][0]
+        x_next = law.A @ xs[i] + law.B @ us[i][0]
+        out.append(np.concatenate([x_next] + us[i][1:] + [u]))
+    return np.concatenate(out)
+
+
+def network_radius(law, c, pairs):
+    """The worst radius of the loop over the delay pairs."""
+    worst = 0.0
+    for ts, ta in pairs:
+        dim = len(law.adj) * (law.n + (ts + ta) * law.m)
+        cols = [network_step(law, c, ts, ta, e) for e in np.eye(dim)]
+        worst = max(worst, spectral_radius(np.array(cols).T))
+    return worst
+
+
+def best_coupling(law, pairs):
+    """As `gains.coupling: auto` (params/src/netloop.rs best_coupling):
+    the c in (0, 1] minimising the networked loop's worst radius, on a
+    grid of 0.01, then of 0.001 around its best point."""
+    best = (1.0, network_radius(law, 1.0, pairs))
+    for i in range(1, 100):
+        r = network_radius(law, i / 100, pairs)
         if r < best[1]:
-            best = (c, r)
+            best = (i / 100, r)
+    centre = round(best[0] * 1000)
+    for i in range(max(centre - 9, 1), min(centre + 9, 1000) + 1):
+        if i % 10 == 0:
+            continue
+        r = network_radius(law, i / 1000, pairs)
+        if r < best[1]:
+            best = (i / 1000, r)
     return best
 
 
@@ -65,20 +137,25 @@ class Law:
         self.K = np.array(sc["gains.K"], dtype=float).reshape(m, n)
         self.BpE = np.linalg.pinv(self.B) @ self.E
         adj, pin = ic.topology(sc)
+        self.adj, self.pin = adj, pin
         adj_m = np.array(adj)
         ls = -adj_m + np.diag(adj_m.sum(axis=1) + np.array(pin))
         self.eigs = unique_eigs(ls)
-        cpl = sc.get("gains.coupling", "auto")
-        if cpl == "auto":
-            self.coupling, self.rho = best_coupling(self.A, self.B @ self.K, self.eigs)
-        else:
-            self.coupling = float(cpl)
-            self.rho = max(spectral_radius(self.A - self.B @ self.K * (self.coupling * lam))
-                           for lam in self.eigs)
         self.tau_bar = int(sc.get("network.tau_bar", 1))
         self.prediction = bool(sc.get("control.prediction", True))
+        self.delay_compensation = bool(sc.get("control.delay_compensation", True))
         self.ftc = bool(sc.get("control.ftc", True))
         self.feedforward = bool(sc.get("control.feedforward", False))
+        pairs = [(s, a) for s in delay_support(sc, "sensor", self.tau_bar)
+                 for a in delay_support(sc, "actuator", self.tau_bar)]
+        cpl = sc.get("gains.coupling", "auto")
+        if cpl == "auto":
+            self.coupling, self.rho_network = best_coupling(self, pairs)
+        else:
+            self.coupling = float(cpl)
+            self.rho_network = network_radius(self, self.coupling, pairs)
+        self.rho = max(spectral_radius(self.A - self.B @ self.K * (self.coupling * lam))
+                       for lam in self.eigs)
         self.me = me
         self.sources = ic.sources(sc, me)
         self.weight = {j: (pin[me - 1] if j == 0 else 0.0 if j == me else adj[me - 1][j - 1])
@@ -159,7 +236,7 @@ def main():
     fqn = f"{ns}/controller"
     law = Law(sc, me)
     print(f"{fqn} in rclpy: sources {law.sources}, weights {law.weight}, c = {law.coupling} "
-          f"(consensus radius {law.rho:.4f}), B^+E = {law.BpE.tolist()}, tau_bar {law.tau_bar}, "
+          f"(networked-loop radius {law.rho_network:.4f}, consensus radius {law.rho:.4f}), B^+E = {law.BpE.tolist()}, tau_bar {law.tau_bar}, "
           f"prediction {law.prediction}, ftc {law.ftc}, feedforward {law.feedforward}", flush=True)
 
     stop = ic.Stop()
