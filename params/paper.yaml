@@ -1,4 +1,4 @@
-# The paper's example (section 4), literally, with MODEL.md's choices for
+# The paper's example (section 4), literally, with docs/model.md's choices for
 # what the paper leaves open. Run it: `ftc sim params/paper.yaml --out out/paper`.
 /**:
   ros__parameters:

@@ -1,7 +1,7 @@
 //! The agent's core: the plant of eq. (3) with fault injection, and the
 //! delay compensator of eqs. (15)-(18). Pure: no DDS, no clock, no I/O.
 //!
-//! Per step k, in MODEL.md's order: the compensator gives u(k) from the
+//! Per step k, in docs/model.md's order: the compensator gives u(k) from the
 //! newest control sequence that has arrived; [`Plant::output`] gives y(k);
 //! after the observer and controller have run, [`Plant::advance`] applies
 //! x(k+1) = A x(k) + B u(k) + E f_a(k).

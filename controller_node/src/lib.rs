@@ -60,7 +60,7 @@ where
     x_cached: Vect<D>,
 }
 
-/// Options of the control law (MODEL.md; the ablations of the figures).
+/// Options of the control law (docs/model.md, "Ablations").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LawOptions {
     pub coupling: f64,

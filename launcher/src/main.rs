@@ -73,6 +73,11 @@ struct ExportArgs {
 struct DesignArgs {
     /// A parameter file with system.n, m, p, qa, qs and system.A, B, C, E, F.
     file: PathBuf,
+    /// Also design K and c for the networked loop: the file must be a whole
+    /// scenario (topology, network.tau_bar; gains optional); prints the
+    /// certified network radius before (the file's gains, c = auto) and after.
+    #[arg(long)]
+    network: bool,
 }
 
 /// Options shared by every command that loads a scenario.
@@ -270,26 +275,70 @@ fn cmd_design(a: DesignArgs) -> ExitCode {
         Ok(f) => f.global(),
         Err(e) => return fail_input(e),
     };
-    match ftc_params::design::design_from_map(&map) {
-        Ok(d) => {
-            let flat = |m: &nalgebra::DMatrix<f64>| {
-                let v: Vec<String> = m.transpose().iter().map(|x| format!("{x:.6}")).collect();
-                format!("[{}]", v.join(", "))
-            };
-            println!(
-                "# LQR (Q = I, R = I): rho(A - B K) = {:.4}",
-                d.controller_radius
-            );
-            println!("K: {}", flat(&d.k_gain));
-            println!(
-                "# dual LQR on (Abar, Cbar) of eq. (31): rho(Abar - Lbar Cbar) = {:.4}",
-                d.observer_radius
-            );
-            println!("Lbar: {}", flat(&d.lbar));
-            ExitCode::SUCCESS
-        }
-        Err(e) => fail_input(e),
+    let d = match ftc_params::design::design_from_map(&map) {
+        Ok(d) => d,
+        Err(e) => return fail_input(e),
+    };
+    println!(
+        "# LQR (Q = I, R = I): rho(A - B K) = {:.4}",
+        d.controller_radius
+    );
+    println!("K: {}", flat(&d.k_gain));
+    println!(
+        "# dual LQR on (Abar, Cbar) of eq. (31): rho(Abar - Lbar Cbar) = {:.4}",
+        d.observer_radius
+    );
+    println!("Lbar: {}", flat(&d.lbar));
+    if a.network {
+        return design_network(map, &d);
     }
+    ExitCode::SUCCESS
+}
+
+/// A matrix as the flat, row-major list a scenario file takes.
+fn flat(m: &nalgebra::DMatrix<f64>) -> String {
+    let v: Vec<String> = m.transpose().iter().map(|x| format!("{x:.6}")).collect();
+    format!("[{}]", v.join(", "))
+}
+
+/// `ftc design --network`: K and c for the networked loop.
+fn design_network(mut map: ParamMap, d: &ftc_params::design::Design) -> ExitCode {
+    let put = |map: &mut ParamMap, k: &str, m: &nalgebra::DMatrix<f64>| {
+        if !map.contains_key(k) {
+            let v = m.transpose().iter().copied().collect();
+            map.insert(k.to_string(), ParamValue::DoubleArray(v));
+        }
+    };
+    put(&mut map, "gains.K", &d.k_gain);
+    if !map.contains_key("gains.L") {
+        put(&mut map, "gains.Lbar", &d.lbar);
+    }
+    map.insert("allow_unstable".into(), ParamValue::Bool(true));
+    let sc = match Scenario::from_map(&map) {
+        Ok(s) => s,
+        Err(e) => return fail_input(e),
+    };
+    let pairs = ftc_params::netloop::delay_pairs(&sc);
+    let obs = sc.radii.observer;
+    let nd = ftc_params::design::design_for_network(&sc, &pairs);
+    println!(
+        "# networked loop, worst over the scenario's delay pairs (observer {obs:.4} included): before (the file's K, c = {}): {:.4} at {}",
+        sc.coupling, sc.radii.network, sc.radii.network_pair
+    );
+    let how = match (nd.q, nd.searched) {
+        (Some(q), _) => format!("LQR with Q = {q} I, R = I"),
+        (None, true) => "K from a pattern search around the best LQR gain".into(),
+        (None, false) => "the file's K".into(),
+    };
+    println!(
+        "# after ({how}, c = {}): {:.4} at {}",
+        nd.coupling,
+        nd.loop_radius.max(obs),
+        nd.pair
+    );
+    println!("K: {}", flat(&nd.k_gain));
+    println!("coupling: {}", nd.coupling);
+    ExitCode::SUCCESS
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).

@@ -1,7 +1,7 @@
 //! The observer's core: the state and fault estimator of eqs. (5)-(8) and
 //! the adaptive event trigger of eqs. (10)-(12). Pure: no DDS, no clock.
 //!
-//! [`Observer::step`] follows MODEL.md's order exactly: with y(k) and the
+//! [`Observer::step`] follows docs/model.md's order exactly: with y(k) and the
 //! u(k) applied, it completes the estimate of step k and prepares k + 1.
 //! [`Trigger::step`] then decides on that estimate whether to transmit.
 

@@ -117,3 +117,127 @@ pub fn design_from_map(map: &crate::ParamMap) -> Result<Design, crate::ParamErro
         lbar,
     })
 }
+
+/// K and c designed for the networked loop (`ftc design --network`).
+#[derive(Debug, Clone)]
+pub struct NetworkDesign {
+    pub k_gain: DMatrix<f64>,
+    /// The LQR weight Q = q I (R = I) that gave K, or None.
+    pub q: Option<f64>,
+    /// K came from the pattern search (else: LQR, or the scenario's own).
+    pub searched: bool,
+    pub coupling: f64,
+    /// The loop's worst radius over the delay pairs (observer excluded).
+    pub loop_radius: f64,
+    pub pair: crate::netloop::DelayPair,
+}
+
+/// Trials of the pattern search in `design_for_network`.
+pub const PATTERN_EVALS: usize = 120;
+
+/// LQR weights tried: Q = q I, R = I, q = 10^-3 .. 10^3 by half decades.
+pub const NETWORK_Q: [f64; 13] = [
+    1e-3, 3.16e-3, 1e-2, 3.16e-2, 0.1, 0.316, 1.0, 3.16, 10.0, 31.6, 100.0, 316.0, 1000.0,
+];
+
+/// Searches K and c for the smallest worst radius of the networked loop
+/// over `pairs`: every candidate K (LQR with Q = q I over `NETWORK_Q`, and
+/// the scenario's own K) scored on a coarse grid of c (step 0.02); then a
+/// pattern search on the entries of the best K (c on a grid of 0.05; steps
+/// from a fifth of its largest entry, halved when no move helps; at most
+/// `PATTERN_EVALS` trials); the scenario's K, the two
+/// best LQR gains and the searched K get the full `best_coupling`, and the
+/// smallest radius wins (never worse than the scenario's own K).
+pub fn design_for_network(
+    sc: &crate::Scenario,
+    pairs: &[crate::netloop::DelayPair],
+) -> NetworkDesign {
+    use crate::netloop::NetLoop;
+    let (n, m) = (sc.dims.n, sc.dims.m);
+    let loop_of = |k: &DMatrix<f64>| {
+        NetLoop::new(
+            &sc.a,
+            &sc.b,
+            k,
+            &sc.adjacency,
+            &sc.pinning,
+            sc.network.tau_bar,
+            sc.control.prediction,
+            sc.control.delay_compensation,
+        )
+    };
+    // The worst radius at the best c of a coarse grid (step 1 / steps).
+    let coarse_at = |k: &DMatrix<f64>, steps: u32| {
+        let nl = loop_of(k);
+        let mut best = nl.worst(1.0, pairs);
+        for j in 1..steps {
+            if let Some(w) = nl.worst_below(j as f64 / steps as f64, pairs, best.0, best.1) {
+                best = w;
+            }
+        }
+        best.0
+    };
+    let coarse = |k: &DMatrix<f64>| coarse_at(k, 50);
+    let mut cands: Vec<(Option<f64>, DMatrix<f64>)> = vec![(None, sc.k_gain.clone())];
+    for q in NETWORK_Q {
+        let qm = DMatrix::identity(n, n) * q;
+        if let Some(k) = lqr(&sc.a, &sc.b, &qm, &DMatrix::identity(m, m)) {
+            cands.push((Some(q), k));
+        }
+    }
+    let mut scored: Vec<(f64, usize)> = cands
+        .iter()
+        .enumerate()
+        .map(|(i, (_, k))| (coarse(k), i))
+        .collect();
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut finalists: Vec<(Option<f64>, DMatrix<f64>)> = vec![cands[0].clone()];
+    for &(_, i) in scored.iter().take(2) {
+        if i != 0 {
+            finalists.push(cands[i].clone());
+        }
+    }
+    // Pattern search from the best candidate (c on a grid of 0.05, at
+    // most PATTERN_EVALS trials).
+    let (_, first) = scored[0];
+    let mut k = cands[first].1.clone();
+    let mut score = coarse_at(&k, 20);
+    let mut step = 0.2 * k.amax().max(1e-3);
+    let mut evals = 0;
+    while evals < PATTERN_EVALS {
+        let mut moved = false;
+        for idx in 0..k.len() {
+            for sign in [1.0, -1.0] {
+                let mut trial = k.clone();
+                trial[idx] += sign * step;
+                evals += 1;
+                let r = coarse_at(&trial, 20);
+                if r < score {
+                    (score, k, moved) = (r, trial, true);
+                }
+            }
+        }
+        if !moved {
+            step *= 0.5;
+            if step < 1e-4 * k.amax().max(1e-3) {
+                break;
+            }
+        }
+    }
+    finalists.push((None, k));
+    let mut best: Option<NetworkDesign> = None;
+    for (i, (q, k)) in finalists.into_iter().enumerate() {
+        let (coupling, loop_radius, pair) = loop_of(&k).best_coupling(pairs);
+        if best.as_ref().is_none_or(|b| loop_radius < b.loop_radius) {
+            best = Some(NetworkDesign {
+                k_gain: k,
+                q,
+                searched: i > 0 && q.is_none(),
+                coupling,
+                loop_radius,
+                pair,
+            });
+        }
+    }
+    best.expect("the scenario's own K is a finalist")
+}

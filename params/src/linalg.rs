@@ -7,17 +7,32 @@ use nalgebra::{Complex, DMatrix};
 /// Tolerance for ranks and exact identities, relative to the matrix scale.
 pub const RANK_TOL: f64 = 1e-9;
 
-/// Eigenvalues of a square real matrix.
-pub fn eigenvalues(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
+/// Eigenvalues of a square real matrix, or None if it has a number that is
+/// not finite or the Schur iteration does not converge within 100 sweeps
+/// per row (nalgebra's `complex_eigenvalues` iterates without a bound).
+pub fn try_eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
     if m.nrows() == 0 {
-        return Vec::new();
+        return Some(Vec::new());
     }
-    m.clone().complex_eigenvalues().iter().copied().collect()
+    if !m.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let schur = nalgebra::linalg::Schur::try_new(m.clone(), f64::EPSILON, 100 * m.nrows())?;
+    Some(schur.complex_eigenvalues().iter().copied().collect())
 }
 
-/// max |lambda| over the eigenvalues.
+/// Eigenvalues of a square real matrix (NaN where they cannot be computed).
+pub fn eigenvalues(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
+    try_eigenvalues(m).unwrap_or_else(|| vec![Complex::new(f64::NAN, f64::NAN); m.nrows()])
+}
+
+/// max |lambda| over the eigenvalues; infinite when they cannot be
+/// computed (so an undecidable loop never passes for a stable one).
 pub fn spectral_radius(m: &DMatrix<f64>) -> f64 {
-    eigenvalues(m).iter().map(|z| z.norm()).fold(0.0, f64::max)
+    match try_eigenvalues(m) {
+        Some(e) => e.iter().map(|z| z.norm()).fold(0.0, f64::max),
+        None => f64::INFINITY,
+    }
 }
 
 /// Numerical rank by SVD.

@@ -278,31 +278,54 @@ impl NetLoop {
         best
     }
 
-    /// The c in (0, 1] minimising the worst radius over `pairs`: a grid of
-    /// step 0.01, then of step 0.001 around its best point. Returns (c,
-    /// radius, worst pair).
-    pub fn best_coupling(&self, pairs: &[DelayPair]) -> (f64, f64, DelayPair) {
-        let eval = |c: f64| {
-            let (r, d) = self.worst(c, pairs);
-            (c, r, d)
-        };
-        let better = |a: &(f64, f64, DelayPair), b: &(f64, f64, DelayPair)| b.1 < a.1;
-        let mut best = eval(1.0);
-        for i in 1..100 {
-            let cand = eval(i as f64 / 100.0);
-            if better(&best, &cand) {
-                best = cand;
+    /// `worst`, unless some pair reaches `bound` (then None): the pair
+    /// `first` is tried first, so a c that cannot win costs one radius.
+    pub fn worst_below(
+        &self,
+        c: f64,
+        pairs: &[DelayPair],
+        bound: f64,
+        first: DelayPair,
+    ) -> Option<(f64, DelayPair)> {
+        let at = pairs.iter().position(|&d| d == first).unwrap_or(0);
+        let ordered = std::iter::once(at).chain((0..pairs.len()).filter(|&i| i != at));
+        // (radius, index): ties go to the earlier pair, as in `worst`.
+        let mut best = (f64::NEG_INFINITY, usize::MAX);
+        for i in ordered {
+            let r = self.radius(c, pairs[i]);
+            let r = if r.is_finite() { r } else { f64::INFINITY };
+            if r >= bound {
+                return None;
             }
+            if r > best.0 || (r == best.0 && i < best.1) {
+                best = (r, i);
+            }
+        }
+        let best = (best.0, pairs[best.1]);
+        Some(best)
+    }
+
+    /// The c in (0, 1] minimising the worst radius over `pairs`: a grid of
+    /// step 0.01, then of step 0.001 around its best point (the first of
+    /// equal radii wins). Returns (c, radius, worst pair).
+    pub fn best_coupling(&self, pairs: &[DelayPair]) -> (f64, f64, DelayPair) {
+        let (r1, d1) = self.worst(1.0, pairs);
+        let mut best = (1.0, r1, d1);
+        // A candidate wins only if every pair is below the best so far.
+        let consider = |c: f64, best: &mut (f64, f64, DelayPair)| {
+            if let Some((r, d)) = self.worst_below(c, pairs, best.1, best.2) {
+                *best = (c, r, d);
+            }
+        };
+        for i in 1..100 {
+            consider(i as f64 / 100.0, &mut best);
         }
         let centre = (best.0 * 1000.0).round() as i64;
         for i in (centre - 9).max(1)..=(centre + 9).min(1000) {
             if i % 10 == 0 {
                 continue; // on the coarse grid already
             }
-            let cand = eval(i as f64 / 1000.0);
-            if better(&best, &cand) {
-                best = cand;
-            }
+            consider(i as f64 / 1000.0, &mut best);
         }
         best
     }
@@ -311,7 +334,7 @@ impl NetLoop {
     /// 1, if there is one: a grid of step 0.01 down from c_max, then
     /// bisection at the first stable point's edge.
     pub fn largest_stable_coupling(&self, pairs: &[DelayPair], c_max: f64) -> Option<f64> {
-        let stable = |c: f64| self.worst(c, pairs).0 < 1.0;
+        let stable = |c: f64| self.worst_below(c, pairs, 1.0, pairs[0]).is_some();
         if stable(c_max) {
             return Some(c_max);
         }

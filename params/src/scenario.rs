@@ -1,7 +1,7 @@
 //! The scenario: a ROS 2 parameter file turned into typed, checked structs.
 //!
 //! Every check the model needs is made here, once; the cores trust what
-//! they are given (STYLE.md, rule 3). See `docs/params.md` for the list of
+//! they are given (ARCHITECTURE.md, "Every input is checked"). See `docs/params.md` for the list of
 //! parameters.
 
 use std::path::Path;

@@ -58,7 +58,7 @@ fn m1_of_the_papers_f() {
 
 #[test]
 fn plain_augmented_pair_has_the_unstable_pole() {
-    // MODEL.md: with A_f of eq. (4) instead of eq. (31)'s Abar, one pole is ~1.29.
+    // docs/model.md: with A_f of eq. (4) instead of eq. (31)'s Abar, one pole is ~1.29.
     let sc = paper();
     let mut af = DMatrix::zeros(4, 4);
     af.view_mut((0, 0), (2, 2)).copy_from(&sc.a);

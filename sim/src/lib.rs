@@ -1,4 +1,4 @@
-//! The reference simulation: MODEL.md's "Step of the whole system", in
+//! The reference simulation: docs/model.md's "A step of the whole system", in
 //! lockstep, in one process, composing the very cores the ROS nodes wrap
 //! (agent, observer, controller, relay). The result depends only on the
 //! scenario and its seed.
@@ -253,7 +253,7 @@ where
         // Phases 2-5 for each agent in turn. Within a step nothing one agent
         // does reaches another (every packet sent at k is due at k + 1 or
         // later, and each link has its own random stream), so this is the
-        // order of MODEL.md's phases, agent by agent, with better locality.
+        // order of docs/model.md's phases, agent by agent, with better locality.
         let dm = self.dims;
         for i in 0..self.n_agents {
             // 2. The agent chooses u(k) and emits y(k).
