@@ -46,9 +46,9 @@ impl std::fmt::Display for DelayPair {
 pub enum Predictor {
     /// eqs. 35-36 as implemented: each source's control held at the value in its packet.
     HeldInput,
-    /// A variant: receivers know each neighbour's real future inputs (an
-    /// oracle bound on what packets carrying the sender's control sequence
-    /// could give).
+    /// A variant: receivers know each neighbour's applied inputs up to
+    /// k + tau_a - 1 (decided already: their sequences are in flight) and
+    /// hold the last one after.
     KnownInput,
 }
 

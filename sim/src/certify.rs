@@ -28,6 +28,37 @@ struct Held {
     stamp: u64,
     x: DVector<f64>,
     u: DVector<f64>,
+    /// With `PacketInputs::SenderSequence`: the sequence the sender held at
+    /// the stamp (its stamp k* and U).
+    seq: Option<Stamped>,
+}
+
+/// A control sequence and its stamp k*.
+type Stamped = (u64, Vec<DVector<f64>>);
+
+/// What a packet tells receivers about the sender's inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PacketInputs {
+    /// The suite's: the control applied at the stamp, held (eqs. 35-36).
+    Held,
+    /// A variant measured in docs/model.md: the control sequence the sender
+    /// held at the stamp; receivers predict it with
+    /// u(t) = U[min(t - k*, tau_bar)], the inputs it applies unless a newer
+    /// sequence arrives.
+    SenderSequence,
+}
+
+impl Held {
+    /// The input a receiver predicts the sender applies at step t >= stamp.
+    fn u_at(&self, t: u64, tau_bar: u64, comp: bool) -> &DVector<f64> {
+        match &self.seq {
+            Some((ks, seq)) => {
+                let idx = if comp { (t - ks).min(tau_bar) } else { 0 };
+                &seq[idx as usize]
+            }
+            None => &self.u,
+        }
+    }
 }
 
 struct Source {
@@ -45,6 +76,9 @@ struct Ctl {
 /// The loop of `sc` under its random network.
 struct RandomLoop<'a> {
     sc: &'a Scenario,
+    inputs: PacketInputs,
+    /// Per agent, the sequence it held at each of the last tau_bar + 1 steps.
+    hist_seq: Vec<Vec<Option<Stamped>>>,
     a: DMatrix<f64>,
     b: DMatrix<f64>,
     ring: u64,
@@ -66,7 +100,7 @@ struct RandomLoop<'a> {
 }
 
 impl<'a> RandomLoop<'a> {
-    fn new(sc: &'a Scenario) -> RandomLoop<'a> {
+    fn new(sc: &'a Scenario, inputs: PacketInputs) -> RandomLoop<'a> {
         let (n, m) = (sc.dims.n, sc.dims.m);
         let na = sc.dims.agents();
         let tb = sc.network.tau_bar;
@@ -118,6 +152,8 @@ impl<'a> RandomLoop<'a> {
         let zero_seq = || vec![DVector::zeros(m); ring as usize];
         RandomLoop {
             sc,
+            inputs,
+            hist_seq: vec![vec![None; ring as usize]; na],
             a: sc.a.clone(),
             b: sc.b.clone(),
             ring,
@@ -151,6 +187,7 @@ impl<'a> RandomLoop<'a> {
             self.sensor_flight.swap_remove(i);
             let (from, to) = (self.sensor_links[li].from, self.sensor_links[li].to);
             let (hx, hu) = &self.hist[from][(stamp % ring) as usize];
+            let hseq = &self.hist_seq[from][(stamp % ring) as usize];
             let ctl = &mut self.ctls[to - 1];
             let src = ctl
                 .sources
@@ -162,6 +199,7 @@ impl<'a> RandomLoop<'a> {
                     stamp,
                     x: hx.clone(),
                     u: hu.clone(),
+                    seq: hseq.clone(),
                 });
                 ctl.fresh = true;
             }
@@ -192,6 +230,9 @@ impl<'a> RandomLoop<'a> {
             };
             let slot = (k % ring) as usize;
             self.hist[ag][slot] = (self.x[ag].clone(), u.clone());
+            if self.inputs == PacketInputs::SenderSequence && ag > 0 {
+                self.hist_seq[ag][slot] = self.comp[ag].clone();
+            }
             for &li in &self.sensor_out[ag] {
                 for d in self.sensor_links[li].transmit().delays() {
                     self.sensor_flight.push((k + d as u64, li, k));
@@ -216,6 +257,10 @@ impl<'a> RandomLoop<'a> {
         ctl.fresh = false;
         let (a, b) = (&self.a, &self.b);
         let pred = self.sc.control.prediction;
+        let (tb, comp_on) = (
+            self.sc.network.tau_bar as u64,
+            self.sc.control.delay_compensation,
+        );
         let mut xbar: Vec<DVector<f64>> = ctl
             .sources
             .iter()
@@ -223,8 +268,8 @@ impl<'a> RandomLoop<'a> {
                 let h = s.held.as_ref().expect("ready");
                 let mut x = h.x.clone();
                 if pred {
-                    for _ in h.stamp..k {
-                        x = a * &x + b * &h.u;
+                    for t in h.stamp..k {
+                        x = a * &x + b * h.u_at(t, tb, comp_on);
                     }
                 }
                 x
@@ -251,7 +296,10 @@ impl<'a> RandomLoop<'a> {
                     let u = if idx == me {
                         &*u_h
                     } else {
-                        &s.held.as_ref().expect("ready").u
+                        s.held
+                            .as_ref()
+                            .expect("ready")
+                            .u_at(k + h as u64, tb, comp_on)
                     };
                     xbar[idx] = a * &xbar[idx] + b * u;
                 }
@@ -275,14 +323,27 @@ impl<'a> RandomLoop<'a> {
             .iter_mut()
             .flat_map(|c| c.sources.iter_mut())
             .filter_map(|s| s.held.as_mut())
-            .flat_map(|h| [&mut h.x, &mut h.u]);
+            .flat_map(|h| {
+                let seq = h.seq.iter_mut().flat_map(|(_, v)| v.iter_mut());
+                [&mut h.x, &mut h.u].into_iter().chain(seq)
+            });
+        let hseq = self
+            .hist_seq
+            .iter_mut()
+            .flatten()
+            .flatten()
+            .flat_map(|(_, v)| v.iter_mut());
         let seqs = self.seq_ring.iter_mut().flatten().flatten();
         let comps = self
             .comp
             .iter_mut()
             .flatten()
             .flat_map(|(_, s)| s.iter_mut());
-        xs.chain(hist).chain(held).chain(seqs).chain(comps)
+        xs.chain(hist)
+            .chain(held)
+            .chain(seqs)
+            .chain(comps)
+            .chain(hseq)
     }
 
     /// log of the state's size, rescaling it to 1 when it leaves [1e-50, 1e50].
@@ -309,9 +370,13 @@ impl<'a> RandomLoop<'a> {
 /// The per-step growth factor of the loop under the scenario's random
 /// network (at least the observer's radius), over max(steps, 4000) steps.
 pub fn network_random(sc: &Scenario) -> f64 {
-    let total = sc.steps.max(LYAPUNOV_STEPS);
+    growth(sc, PacketInputs::Held, sc.steps.max(LYAPUNOV_STEPS)).max(sc.radii.observer)
+}
+
+/// The loop's per-step growth over `total` steps (observer excluded).
+pub fn growth(sc: &Scenario, inputs: PacketInputs, total: u64) -> f64 {
     let warm = (8 * sc.network.tau_bar as u64 + 20).min(total / 4);
-    let mut lp = RandomLoop::new(sc);
+    let mut lp = RandomLoop::new(sc, inputs);
     let mut start = 0.0;
     for k in 0..total {
         lp.step(k);
@@ -322,14 +387,34 @@ pub fn network_random(sc: &Scenario) -> f64 {
         }
     }
     let end = lp.log_norm();
-    let rate = if end == f64::NEG_INFINITY {
+    if end == f64::NEG_INFINITY {
         0.0
     } else if end.is_finite() && start.is_finite() {
         ((end - start) / (total - warm) as f64).exp()
     } else {
         f64::INFINITY
+    }
+}
+
+/// The loop's growth with a constant delay pair, no loss, reordering or
+/// duplicates, coupling c (a measurement of `inputs` variants).
+pub fn fixed_pair_growth(
+    sc: &Scenario,
+    c: f64,
+    pair: ftc_params::netloop::DelayPair,
+    inputs: PacketInputs,
+) -> f64 {
+    let mut s = sc.clone();
+    s.coupling = c;
+    let fixed = |d: u32| ftc_params::ChannelParams {
+        delay: ftc_params::DelayDist::Fixed(d),
+        loss: ftc_params::LossModel::Bernoulli(0.0),
+        reorder: 0.0,
+        duplicate: 0.0,
     };
-    rate.max(sc.radii.observer)
+    s.network.sensor = fixed(pair.sensor);
+    s.network.actuator = fixed(pair.actuator);
+    growth(&s, inputs, 2000)
 }
 
 #[cfg(test)]
@@ -372,5 +457,52 @@ mod tests {
                 "({s}, {a}): {got} vs {want}"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod variant_tests {
+    use super::*;
+    use ftc_params::netloop::{DelayPair, NetLoop};
+
+    fn paper() -> Scenario {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        Scenario::load(&path, &ftc_params::ParamMap::new()).unwrap()
+    }
+
+    /// With tau_a = tau_bar the sender applies the last element of the
+    /// sequence it holds, which is the control in its packet: both
+    /// variants are the same loop. With held inputs the growth is the
+    /// matrix's radius.
+    #[test]
+    fn sender_sequence_equals_held_inputs_when_the_actuator_delay_is_tau_bar() {
+        let sc = paper();
+        let nl = NetLoop::of(&sc);
+        for c in [0.2, 0.5] {
+            for s in 1..=3 {
+                let d = DelayPair {
+                    sensor: s,
+                    actuator: 3,
+                };
+                let held = fixed_pair_growth(&sc, c, d, PacketInputs::Held);
+                let seq = fixed_pair_growth(&sc, c, d, PacketInputs::SenderSequence);
+                // (The same loop; the state's norm also counts the
+                // sequences the variant carries, so the finite-run
+                // estimates differ in the fourth digit.)
+                assert!(
+                    (held.ln() - seq.ln()).abs() < 1e-3,
+                    "c {c} {d}: {held} {seq}"
+                );
+                assert!((held.ln() - nl.radius(c, d).ln()).abs() < 0.01, "c {c} {d}");
+            }
+        }
+        // With a shorter actuator delay the variant is another loop.
+        let d = DelayPair {
+            sensor: 3,
+            actuator: 1,
+        };
+        let held = fixed_pair_growth(&sc, 0.5, d, PacketInputs::Held);
+        let seq = fixed_pair_growth(&sc, 0.5, d, PacketInputs::SenderSequence);
+        assert!((held.ln() - seq.ln()).abs() > 1e-2, "{held} {seq}");
     }
 }
