@@ -22,8 +22,7 @@ pub struct StabilityArgs {
     pub tau_bar: Vec<u32>,
     /// The predictor: `held` (the suite's: a source's u held at its
     /// packet's value), `sequence` (packets carry the control sequence the
-    /// sender holds and receivers predict with it: measured by running the
-    /// loop, 2000 steps per point, so slower) or `known` (receivers know
+    /// sender holds and receivers predict with it) or `known` (receivers know
     /// every neighbour's applied inputs up to k + tau_a - 1, the last one
     /// held after).
     #[arg(long, default_value = "held", value_parser = ["held", "known", "sequence"])]
@@ -39,9 +38,11 @@ pub fn run(a: StabilityArgs) -> ExitCode {
         Err(e) => return crate::fail_input(e),
     };
     let mut nl = NetLoop::of(&sc);
-    if a.predictor == "known" {
-        nl.predictor = Predictor::KnownInput;
-    }
+    nl.predictor = match a.predictor.as_str() {
+        "known" => Predictor::KnownInput,
+        "sequence" => Predictor::SenderSequence,
+        _ => Predictor::HeldInput,
+    };
     let obs = sc.radii.observer;
     println!(
         "{}: networked-loop radius (worst over (tau_s, tau_a) in 1..=tau_bar, periodic transmission, observer {:.4} included), predictor {}",
@@ -69,64 +70,18 @@ pub fn run(a: StabilityArgs) -> ExitCode {
     for &tb in &a.tau_bar {
         nl.tau_bar = tb;
         let pairs = all_pairs(tb);
-        let row = if a.predictor == "sequence" {
-            sequence_row(&sc, tb, &pairs, &a.c, obs)
-        } else {
-            let mut row = vec![tb.to_string()];
-            for &c in &a.c {
-                row.push(format!("{:.4}", nl.worst(c, &pairs).0.max(obs)));
-            }
-            let (c, r, _) = nl.best_coupling(&pairs);
-            row.push(format!("{c}"));
-            row.push(format!("{:.4}", r.max(obs)));
-            row.push(
-                nl.largest_stable_coupling(&pairs, 1.0)
-                    .map_or("none".into(), |c| format!("{c}")),
-            );
-            row
-        };
+        let mut row = vec![tb.to_string()];
+        for &c in &a.c {
+            row.push(format!("{:.4}", nl.worst(c, &pairs).0.max(obs)));
+        }
+        let (c, r, _) = nl.best_coupling(&pairs);
+        row.push(format!("{c}"));
+        row.push(format!("{:.4}", r.max(obs)));
+        row.push(
+            nl.largest_stable_coupling(&pairs, 1.0)
+                .map_or("none".into(), |c| format!("{c}")),
+        );
         println!("{}", line(&row));
     }
     ExitCode::SUCCESS
-}
-
-/// A row for the sender-sequence variant, measured by running the loop
-/// (`ftc_sim::certify::fixed_pair_growth`): the columns, then the c of the
-/// grid 0.01..1 with the smallest worst growth and the largest stable one.
-fn sequence_row(
-    sc: &ftc_params::Scenario,
-    tau_bar: u32,
-    pairs: &[ftc_params::netloop::DelayPair],
-    cs: &[f64],
-    obs: f64,
-) -> Vec<String> {
-    use ftc_sim::certify::{fixed_pair_growth, PacketInputs};
-    let mut sc = sc.clone();
-    sc.network.tau_bar = tau_bar;
-    let worst = |c: f64| {
-        pairs
-            .iter()
-            .map(|&d| fixed_pair_growth(&sc, c, d, PacketInputs::SenderSequence))
-            .fold(0.0, f64::max)
-            .max(obs)
-    };
-    let mut row = vec![tau_bar.to_string()];
-    for &c in cs {
-        row.push(format!("{:.4}", worst(c)));
-    }
-    let grid: Vec<(f64, f64)> = (1..=100)
-        .map(|i| (i as f64 / 100.0, worst(i as f64 / 100.0)))
-        .collect();
-    let best = grid
-        .iter()
-        .fold(grid[0], |b, &g| if g.1 < b.1 { g } else { b });
-    row.push(format!("{}", best.0));
-    row.push(format!("{:.4}", best.1));
-    row.push(
-        grid.iter()
-            .rev()
-            .find(|g| g.1 < 1.0)
-            .map_or("none".into(), |g| format!("{} (grid 0.01)", g.0)),
-    );
-    row
 }

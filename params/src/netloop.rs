@@ -46,6 +46,10 @@ impl std::fmt::Display for DelayPair {
 pub enum Predictor {
     /// eqs. 35-36 as implemented: each source's control held at the value in its packet.
     HeldInput,
+    /// A variant: each packet carries the control sequence its sender holds
+    /// (stamped k*), and receivers predict the sender with
+    /// u(t) = U[min(t - k*, tau_bar)] (`sequence_matrix`).
+    SenderSequence,
     /// A variant: receivers know each neighbour's applied inputs up to
     /// k + tau_a - 1 (decided already: their sequences are in flight) and
     /// hold the last one after.
@@ -238,6 +242,7 @@ impl NetLoop {
         match self.predictor {
             Predictor::HeldInput => &held_pred[h] * w,
             Predictor::KnownInput => self.known_prediction(h, w, _d),
+            Predictor::SenderSequence => &held_pred[h] * w, // sequence_matrix instead
         }
     }
 
@@ -261,7 +266,104 @@ impl NetLoop {
 
     /// rho of the loop for c and d.
     pub fn radius(&self, c: f64, d: DelayPair) -> f64 {
+        if self.predictor == Predictor::SenderSequence {
+            return linalg::spectral_radius(&self.sequence_matrix(c, d));
+        }
         linalg::spectral_radius(&self.matrix(c, d))
+    }
+
+    /// The one-step matrix of the loop when packets carry the sender's
+    /// held sequence (prediction and compensation on). State per follower:
+    /// x(k - tau_s), then for each sequence it computed at k - tau_s -
+    /// tau_a + r (r = 0..tau_s + tau_a) its elements tau_a..=tau_bar (the
+    /// first is the control it applies at k - tau_s + r). The packet
+    /// stamped k - tau_s carries the oldest of them.
+    pub fn sequence_matrix(&self, c: f64, d: DelayPair) -> DMatrix<f64> {
+        let (n, m) = (self.a.nrows(), self.b.ncols());
+        let (ts, ta, tb) = (
+            d.sensor as usize,
+            d.actuator as usize,
+            self.tau_bar as usize,
+        );
+        let e = tb - ta + 1; // elements kept per sequence
+        let nseq = ts + ta;
+        let s = n + nseq * e * m;
+        let nf = self.followers();
+        let mut big = DMatrix::zeros(nf * s, nf * s);
+        // Selector of element `el` (ta..=tb) of the sequence r of a block.
+        let sel = |r: usize, el: usize| {
+            let mut x = DMatrix::zeros(m, s);
+            x.view_mut((0, n + (r * e + el - ta) * m), (m, m))
+                .fill_with_identity();
+            x
+        };
+        // The input a receiver predicts at k - ts + t (t >= 0): element
+        // min(ta + t, tb) of the oldest sequence.
+        let u_pred = |t: usize| sel(0, (ta + t).min(tb));
+        let mut x0 = DMatrix::zeros(n, s);
+        x0.view_mut((0, 0), (n, n)).fill_with_identity();
+        // A source's x_bar(k + h | k), h = 0..=tb, as a map of its block.
+        let mut held_pred: Vec<DMatrix<f64>> = Vec::with_capacity(tb + 1);
+        let mut x = x0.clone();
+        for t in 0..ts {
+            x = &self.a * &x + &self.b * u_pred(t);
+        }
+        held_pred.push(x.clone());
+        for h in 0..tb {
+            x = &self.a * &x + &self.b * u_pred(ts + h);
+            held_pred.push(x.clone());
+        }
+        let bk = &self.k_gain * (-c);
+        for i in 0..nf {
+            let off = i * s;
+            // x(k - ts + 1) = A x(k - ts) + B u(k - ts), u(k - ts) = element ta of the oldest.
+            big.view_mut((off, off), (n, n)).copy_from(&self.a);
+            let mut b_u = DMatrix::zeros(n, s);
+            b_u += &self.b * sel(0, ta);
+            let mut v = big.view_mut((off, off), (n, s));
+            v += b_u;
+            // The sequences shift by one.
+            for r in 0..(nseq - 1) {
+                let (to, from) = (off + n + r * e * m, off + n + (r + 1) * e * m);
+                big.view_mut((to, from), (e * m, e * m))
+                    .fill_with_identity();
+            }
+            let srcs: Vec<(usize, f64)> = std::iter::once((i, 0.0))
+                .chain(self.neighbours[i].iter().copied())
+                .collect();
+            let mut own: Vec<DMatrix<f64>> = srcs
+                .iter()
+                .enumerate()
+                .map(|(p, _)| {
+                    if p == 0 {
+                        held_pred[0].clone()
+                    } else {
+                        DMatrix::zeros(n, s)
+                    }
+                })
+                .collect();
+            let new_row = off + n + (nseq - 1) * e * m;
+            for (h, pred_h) in held_pred.iter().enumerate() {
+                let mut u_h: Vec<DMatrix<f64>> = Vec::with_capacity(srcs.len());
+                for (p, &(_, w)) in srcs.iter().enumerate() {
+                    let mut phi = &own[p] * self.degree[i];
+                    if p > 0 {
+                        phi -= pred_h * w;
+                    }
+                    u_h.push(&bk * phi);
+                }
+                if h >= ta {
+                    for (p, &(j, _)) in srcs.iter().enumerate() {
+                        let mut v = big.view_mut((new_row + (h - ta) * m, j * s), (m, s));
+                        v += &u_h[p];
+                    }
+                }
+                for p in 0..srcs.len() {
+                    own[p] = &self.a * &own[p] + &self.b * &u_h[p];
+                }
+            }
+        }
+        big
     }
 
     /// The worst radius over `pairs`, and the pair that gives it.

@@ -506,3 +506,29 @@ mod variant_tests {
         assert!((held.ln() - seq.ln()).abs() > 1e-2, "{held} {seq}");
     }
 }
+
+#[cfg(test)]
+mod sequence_matrix_tests {
+    use super::*;
+    use ftc_params::netloop::{all_pairs, NetLoop, Predictor};
+
+    /// The sender-sequence variant's matrix against the loop run with that
+    /// variant: the same growth.
+    #[test]
+    fn sequence_matrix_radius_is_the_variants_growth() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+        let sc = Scenario::load(&path, &ftc_params::ParamMap::new()).unwrap();
+        let mut nl = NetLoop::of(&sc);
+        nl.predictor = Predictor::SenderSequence;
+        for c in [0.3, 0.6, 0.9] {
+            for d in all_pairs(3) {
+                let want = fixed_pair_growth(&sc, c, d, PacketInputs::SenderSequence);
+                let got = nl.radius(c, d);
+                assert!(
+                    (got.ln() - want.ln()).abs() < 0.01,
+                    "c {c} {d}: matrix {got} run {want}"
+                );
+            }
+        }
+    }
+}
