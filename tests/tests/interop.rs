@@ -923,7 +923,10 @@ fn started_before(name: &str, container: bool) {
 fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
     let rig = Rig::new("rogue");
     let fqn = "/interop_rogue";
-    let steps = 1000u64;
+    // Long enough that a Python rogue (a batch takes a few hundred ms)
+    // sends its batches while the lockstep graph runs: at ~200 steps/s a
+    // 1000-step run once ended before the rogue's 20th batch.
+    let steps = 3000u64;
     let sim_dir = rig.path("sim");
     ftc_tests::sim("paper", &sim_dir, &["--steps", &steps.to_string()]);
     let sc =
@@ -963,7 +966,7 @@ fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
             "--from-step".into(),
             "120".into(),
             "--to-step".into(),
-            "800".into(),
+            "2800".into(),
             "--every".into(),
             "10".into(),
             "--result".into(),
