@@ -196,6 +196,11 @@ where
         Offer::Accepted
     }
 
+    /// The sequence held (its stamp k* and U), if any.
+    pub fn sequence(&self) -> Option<(u64, &[Vect<D>])> {
+        self.newest.map(|k| (k, self.seq.as_slice()))
+    }
+
     /// The index into U applied at step k (eq. 18), if a sequence is held.
     pub fn index(&self, k: u64) -> Option<usize> {
         let ks = self.newest?;

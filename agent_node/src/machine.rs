@@ -163,6 +163,9 @@ pub struct OutputRow {
     pub control_stamp: i64,
     /// The index into U applied, -1 before any.
     pub control_index: i32,
+    /// With `control.packet_inputs: sequence`: that sequence, row-major
+    /// (tau_bar + 1) x m; else (and before any) empty.
+    pub control_sequence: Vec<f64>,
 }
 
 /// The ground truth of step k (ftc_msgs/AgentState without its header).
@@ -336,6 +339,8 @@ where
     out: VecDeque<AgentOut>,
     counters: AgentCounters,
     last_step: Option<u64>,
+    /// Outputs carry the held sequence (`control.packet_inputs`).
+    send_sequence: bool,
 }
 
 impl<D: Dim + Copy, S: SequenceView> AgentMachine<D, S>
@@ -380,6 +385,7 @@ where
             out: VecDeque::with_capacity(8),
             counters: AgentCounters::default(),
             last_step: None,
+            send_sequence: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
             model,
         }
     }
@@ -624,6 +630,14 @@ where
             u: self.u.as_slice()[..dims.m].to_vec(),
             control_stamp: self.comp.newest.map_or(-1, |s| s as i64),
             control_index: idx.map_or(-1, |x| x as i32),
+            control_sequence: match self.comp.sequence() {
+                Some((_, seq)) if self.send_sequence => seq
+                    .iter()
+                    .flat_map(|v| &v.as_slice()[..dims.m])
+                    .copied()
+                    .collect(),
+                _ => Vec::new(),
+            },
         };
         let state = StateRow {
             step: next,

@@ -56,6 +56,7 @@ where
                     u: o.u,
                     control_stamp: o.control_stamp,
                     control_index: o.control_index,
+                    control_sequence: o.control_sequence,
                 };
                 host.publish(&self.output, m);
             }

@@ -22,6 +22,17 @@ where
     pub x_hat: &'a Vect<D>,
     pub f_a_hat: &'a Vect<D>,
     pub u: &'a Vect<D>,
+    /// With `control.packet_inputs: sequence`: the sequence the sender held
+    /// at the stamp.
+    pub sequence: Option<HeldSequence<'a>>,
+}
+
+/// A control sequence U stamped k*, as a packet carries it: row-major
+/// (tau_bar + 1) x m.
+#[derive(Debug, Clone, Copy)]
+pub struct HeldSequence<'a> {
+    pub stamp: u64,
+    pub u: &'a [f64],
 }
 
 /// What the controller did with an arriving packet.
@@ -36,6 +47,8 @@ pub enum Receive {
     UnknownSource,
     /// Stamped at or after the current step (delays are >= 1): refused.
     FromFuture,
+    /// A sequence of the wrong length, or stamped after its packet.
+    BadSequence,
 }
 
 #[derive(Debug, Clone)]
@@ -50,6 +63,10 @@ where
     x_hat: Vect<D>,
     f_a_hat: Vect<D>,
     u: Vect<D>,
+    /// The sequence the source held at the stamp (stamp k*), when packets
+    /// carry one and the controller uses it.
+    seq_stamp: Option<u64>,
+    u_seq: Vec<Vect<D>>,
     /// The prediction x_bar, advanced during a computation.
     x_bar: Vect<D>,
     /// x_bar(k | stamp) of the last computation, at step `cached_at`: the
@@ -60,6 +77,25 @@ where
     x_cached: Vect<D>,
 }
 
+impl<D: Dim> Source<D>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    /// The input the controller predicts this source applies at step t
+    /// (t >= stamp): U[min(t - k*, tau_bar)] of the sequence its packet
+    /// carried, else the control in the packet, held (eqs. 35-36).
+    #[inline]
+    fn input_at(&self, t: u64) -> &Vect<D> {
+        match self.seq_stamp {
+            Some(ks) => {
+                let last = self.u_seq.len() - 1;
+                &self.u_seq[(t.saturating_sub(ks) as usize).min(last)]
+            }
+            None => &self.u,
+        }
+    }
+}
+
 /// Options of the control law (docs/model.md, "Ablations").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LawOptions {
@@ -67,6 +103,9 @@ pub struct LawOptions {
     pub prediction: bool,
     pub ftc: bool,
     pub feedforward: bool,
+    /// Predict sources with the sequences their packets carry
+    /// (`control.packet_inputs: sequence` with delay compensation on).
+    pub sender_sequences: bool,
 }
 
 /// The controller of one follower.
@@ -114,6 +153,8 @@ where
                 x_hat: model.zeros(),
                 f_a_hat: model.zeros(),
                 u: model.zeros(),
+                seq_stamp: None,
+                u_seq: Vec::new(),
                 x_bar: model.zeros(),
                 cached_at: None,
                 x_cached: model.zeros(),
@@ -131,6 +172,8 @@ where
                 prediction: sc.control.prediction,
                 ftc: sc.control.ftc,
                 feedforward: sc.control.feedforward,
+                sender_sequences: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence
+                    && sc.control.delay_compensation,
             },
             sources,
             me_idx,
@@ -166,6 +209,13 @@ where
         if pkt.stamp >= now {
             return Receive::FromFuture;
         }
+        let tau_bar = self.seq.len() - 1;
+        if let Some(q) = &pkt.sequence {
+            let m = q.u.len() / self.seq.len();
+            if q.stamp > pkt.stamp || m == 0 || q.u.len() != m * self.seq.len() || m > src.u.len() {
+                return Receive::BadSequence;
+            }
+        }
         match src.stamp {
             Some(s) if s == pkt.stamp => return Receive::Duplicate,
             Some(s) if s > pkt.stamp => return Receive::Stale,
@@ -176,6 +226,18 @@ where
         src.x_hat.copy_from(pkt.x_hat);
         src.f_a_hat.copy_from(pkt.f_a_hat);
         src.u.copy_from(pkt.u);
+        src.seq_stamp = None;
+        if let (true, Some(q)) = (self.opts.sender_sequences, &pkt.sequence) {
+            let m = q.u.len() / (tau_bar + 1);
+            if src.u_seq.is_empty() {
+                src.u_seq = (0..=tau_bar).map(|_| src.u.clone()).collect();
+            }
+            for (h, v) in src.u_seq.iter_mut().enumerate() {
+                v.fill(0.0);
+                v.as_mut_slice()[..m].copy_from_slice(&q.u[h * m..(h + 1) * m]);
+            }
+            src.seq_stamp = Some(q.stamp);
+        }
         self.fresh = true;
         Receive::Accepted
     }
@@ -211,7 +273,7 @@ where
     fn compute(&mut self, model: &Model<D>, k: u64) {
         let pred = self.opts.prediction;
         // Bring every source from its stamp to step k (eqs. 35-36: f_a held,
-        // the source's u held at the value in its packet).
+        // the source's u held at the value in its packet, or its sequence).
         for s in &mut self.sources {
             if pred {
                 let stamp = s.stamp.expect("ready");
@@ -225,8 +287,8 @@ where
                         stamp
                     }
                 };
-                for _ in from..k {
-                    model.advance(&mut self.tmp, &s.x_bar, &s.u, &s.f_a_hat);
+                for t in from..k {
+                    model.advance(&mut self.tmp, &s.x_bar, s.input_at(t), &s.f_a_hat);
                     s.x_bar.copy_from(&self.tmp);
                 }
                 s.x_cached.copy_from(&s.x_bar);
@@ -266,12 +328,13 @@ where
             }
             if pred && h + 1 < horizon {
                 // Advance the predictions one step: the own agent with the
-                // control just computed, the others with their held u.
+                // control just computed, the others with their held u (or
+                // the sequence their packet carried).
                 for (idx, s) in self.sources.iter_mut().enumerate() {
                     let u_s = if idx == self.me_idx {
                         &self.seq[h]
                     } else {
-                        &s.u
+                        s.input_at(k + h as u64)
                     };
                     model.advance(&mut self.tmp, &s.x_bar, u_s, &s.f_a_hat);
                     s.x_bar.copy_from(&self.tmp);
@@ -313,6 +376,7 @@ mod tests {
             x_hat: x,
             f_a_hat: z,
             u: z,
+            sequence: None,
         }
     }
 
@@ -355,6 +419,7 @@ mod tests {
                 x_hat: &x4,
                 f_a_hat: &fa4,
                 u: &z,
+                sequence: None,
             },
         );
         c.receive(9, pkt(2, 7, &x2, &z));
@@ -384,6 +449,7 @@ mod tests {
                 x_hat: &x4,
                 f_a_hat: &z,
                 u: &z,
+                sequence: None,
             },
         );
         c.receive(
@@ -394,6 +460,7 @@ mod tests {
                 x_hat: &x2,
                 f_a_hat: &z,
                 u: &u2,
+                sequence: None,
             },
         );
         let seq = c.step(&model, 4).unwrap().to_vec();
@@ -427,6 +494,7 @@ mod tests {
                     x_hat: &x2,
                     f_a_hat: &f2,
                     u: &u2,
+                    sequence: None,
                 },
             );
         };

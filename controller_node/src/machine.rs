@@ -16,7 +16,7 @@ use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 use serde::{Deserialize, Serialize};
 
-use crate::{Controller, PacketRef, Receive};
+use crate::{Controller, HeldSequence, PacketRef, Receive};
 
 /// A trigger packet as the controller reads it (the node's message type,
 /// or [`Packet`] in tests): no copy between the transport and the machine.
@@ -26,6 +26,10 @@ pub trait PacketView {
     fn x_hat(&self) -> &[f64];
     fn f_a_hat(&self) -> &[f64];
     fn u(&self) -> &[f64];
+    /// k* of `control_sequence`, -1 with none.
+    fn control_stamp(&self) -> i64;
+    /// The sender's held sequence, row-major (tau_bar + 1) x m, or empty.
+    fn control_sequence(&self) -> &[f64];
 }
 
 /// A trigger packet (ftc_msgs/TriggerPacket without its header).
@@ -36,6 +40,8 @@ pub struct Packet {
     pub x_hat: Vec<f64>,
     pub f_a_hat: Vec<f64>,
     pub u: Vec<f64>,
+    pub control_stamp: i64,
+    pub control_sequence: Vec<f64>,
 }
 
 /// `impl PacketView` for a struct with the fields of [`Packet`].
@@ -57,6 +63,12 @@ macro_rules! impl_packet_view {
             }
             fn u(&self) -> &[f64] {
                 &self.u
+            }
+            fn control_stamp(&self) -> i64 {
+                self.control_stamp
+            }
+            fn control_sequence(&self) -> &[f64] {
+                &self.control_sequence
             }
         }
     };
@@ -133,6 +145,7 @@ pub fn packet_fault<P: PacketView>(
     p: &P,
     sources: &[usize],
     dims: &Dims,
+    tau_bar: usize,
     step: u64,
 ) -> Option<Reject> {
     if !sources.contains(&(p.agent() as usize)) {
@@ -142,6 +155,14 @@ pub fn packet_fault<P: PacketView>(
         .and_then(|_| validate::vector(p.f_a_hat(), dims.qa))
         .and_then(|_| validate::vector(p.u(), dims.m))
         .and_then(|_| validate::step(p.stamp_step(), step.saturating_add(1)))
+        .and_then(|_| {
+            validate::control_sequence(
+                p.control_sequence(),
+                p.control_stamp(),
+                p.stamp_step(),
+                (tau_bar + 1) * dims.m,
+            )
+        })
         .err()
 }
 
@@ -249,7 +270,7 @@ where
         let bad_packet = d
             .packets
             .iter()
-            .find_map(|p| packet_fault(p, &self.sources, &self.dims, d.step));
+            .find_map(|p| packet_fault(p, &self.sources, &self.dims, self.model.tau_bar, d.step));
         let refused = if d.receiver as usize != self.i {
             Some(Reject::WrongReceiver)
         } else if let Some(r) = bad_packet {
@@ -361,6 +382,10 @@ where
                     x_hat: &self.bufs.0,
                     f_a_hat: &self.bufs.1,
                     u: &self.bufs.2,
+                    sequence: (!p.control_sequence().is_empty()).then(|| HeldSequence {
+                        stamp: p.control_stamp() as u64,
+                        u: p.control_sequence(),
+                    }),
                 },
             );
             match r {
@@ -370,6 +395,10 @@ where
                 Receive::UnknownSource | Receive::FromFuture => {
                     self.counters.arrivals_refused += 1;
                     self.counters.rejected.count(Reject::FromFuture);
+                }
+                Receive::BadSequence => {
+                    self.counters.arrivals_refused += 1;
+                    self.counters.rejected.count(Reject::BadField);
                 }
             }
         }
@@ -399,6 +428,7 @@ mod tests {
             x_hat: vec![1.0, 0.5],
             f_a_hat: vec![0.0],
             u: vec![0.0],
+            ..Packet::default()
         }
     }
 

@@ -9,3 +9,7 @@ float64[] u
 int64 control_stamp
 # Index into that sequence, min(k - k*, tau_bar) (eq. 18), -1 before any.
 int32 control_index
+# With control.packet_inputs: sequence, that whole sequence, row-major
+# (tau_bar + 1) x m (the observer puts it in its packets); empty otherwise
+# and before any.
+float64[] control_sequence

@@ -8,3 +8,9 @@ uint64 stamp_step
 float64[] x_hat
 float64[] f_a_hat
 float64[] u
+# With control.packet_inputs: sequence, the control sequence the agent held at
+# stamp_step, row-major (tau_bar + 1) x m, and its stamp k* (<= stamp_step):
+# receivers predict the sender with u(t) = U[min(t - k*, tau_bar)]. Empty and
+# -1 otherwise (receivers hold u).
+int64 control_stamp
+float64[] control_sequence

@@ -25,6 +25,11 @@ pub struct AgentOutput {
     pub step: u64,
     pub y: Vec<f64>,
     pub u: Vec<f64>,
+    /// k* of `control_sequence`, -1 with none.
+    pub control_stamp: i64,
+    /// With `control.packet_inputs: sequence`: the sequence u(k) was taken
+    /// from (row-major (tau_bar + 1) x m), put in the packets; else empty.
+    pub control_sequence: Vec<f64>,
 }
 
 /// What the observer is given.
@@ -69,6 +74,8 @@ pub struct Packet {
     pub x_hat: Vec<f64>,
     pub f_a_hat: Vec<f64>,
     pub u: Vec<f64>,
+    pub control_stamp: i64,
+    pub control_sequence: Vec<f64>,
 }
 
 /// What the observer sends, in this order per step: the packet and the
@@ -274,6 +281,10 @@ where
         let next = self.next;
         let check = validate::vector(&m.y, self.dims.p)
             .and_then(|_| validate::vector(&m.u, self.dims.m))
+            .and_then(|_| {
+                let len = (self.model.tau_bar + 1) * self.dims.m;
+                validate::control_sequence(&m.control_sequence, m.control_stamp, m.step, len)
+            })
             .and_then(|_| validate::step(m.step, next))
             .and(validate::refuse(
                 m.step < next && !self.resumed,
@@ -364,6 +375,12 @@ where
             x_hat: e.x_hat.clone(),
             f_a_hat: e.f_a_hat.clone(),
             u: o.u,
+            control_stamp: if o.control_sequence.is_empty() {
+                -1
+            } else {
+                o.control_stamp
+            },
+            control_sequence: o.control_sequence,
         });
         let t = TriggerRow {
             step: next,
@@ -429,6 +446,7 @@ mod tests {
             step,
             y: vec![0.1 * step as f64, 0.2],
             u: vec![0.0],
+            ..AgentOutput::default()
         })
     }
 
@@ -471,6 +489,7 @@ mod tests {
                 step: 0,
                 y: vec![0.0],
                 u: vec![0.0],
+                ..AgentOutput::default()
             }),
             0,
         );

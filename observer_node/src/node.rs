@@ -90,6 +90,8 @@ where
                     x_hat: p.x_hat,
                     f_a_hat: p.f_a_hat,
                     u: p.u,
+                    control_stamp: p.control_stamp,
+                    control_sequence: p.control_sequence,
                 };
                 host.publish(&self.packet, msg);
             }
@@ -160,6 +162,8 @@ where
             step: o.step,
             y: o.y,
             u: o.u,
+            control_stamp: o.control_stamp,
+            control_sequence: o.control_sequence,
         })
     });
     runner::run(host, machine, topics, inputs, stop).await

@@ -165,6 +165,7 @@ pub fn design_for_network(
             sc.control.prediction,
             sc.control.delay_compensation,
         )
+        .with_packet_inputs(sc.control.packet_inputs)
     };
     // The worst radius at the best c of a coarse grid (step 1 / steps).
     let coarse_at = |k: &DMatrix<f64>, steps: u32| {

@@ -85,6 +85,16 @@ impl NetLoop {
             sc.control.prediction,
             sc.control.delay_compensation,
         )
+        .with_packet_inputs(sc.control.packet_inputs)
+    }
+
+    /// The predictor of the suite's option `control.packet_inputs`.
+    pub fn with_packet_inputs(mut self, p: crate::PacketInputs) -> NetLoop {
+        self.predictor = match p {
+            crate::PacketInputs::Held => Predictor::HeldInput,
+            crate::PacketInputs::Sequence => Predictor::SenderSequence,
+        };
+        self
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -266,7 +276,11 @@ impl NetLoop {
 
     /// rho of the loop for c and d.
     pub fn radius(&self, c: f64, d: DelayPair) -> f64 {
-        if self.predictor == Predictor::SenderSequence {
+        // Without prediction the sequences are not used; without
+        // compensation a sender applies U[0], the control in its packet: the
+        // held-input loop either way.
+        if self.predictor == Predictor::SenderSequence && self.prediction && self.delay_compensation
+        {
             return linalg::spectral_radius(&self.sequence_matrix(c, d));
         }
         linalg::spectral_radius(&self.matrix(c, d))

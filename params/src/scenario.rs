@@ -256,6 +256,33 @@ pub struct ControlOptions {
     pub delay_compensation: bool,
     /// The controller subtracts B^+ E f_a_hat_i; off = no fault tolerance.
     pub ftc: bool,
+    /// What a trigger packet tells receivers about its sender's inputs.
+    pub packet_inputs: PacketInputs,
+}
+
+/// What a trigger packet tells its receivers about the sender's inputs
+/// (`control.packet_inputs`; docs/model.md, "Predictor variants").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PacketInputs {
+    /// The control applied at the stamp, held by the receivers' predictor
+    /// (eqs. 35-36 as the paper writes them).
+    #[default]
+    Held,
+    /// Also the control sequence the sender holds at the stamp (stamp k*):
+    /// receivers predict it with u(t) = U[min(t - k*, tau_bar)], the
+    /// inputs it will apply unless a newer sequence reaches it.
+    Sequence,
+}
+
+impl PacketInputs {
+    pub const NAMES: [&'static str; 2] = ["held", "sequence"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PacketInputs::Held => "held",
+            PacketInputs::Sequence => "sequence",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -1102,6 +1129,10 @@ impl Scenario {
             prediction: r.bool("control.prediction", true)?,
             delay_compensation: r.bool("control.delay_compensation", true)?,
             ftc: r.bool("control.ftc", true)?,
+            packet_inputs: match r.choice("control.packet_inputs", "held", &PacketInputs::NAMES)? {
+                "sequence" => PacketInputs::Sequence,
+                _ => PacketInputs::Held,
+            },
         };
 
         // The coupling gain c and the loop's radii: without the network
@@ -1117,7 +1148,8 @@ impl Scenario {
             network.tau_bar,
             control.prediction,
             control.delay_compensation,
-        );
+        )
+        .with_packet_inputs(control.packet_inputs);
         let pairs = netloop::pairs_of(&network);
         let (coupling, loop_radius, worst_pair) = match coupling_mode {
             CouplingMode::Auto => net_loop.best_coupling(&pairs),

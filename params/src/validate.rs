@@ -155,9 +155,36 @@ pub fn refuse(bad: bool, r: Reject) -> Result<(), Reject> {
     }
 }
 
+/// A held control sequence as an AgentOutput or a TriggerPacket carries it
+/// for step `at`: empty (no sequence; the stamp is not read), or `len`
+/// finite numbers with a stamp k* in 0..=at.
+pub fn control_sequence(seq: &[f64], stamp: i64, at: u64, len: usize) -> Result<(), Reject> {
+    if seq.is_empty() {
+        return Ok(());
+    }
+    vector(seq, len)?;
+    refuse(stamp < 0 || stamp as u64 > at, Reject::BadField)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn control_sequences() {
+        assert_eq!(control_sequence(&[], -1, 5, 4), Ok(()));
+        assert_eq!(control_sequence(&[], 3, 5, 4), Ok(()));
+        assert_eq!(control_sequence(&[1.0; 4], 5, 5, 4), Ok(()));
+        assert_eq!(control_sequence(&[1.0; 4], 0, 5, 4), Ok(()));
+        assert_eq!(control_sequence(&[1.0; 4], 6, 5, 4), Err(Reject::BadField));
+        assert_eq!(control_sequence(&[1.0; 4], -1, 5, 4), Err(Reject::BadField));
+        assert_eq!(
+            control_sequence(&[1.0; 3], 2, 5, 4),
+            Err(Reject::WrongLength)
+        );
+        let nan = [1.0, f64::NAN, 0.0, 0.0];
+        assert_eq!(control_sequence(&nan, 2, 5, 4), Err(Reject::NotFinite));
+    }
 
     #[test]
     fn vectors_and_steps() {

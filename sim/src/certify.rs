@@ -17,6 +17,7 @@
 //! order), the first `steps` of this run see exactly the delays of a
 //! periodic `ftc sim` of the scenario.
 
+pub use ftc_params::PacketInputs;
 use ftc_params::Scenario;
 use nalgebra::{DMatrix, DVector};
 use netsim_node::{Channel, Link};
@@ -28,25 +29,13 @@ struct Held {
     stamp: u64,
     x: DVector<f64>,
     u: DVector<f64>,
-    /// With `PacketInputs::SenderSequence`: the sequence the sender held at
+    /// With `PacketInputs::Sequence`: the sequence the sender held at
     /// the stamp (its stamp k* and U).
     seq: Option<Stamped>,
 }
 
 /// A control sequence and its stamp k*.
 type Stamped = (u64, Vec<DVector<f64>>);
-
-/// What a packet tells receivers about the sender's inputs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PacketInputs {
-    /// The suite's: the control applied at the stamp, held (eqs. 35-36).
-    Held,
-    /// A variant measured in docs/model.md: the control sequence the sender
-    /// held at the stamp; receivers predict it with
-    /// u(t) = U[min(t - k*, tau_bar)], the inputs it applies unless a newer
-    /// sequence arrives.
-    SenderSequence,
-}
 
 impl Held {
     /// The input a receiver predicts the sender applies at step t >= stamp.
@@ -230,7 +219,7 @@ impl<'a> RandomLoop<'a> {
             };
             let slot = (k % ring) as usize;
             self.hist[ag][slot] = (self.x[ag].clone(), u.clone());
-            if self.inputs == PacketInputs::SenderSequence && ag > 0 {
+            if self.inputs == PacketInputs::Sequence && ag > 0 {
                 self.hist_seq[ag][slot] = self.comp[ag].clone();
             }
             for &li in &self.sensor_out[ag] {
@@ -370,7 +359,7 @@ impl<'a> RandomLoop<'a> {
 /// The per-step growth factor of the loop under the scenario's random
 /// network (at least the observer's radius), over max(steps, 4000) steps.
 pub fn network_random(sc: &Scenario) -> f64 {
-    growth(sc, PacketInputs::Held, sc.steps.max(LYAPUNOV_STEPS)).max(sc.radii.observer)
+    growth(sc, sc.control.packet_inputs, sc.steps.max(LYAPUNOV_STEPS)).max(sc.radii.observer)
 }
 
 /// The loop's per-step growth over `total` steps (observer excluded).
@@ -485,7 +474,7 @@ mod variant_tests {
                     actuator: 3,
                 };
                 let held = fixed_pair_growth(&sc, c, d, PacketInputs::Held);
-                let seq = fixed_pair_growth(&sc, c, d, PacketInputs::SenderSequence);
+                let seq = fixed_pair_growth(&sc, c, d, PacketInputs::Sequence);
                 // (The same loop; the state's norm also counts the
                 // sequences the variant carries, so the finite-run
                 // estimates differ in the fourth digit.)
@@ -502,7 +491,7 @@ mod variant_tests {
             actuator: 1,
         };
         let held = fixed_pair_growth(&sc, 0.5, d, PacketInputs::Held);
-        let seq = fixed_pair_growth(&sc, 0.5, d, PacketInputs::SenderSequence);
+        let seq = fixed_pair_growth(&sc, 0.5, d, PacketInputs::Sequence);
         assert!((held.ln() - seq.ln()).abs() > 1e-2, "{held} {seq}");
     }
 }
@@ -522,7 +511,7 @@ mod sequence_matrix_tests {
         nl.predictor = Predictor::SenderSequence;
         for c in [0.3, 0.6, 0.9] {
             for d in all_pairs(3) {
-                let want = fixed_pair_growth(&sc, c, d, PacketInputs::SenderSequence);
+                let want = fixed_pair_growth(&sc, c, d, PacketInputs::Sequence);
                 let got = nl.radius(c, d);
                 assert!(
                     (got.ln() - want.ln()).abs() < 0.01,

@@ -16,7 +16,7 @@ pub mod ring;
 pub mod summary;
 
 use agent_node::{DelayCompensator, FaultSet, Offer, Plant};
-use controller_node::{Controller, PacketRef, Receive};
+use controller_node::{Controller, HeldSequence, PacketRef, Receive};
 use ftc_params::{DimVisitor, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
@@ -84,6 +84,9 @@ where
     x_hat: Vect<D>,
     f_a_hat: Vect<D>,
     u: Vect<D>,
+    /// With `control.packet_inputs: sequence`: the sequence the sender held
+    /// (k*, row-major (tau_bar + 1) x m), as ftc_msgs/TriggerPacket carries it.
+    seq: Option<(u64, Vec<f64>)>,
 }
 
 struct ControlSlot<D: Dim>
@@ -121,6 +124,8 @@ where
     pub sensor_arrivals: ArrivalCounts,
     pub actuator_arrivals: ArrivalCounts,
     pub control_packets: u64,
+    /// Packets carry the sender's sequence (`control.packet_inputs`).
+    send_sequences: bool,
 }
 
 fn count_receive(c: &mut ArrivalCounts, r: Receive) {
@@ -128,7 +133,7 @@ fn count_receive(c: &mut ArrivalCounts, r: Receive) {
         Receive::Accepted => c.accepted += 1,
         Receive::Stale => c.stale += 1,
         Receive::Duplicate => c.duplicate += 1,
-        Receive::UnknownSource | Receive::FromFuture => c.refused += 1,
+        Receive::UnknownSource | Receive::FromFuture | Receive::BadSequence => c.refused += 1,
     }
 }
 
@@ -171,6 +176,7 @@ where
                         x_hat: model.zeros(),
                         f_a_hat: model.zeros(),
                         u: model.zeros(),
+                        seq: None,
                     })
                     .collect()
             })
@@ -208,6 +214,7 @@ where
             sensor_arrivals: ArrivalCounts::default(),
             actuator_arrivals: ArrivalCounts::default(),
             control_packets: 0,
+            send_sequences: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
         }
     }
 
@@ -238,6 +245,10 @@ where
                     x_hat: &slot.x_hat,
                     f_a_hat: &slot.f_a_hat,
                     u: &slot.u,
+                    sequence: slot
+                        .seq
+                        .as_ref()
+                        .map(|(stamp, u)| HeldSequence { stamp: *stamp, u }),
                 },
             );
             count_receive(&mut self.sensor_arrivals, r);
@@ -275,6 +286,9 @@ where
                 slot.x_hat.copy_from(&est.x_hat);
                 slot.f_a_hat.copy_from(&est.f_a_hat);
                 slot.u.copy_from(&self.us[i]);
+                if self.send_sequences {
+                    fill_sequence(&mut slot.seq, self.comps[i].sequence(), dm.m);
+                }
                 self.network.send_packet(i, k, &(), |link, fate| {
                     rec.packet(&PacketEvent {
                         step: k,
@@ -348,6 +362,27 @@ where
     /// The summary of the run so far.
     pub fn summary(&self, sc: &Scenario) -> Summary {
         Summary::build(sc, self)
+    }
+}
+
+/// `slot` := the sequence an agent holds, flat as in a packet (None before any).
+fn fill_sequence<D: Dim>(
+    slot: &mut Option<(u64, Vec<f64>)>,
+    held: Option<(u64, &[Vect<D>])>,
+    m: usize,
+) where
+    DefaultAllocator: Allocator<D>,
+{
+    match held {
+        Some((stamp, seq)) => {
+            let mut flat = slot.take().map(|(_, v)| v).unwrap_or_default();
+            flat.clear();
+            for v in seq {
+                flat.extend_from_slice(&v.as_slice()[..m]);
+            }
+            *slot = Some((stamp, flat));
+        }
+        None => *slot = None,
     }
 }
 

@@ -262,3 +262,4 @@ pub fn stall(pid: u32, d: std::time::Duration) {
         std::thread::sleep(wait);
     }
 }
+pub mod rate;

@@ -43,6 +43,8 @@ fn every_message_type_round_trips_through_rclpy() {
         x_hat: vec![0.1, -2.5e-7],
         f_a_hat: vec![1.0 / 3.0],
         u: vec![-0.0],
+        control_stamp: 40,
+        control_sequence: vec![0.25, -0.0, 3e-5, 1e300],
     };
     let seq = ControlSequence {
         header: header(2),
@@ -72,6 +74,7 @@ fn every_message_type_round_trips_through_rclpy() {
             u: vec![0.5],
             control_stamp: -1,
             control_index: 2,
+            control_sequence: vec![-1.5, 2.0],
         }),
         case(&AgentState {
             header: header(2),
