@@ -201,6 +201,10 @@ class Scenario:
         self.prediction = bool(c["prediction"])
         self.delay_compensation = bool(c["delay_compensation"])
         self.ftc = bool(c["ftc"])
+        if c.get("packet_inputs", "held") != "held":
+            raise ScenarioError(
+                "control.packet_inputs: the baseline implements held inputs only"
+            )
         self.x0 = _mat(d["x0"], self.na, n)
         self.x_hat0 = _mat(d["x_hat0"], self.na, n)
         self.f_a_hat0 = _mat(d["f_a_hat0"], self.na, qa)

@@ -20,13 +20,14 @@ pub struct StabilityArgs {
     /// in 1..=tau_bar, the bound of Assumption 3.
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2, 3, 4, 5])]
     pub tau_bar: Vec<u32>,
-    /// The predictor: `held` (the suite's: a source's u held at its
-    /// packet's value), `sequence` (packets carry the control sequence the
-    /// sender holds and receivers predict with it) or `known` (receivers know
-    /// every neighbour's applied inputs up to k + tau_a - 1, the last one
-    /// held after).
-    #[arg(long, default_value = "held", value_parser = ["held", "known", "sequence"])]
-    pub predictor: String,
+    /// The predictor: `held` (a source's u held at its packet's value),
+    /// `sequence` (packets carry the control sequence the sender holds and
+    /// receivers predict with it: `control.packet_inputs: sequence`) or
+    /// `known` (receivers know every neighbour's applied inputs up to
+    /// k + tau_a - 1, the last one held after; an analysis only). Default:
+    /// the scenario's `control.packet_inputs`.
+    #[arg(long, value_parser = ["held", "known", "sequence"])]
+    pub predictor: Option<String>,
     /// Markdown table.
     #[arg(long)]
     pub markdown: bool,
@@ -38,7 +39,11 @@ pub fn run(a: StabilityArgs) -> ExitCode {
         Err(e) => return crate::fail_input(e),
     };
     let mut nl = NetLoop::of(&sc);
-    nl.predictor = match a.predictor.as_str() {
+    let predictor = a
+        .predictor
+        .clone()
+        .unwrap_or_else(|| sc.control.packet_inputs.name().to_string());
+    nl.predictor = match predictor.as_str() {
         "known" => Predictor::KnownInput,
         "sequence" => Predictor::SenderSequence,
         _ => Predictor::HeldInput,
@@ -46,7 +51,7 @@ pub fn run(a: StabilityArgs) -> ExitCode {
     let obs = sc.radii.observer;
     println!(
         "{}: networked-loop radius (worst over (tau_s, tau_a) in 1..=tau_bar, periodic transmission, observer {:.4} included), predictor {}",
-        sc.name, obs, a.predictor
+        sc.name, obs, predictor
     );
     let sep = if a.markdown { " | " } else { "  " };
     let mut head = vec!["tau_bar".to_string()];

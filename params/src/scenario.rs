@@ -1305,8 +1305,12 @@ impl Scenario {
             CouplingMode::Auto => "chosen automatically to minimise the networked loop's radius",
             CouplingMode::Fixed(_) => "fixed",
         };
+        let packets = match self.control.packet_inputs {
+            PacketInputs::Held => "",
+            PacketInputs::Sequence => "; packets carry the senders' control sequences",
+        };
         format!(
-            "coupling c = {} ({how}): networked loop {:.4} at the worst delay pair {} (periodic transmission; observer {:.4}), consensus without the network {:.4} (c = 1, the paper as printed: {:.4})",
+            "coupling c = {} ({how}): networked loop {:.4} at the worst delay pair {} (periodic transmission; observer {:.4}{packets}), consensus without the network {:.4} (c = 1, the paper as printed: {:.4})",
             self.coupling, r.network, r.network_pair, r.observer, r.consensus, r.consensus_c1
         )
     }

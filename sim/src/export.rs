@@ -49,6 +49,7 @@ pub fn scenario_json(sc: &Scenario) -> Value {
         "control": {
             "feedforward": sc.control.feedforward, "prediction": sc.control.prediction,
             "delay_compensation": sc.control.delay_compensation, "ftc": sc.control.ftc,
+            "packet_inputs": sc.control.packet_inputs.name(),
         },
         "x0": sc.x0.iter().map(|v| v.iter().copied().collect::<Vec<f64>>()).collect::<Vec<_>>(),
         "x_hat0": sc.x_hat0.iter().map(|v| v.iter().copied().collect::<Vec<f64>>()).collect::<Vec<_>>(),

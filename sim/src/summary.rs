@@ -131,6 +131,13 @@ pub struct Options {
     pub prediction: bool,
     pub delay_compensation: bool,
     pub ftc: bool,
+    /// `control.packet_inputs`: "held" or "sequence".
+    #[serde(default = "held")]
+    pub packet_inputs: String,
+}
+
+fn held() -> String {
+    "held".into()
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -339,6 +346,7 @@ impl Summary {
                 prediction: sc.control.prediction,
                 delay_compensation: sc.control.delay_compensation,
                 ftc: sc.control.ftc,
+                packet_inputs: sc.control.packet_inputs.name().into(),
             },
             coupling: sc.coupling,
             coupling_mode: match sc.coupling_mode {
