@@ -744,6 +744,491 @@ fn read_fault(r: &Reader, fname: &str, dims: &Dims) -> Result<Fault, ParamError>
     })
 }
 
+/// The run-wide parameters: name, length, step time.
+struct RunParams {
+    name: String,
+    steps: u64,
+    sample_time: f64,
+    allow_unstable: bool,
+}
+
+/// Accepts the run-time parameters and reads the run-wide ones.
+fn read_run(r: &Reader, map: &ParamMap) -> Result<RunParams, ParamError> {
+    for p in RUNTIME_PARAMS {
+        r.allow(p);
+    }
+    // `resume.*`: the state a respawned node continues from (given by the launcher).
+    for k in map.keys().filter(|k| k.starts_with("resume.")) {
+        r.allow(k);
+    }
+    let name = r.string_opt("name")?.unwrap_or("scenario").to_string();
+    r.allow("description");
+    let steps = r.usize_min("steps", Some(300), 1)? as u64;
+    let sample_time = r.f64("sample_time", 0.01)?;
+    if sample_time <= 0.0 {
+        return Err(err(
+            "sample_time",
+            format!("value {sample_time} must be > 0 (seconds per step)"),
+        ));
+    }
+    let allow_unstable = r.bool("allow_unstable", false)?;
+    Ok(RunParams {
+        name,
+        steps,
+        sample_time,
+        allow_unstable,
+    })
+}
+
+/// The plant of eq. (3), as read.
+struct System {
+    n: usize,
+    m: usize,
+    p: usize,
+    qa: usize,
+    qs: usize,
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    c_mat: DMatrix<f64>,
+    e: DMatrix<f64>,
+    f: DMatrix<f64>,
+}
+
+/// `system.*` (eq. 3): the dimensions and the matrices A, B, C, E, F.
+fn read_system(r: &Reader) -> Result<System, ParamError> {
+    let n = r.usize_min("system.n", None, 1)?;
+    let m = r.usize_min("system.m", None, 1)?;
+    let p = r.usize_min("system.p", None, 1)?;
+    let qa = r.usize_min("system.qa", None, 1)?;
+    let qs = r.usize_min("system.qs", None, 1)?;
+    let a = mat(
+        r,
+        "system.A",
+        n,
+        n,
+        &format!("n x n = {n} x {n}, row-major"),
+    )?;
+    let b = mat(
+        r,
+        "system.B",
+        n,
+        m,
+        &format!("n x m = {n} x {m}, row-major"),
+    )?;
+    let c_mat = mat(
+        r,
+        "system.C",
+        p,
+        n,
+        &format!("p x n = {p} x {n}, row-major"),
+    )?;
+    let e = mat(
+        r,
+        "system.E",
+        n,
+        qa,
+        &format!("n x qa = {n} x {qa}, row-major"),
+    )?;
+    let f = mat(
+        r,
+        "system.F",
+        p,
+        qs,
+        &format!("p x qs = {p} x {qs}, row-major"),
+    )?;
+    Ok(System {
+        n,
+        m,
+        p,
+        qa,
+        qs,
+        a,
+        b,
+        c_mat,
+        e,
+        f,
+    })
+}
+
+/// Checks that F has full column rank and E is in the range of B; returns
+/// M1 = -(F^T F)^-1 F^T and B^+ E.
+fn check_system(sys: &System) -> Result<(DMatrix<f64>, DMatrix<f64>), ParamError> {
+    let (n, p, qs) = (sys.n, sys.p, sys.qs);
+    let (b, e, f) = (&sys.b, &sys.e, &sys.f);
+    if qs > p || linalg::rank(f) < qs {
+        return Err(err(
+            "system.F",
+            format!(
+                "has rank {} but must have full column rank qs = {qs} (M1 = -(F^T F)^-1 F^T needs it)",
+                linalg::rank(f)
+            ),
+        ));
+    }
+    let ftf = f.transpose() * f;
+    let m1 = -(ftf.try_inverse().expect("full column rank checked") * f.transpose());
+    let b_pinv = linalg::pinv(b);
+    let resid = (DMatrix::identity(n, n) - b * &b_pinv) * e;
+    if resid.amax() > 1e-9 * e.amax().max(1.0) {
+        return Err(err(
+            "system.E",
+            format!(
+                "is not in the range of B: |(I - B B^+) E| = {:.3e}; the fault-tolerant term -B^+ E f_a needs (I - B B^+) E = 0",
+                resid.amax()
+            ),
+        ));
+    }
+    let b_pinv_e = &b_pinv * e;
+    Ok((m1, b_pinv_e))
+}
+
+/// The followers' graph, checked.
+struct Topology {
+    nf: usize,
+    adjacency: DMatrix<f64>,
+    pinning: Vec<f64>,
+    l_s: DMatrix<f64>,
+}
+
+/// `topology.*`: the graph (adjacency or Laplacian) and the pinning gains,
+/// checked, and L_s = L + diag(g).
+fn read_topology(r: &Reader) -> Result<Topology, ParamError> {
+    let nf = r.usize_min("topology.followers", None, 1)?;
+    let adjacency = read_adjacency(r, nf)?;
+    check_adjacency(r, &adjacency, nf)?;
+    let pinning = read_pinning(r, &adjacency, nf)?;
+    let mut l_s = -adjacency.clone();
+    for i in 0..nf {
+        l_s[(i, i)] = adjacency.row(i).sum() + pinning[i];
+    }
+    Ok(Topology {
+        nf,
+        adjacency,
+        pinning,
+        l_s,
+    })
+}
+
+/// `topology.adjacency` or `topology.laplacian` (exactly one), as an adjacency.
+fn read_adjacency(r: &Reader, nf: usize) -> Result<DMatrix<f64>, ParamError> {
+    let nn = format!("followers x followers = {nf} x {nf}, row-major");
+    match (r.has("topology.adjacency"), r.has("topology.laplacian")) {
+        (true, true) => Err(err(
+            "topology.laplacian",
+            "and topology.adjacency are both given; give one".into(),
+        )),
+        (false, false) => Err(err(
+            "topology.adjacency",
+            "is missing; give topology.adjacency or topology.laplacian".into(),
+        )),
+        (true, false) => {
+            let adj = mat(r, "topology.adjacency", nf, nf, &nn)?;
+            for i in 0..nf {
+                if adj[(i, i)] != 0.0 {
+                    return Err(err(
+                        "topology.adjacency",
+                        format!(
+                            "diagonal entry ({i}, {i}) is {}; expected 0 (no self-loops)",
+                            adj[(i, i)]
+                        ),
+                    ));
+                }
+            }
+            Ok(adj)
+        }
+        (false, true) => {
+            let lap = mat(r, "topology.laplacian", nf, nf, &nn)?;
+            let mut adj = -lap.clone();
+            for i in 0..nf {
+                adj[(i, i)] = 0.0;
+                let row: f64 = lap.row(i).sum();
+                if row.abs() > 1e-9 * lap.amax().max(1.0) {
+                    return Err(err(
+                        "topology.laplacian",
+                        format!("row {i} sums to {row}; a Laplacian's rows sum to 0"),
+                    ));
+                }
+            }
+            Ok(adj)
+        }
+    }
+}
+
+/// The graph is undirected (Assumption 4) with weights >= 0.
+fn check_adjacency(r: &Reader, adjacency: &DMatrix<f64>, nf: usize) -> Result<(), ParamError> {
+    let topo_name = if r.has("topology.laplacian") {
+        "topology.laplacian"
+    } else {
+        "topology.adjacency"
+    };
+    if linalg::asymmetry(adjacency) > 0.0 {
+        return Err(err(
+            topo_name,
+            format!(
+                "is not symmetric (largest |a_ij - a_ji| = {}); the topology must be undirected (Assumption 4)",
+                linalg::asymmetry(adjacency)
+            ),
+        ));
+    }
+    if let Some(((i, j), v)) = adjacency
+        .iter()
+        .enumerate()
+        .map(|(k, v)| ((k % nf, k / nf), *v))
+        .find(|(_, v)| *v < 0.0)
+    {
+        return Err(err(
+            topo_name,
+            format!(
+                "edge weight a_{}{} = {v} is negative; weights must be >= 0",
+                i + 1,
+                j + 1
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `topology.pinning`: gains >= 0 that reach every follower from the leader.
+fn read_pinning(r: &Reader, adjacency: &DMatrix<f64>, nf: usize) -> Result<Vec<f64>, ParamError> {
+    let pinning = r.f64_array("topology.pinning", (nf, "one gain g_i per follower"))?;
+    if let Some((i, g)) = pinning.iter().enumerate().find(|(_, g)| **g < 0.0) {
+        return Err(err(
+            "topology.pinning",
+            format!("g_{} = {g} is negative; pinning gains are >= 0", i + 1),
+        ));
+    }
+    let unreachable = linalg::unreachable_followers(adjacency, &pinning);
+    if !unreachable.is_empty() {
+        let names: Vec<String> = unreachable
+            .iter()
+            .map(|i| format!("follower_{}", i + 1))
+            .collect();
+        return Err(err(
+            "topology.pinning",
+            format!(
+                "leaves {} unreachable from the leader; every follower needs a path from a pinned follower",
+                names.join(", ")
+            ),
+        ));
+    }
+    Ok(pinning)
+}
+
+/// The controller and observer gains.
+struct Gains {
+    k_gain: DMatrix<f64>,
+    l_obs: DMatrix<f64>,
+    h_gain: DMatrix<f64>,
+    m2: DMatrix<f64>,
+    /// The name the observer's gains were given under (for messages).
+    lbar_name: &'static str,
+}
+
+/// `gains.K` and either `gains.Lbar` or `gains.L`, `gains.H`, `gains.M2`.
+fn read_gains(r: &Reader, sys: &System) -> Result<Gains, ParamError> {
+    let (n, m, p, qa, qs) = (sys.n, sys.m, sys.p, sys.qa, sys.qs);
+    let k_gain = mat(r, "gains.K", m, n, &format!("m x n = {m} x {n}, row-major"))?;
+    let (l_obs, h_gain, m2) = if r.has("gains.Lbar") {
+        for k in ["gains.L", "gains.H", "gains.M2"] {
+            if r.has(k) {
+                return Err(err(
+                    k,
+                    "and gains.Lbar are both given; give Lbar or L, H, M2".into(),
+                ));
+            }
+        }
+        let rows = n + qa + qs;
+        let lbar = mat(
+            r,
+            "gains.Lbar",
+            rows,
+            p,
+            &format!("(n + qa + qs) x p = {rows} x {p}, rows L, H, M2, row-major"),
+        )?;
+        (
+            lbar.rows(0, n).into_owned(),
+            lbar.rows(n, qa).into_owned(),
+            lbar.rows(n + qa, qs).into_owned(),
+        )
+    } else {
+        (
+            mat(r, "gains.L", n, p, &format!("n x p = {n} x {p}"))?,
+            mat(r, "gains.H", qa, p, &format!("qa x p = {qa} x {p}"))?,
+            mat(r, "gains.M2", qs, p, &format!("qs x p = {qs} x {p}"))?,
+        )
+    };
+    let lbar_name = if r.has("gains.Lbar") {
+        "gains.Lbar"
+    } else {
+        "gains.L"
+    };
+    Ok(Gains {
+        k_gain,
+        l_obs,
+        h_gain,
+        m2,
+        lbar_name,
+    })
+}
+
+/// Checks that (Abar, Cbar), the pair eq. (31) needs, is observable; returns
+/// rho(Abar - Lbar Cbar).
+fn observer_radius(sys: &System, m1: &DMatrix<f64>, gains: &Gains) -> Result<f64, ParamError> {
+    let (n, p, qa, qs) = (sys.n, sys.p, sys.qa, sys.qs);
+    let abar_m = abar(&sys.a, &sys.c_mat, &sys.e, m1);
+    let cbar_m = cbar(&sys.c_mat, &sys.f, qa);
+    let dim = n + qa + qs;
+    let orank = linalg::observability_rank(&abar_m, &cbar_m);
+    if orank < dim {
+        return Err(err(
+            "system.C",
+            format!(
+                "(Abar, Cbar) of eq. (31) is not observable: rank {orank} of {dim}; state and faults cannot all be estimated (check C, F and E)"
+            ),
+        ));
+    }
+    let mut lbar = DMatrix::zeros(dim, p);
+    lbar.rows_mut(0, n).copy_from(&gains.l_obs);
+    lbar.rows_mut(n, qa).copy_from(&gains.h_gain);
+    lbar.rows_mut(n + qa, qs).copy_from(&gains.m2);
+    Ok(linalg::spectral_radius(&(&abar_m - &lbar * &cbar_m)))
+}
+
+/// `network.*`: tau_bar, the seed, and the sensor and actuator channels.
+fn read_network(r: &Reader) -> Result<NetworkParams, ParamError> {
+    let tau_bar_i = r.i64_opt("network.tau_bar")?.unwrap_or(1);
+    if tau_bar_i < 1 {
+        return Err(err(
+            "network.tau_bar",
+            format!("value {tau_bar_i} must be >= 1 (delays are integers >= 1, Assumption 3)"),
+        ));
+    }
+    if tau_bar_i > 1000 {
+        return Err(err(
+            "network.tau_bar",
+            format!("value {tau_bar_i} is too large; expected <= 1000"),
+        ));
+    }
+    let tau_bar = tau_bar_i as u32;
+    let seed_i = r.i64_opt("network.seed")?.unwrap_or(1);
+    if seed_i < 0 {
+        return Err(err("network.seed", format!("value {seed_i} must be >= 0")));
+    }
+    let shared = read_channel(r, "network", None, tau_bar)?;
+    let sensor = read_channel(r, "network.sensor", Some(&shared), tau_bar)?;
+    let actuator = read_channel(r, "network.actuator", Some(&shared), tau_bar)?;
+    Ok(NetworkParams {
+        tau_bar,
+        seed: seed_i as u64,
+        sensor,
+        actuator,
+    })
+}
+
+/// `control.*`: the options of the control law (the one place they are read).
+fn read_control(r: &Reader) -> Result<ControlOptions, ParamError> {
+    Ok(ControlOptions {
+        feedforward: r.bool("control.feedforward", false)?,
+        prediction: r.bool("control.prediction", true)?,
+        delay_compensation: r.bool("control.delay_compensation", true)?,
+        ftc: r.bool("control.ftc", true)?,
+    })
+}
+
+/// The coupling gain c and the loop's radii: without the network
+/// (consensus) and with it (docs/model.md, "Stability of the networked
+/// loop"); with the loop and the delay pairs `check_radii` needs.
+fn loop_model(
+    sys: &System,
+    gains: &Gains,
+    topo: &Topology,
+    network: &NetworkParams,
+    control: &ControlOptions,
+    coupling_mode: CouplingMode,
+    rho_obs: f64,
+) -> (f64, Radii, NetLoop, Vec<DelayPair>) {
+    let a = &sys.a;
+    let bk = &sys.b * &gains.k_gain;
+    let eigs = unique_eigs(&topo.l_s);
+    let net_loop = NetLoop::new(
+        a,
+        &sys.b,
+        &gains.k_gain,
+        &topo.adjacency,
+        &topo.pinning,
+        network.tau_bar,
+        control.prediction,
+        control.delay_compensation,
+    );
+    let pairs = netloop::pairs_of(network);
+    let (coupling, loop_radius, worst_pair) = match coupling_mode {
+        CouplingMode::Auto => net_loop.best_coupling(&pairs),
+        CouplingMode::Fixed(c) => {
+            let (r, d) = net_loop.worst(c, &pairs);
+            (c, r, d)
+        }
+    };
+    let radii = Radii {
+        observer: rho_obs,
+        controller: linalg::spectral_radius(&(a - &bk)),
+        consensus: consensus_radius(a, &bk, &eigs, coupling),
+        consensus_c1: consensus_radius(a, &bk, &eigs, 1.0),
+        network: loop_radius.max(rho_obs),
+        network_loop: loop_radius,
+        network_pair: worst_pair,
+    };
+    (coupling, radii, net_loop, pairs)
+}
+
+/// Per-agent initial states.
+type InitialStates = (Vec<DVector<f64>>, Vec<DVector<f64>>, Vec<DVector<f64>>);
+
+/// `initial.x` (required), `initial.x_hat` and `initial.f_a_hat` (zero by default).
+fn read_initial(
+    r: &Reader,
+    n: usize,
+    qa: usize,
+    agents: usize,
+) -> Result<InitialStates, ParamError> {
+    let per_agent =
+        |name: &str, w: usize, what: &str| -> Result<Option<Vec<DVector<f64>>>, ParamError> {
+            Ok(r.f64_array_opt(
+                name,
+                Some((
+                    agents * w,
+                    &format!("(followers + 1) x {what} = {agents} x {w}, row-major, leader first"),
+                )),
+            )?
+            .map(|v| v.chunks(w).map(DVector::from_column_slice).collect()))
+        };
+    let x0 = per_agent("initial.x", n, "n")?.ok_or_else(|| {
+        err(
+            "initial.x",
+            format!(
+                "is missing; expected {} numbers (followers + 1) x n, leader first",
+                agents * n
+            ),
+        )
+    })?;
+    let x_hat0 =
+        per_agent("initial.x_hat", n, "n")?.unwrap_or_else(|| vec![DVector::zeros(n); agents]);
+    let f_a_hat0 =
+        per_agent("initial.f_a_hat", qa, "qa")?.unwrap_or_else(|| vec![DVector::zeros(qa); agents]);
+    Ok((x0, x_hat0, f_a_hat0))
+}
+
+/// `settle_step`: where the "after settling" metrics start, < steps.
+fn read_settle_step(r: &Reader, steps: u64) -> Result<u64, ParamError> {
+    let settle_default = steps.saturating_sub(50).min(steps * 5 / 6);
+    let settle_step = r.usize_min("settle_step", Some(settle_default as usize), 0)? as u64;
+    if settle_step >= steps {
+        return Err(err(
+            "settle_step",
+            format!("value {settle_step} must be < steps ({steps})"),
+        ));
+    }
+    Ok(settle_step)
+}
+
 impl Scenario {
     /// Loads a scenario file, with `-p` overrides applied over every section.
     pub fn load(path: &Path, overrides: &ParamMap) -> Result<Scenario, ParamError> {
@@ -818,397 +1303,68 @@ impl Scenario {
         map: &ParamMap,
     ) -> Result<(Scenario, std::collections::BTreeSet<String>), ParamError> {
         let r = Reader::new(map);
-        for p in RUNTIME_PARAMS {
-            r.allow(p);
-        }
-        // `resume.*`: the state a respawned node continues from (given by the launcher).
-        for k in map.keys().filter(|k| k.starts_with("resume.")) {
-            r.allow(k);
-        }
-        let name = r.string_opt("name")?.unwrap_or("scenario").to_string();
-        r.allow("description");
-        let steps = r.usize_min("steps", Some(300), 1)? as u64;
-        let sample_time = r.f64("sample_time", 0.01)?;
-        if sample_time <= 0.0 {
-            return Err(err(
-                "sample_time",
-                format!("value {sample_time} must be > 0 (seconds per step)"),
-            ));
-        }
-        let allow_unstable = r.bool("allow_unstable", false)?;
-
-        // System (eq. 3).
-        let n = r.usize_min("system.n", None, 1)?;
-        let m = r.usize_min("system.m", None, 1)?;
-        let p = r.usize_min("system.p", None, 1)?;
-        let qa = r.usize_min("system.qa", None, 1)?;
-        let qs = r.usize_min("system.qs", None, 1)?;
-        let a = mat(
-            &r,
-            "system.A",
-            n,
-            n,
-            &format!("n x n = {n} x {n}, row-major"),
-        )?;
-        let b = mat(
-            &r,
-            "system.B",
-            n,
-            m,
-            &format!("n x m = {n} x {m}, row-major"),
-        )?;
-        let c_mat = mat(
-            &r,
-            "system.C",
-            p,
-            n,
-            &format!("p x n = {p} x {n}, row-major"),
-        )?;
-        let e = mat(
-            &r,
-            "system.E",
-            n,
-            qa,
-            &format!("n x qa = {n} x {qa}, row-major"),
-        )?;
-        let f = mat(
-            &r,
-            "system.F",
-            p,
-            qs,
-            &format!("p x qs = {p} x {qs}, row-major"),
-        )?;
-        if qs > p || linalg::rank(&f) < qs {
-            return Err(err(
-                "system.F",
-                format!(
-                    "has rank {} but must have full column rank qs = {qs} (M1 = -(F^T F)^-1 F^T needs it)",
-                    linalg::rank(&f)
-                ),
-            ));
-        }
-        let ftf = f.transpose() * &f;
-        let m1 = -(ftf.try_inverse().expect("full column rank checked") * f.transpose());
-        let b_pinv = linalg::pinv(&b);
-        let resid = (DMatrix::identity(n, n) - &b * &b_pinv) * &e;
-        if resid.amax() > 1e-9 * e.amax().max(1.0) {
-            return Err(err(
-                "system.E",
-                format!(
-                    "is not in the range of B: |(I - B B^+) E| = {:.3e}; the fault-tolerant term -B^+ E f_a needs (I - B B^+) E = 0",
-                    resid.amax()
-                ),
-            ));
-        }
-        let b_pinv_e = &b_pinv * &e;
-
-        // Topology.
-        let nf = r.usize_min("topology.followers", None, 1)?;
-        let nn = format!("followers x followers = {nf} x {nf}, row-major");
-        let adjacency = match (r.has("topology.adjacency"), r.has("topology.laplacian")) {
-            (true, true) => {
-                return Err(err(
-                    "topology.laplacian",
-                    "and topology.adjacency are both given; give one".into(),
-                ))
-            }
-            (false, false) => {
-                return Err(err(
-                    "topology.adjacency",
-                    "is missing; give topology.adjacency or topology.laplacian".into(),
-                ))
-            }
-            (true, false) => {
-                let adj = mat(&r, "topology.adjacency", nf, nf, &nn)?;
-                for i in 0..nf {
-                    if adj[(i, i)] != 0.0 {
-                        return Err(err(
-                            "topology.adjacency",
-                            format!(
-                                "diagonal entry ({i}, {i}) is {}; expected 0 (no self-loops)",
-                                adj[(i, i)]
-                            ),
-                        ));
-                    }
-                }
-                adj
-            }
-            (false, true) => {
-                let lap = mat(&r, "topology.laplacian", nf, nf, &nn)?;
-                let mut adj = -lap.clone();
-                for i in 0..nf {
-                    adj[(i, i)] = 0.0;
-                    let row: f64 = lap.row(i).sum();
-                    if row.abs() > 1e-9 * lap.amax().max(1.0) {
-                        return Err(err(
-                            "topology.laplacian",
-                            format!("row {i} sums to {row}; a Laplacian's rows sum to 0"),
-                        ));
-                    }
-                }
-                adj
-            }
-        };
-        let topo_name = if r.has("topology.laplacian") {
-            "topology.laplacian"
-        } else {
-            "topology.adjacency"
-        };
-        if linalg::asymmetry(&adjacency) > 0.0 {
-            return Err(err(
-                topo_name,
-                format!(
-                    "is not symmetric (largest |a_ij - a_ji| = {}); the topology must be undirected (Assumption 4)",
-                    linalg::asymmetry(&adjacency)
-                ),
-            ));
-        }
-        if let Some(((i, j), v)) = adjacency
-            .iter()
-            .enumerate()
-            .map(|(k, v)| ((k % nf, k / nf), *v))
-            .find(|(_, v)| *v < 0.0)
-        {
-            return Err(err(
-                topo_name,
-                format!(
-                    "edge weight a_{}{} = {v} is negative; weights must be >= 0",
-                    i + 1,
-                    j + 1
-                ),
-            ));
-        }
-        let pinning = r.f64_array("topology.pinning", (nf, "one gain g_i per follower"))?;
-        if let Some((i, g)) = pinning.iter().enumerate().find(|(_, g)| **g < 0.0) {
-            return Err(err(
-                "topology.pinning",
-                format!("g_{} = {g} is negative; pinning gains are >= 0", i + 1),
-            ));
-        }
-        let unreachable = linalg::unreachable_followers(&adjacency, &pinning);
-        if !unreachable.is_empty() {
-            let names: Vec<String> = unreachable
-                .iter()
-                .map(|i| format!("follower_{}", i + 1))
-                .collect();
-            return Err(err(
-                "topology.pinning",
-                format!(
-                    "leaves {} unreachable from the leader; every follower needs a path from a pinned follower",
-                    names.join(", ")
-                ),
-            ));
-        }
-        let mut l_s = -adjacency.clone();
-        for i in 0..nf {
-            l_s[(i, i)] = adjacency.row(i).sum() + pinning[i];
-        }
-
-        // Gains.
-        let k_gain = mat(
-            &r,
-            "gains.K",
-            m,
-            n,
-            &format!("m x n = {m} x {n}, row-major"),
-        )?;
-        let (l_obs, h_gain, m2) = if r.has("gains.Lbar") {
-            for k in ["gains.L", "gains.H", "gains.M2"] {
-                if r.has(k) {
-                    return Err(err(
-                        k,
-                        "and gains.Lbar are both given; give Lbar or L, H, M2".into(),
-                    ));
-                }
-            }
-            let rows = n + qa + qs;
-            let lbar = mat(
-                &r,
-                "gains.Lbar",
-                rows,
-                p,
-                &format!("(n + qa + qs) x p = {rows} x {p}, rows L, H, M2, row-major"),
-            )?;
-            (
-                lbar.rows(0, n).into_owned(),
-                lbar.rows(n, qa).into_owned(),
-                lbar.rows(n + qa, qs).into_owned(),
-            )
-        } else {
-            (
-                mat(&r, "gains.L", n, p, &format!("n x p = {n} x {p}"))?,
-                mat(&r, "gains.H", qa, p, &format!("qa x p = {qa} x {p}"))?,
-                mat(&r, "gains.M2", qs, p, &format!("qs x p = {qs} x {p}"))?,
-            )
-        };
-        let lbar_name = if r.has("gains.Lbar") {
-            "gains.Lbar"
-        } else {
-            "gains.L"
-        };
-
-        // Observability of (Abar, Cbar), the pair eq. (31) needs.
-        let abar_m = abar(&a, &c_mat, &e, &m1);
-        let cbar_m = cbar(&c_mat, &f, qa);
-        let dim = n + qa + qs;
-        let orank = linalg::observability_rank(&abar_m, &cbar_m);
-        if orank < dim {
-            return Err(err(
-                "system.C",
-                format!(
-                    "(Abar, Cbar) of eq. (31) is not observable: rank {orank} of {dim}; state and faults cannot all be estimated (check C, F and E)"
-                ),
-            ));
-        }
-        let mut lbar = DMatrix::zeros(dim, p);
-        lbar.rows_mut(0, n).copy_from(&l_obs);
-        lbar.rows_mut(n, qa).copy_from(&h_gain);
-        lbar.rows_mut(n + qa, qs).copy_from(&m2);
-        let rho_obs = linalg::spectral_radius(&(&abar_m - &lbar * &cbar_m));
-        let bk = &b * &k_gain;
-        let rho_ctl = linalg::spectral_radius(&(&a - &bk));
-        let eigs = unique_eigs(&l_s);
+        let run = read_run(&r, map)?;
+        let sys = read_system(&r)?;
+        let (m1, b_pinv_e) = check_system(&sys)?;
+        let topo = read_topology(&r)?;
+        let gains = read_gains(&r, &sys)?;
+        let rho_obs = observer_radius(&sys, &m1, &gains)?;
         // Trigger, network, control options.
         let trigger0 = read_trigger(&r, None)?;
-        let tau_bar_i = r.i64_opt("network.tau_bar")?.unwrap_or(1);
-        if tau_bar_i < 1 {
-            return Err(err(
-                "network.tau_bar",
-                format!("value {tau_bar_i} must be >= 1 (delays are integers >= 1, Assumption 3)"),
-            ));
-        }
-        if tau_bar_i > 1000 {
-            return Err(err(
-                "network.tau_bar",
-                format!("value {tau_bar_i} is too large; expected <= 1000"),
-            ));
-        }
-        let tau_bar = tau_bar_i as u32;
-        let seed_i = r.i64_opt("network.seed")?.unwrap_or(1);
-        if seed_i < 0 {
-            return Err(err("network.seed", format!("value {seed_i} must be >= 0")));
-        }
-        let shared = read_channel(&r, "network", None, tau_bar)?;
-        let sensor = read_channel(&r, "network.sensor", Some(&shared), tau_bar)?;
-        let actuator = read_channel(&r, "network.actuator", Some(&shared), tau_bar)?;
-        let network = NetworkParams {
-            tau_bar,
-            seed: seed_i as u64,
-            sensor,
-            actuator,
-        };
-        let control = ControlOptions {
-            feedforward: r.bool("control.feedforward", false)?,
-            prediction: r.bool("control.prediction", true)?,
-            delay_compensation: r.bool("control.delay_compensation", true)?,
-            ftc: r.bool("control.ftc", true)?,
-        };
-
-        // The coupling gain c and the loop's radii: without the network
-        // (consensus) and with it (docs/model.md, "Stability of the
-        // networked loop").
+        let network = read_network(&r)?;
+        let control = read_control(&r)?;
         let coupling_mode = read_coupling_mode(&r)?;
-        let net_loop = NetLoop::new(
-            &a,
-            &b,
-            &k_gain,
-            &adjacency,
-            &pinning,
-            network.tau_bar,
-            control.prediction,
-            control.delay_compensation,
+        let (coupling, radii, net_loop, pairs) = loop_model(
+            &sys,
+            &gains,
+            &topo,
+            &network,
+            &control,
+            coupling_mode,
+            rho_obs,
         );
-        let pairs = netloop::pairs_of(&network);
-        let (coupling, loop_radius, worst_pair) = match coupling_mode {
-            CouplingMode::Auto => net_loop.best_coupling(&pairs),
-            CouplingMode::Fixed(c) => {
-                let (r, d) = net_loop.worst(c, &pairs);
-                (c, r, d)
-            }
-        };
-        let rho_cons = consensus_radius(&a, &bk, &eigs, coupling);
-        let rho_c1 = consensus_radius(&a, &bk, &eigs, 1.0);
-        let radii = Radii {
-            observer: rho_obs,
-            controller: rho_ctl,
-            consensus: rho_cons,
-            consensus_c1: rho_c1,
-            network: loop_radius.max(rho_obs),
-            network_loop: loop_radius,
-            network_pair: worst_pair,
-        };
-        if !allow_unstable {
-            check_radii(&radii, coupling, lbar_name, &net_loop, &pairs)?;
+        if !run.allow_unstable {
+            check_radii(&radii, coupling, gains.lbar_name, &net_loop, &pairs)?;
         }
 
         let dims = Dims {
-            n,
-            m,
-            p,
-            qa,
-            qs,
-            followers: nf,
+            n: sys.n,
+            m: sys.m,
+            p: sys.p,
+            qa: sys.qa,
+            qs: sys.qs,
+            followers: topo.nf,
         };
-        let agents = nf + 1;
-        let per_agent = |name: &str,
-                         w: usize,
-                         what: &str|
-         -> Result<Option<Vec<DVector<f64>>>, ParamError> {
-            Ok(r.f64_array_opt(
-                name,
-                Some((
-                    agents * w,
-                    &format!("(followers + 1) x {what} = {agents} x {w}, row-major, leader first"),
-                )),
-            )?
-            .map(|v| v.chunks(w).map(DVector::from_column_slice).collect()))
-        };
-        let x0 = per_agent("initial.x", n, "n")?.ok_or_else(|| {
-            err(
-                "initial.x",
-                format!(
-                    "is missing; expected {} numbers (followers + 1) x n, leader first",
-                    agents * n
-                ),
-            )
-        })?;
-        let x_hat0 =
-            per_agent("initial.x_hat", n, "n")?.unwrap_or_else(|| vec![DVector::zeros(n); agents]);
-        let f_a_hat0 = per_agent("initial.f_a_hat", qa, "qa")?
-            .unwrap_or_else(|| vec![DVector::zeros(qa); agents]);
-
+        let agents = topo.nf + 1;
+        let (x0, x_hat0, f_a_hat0) = read_initial(&r, sys.n, sys.qa, agents)?;
         let mut faults = Vec::new();
         for fname in r.children("faults") {
             faults.push(read_fault(&r, &fname, &dims)?);
         }
-        let settle_default = steps.saturating_sub(50).min(steps * 5 / 6);
-        let settle_step = r.usize_min("settle_step", Some(settle_default as usize), 0)? as u64;
-        if settle_step >= steps {
-            return Err(err(
-                "settle_step",
-                format!("value {settle_step} must be < steps ({steps})"),
-            ));
-        }
+        let settle_step = read_settle_step(&r, run.steps)?;
         r.finish()?;
         let known = r.known_names();
+        let System {
+            a, b, c_mat, e, f, ..
+        } = sys;
         Ok((
             Scenario {
-                name,
+                name: run.name,
                 dims,
                 a,
                 b,
                 c_mat,
                 e,
                 f,
-                k_gain,
-                l_obs,
-                h_gain,
+                k_gain: gains.k_gain,
+                l_obs: gains.l_obs,
+                h_gain: gains.h_gain,
                 m1,
-                m2,
+                m2: gains.m2,
                 b_pinv_e,
-                adjacency,
-                pinning,
-                l_s,
+                adjacency: topo.adjacency,
+                pinning: topo.pinning,
+                l_s: topo.l_s,
                 coupling_mode,
                 coupling,
                 trigger: vec![trigger0; agents],
@@ -1218,10 +1374,10 @@ impl Scenario {
                 x0,
                 x_hat0,
                 f_a_hat0,
-                steps,
+                steps: run.steps,
                 settle_step,
-                sample_time,
-                allow_unstable,
+                sample_time: run.sample_time,
+                allow_unstable: run.allow_unstable,
                 radii,
             },
             known,
