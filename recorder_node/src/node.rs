@@ -128,37 +128,12 @@ async fn run_recorder(
     setup: NodeSetup,
     mut stop: watch::Receiver<bool>,
 ) -> Result<(), String> {
-    let dir =
-        match setup.params.get("output_dir") {
-            Some(ParamValue::String(s)) if !s.is_empty() => std::path::PathBuf::from(s),
-            _ => return Err(
-                "parameter 'output_dir' is missing; give the bag directory (-p output_dir:=DIR)"
-                    .into(),
-            ),
-        };
-    let mut wanted: BTreeSet<String> = match setup.params.get("record_topics") {
-        Some(ParamValue::StringArray(v)) => v.iter().cloned().collect(),
-        Some(ParamValue::String(s)) if !s.is_empty() => BTreeSet::from([s.clone()]),
-        _ => BTreeSet::new(),
-    };
-    let regex = match setup.params.get("record_regex") {
-        Some(ParamValue::String(s)) if !s.is_empty() => {
-            Some(regex::Regex::new(s).map_err(|e| {
-                format!("parameter 'record_regex': '{s}' is not a regular expression: {e}")
-            })?)
-        }
-        _ => None,
-    };
-    if wanted.is_empty() && regex.is_none() {
-        wanted = suite_topics(setup.scenario.dims.agents())
-            .into_iter()
-            .collect();
-    }
-    let segment_ns = match setup.params.get("segment_ms") {
-        Some(ParamValue::Integer(i)) if *i > 0 => *i as u64 * 1_000_000,
-        Some(ParamValue::Double(d)) if *d > 0.0 => (*d * 1e6) as u64,
-        _ => 1_000_000_000,
-    };
+    let RecordOptions {
+        dir,
+        wanted,
+        regex,
+        segment_ns,
+    } = read_options(&setup)?;
     let mut bag = BagWriter::create(&dir, segment_ns)?;
     let resumed_until = bag.resumed_until();
     let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
@@ -174,32 +149,14 @@ async fn run_recorder(
     let mut diag = tokio::time::interval(Duration::from_millis(1000));
     // The suite's topics are known: read them from the start (before their
     // writers exist), so nothing published after READY can be missed.
-    for name in wanted.clone() {
-        if let Some((ros_type, qos)) = suite_topic(&name) {
-            // In a container the suite's messages come through the bus.
-            let via_bus = if ftc_rosnode::bus::enabled() {
-                bus_stream(&name, &ros_type)
-            } else {
-                None
-            };
-            match via_bus {
-                Some(st) => streams.push(st),
-                None => streams.push(raw_stream(
-                    &dp,
-                    &subscriber,
-                    &name,
-                    &dds_type_of_ros(&ros_type),
-                    qos,
-                )?),
-            }
-            bag.add_topic(TopicInfo {
-                name: name.clone(),
-                ros_type,
-                qos,
-            });
-            subscribed.insert(name);
-        }
-    }
+    subscribe_suite_topics(
+        &dp,
+        &subscriber,
+        &wanted,
+        &mut streams,
+        &mut bag,
+        &mut subscribed,
+    )?;
     let mut announced_ready = false;
     let mut stopping: Option<tokio::time::Instant> = None;
     let mut last_message = tokio::time::Instant::now();
@@ -221,30 +178,7 @@ async fn run_recorder(
                 }
             },
             _ = discovery.tick() => {
-                for t in dp.discovered_topics() {
-                    let data = &t.topic_data;
-                    let (Some(name), Some(ty)) = (ros_topic_of_dds(&data.name), ros_type_of_dds(&data.type_name)) else { continue };
-                    if subscribed.contains(&name) {
-                        continue;
-                    }
-                    let want = wanted.contains(&name) || regex.as_ref().is_some_and(|r| r.is_match(&name));
-                    if !want {
-                        continue;
-                    }
-                    // A ros2-client node outside the suite may read /clock typed builtin_interfaces/Time: record the ROS one.
-                    if name == topics::CLOCK && ty != "rosgraph_msgs/msg/Clock" {
-                        continue;
-                    }
-                    let reliable = matches!(data.reliability, Some(Reliability::Reliable { .. }));
-                    let tl = matches!(data.durability, Some(Durability::TransientLocal));
-                    let qos = QosProfileInfo { reliable, transient_local: tl, depth: 64 };
-                    match raw_stream(&dp, &subscriber, &name, &data.type_name, qos) {
-                        Ok(s) => streams.push(s),
-                        Err(e) => { log::warn!("{e}"); continue; }
-                    }
-                    bag.add_topic(TopicInfo { name: name.clone(), ros_type: ty, qos });
-                    subscribed.insert(name);
-                }
+                subscribe_discovered(&dp, &subscriber, &wanted, regex.as_ref(), &mut streams, &mut bag, &mut subscribed);
                 // Ready once every requested suite topic has a reader (regex-only: at once).
                 if !announced_ready && (wanted.iter().all(|t| subscribed.contains(t)) || wanted.is_empty()) {
                     announced_ready = true;
@@ -281,6 +215,147 @@ async fn run_recorder(
         ),
     );
     Ok(())
+}
+
+/// What the recorder records, and where.
+struct RecordOptions {
+    dir: std::path::PathBuf,
+    /// Topics recorded by name (the suite's by default).
+    wanted: BTreeSet<String>,
+    regex: Option<regex::Regex>,
+    segment_ns: u64,
+}
+
+/// `output_dir`, `record_topics`, `record_regex` and `segment_ms`.
+fn read_options(setup: &NodeSetup) -> Result<RecordOptions, String> {
+    let dir =
+        match setup.params.get("output_dir") {
+            Some(ParamValue::String(s)) if !s.is_empty() => std::path::PathBuf::from(s),
+            _ => return Err(
+                "parameter 'output_dir' is missing; give the bag directory (-p output_dir:=DIR)"
+                    .into(),
+            ),
+        };
+    let mut wanted: BTreeSet<String> = match setup.params.get("record_topics") {
+        Some(ParamValue::StringArray(v)) => v.iter().cloned().collect(),
+        Some(ParamValue::String(s)) if !s.is_empty() => BTreeSet::from([s.clone()]),
+        _ => BTreeSet::new(),
+    };
+    let regex = match setup.params.get("record_regex") {
+        Some(ParamValue::String(s)) if !s.is_empty() => {
+            Some(regex::Regex::new(s).map_err(|e| {
+                format!("parameter 'record_regex': '{s}' is not a regular expression: {e}")
+            })?)
+        }
+        _ => None,
+    };
+    if wanted.is_empty() && regex.is_none() {
+        wanted = suite_topics(setup.scenario.dims.agents())
+            .into_iter()
+            .collect();
+    }
+    let segment_ns = match setup.params.get("segment_ms") {
+        Some(ParamValue::Integer(i)) if *i > 0 => *i as u64 * 1_000_000,
+        Some(ParamValue::Double(d)) if *d > 0.0 => (*d * 1e6) as u64,
+        _ => 1_000_000_000,
+    };
+    Ok(RecordOptions {
+        dir,
+        wanted,
+        regex,
+        segment_ns,
+    })
+}
+
+/// Subscribes to the suite's topics among `wanted` (through the bus in a
+/// container), whether or not their writers exist yet.
+fn subscribe_suite_topics(
+    dp: &rustdds::DomainParticipant,
+    subscriber: &rustdds::Subscriber,
+    wanted: &BTreeSet<String>,
+    streams: &mut SelectAll<RawStream<'static>>,
+    bag: &mut BagWriter,
+    subscribed: &mut BTreeSet<String>,
+) -> Result<(), String> {
+    for name in wanted.clone() {
+        if let Some((ros_type, qos)) = suite_topic(&name) {
+            // In a container the suite's messages come through the bus.
+            let via_bus = if ftc_rosnode::bus::enabled() {
+                bus_stream(&name, &ros_type)
+            } else {
+                None
+            };
+            match via_bus {
+                Some(st) => streams.push(st),
+                None => streams.push(raw_stream(
+                    dp,
+                    subscriber,
+                    &name,
+                    &dds_type_of_ros(&ros_type),
+                    qos,
+                )?),
+            }
+            bag.add_topic(TopicInfo {
+                name: name.clone(),
+                ros_type,
+                qos,
+            });
+            subscribed.insert(name);
+        }
+    }
+    Ok(())
+}
+
+/// Subscribes to the discovered topics that are wanted and not yet read.
+fn subscribe_discovered(
+    dp: &rustdds::DomainParticipant,
+    subscriber: &rustdds::Subscriber,
+    wanted: &BTreeSet<String>,
+    regex: Option<&regex::Regex>,
+    streams: &mut SelectAll<RawStream<'static>>,
+    bag: &mut BagWriter,
+    subscribed: &mut BTreeSet<String>,
+) {
+    for t in dp.discovered_topics() {
+        let data = &t.topic_data;
+        let (Some(name), Some(ty)) = (
+            ros_topic_of_dds(&data.name),
+            ros_type_of_dds(&data.type_name),
+        ) else {
+            continue;
+        };
+        if subscribed.contains(&name) {
+            continue;
+        }
+        let want = wanted.contains(&name) || regex.is_some_and(|r| r.is_match(&name));
+        if !want {
+            continue;
+        }
+        // A ros2-client node outside the suite may read /clock typed builtin_interfaces/Time: record the ROS one.
+        if name == topics::CLOCK && ty != "rosgraph_msgs/msg/Clock" {
+            continue;
+        }
+        let reliable = matches!(data.reliability, Some(Reliability::Reliable { .. }));
+        let tl = matches!(data.durability, Some(Durability::TransientLocal));
+        let qos = QosProfileInfo {
+            reliable,
+            transient_local: tl,
+            depth: 64,
+        };
+        match raw_stream(dp, subscriber, &name, &data.type_name, qos) {
+            Ok(s) => streams.push(s),
+            Err(e) => {
+                log::warn!("{e}");
+                continue;
+            }
+        }
+        bag.add_topic(TopicInfo {
+            name: name.clone(),
+            ros_type: ty,
+            qos,
+        });
+        subscribed.insert(name);
+    }
 }
 
 /// `pkg/msg/Type` -> `pkg::msg::dds_::Type_`.
