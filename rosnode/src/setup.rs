@@ -108,43 +108,8 @@ impl NodeSetup {
     }
 
     pub fn from_ros_args(role: Role, args: &RosArgs) -> Result<NodeSetup, String> {
-        if args.params_files.is_empty() {
-            return Err("no scenario: give --ros-args --params-file SCENARIO.yaml".to_string());
-        }
-        let mut file = ParamFile::default();
-        for p in &args.params_files {
-            let f = ParamFile::load(p).map_err(|e| e.to_string())?;
-            file.sections.extend(f.sections);
-        }
-        let mut overrides = ParamMap::new();
-        for (k, v) in &args.params {
-            overrides.insert(k.clone(), v.clone());
-        }
-        // Which agent? `-p agent:=i`, else the namespace (/leader, /follower_i).
-        let agent =
-            match role {
-                Role::Netsim | Role::Recorder => None,
-                _ => {
-                    let from_param = match file_or_override(&file, &overrides, args, "agent") {
-                        Some(ParamValue::Integer(i)) if i >= 0 => Some(i as usize),
-                        Some(v) => {
-                            return Err(format!(
-                            "parameter 'agent': value {v} is not an agent id (0 = leader, 1..N)"
-                        ))
-                        }
-                        None => None,
-                    };
-                    let from_ns = args.namespace.as_deref().and_then(agent_from_namespace);
-                    match (from_param, from_ns) {
-                        (Some(a), _) => Some(a),
-                        (None, Some(a)) => Some(a),
-                        (None, None) => return Err(
-                            "which agent? give -p agent:=<i> or -r __ns:=/leader or /follower_<i>"
-                                .to_string(),
-                        ),
-                    }
-                }
-            };
+        let (file, overrides) = load_params(args)?;
+        let agent = agent_of(role, &file, &overrides, args)?;
         let namespace = args.namespace.clone().unwrap_or_else(|| match agent {
             Some(i) => agent_namespace(i),
             None => "/".to_string(),
@@ -159,87 +124,19 @@ impl NodeSetup {
             format!("{namespace}/{name}")
         };
         let scenario = Scenario::from_file(&file, &overrides).map_err(|e| e.to_string())?;
-        if let Some(a) = agent {
-            if a > scenario.dims.followers {
-                return Err(format!(
-                    "parameter 'agent': value {a} names no agent; the scenario has agents 0..={}",
-                    scenario.dims.followers
-                ));
-            }
-            if role == Role::Controller && a == 0 {
-                return Err("parameter 'agent': the leader (0) has no controller".to_string());
-            }
-        }
+        check_agent(role, agent, &scenario)?;
         let mut params = file.resolve(&fqn);
         for (k, v) in &overrides {
             params.insert(k.clone(), v.clone());
         }
-        let mode = match params.get("mode") {
-            None => Mode::Lockstep,
-            Some(ParamValue::String(s)) if s == "lockstep" => Mode::Lockstep,
-            Some(ParamValue::String(s)) if s == "realtime" => Mode::Realtime,
-            Some(v) => {
-                return Err(format!(
-                    "parameter 'mode': value {v} is not lockstep or realtime"
-                ))
-            }
-        };
-        let period_ms = match params.get("period_ms") {
-            None => scenario.sample_time * 1000.0,
-            Some(ParamValue::Double(d)) if *d > 0.0 && d.is_finite() => *d,
-            Some(ParamValue::Integer(i)) if *i > 0 => *i as f64,
-            Some(v) => {
-                return Err(format!(
-                    "parameter 'period_ms': value {v} must be a number > 0"
-                ))
-            }
-        };
-        let start_time_ns = match params.get("start_time_ns") {
-            None => None,
-            Some(ParamValue::Integer(i)) if *i > 0 => Some(*i as u64),
-            Some(v) => {
-                return Err(format!(
-                "parameter 'start_time_ns': value {v} must be an integer > 0 (ns since the epoch)"
-            ))
-            }
-        };
-        let use_sim_time = match params.get("use_sim_time") {
-            None => false,
-            Some(ParamValue::Bool(b)) => *b,
-            Some(v) => {
-                return Err(format!(
-                    "parameter 'use_sim_time': value {v} must be true or false"
-                ))
-            }
-        };
-        if let Some(v) = params.get("role") {
-            if *v != ParamValue::String(role.default_name().to_string()) {
-                return Err(format!(
-                    "parameter 'role': value {v} is not this node's role ({}); the binary decides \
-                     the role (agent_node, observer_node, ...): remove the parameter or set it to {}",
-                    role.default_name(),
-                    role.default_name()
-                ));
-            }
-        }
-        let diagnostics_period_ms = match params.get("diagnostics_period_ms") {
-            None => 1000,
-            Some(ParamValue::Integer(i)) if *i > 0 => *i as u64,
-            Some(v) => {
-                return Err(format!(
-                    "parameter 'diagnostics_period_ms': value {v} must be an integer > 0 (ms)"
-                ))
-            }
-        };
-        let start_delay_ms = match params.get("start_delay_ms") {
-            None => 0,
-            Some(ParamValue::Integer(i)) if *i >= 0 => *i as u64,
-            Some(v) => {
-                return Err(format!(
-                    "parameter 'start_delay_ms': value {v} must be an integer >= 0 (ms)"
-                ))
-            }
-        };
+        let RunOptions {
+            mode,
+            period_ms,
+            start_time_ns,
+            use_sim_time,
+            diagnostics_period_ms,
+            start_delay_ms,
+        } = read_run_options(role, &params, &scenario)?;
         Ok(NodeSetup {
             role,
             agent,
@@ -258,6 +155,162 @@ impl NodeSetup {
             start_delay_ms,
         })
     }
+}
+
+/// The parameter files (their sections in order) and the `-p` overrides.
+fn load_params(args: &RosArgs) -> Result<(ParamFile, ParamMap), String> {
+    if args.params_files.is_empty() {
+        return Err("no scenario: give --ros-args --params-file SCENARIO.yaml".to_string());
+    }
+    let mut file = ParamFile::default();
+    for p in &args.params_files {
+        let f = ParamFile::load(p).map_err(|e| e.to_string())?;
+        file.sections.extend(f.sections);
+    }
+    let mut overrides = ParamMap::new();
+    for (k, v) in &args.params {
+        overrides.insert(k.clone(), v.clone());
+    }
+    Ok((file, overrides))
+}
+
+/// Which agent? `-p agent:=i`, else the namespace (/leader, /follower_i);
+/// none for the relay and the recorder.
+fn agent_of(
+    role: Role,
+    file: &ParamFile,
+    overrides: &ParamMap,
+    args: &RosArgs,
+) -> Result<Option<usize>, String> {
+    if matches!(role, Role::Netsim | Role::Recorder) {
+        return Ok(None);
+    }
+    let from_param = match file_or_override(file, overrides, args, "agent") {
+        Some(ParamValue::Integer(i)) if i >= 0 => Some(i as usize),
+        Some(v) => {
+            return Err(format!(
+                "parameter 'agent': value {v} is not an agent id (0 = leader, 1..N)"
+            ))
+        }
+        None => None,
+    };
+    let from_ns = args.namespace.as_deref().and_then(agent_from_namespace);
+    match (from_param, from_ns) {
+        (Some(a), _) => Ok(Some(a)),
+        (None, Some(a)) => Ok(Some(a)),
+        (None, None) => {
+            Err("which agent? give -p agent:=<i> or -r __ns:=/leader or /follower_<i>".to_string())
+        }
+    }
+}
+
+/// The agent is one of the scenario's, and has the node's role.
+fn check_agent(role: Role, agent: Option<usize>, scenario: &Scenario) -> Result<(), String> {
+    if let Some(a) = agent {
+        if a > scenario.dims.followers {
+            return Err(format!(
+                "parameter 'agent': value {a} names no agent; the scenario has agents 0..={}",
+                scenario.dims.followers
+            ));
+        }
+        if role == Role::Controller && a == 0 {
+            return Err("parameter 'agent': the leader (0) has no controller".to_string());
+        }
+    }
+    Ok(())
+}
+
+/// How the node runs: the run-time parameters of `NodeSetup`.
+struct RunOptions {
+    mode: Mode,
+    period_ms: f64,
+    start_time_ns: Option<u64>,
+    use_sim_time: bool,
+    diagnostics_period_ms: u64,
+    start_delay_ms: u64,
+}
+
+/// The run-time parameters that apply to this node (`params`: its file
+/// sections and -p), checked; `role` must match the binary's.
+fn read_run_options(
+    role: Role,
+    params: &ParamMap,
+    scenario: &Scenario,
+) -> Result<RunOptions, String> {
+    let mode = match params.get("mode") {
+        None => Mode::Lockstep,
+        Some(ParamValue::String(s)) if s == "lockstep" => Mode::Lockstep,
+        Some(ParamValue::String(s)) if s == "realtime" => Mode::Realtime,
+        Some(v) => {
+            return Err(format!(
+                "parameter 'mode': value {v} is not lockstep or realtime"
+            ))
+        }
+    };
+    let period_ms = match params.get("period_ms") {
+        None => scenario.sample_time * 1000.0,
+        Some(ParamValue::Double(d)) if *d > 0.0 && d.is_finite() => *d,
+        Some(ParamValue::Integer(i)) if *i > 0 => *i as f64,
+        Some(v) => {
+            return Err(format!(
+                "parameter 'period_ms': value {v} must be a number > 0"
+            ))
+        }
+    };
+    let start_time_ns = match params.get("start_time_ns") {
+        None => None,
+        Some(ParamValue::Integer(i)) if *i > 0 => Some(*i as u64),
+        Some(v) => {
+            return Err(format!(
+                "parameter 'start_time_ns': value {v} must be an integer > 0 (ns since the epoch)"
+            ))
+        }
+    };
+    let use_sim_time = match params.get("use_sim_time") {
+        None => false,
+        Some(ParamValue::Bool(b)) => *b,
+        Some(v) => {
+            return Err(format!(
+                "parameter 'use_sim_time': value {v} must be true or false"
+            ))
+        }
+    };
+    if let Some(v) = params.get("role") {
+        if *v != ParamValue::String(role.default_name().to_string()) {
+            return Err(format!(
+                "parameter 'role': value {v} is not this node's role ({}); the binary decides \
+                 the role (agent_node, observer_node, ...): remove the parameter or set it to {}",
+                role.default_name(),
+                role.default_name()
+            ));
+        }
+    }
+    let diagnostics_period_ms = match params.get("diagnostics_period_ms") {
+        None => 1000,
+        Some(ParamValue::Integer(i)) if *i > 0 => *i as u64,
+        Some(v) => {
+            return Err(format!(
+                "parameter 'diagnostics_period_ms': value {v} must be an integer > 0 (ms)"
+            ))
+        }
+    };
+    let start_delay_ms = match params.get("start_delay_ms") {
+        None => 0,
+        Some(ParamValue::Integer(i)) if *i >= 0 => *i as u64,
+        Some(v) => {
+            return Err(format!(
+                "parameter 'start_delay_ms': value {v} must be an integer >= 0 (ms)"
+            ))
+        }
+    };
+    Ok(RunOptions {
+        mode,
+        period_ms,
+        start_time_ns,
+        use_sim_time,
+        diagnostics_period_ms,
+        start_delay_ms,
+    })
 }
 
 fn file_or_override(
