@@ -3,21 +3,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn ftc() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ftc"))
-}
+mod common;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+use common::{assert_ok, ftc, json, repo};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ftc-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::tmp("cli", name)
 }
 
 #[test]
@@ -32,11 +23,7 @@ fn sim_writes_outputs_and_same_seed_gives_same_bytes() {
             .arg("-q")
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert_ok(&out);
     }
     for f in ["trajectory.csv", "summary.json", "packets.csv"] {
         let x = std::fs::read(a.join(f)).unwrap();
@@ -47,8 +34,7 @@ fn sim_writes_outputs_and_same_seed_gives_same_bytes() {
             "{f} differs between identical runs"
         );
     }
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(a.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value = json(&a.join("summary.json"));
     assert_eq!(summary["steps"], 300);
     // `auto`: the c minimising the networked loop's radius (docs/model.md).
     assert!((summary["coupling"].as_f64().unwrap() - 0.195).abs() < 1e-9);
@@ -86,13 +72,8 @@ fn steps_flag_and_overrides_apply() {
         .arg(&d)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap();
+    assert_ok(&out);
+    let s: serde_json::Value = json(&d.join("summary.json"));
     assert_eq!(s["steps"], 40);
     assert_eq!(s["tau_bar"], 1);
     assert_eq!(s["per_agent"][1]["trigger_law"], "periodic");
@@ -202,6 +183,19 @@ fn check_reports_radii_and_c() {
     );
 }
 
+/// The independent pure-Python recomputation (tests/python/check_trajectory.py)
+/// of a trajectory.csv, given the scenario as `ftc export --json` writes it.
+fn check_trajectory(scenario_json: &Path, trajectory: &Path) -> std::process::Output {
+    Command::new("python3")
+        .arg(repo().join("tests/python/check_trajectory.py"))
+        .arg("--scenario")
+        .arg(scenario_json)
+        .arg("--trajectory")
+        .arg(trajectory)
+        .output()
+        .expect("python3 runs")
+}
+
 /// Runs the independent pure-Python recomputation (tests/python/check_trajectory.py)
 /// on a run of `scenario` with `extra` arguments.
 fn independent_check(scenario: &str, extra: &[&str]) {
@@ -219,11 +213,7 @@ fn independent_check(scenario: &str, extra: &[&str]) {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
-    );
+    assert_ok(&sim);
     let json = dir.join("scenario.json");
     let exp = ftc()
         .arg("export")
@@ -233,19 +223,8 @@ fn independent_check(scenario: &str, extra: &[&str]) {
         .arg(&json)
         .output()
         .unwrap();
-    assert!(
-        exp.status.success(),
-        "{}",
-        String::from_utf8_lossy(&exp.stderr)
-    );
-    let out = Command::new("python3")
-        .arg(repo().join("tests/python/check_trajectory.py"))
-        .arg("--scenario")
-        .arg(&json)
-        .arg("--trajectory")
-        .arg(dir.join("trajectory.csv"))
-        .output()
-        .expect("python3 runs");
+    assert_ok(&exp);
+    let out = check_trajectory(&json, &dir.join("trajectory.csv"));
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -304,14 +283,7 @@ fn independent_recomputation_catches_a_corrupted_value() {
     cells[8] = format!("{:?}", v + 1e-6);
     lines[row] = cells.join(",");
     std::fs::write(dir.join("bad.csv"), lines.join("\n") + "\n").unwrap();
-    let out = Command::new("python3")
-        .arg(repo().join("tests/python/check_trajectory.py"))
-        .arg("--scenario")
-        .arg(dir.join("s.json"))
-        .arg("--trajectory")
-        .arg(dir.join("bad.csv"))
-        .output()
-        .unwrap();
+    let out = check_trajectory(&dir.join("s.json"), &dir.join("bad.csv"));
     assert_eq!(
         out.status.code(),
         Some(1),
@@ -362,11 +334,7 @@ fn a_loop_certified_unstable_over_the_network_is_refused() {
         .args(["-p", "gains.coupling:=0.49"])
         .output()
         .unwrap();
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
+    assert_ok(&ok);
 }
 
 #[test]
@@ -383,8 +351,7 @@ fn an_allowed_unstable_loop_ends_early_with_exit_3_once_it_diverges() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(3), "{err}");
-    let s: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value = json(&d.join("summary.json"));
     assert_eq!(s["diverged"], true);
     let k = s["diverged_at_step"].as_u64().unwrap();
     assert!(k > 50 && k < 300, "{k}");
