@@ -262,3 +262,53 @@ pub fn stall(pid: u32, d: std::time::Duration) {
         std::thread::sleep(wait);
     }
 }
+
+/// `ftc launch SCENARIO ARGS` in domain `d` (SCENARIO: a path or the name
+/// of a file in `params/`), for a test to add to and run.
+pub fn launch_cmd(d: &Domain, scenario: &str, args: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new(binary("ftc"));
+    c.arg("launch")
+        .arg(scenario_file(scenario))
+        .args(args)
+        .env("ROS_DOMAIN_ID", d.id.to_string());
+    c
+}
+
+/// Asserts that a command exited with 0, showing its standard error if not.
+pub fn assert_ok(o: &std::process::Output) {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A JSON file (summary.json, launch.json, ...), or a panic naming it.
+pub fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(p)).unwrap()
+}
+
+/// What the independent bag reader (`tests/python/bag_check.py`: rosbags,
+/// and mcap with only the schemas in the file) finds in a bag.
+pub fn check_bag(bag: &Path) -> serde_json::Value {
+    let out = std::process::Command::new(ros_python())
+        .arg(repo().join("tests/python/bag_check.py"))
+        .arg(bag)
+        .arg("--msg-dir")
+        .arg(repo().join("msgs/msg"))
+        .envs(ros_env())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "bag_check failed: {}{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(stdout.lines().last().unwrap()).unwrap()
+}
+
+/// Kills process `pid` with SIGKILL.
+pub fn kill9(pid: impl std::fmt::Display) {
+    assert!(std::process::Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+}

@@ -8,32 +8,10 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{binary, domain, repo, ros_env, ros_python, stall, status_when_closed, temp_dir};
-
-fn check_bag(bag: &std::path::Path) -> serde_json::Value {
-    let out = Command::new(ros_python())
-        .arg(repo().join("tests/python/bag_check.py"))
-        .arg(bag)
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ros_env())
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "bag_check failed: {}{stdout}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_str(stdout.lines().last().unwrap()).unwrap()
-}
-
-fn json(p: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(
-        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
-    )
-    .unwrap()
-}
+use ftc_tests::{
+    assert_ok, binary, check_bag, domain, json, kill9, launch_cmd, repo, ros_env, ros_python,
+    stall, status_when_closed, temp_dir,
+};
 
 /// Every suite topic in the bag has one message per step (packets: one
 /// per transmission; control: one per control packet of the summary).
@@ -77,15 +55,11 @@ fn lockstep_bag_holds_everything_the_suite_published() {
     let d = domain();
     let t = temp_dir("bag-lockstep");
     let out = t.join("run");
-    let o = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper.yaml"))
-        .args(["--mode", "lockstep", "-q", "--out"])
+    let o = launch_cmd(&d, "paper", &["--mode", "lockstep", "-q", "--out"])
         .arg(&out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
         .output()
         .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok(&o);
     let v = check_bag(&out.join("bag"));
     let s = json(&out.join("summary.json"));
     let steps = s["steps"].as_u64().unwrap();
@@ -107,7 +81,7 @@ fn lockstep_bag_holds_everything_the_suite_published() {
         .arg(&csv_dir)
         .output()
         .unwrap();
-    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    assert_ok(&e);
     let est = std::fs::read_to_string(csv_dir.join("follower_1__estimate.csv")).unwrap();
     let mut lines = est.lines();
     let head: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -168,14 +142,10 @@ fn a_recorder_stalled_as_the_run_ends_loses_no_message() {
     let t = temp_dir("bag-stalled");
     let out = t.join("run");
     let status = t.join("status.json");
-    let child = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper.yaml"))
-        .args(["--mode", "lockstep", "-q", "--status-file"])
+    let child = launch_cmd(&d, "paper", &["--mode", "lockstep", "-q", "--status-file"])
         .arg(&status)
         .arg("--out")
         .arg(&out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -186,7 +156,7 @@ fn a_recorder_stalled_as_the_run_ends_loses_no_message() {
     // The rest of the run (280 steps) and the nodes' shutdown happen now.
     stall(pid as u32, Duration::from_millis(1500));
     let o = child.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok(&o);
     let v = check_bag(&out.join("bag"));
     assert_counts(&v, &json(&out.join("summary.json")));
 }
@@ -196,10 +166,10 @@ fn other_types_are_recorded_too() {
     let d = domain();
     let t = temp_dir("bag-chatter");
     let out = t.join("run");
-    let mut launch = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper.yaml"))
-        .args([
+    let mut launch = launch_cmd(
+        &d,
+        "paper",
+        &[
             "--mode",
             "realtime",
             "--period-ms",
@@ -210,13 +180,13 @@ fn other_types_are_recorded_too() {
             "--record-regex",
             "^/chatter$|^/leader/state$",
             "--out",
-        ])
-        .arg(&out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        ],
+    )
+    .arg(&out)
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     let talk = Command::new(ros_python())
         .arg(repo().join("tests/python/talker.py"))
         .arg("25")
@@ -246,10 +216,10 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
     let t = temp_dir("bag-kill");
     let out = t.join("run");
     let status = t.join("status.json");
-    let launch = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args([
+    let launch = launch_cmd(
+        &d,
+        "paper_tuned",
+        &[
             "--mode",
             "realtime",
             "--period-ms",
@@ -259,15 +229,15 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
             "--respawn",
             "-q",
             "--out",
-        ])
-        .arg(&out)
-        .arg("--status-file")
-        .arg(&status)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        ],
+    )
+    .arg(&out)
+    .arg("--status-file")
+    .arg(&status)
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     // Wait until the recorder has closed at least two segments, then kill it.
     let deadline = Instant::now() + Duration::from_secs(60);
     let pid = loop {
@@ -279,18 +249,13 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
             .map(|m| m.matches("- path: ").count())
             .unwrap_or(0);
         if listed >= 2 {
-            let v: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(&status).unwrap()).unwrap();
+            let v: serde_json::Value = json(&status);
             break v["pids"]["/recorder"].as_u64().unwrap();
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     // The bag as it is at the moment of the kill must open.
-    assert!(Command::new("kill")
-        .args(["-9", &pid.to_string()])
-        .status()
-        .unwrap()
-        .success());
+    kill9(pid);
     let snapshot = t.join("snapshot");
     std::fs::create_dir_all(&snapshot).unwrap();
     for e in std::fs::read_dir(out.join("bag")).unwrap() {
@@ -303,7 +268,7 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
     // every step of the leader's state (lost samples come back from the
     // transient-local history of the still-running publishers).
     let o = launch.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok(&o);
     let l = json(&out.join("launch.json"));
     assert_eq!(l["restarts"]["/recorder"], 1, "{l}");
     let v = check_bag(&out.join("bag"));

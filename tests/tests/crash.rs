@@ -8,7 +8,9 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{bag_fields, binary, domain, repo, ros_env, ros_python, temp_dir};
+use ftc_tests::{
+    assert_ok, bag_fields, domain, json, kill9, launch_cmd, repo, ros_env, ros_python, temp_dir,
+};
 
 fn status(p: &std::path::Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
@@ -21,10 +23,10 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     let out = t.join("run");
     let st = t.join("status.json");
     let steps = 1500u64;
-    let launch = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args([
+    let launch = launch_cmd(
+        &d,
+        "paper_tuned",
+        &[
             "--mode",
             "realtime",
             "--period-ms",
@@ -34,15 +36,15 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
             "--respawn",
             "-q",
             "--out",
-        ])
-        .arg(&out)
-        .arg("--status-file")
-        .arg(&st)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        ],
+    )
+    .arg(&out)
+    .arg("--status-file")
+    .arg(&st)
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     let victims = [
         "/follower_1/agent",
         "/follower_2/observer",
@@ -70,11 +72,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
             }
             std::thread::sleep(Duration::from_millis(10));
         };
-        assert!(Command::new("kill")
-            .args(["-9", &pid.to_string()])
-            .status()
-            .unwrap()
-            .success());
+        kill9(pid);
         kills.push((v.to_string(), at));
     }
     let o = launch.wait_with_output().unwrap();
@@ -83,8 +81,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
         "launch failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let l: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("launch.json")).unwrap()).unwrap();
+    let l: serde_json::Value = json(&out.join("launch.json"));
     for v in victims {
         assert_eq!(l["restarts"][v], 1, "{v}: {l}");
     }
@@ -140,6 +137,6 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
         .envs(ros_env())
         .output()
         .unwrap();
-    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    assert_ok(&c);
     eprintln!("kills: {kills:?}; max tracking error after step {settle}: {worst:.4}; longest hold {longest_hold} steps");
 }

@@ -6,7 +6,8 @@
 use std::process::Command;
 
 use ftc_tests::{
-    assert_launched, binary, domain, launch, read, repo, sim, stall, status_when_closed, temp_dir,
+    assert_launched, binary, check_bag, domain, launch, launch_cmd, read, repo, sim, stall,
+    status_when_closed, temp_dir,
 };
 
 fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
@@ -70,21 +71,7 @@ fn container_equals_processes_and_sim() {
     }
     // The recorder in the container gets the suite's messages through the
     // in-process bus; its bag holds every step.
-    let out = std::process::Command::new(ftc_tests::ros_python())
-        .arg(repo().join("tests/python/bag_check.py"))
-        .arg(t.join("container/bag"))
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ftc_tests::ros_env())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let v = check_bag(&t.join("container/bag"));
     for topic in [
         "/leader/state",
         "/follower_3/estimate",
@@ -220,10 +207,10 @@ fn a_stalled_collector_loses_no_row() {
     sim("paper_tuned", &t.join("sim"), &["--steps", "1000"]);
     let d = domain();
     let status = t.join("status.json");
-    let child = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args([
+    let child = launch_cmd(
+        &d,
+        "paper_tuned",
+        &[
             "--mode",
             "lockstep",
             "--no-record",
@@ -231,15 +218,15 @@ fn a_stalled_collector_loses_no_row() {
             "--steps",
             "1000",
             "--out",
-        ])
-        .arg(t.join("dds"))
-        .arg("--status-file")
-        .arg(&status)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        ],
+    )
+    .arg(t.join("dds"))
+    .arg("--status-file")
+    .arg(&status)
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     status_when_closed(&status, 100);
     stall(child.id(), Duration::from_secs(2));
     let o = child.wait_with_output().unwrap();

@@ -3,7 +3,7 @@
 //! tolerances of lockstep's. Alone in its test binary, so no other DDS test
 //! competes with it for the two cores while it runs against the wall clock.
 
-use ftc_tests::{assert_launched, launch, read, sim, temp_dir};
+use ftc_tests::{assert_launched, json, launch, sim, temp_dir};
 
 /// Every overrun of 1 ms or more of a 1 ms sleep while `f` ran, as (wall
 /// clock ns when it ended, overrun): how much the machine itself stalled a
@@ -54,7 +54,7 @@ fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
             launch("paper", &out, &["--mode", "realtime", "--period-ms", "10"])
         });
         assert_launched(&o);
-        let l: serde_json::Value = serde_json::from_str(&read(&out.join("launch.json"))).unwrap();
+        let l: serde_json::Value = json(&out.join("launch.json"));
         let misses = l["deadline_misses"].as_u64().unwrap();
         // The longest stall while the steps ran (not while 16 processes
         // started).
@@ -86,8 +86,8 @@ fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
         );
     };
     assert_eq!(l["rejected_messages"], 0, "{l}");
-    let a: serde_json::Value = serde_json::from_str(&read(&t.join("rt/summary.json"))).unwrap();
-    let b: serde_json::Value = serde_json::from_str(&read(&t.join("sim/summary.json"))).unwrap();
+    let a: serde_json::Value = json(&t.join("rt/summary.json"));
+    let b: serde_json::Value = json(&t.join("sim/summary.json"));
     let f = |v: &serde_json::Value, k: &str| v["overall"][k].as_f64().unwrap();
     // Tolerances stated in the README: rate within 5 points, errors within 5%.
     assert!((f(&a, "transmission_rate") - f(&b, "transmission_rate")).abs() < 0.05);

@@ -4,10 +4,10 @@
 //! so the run still equals the reference simulation byte for byte; the
 //! relay resumes with fresh random streams and loses what was in flight.
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{binary, domain, repo, sim, temp_dir};
+use ftc_tests::{domain, json, kill9, launch_cmd, sim, temp_dir};
 
 struct Run {
     child: Child,
@@ -20,10 +20,10 @@ fn start(scenario: &str, dir: &std::path::Path, steps: u64) -> Run {
     let d = domain();
     let status = dir.join("status.json");
     let out = dir.join("dds");
-    let child = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args([
+    let child = launch_cmd(
+        &d,
+        scenario,
+        &[
             "--mode",
             "lockstep",
             "--respawn",
@@ -31,15 +31,15 @@ fn start(scenario: &str, dir: &std::path::Path, steps: u64) -> Run {
             "--steps",
             &steps.to_string(),
             "--out",
-        ])
-        .arg(&out)
-        .arg("--status-file")
-        .arg(&status)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        ],
+    )
+    .arg(&out)
+    .arg("--status-file")
+    .arg(&status)
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     Run {
         child,
         status,
@@ -67,14 +67,6 @@ fn pid_after(run: &Run, k: u64, fqn: &str) -> u32 {
     }
 }
 
-fn kill9(pid: u32) {
-    assert!(Command::new("kill")
-        .args(["-9", &pid.to_string()])
-        .status()
-        .unwrap()
-        .success());
-}
-
 fn finish(run: Run) -> (std::path::PathBuf, serde_json::Value) {
     let o = run.child.wait_with_output().unwrap();
     assert!(
@@ -83,9 +75,7 @@ fn finish(run: Run) -> (std::path::PathBuf, serde_json::Value) {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    let l: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.out.join("launch.json")).unwrap())
-            .unwrap();
+    let l: serde_json::Value = json(&run.out.join("launch.json"));
     (run.out, l)
 }
 
@@ -136,8 +126,7 @@ fn killed_relay_comes_back_and_the_run_completes() {
     assert_eq!(l["restarts"]["/netsim"], 1, "{l}");
     let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 400 * 5);
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value = json(&out.join("summary.json"));
     // Still tracking after the restart.
     assert!(
         s["overall"]["max_tracking_error_settled"].as_f64().unwrap() < 0.5,

@@ -161,6 +161,51 @@ impl Rig {
         Proc::spawn("launch", c, &self.dir)
     }
 
+    /// `launch` with `--mode MODE -q --no-record` before `args`.
+    fn launch_quiet(&self, scenario: &str, mode: &str, args: &[&str]) -> Proc {
+        let mut all = vec!["--mode", mode, "-q", "--no-record"];
+        all.extend_from_slice(args);
+        self.launch(scenario, &all)
+    }
+
+    /// `launch_quiet` of `scenario`, then `wait_suite_ready` (all but `missing`).
+    fn start(&self, scenario: &str, mode: &str, args: &[&str], missing: u64) -> Proc {
+        let mut launch = self.launch_quiet(scenario, mode, args);
+        self.wait_suite_ready(&mut launch, missing);
+        launch
+    }
+
+    /// Waits for `ftc launch` (`finish_launch`, `launch_s` seconds), then
+    /// stops the probe (`finish_probe`, `probe_s`): both (exit ok, output).
+    fn finish(
+        &self,
+        launch: &mut Proc,
+        launch_s: u64,
+        probe: &mut Proc,
+        probe_s: u64,
+    ) -> ((bool, String), (bool, String)) {
+        let l = self.finish_launch(launch, Duration::from_secs(launch_s));
+        (l, self.finish_probe(probe, Duration::from_secs(probe_s)))
+    }
+
+    /// Waits for a probe that ends by itself (`wait_probe`, `probe_s`
+    /// seconds), then for `ftc launch`, whose result is printed, not
+    /// asserted; returns the probe's (exit ok, output).
+    fn probe_then_launch(
+        &self,
+        probe: &mut Proc,
+        probe_s: u64,
+        launch: &mut Proc,
+    ) -> (bool, String) {
+        let p = self.wait_probe(probe, Duration::from_secs(probe_s));
+        println!(
+            "run still going when the probe was done: {}",
+            launch.running()
+        );
+        self.finish_launch(launch, Duration::from_secs(120));
+        p
+    }
+
     /// An rclpy program of tests/python in this domain.
     fn python(&self, name: &str, script: &str, args: &[String]) -> Proc {
         let mut c = Command::new(ros_python());
@@ -309,6 +354,22 @@ fn scenario_path(name: &str) -> String {
         .to_string()
 }
 
+/// `extra`, then `--expect-node FQN --out RUN`: a run that waits for the
+/// rclpy node `fqn` and writes its outputs to `run`.
+fn expecting<'a>(fqn: &'a str, run: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = extra.to_vec();
+    v.extend(["--expect-node", fqn, "--out", run.to_str().unwrap()]);
+    v
+}
+
+/// An rclpy program's options: `NAME VALUE` for each (NAME, VALUE).
+fn opts(pairs: &[(&str, &str)]) -> Vec<String> {
+    pairs
+        .iter()
+        .flat_map(|(k, v)| [k.to_string(), v.to_string()])
+        .collect()
+}
+
 /// The FAIL lines of a probe's output (for the assertion message).
 fn fails(out: &str) -> String {
     let f: Vec<&str> = out.lines().filter(|l| l.starts_with("FAIL")).collect();
@@ -333,40 +394,20 @@ fn echo_rclpy_receives_the_lockstep_run_exactly() {
     let fqn = "/interop_echo";
     let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
     let run = rig.path("run");
-    let mut launch = rig.launch(
-        "paper",
-        &[
-            "--mode",
-            "lockstep",
-            "-q",
-            "--no-record",
-            "--expect-node",
-            fqn,
-            "--out",
-            run.to_str().unwrap(),
-        ],
-    );
-    rig.wait_suite_ready(&mut launch, 1);
+    let mut launch = rig.start("paper", "lockstep", &expecting(fqn, &run, &[]), 1);
     let mut probe = rig.python(
         "echo",
         "interop_echo.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--fqn".into(),
-            fqn.into(),
-            "--nodes".into(),
-            nodes.join(","),
-            "--up".into(),
-            rig.s("echo.up"),
-            "--result".into(),
-            rig.s("echo.json"),
-            "--out".into(),
-            run.display().to_string(),
-        ],
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--fqn", fqn),
+            ("--nodes", &nodes.join(",")),
+            ("--up", &rig.s("echo.up")),
+            ("--result", &rig.s("echo.json")),
+            ("--out", &run.display().to_string()),
+        ]),
     );
-    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(180));
-    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(120));
+    let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 180, &mut probe, 120);
     assert!(launched, "ftc launch failed:\n{lout}");
     assert!(ok, "the echo probe found differences:\n{}", fails(&out));
 }
@@ -390,29 +431,18 @@ fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
     let mut probe = rig.python(
         "graph",
         "interop_graph.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--table".into(),
-            rig.s("topics.md"),
-            "--nodes".into(),
-            nodes.join(","),
-            "--mode".into(),
-            "realtime".into(),
-            "--timeout".into(),
-            "12".into(),
-            "--result".into(),
-            rig.s("graph.json"),
-        ],
-    );
-    let (probe_ok, out) = rig.wait_probe(&mut probe, Duration::from_secs(120));
-    println!(
-        "run still going when the probe was done: {}",
-        launch.running()
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--table", &rig.s("topics.md")),
+            ("--nodes", &nodes.join(",")),
+            ("--mode", "realtime"),
+            ("--timeout", "12"),
+            ("--result", &rig.s("graph.json")),
+        ]),
     );
     // Printed, not asserted: what the launcher collects is not this test's
     // subject (under heavy load it loses rows: see the report).
-    rig.finish_launch(&mut launch, Duration::from_secs(120));
+    let (probe_ok, out) = rig.probe_then_launch(&mut probe, 120, &mut launch);
     assert!(
         probe_ok,
         "the graph differs from `ftc topics`:\n{}",
@@ -430,34 +460,20 @@ fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
 #[test]
 fn parameters_rclpy_lists_gets_describes_and_sets_suite_parameters() {
     let rig = Rig::new("params");
-    let mut launch = rig.launch(
-        "paper",
-        &["--mode", "realtime", "--steps", "4000", "-q", "--no-record"],
-    );
-    rig.wait_suite_ready(&mut launch, 0);
+    let mut launch = rig.start("paper", "realtime", &["--steps", "4000"], 0);
     let mut probe = rig.python(
         "params",
         "interop_params.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--observer".into(),
-            "/follower_1/observer".into(),
-            "--agent".into(),
-            "1".into(),
-            "--param".into(),
-            "steps=4000".into(),
-            "--result".into(),
-            rig.s("params.json"),
-        ],
-    );
-    let (probe_ok, out) = rig.wait_probe(&mut probe, Duration::from_secs(150));
-    println!(
-        "run still going when the probe was done: {}",
-        launch.running()
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--observer", "/follower_1/observer"),
+            ("--agent", "1"),
+            ("--param", "steps=4000"),
+            ("--result", &rig.s("params.json")),
+        ]),
     );
     // Printed, not asserted (as in the graph test).
-    rig.finish_launch(&mut launch, Duration::from_secs(120));
+    let (probe_ok, out) = rig.probe_then_launch(&mut probe, 150, &mut launch);
     assert!(probe_ok, "parameter services:\n{}", fails(&out));
 }
 
@@ -470,30 +486,20 @@ fn parameters_rclpy_lists_gets_describes_and_sets_suite_parameters() {
 #[test]
 fn drive_rclpy_fault_command_is_injected_and_estimated() {
     let rig = Rig::new("drive");
-    let mut launch = rig.launch(
-        "paper",
-        &["--mode", "realtime", "--steps", "1200", "-q", "--no-record"],
-    );
-    rig.wait_suite_ready(&mut launch, 0);
+    let mut launch = rig.start("paper", "realtime", &["--steps", "1200"], 0);
     let mut probe = rig.python(
         "drive",
         "interop_drive.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--agent".into(),
-            "3".into(),
-            "--amplitude".into(),
-            "0.5".into(),
-            "--after-step".into(),
-            "300".into(),
-            "--result".into(),
-            rig.s("drive.json"),
-        ],
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--agent", "3"),
+            ("--amplitude", "0.5"),
+            ("--after-step", "300"),
+            ("--result", &rig.s("drive.json")),
+        ]),
     );
-    let (probe_ok, out) = rig.wait_probe(&mut probe, Duration::from_secs(120));
     // Printed, not asserted (as in the graph test).
-    rig.finish_launch(&mut launch, Duration::from_secs(120));
+    let (probe_ok, out) = rig.probe_then_launch(&mut probe, 120, &mut launch);
     assert!(probe_ok, "fault injection:\n{}", fails(&out));
 }
 
@@ -507,36 +513,18 @@ fn time_rclpy_follows_the_suites_clock() {
     let rig = Rig::new("clock-follow");
     let fqn = "/interop_sim_time";
     let run = rig.path("run");
-    let mut launch = rig.launch(
-        "paper",
-        &[
-            "--mode",
-            "lockstep",
-            "-q",
-            "--no-record",
-            "--expect-node",
-            fqn,
-            "--out",
-            run.to_str().unwrap(),
-        ],
-    );
-    rig.wait_suite_ready(&mut launch, 1);
+    let mut launch = rig.start("paper", "lockstep", &expecting(fqn, &run, &[]), 1);
     let mut probe = rig.python(
         "clock_follow",
         "interop_clock_follow.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--fqn".into(),
-            fqn.into(),
-            "--up".into(),
-            rig.s("follow.up"),
-            "--result".into(),
-            rig.s("follow.json"),
-        ],
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--fqn", fqn),
+            ("--up", &rig.s("follow.up")),
+            ("--result", &rig.s("follow.json")),
+        ]),
     );
-    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(180));
-    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 180, &mut probe, 60);
     assert!(launched, "ftc launch failed:\n{lout}");
     assert!(ok, "sim time in rclpy:\n{}", fails(&out));
 }
@@ -551,45 +539,26 @@ fn time_the_suite_follows_an_rclpy_clock() {
     let rig = Rig::new("clock-drive");
     let fqn = "/clock_driver";
     let run = rig.path("run");
-    let mut launch = rig.launch(
+    let mut launch = rig.start(
         "paper",
-        &[
-            "--mode",
-            "realtime",
-            "--use-sim-time",
-            "--steps",
-            "200",
-            "-q",
-            "--no-record",
-            "--expect-node",
-            fqn,
-            "--out",
-            run.to_str().unwrap(),
-        ],
+        "realtime",
+        &expecting(fqn, &run, &["--use-sim-time", "--steps", "200"]),
+        1,
     );
-    rig.wait_suite_ready(&mut launch, 1);
     let mut driver = rig.python(
         "clock_driver",
         "interop_clock_driver.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--fqn".into(),
-            fqn.into(),
-            "--steps".into(),
-            "200".into(),
-            "--period".into(),
-            "0.02".into(),
-            "--min-readers".into(),
-            "6".into(),
-            "--up".into(),
-            rig.s("driver.up"),
-            "--result".into(),
-            rig.s("driver.json"),
-        ],
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--fqn", fqn),
+            ("--steps", "200"),
+            ("--period", "0.02"),
+            ("--min-readers", "6"),
+            ("--up", &rig.s("driver.up")),
+            ("--result", &rig.s("driver.json")),
+        ]),
     );
-    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(180));
-    let (ok, out) = rig.finish_probe(&mut driver, Duration::from_secs(60));
+    let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 180, &mut driver, 60);
     assert!(launched, "ftc launch --use-sim-time failed:\n{lout}");
     let csv = std::fs::read_to_string(run.join("trajectory.csv")).expect("trajectory.csv");
     let mut rows = std::collections::BTreeSet::new();
@@ -679,40 +648,25 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
         .as_f64()
         .expect("BpE in ftc export");
     let run = rig.path("run");
-    let mut launch = rig.launch(
+    let mut launch = rig.start(
         "paper_tuned",
-        &[
-            "--mode",
-            "lockstep",
-            "-q",
-            "--no-record",
-            "--external",
-            fqn,
-            "--out",
-            run.to_str().unwrap(),
-        ],
+        "lockstep",
+        &["--external", fqn, "--out", run.to_str().unwrap()],
+        1,
     );
-    rig.wait_suite_ready(&mut launch, 1);
     let mut ctl = rig.python(
         "controller",
         "interop_controller.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper_tuned"),
-            "--agent".into(),
-            "2".into(),
-            "--coupling-check".into(),
-            format!("{c:?}"),
-            "--bpe-check".into(),
-            format!("{bpe:?}"),
-            "--up".into(),
-            rig.s("controller.up"),
-            "--result".into(),
-            rig.s("controller.json"),
-        ],
+        &opts(&[
+            ("--scenario", &scenario_path("paper_tuned")),
+            ("--agent", "2"),
+            ("--coupling-check", &format!("{c:?}")),
+            ("--bpe-check", &format!("{bpe:?}")),
+            ("--up", &rig.s("controller.up")),
+            ("--result", &rig.s("controller.json")),
+        ]),
     );
-    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(240));
-    let (ok, out) = rig.finish_probe(&mut ctl, Duration::from_secs(60));
+    let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 240, &mut ctl, 60);
     assert!(launched, "ftc launch --external {fqn} failed:\n{lout}");
     let s = rig.json("run/summary.json");
     let l = rig.json("run/launch.json");
@@ -767,39 +721,25 @@ fn diagnostics_and_rosout_reach_rclpy() {
     let rig = Rig::new("diag");
     let fqn = "/interop_diag";
     let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
-    let mut launch = rig.launch(
+    let mut launch = rig.start(
         "paper",
-        &[
-            "--mode",
-            "lockstep",
-            "--steps",
-            "3000",
-            "-q",
-            "--no-record",
-            "--expect-node",
-            fqn,
-        ],
+        "lockstep",
+        &["--steps", "3000", "--expect-node", fqn],
+        1,
     );
-    rig.wait_suite_ready(&mut launch, 1);
     let mut probe = rig.python(
         "diag",
         "interop_diag.py",
-        &[
-            "--scenario".into(),
-            scenario_path("paper"),
-            "--nodes".into(),
-            nodes.join(","),
-            "--steps".into(),
-            "3000".into(),
-            "--fqn".into(),
-            fqn.into(),
-            "--result".into(),
-            rig.s("diag.json"),
-        ],
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--nodes", &nodes.join(",")),
+            ("--steps", "3000"),
+            ("--fqn", fqn),
+            ("--result", &rig.s("diag.json")),
+        ]),
     );
     // Printed, not asserted (as in the graph test).
-    rig.finish_launch(&mut launch, Duration::from_secs(240));
-    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    let (_, (ok, out)) = rig.finish(&mut launch, 240, &mut probe, 60);
     assert!(ok, "diagnostics and logs:\n{}", fails(&out));
 }
 
@@ -813,36 +753,22 @@ fn expect_node_needs_only_ready() {
     let rig = Rig::new("ready-only");
     let fqn = "/interop_ready";
     let run = rig.path("run");
-    let mut launch = rig.launch(
+    let mut launch = rig.start(
         "paper",
-        &[
-            "--mode",
-            "lockstep",
-            "-q",
-            "--no-record",
-            "--step-timeout",
-            "10",
-            "--expect-node",
-            fqn,
-            "--out",
-            run.to_str().unwrap(),
-        ],
+        "lockstep",
+        &expecting(fqn, &run, &["--step-timeout", "10"]),
+        1,
     );
-    rig.wait_suite_ready(&mut launch, 1);
     let mut probe = rig.python(
         "ready_only",
         "interop_ready_only.py",
-        &[
-            "--fqn".into(),
-            fqn.into(),
-            "--steps".into(),
-            "300".into(),
-            "--result".into(),
-            rig.s("ready.json"),
-        ],
+        &opts(&[
+            ("--fqn", fqn),
+            ("--steps", "300"),
+            ("--result", &rig.s("ready.json")),
+        ]),
     );
-    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(120));
-    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 120, &mut probe, 60);
     assert!(ok, "the READY-only node:\n{}", fails(&out));
     assert!(
         launched && run.join("trajectory.csv").exists(),
@@ -875,39 +801,24 @@ fn started_before(name: &str, container: bool) {
     let mut probe = rig.python(
         "early",
         "interop_early.py",
-        &[
-            "--fqn".into(),
-            fqn.into(),
-            "--nodes".into(),
-            nodes.join(","),
-            "--go".into(),
-            go.display().to_string(),
-            "--grace".into(),
-            "15".into(),
-            "--up".into(),
-            rig.s("early.up"),
-            "--result".into(),
-            rig.s("early.json"),
-        ],
+        &opts(&[
+            ("--fqn", fqn),
+            ("--nodes", &nodes.join(",")),
+            ("--go", &go.display().to_string()),
+            ("--grace", "15"),
+            ("--up", &rig.s("early.up")),
+            ("--result", &rig.s("early.json")),
+        ]),
     );
     rig.wait_file(&rig.path("early.up"), &mut [&mut probe]);
-    let mut args = vec![
-        "--mode",
-        "lockstep",
-        "-q",
-        "--no-record",
-        "--expect-node",
-        fqn,
-    ];
+    let mut args = vec!["--expect-node", fqn];
     if container {
         args.push("--container");
     }
-    let mut launch = rig.launch("paper", &args);
-    rig.wait_suite_ready(&mut launch, 1);
+    let mut launch = rig.start("paper", "lockstep", &args, 1);
     std::fs::write(&go, "go\n").unwrap();
     // The probe publishes READY after its grace period; the run then goes.
-    rig.finish_launch(&mut launch, Duration::from_secs(180));
-    let (ok, out) = rig.finish_probe(&mut probe, Duration::from_secs(60));
+    let (_, (ok, out)) = rig.finish(&mut launch, 180, &mut probe, 60);
     assert!(ok, "an rclpy node started first:\n{}", fails(&out));
 }
 
@@ -937,44 +848,29 @@ fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
         d.n, d.m, d.p, d.qa, sc.network.tau_bar, d.followers
     );
     let run = rig.path("run");
-    let mut launch = rig.launch(
+    let mut launch = rig.start(
         "paper",
-        &[
-            "--mode",
-            "lockstep",
-            "-q",
-            "--no-record",
-            "--steps",
-            &steps.to_string(),
-            "--expect-node",
-            fqn,
-            "--out",
-            run.to_str().unwrap(),
-        ],
+        "lockstep",
+        &expecting(fqn, &run, &["--steps", &steps.to_string()]),
+        1,
     );
-    rig.wait_suite_ready(&mut launch, 1);
     let mut rogue = rig.python(
         "rogue",
         "interop_rogue.py",
-        &[
-            "--scenario".into(),
-            repo().join("params/paper.yaml").display().to_string(),
-            "--dims".into(),
-            dims,
-            "--fqn".into(),
-            fqn.into(),
-            "--from-step".into(),
-            "120".into(),
-            "--to-step".into(),
-            "2800".into(),
-            "--every".into(),
-            "10".into(),
-            "--result".into(),
-            rig.s("rogue.json"),
-        ],
+        &opts(&[
+            (
+                "--scenario",
+                &repo().join("params/paper.yaml").display().to_string(),
+            ),
+            ("--dims", &dims),
+            ("--fqn", fqn),
+            ("--from-step", "120"),
+            ("--to-step", "2800"),
+            ("--every", "10"),
+            ("--result", &rig.s("rogue.json")),
+        ]),
     );
-    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(240));
-    let (_, rout) = rig.finish_probe(&mut rogue, Duration::from_secs(30));
+    let ((launched, lout), (_, rout)) = rig.finish(&mut launch, 240, &mut rogue, 30);
     assert!(
         launched,
         "the run failed under the rogue publisher:\n{lout}\n--- rogue:\n{rout}"

@@ -6,7 +6,7 @@
 use std::process::Command;
 
 use ftc_rosnode::setup::{NodeSetup, Role};
-use ftc_tests::{binary, repo, ros_python};
+use ftc_tests::{assert_ok, binary, repo, ros_python};
 
 fn role(binary: &str) -> Role {
     match binary {
@@ -51,11 +51,7 @@ fn launch_file_and_ftc_launch_start_the_same_graph() {
             .args(["--mode", mode, "--period-ms", "10", "--dry-run"])
             .output()
             .unwrap();
-        assert!(
-            rust.status.success(),
-            "{}",
-            String::from_utf8_lossy(&rust.stderr)
-        );
+        assert_ok(&rust);
         let py = Command::new(ros_python())
             .arg(repo().join("tests/python/launch_file_check.py"))
             .arg(&path)
@@ -63,11 +59,7 @@ fn launch_file_and_ftc_launch_start_the_same_graph() {
             .arg("10")
             .output()
             .unwrap();
-        assert!(
-            py.status.success(),
-            "{}",
-            String::from_utf8_lossy(&py.stderr)
-        );
+        assert_ok(&py);
         let a = graph_of(&serde_json::from_slice(&rust.stdout).unwrap());
         let b = graph_of(&serde_json::from_slice(&py.stdout).unwrap());
         assert_eq!(a.len(), b.len(), "node count");

@@ -6,7 +6,7 @@
 
 use std::process::Command;
 
-use ftc_tests::{bag_fields, binary, domain, repo, temp_dir};
+use ftc_tests::{assert_ok, bag_fields, binary, domain, json, launch_cmd, repo, temp_dir};
 
 #[test]
 fn loss_sweep_stays_bounded() {
@@ -28,7 +28,7 @@ fn loss_sweep_stays_bounded() {
             .arg(&out)
             .output()
             .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_ok(&o);
         // The curves: a PNG (its signature) and an SVG with the three panels.
         let png = std::fs::read(out.join("sweep.png")).unwrap();
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 10_000);
@@ -67,10 +67,10 @@ fn over_dds_no_control_sequence_is_applied_out_of_order() {
     let d = domain();
     let t = temp_dir("order");
     let out = t.join("run");
-    let o = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args([
+    let o = launch_cmd(
+        &d,
+        "paper_tuned",
+        &[
             "--mode",
             "lockstep",
             "-q",
@@ -81,14 +81,13 @@ fn over_dds_no_control_sequence_is_applied_out_of_order() {
             "-p",
             "network.loss:=0.2",
             "--out",
-        ])
-        .arg(&out)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        ],
+    )
+    .arg(&out)
+    .output()
+    .unwrap();
+    assert_ok(&o);
+    let s: serde_json::Value = json(&out.join("summary.json"));
     let arr = &s["overall"]["actuator_arrivals"];
     assert!(
         arr["stale"].as_u64().unwrap() > 0,

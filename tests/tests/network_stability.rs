@@ -426,7 +426,7 @@ fn debug_seed() {
 /// same rows.
 #[test]
 fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
-    use ftc_tests::{binary, launch, read, temp_dir};
+    use ftc_tests::{binary, json, launch, read, temp_dir};
     let t = temp_dir("diverge");
     let args = [
         "--trigger",
@@ -465,8 +465,7 @@ fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
         read(&t.join("dds/trajectory.csv"))
     );
     let step = |d: &str| -> serde_json::Value {
-        let s: serde_json::Value =
-            serde_json::from_str(&read(&t.join(d).join("summary.json"))).unwrap();
+        let s: serde_json::Value = json(&t.join(d).join("summary.json"));
         s["diverged_at_step"].clone()
     };
     assert!(step("sim").is_u64());
