@@ -40,6 +40,18 @@ pub fn observer_gain(
     lqr(&a.transpose(), &c.transpose(), q, r).map(|k| k.transpose())
 }
 
+/// The observer gain Lbar of eq. (31)'s (Abar, Cbar) with Q = I, R = I
+/// (the suite's default design).
+pub fn default_observer_gain(abar: &DMatrix<f64>, cbar: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let (dim, p) = (abar.nrows(), cbar.nrows());
+    observer_gain(
+        abar,
+        cbar,
+        &DMatrix::identity(dim, dim),
+        &DMatrix::identity(p, p),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,14 +109,7 @@ pub fn design_from_map(map: &crate::ParamMap) -> Result<Design, crate::ParamErro
         })?;
     let ab = abar(&a, &c, &e, &m1);
     let cb = cbar(&c, &f, qa);
-    let dim = n + qa + qs;
-    let lbar = observer_gain(
-        &ab,
-        &cb,
-        &DMatrix::identity(dim, dim),
-        &DMatrix::identity(p, p),
-    )
-    .ok_or_else(|| {
+    let lbar = default_observer_gain(&ab, &cb).ok_or_else(|| {
         ParamError::new(
             "system.C",
             "(Abar, Cbar) of eq. (31) is not detectable: no observer gain".into(),

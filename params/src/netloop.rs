@@ -190,20 +190,7 @@ impl NetLoop {
             }
             // The new control u_i(k + ta), a map of the blocks of i and of
             // its neighbours (position 0: i itself).
-            let srcs: Vec<(usize, f64)> = std::iter::once((i, 0.0))
-                .chain(self.neighbours[i].iter().copied())
-                .collect();
-            let mut own: Vec<DMatrix<f64>> = srcs
-                .iter()
-                .enumerate()
-                .map(|(p, _)| {
-                    if p == 0 {
-                        held_pred[0].clone()
-                    } else {
-                        DMatrix::zeros(n, s)
-                    }
-                })
-                .collect();
+            let (srcs, mut own) = self.sources_of(i, &held_pred[0], s);
             let mut u_h: Vec<DMatrix<f64>> = vec![DMatrix::zeros(m, s); srcs.len()];
             for h in 0..=idx {
                 // phi_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0), x_0 = 0 (eq. 14)
@@ -328,20 +315,7 @@ impl NetLoop {
                 big.view_mut((to, from), (e * m, e * m))
                     .fill_with_identity();
             }
-            let srcs: Vec<(usize, f64)> = std::iter::once((i, 0.0))
-                .chain(self.neighbours[i].iter().copied())
-                .collect();
-            let mut own: Vec<DMatrix<f64>> = srcs
-                .iter()
-                .enumerate()
-                .map(|(p, _)| {
-                    if p == 0 {
-                        held_pred[0].clone()
-                    } else {
-                        DMatrix::zeros(n, s)
-                    }
-                })
-                .collect();
+            let (srcs, mut own) = self.sources_of(i, &held_pred[0], s);
             let new_row = off + n + (nseq - 1) * e * m;
             for (h, pred_h) in held_pred.iter().enumerate() {
                 let mut u_h: Vec<DMatrix<f64>> = Vec::with_capacity(srcs.len());
@@ -364,6 +338,31 @@ impl NetLoop {
             }
         }
         big
+    }
+
+    /// Follower i and its neighbours with their weights (position 0: i
+    /// itself, weight 0), and the map of each one's state in i's
+    /// prediction to start from: `first` for i, zero (n x s) for the others.
+    fn sources_of(
+        &self,
+        i: usize,
+        first: &DMatrix<f64>,
+        s: usize,
+    ) -> (Vec<(usize, f64)>, Vec<DMatrix<f64>>) {
+        let n = self.a.nrows();
+        let srcs: Vec<(usize, f64)> = std::iter::once((i, 0.0))
+            .chain(self.neighbours[i].iter().copied())
+            .collect();
+        let own = (0..srcs.len())
+            .map(|p| {
+                if p == 0 {
+                    first.clone()
+                } else {
+                    DMatrix::zeros(n, s)
+                }
+            })
+            .collect();
+        (srcs, own)
     }
 
     /// The worst radius over `pairs`, and the pair that gives it.

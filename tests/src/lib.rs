@@ -157,19 +157,24 @@ fn unescape_q(v: &str) -> String {
 /// `ftc sim SCENARIO EXTRA -q --out OUT`, where SCENARIO is a path or the
 /// name of a file in `params/`; panics with its error output if it fails.
 pub fn sim(scenario: &str, out: &Path, extra: &[&str]) {
-    let o = std::process::Command::new(binary("ftc"))
+    let o = sim_output(scenario, out, extra);
+    assert!(
+        o.status.success(),
+        "ftc sim {scenario} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// `ftc sim SCENARIO EXTRA -q --out OUT` (as `sim`), whatever its exit code.
+pub fn sim_output(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
+    std::process::Command::new(binary("ftc"))
         .arg("sim")
         .arg(scenario_file(scenario))
         .args(extra)
         .args(["-q", "--out"])
         .arg(out)
         .output()
-        .expect("run ftc sim");
-    assert!(
-        o.status.success(),
-        "ftc sim {scenario} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+        .expect("run ftc sim")
 }
 
 /// `ftc launch SCENARIO EXTRA -q --out OUT` in a ROS_DOMAIN_ID of its own.
@@ -311,4 +316,24 @@ pub fn kill9(pid: impl std::fmt::Display) {
         .status()
         .unwrap()
         .success());
+}
+
+/// `launch_cmd(d, scenario, args) --out OUT --status-file STATUS`, started
+/// with its standard output and error piped (for `wait_with_output`).
+pub fn spawn_launch(
+    d: &Domain,
+    scenario: &str,
+    args: &[&str],
+    out: &Path,
+    status: &Path,
+) -> std::process::Child {
+    launch_cmd(d, scenario, args)
+        .arg("--out")
+        .arg(out)
+        .arg("--status-file")
+        .arg(status)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
 }

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use ftc_tests::{
     assert_ok, binary, check_bag, domain, json, kill9, launch_cmd, repo, ros_env, ros_python,
-    stall, status_when_closed, temp_dir,
+    spawn_launch, stall, status_when_closed, temp_dir,
 };
 
 /// Every suite topic in the bag has one message per step (packets: one
@@ -142,14 +142,7 @@ fn a_recorder_stalled_as_the_run_ends_loses_no_message() {
     let t = temp_dir("bag-stalled");
     let out = t.join("run");
     let status = t.join("status.json");
-    let child = launch_cmd(&d, "paper", &["--mode", "lockstep", "-q", "--status-file"])
-        .arg(&status)
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_launch(&d, "paper", &["--mode", "lockstep", "-q"], &out, &status);
     let pid = status_when_closed(&status, 20)["pids"]["/recorder"]
         .as_u64()
         .expect("recorder pid");
@@ -216,7 +209,7 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
     let t = temp_dir("bag-kill");
     let out = t.join("run");
     let status = t.join("status.json");
-    let launch = launch_cmd(
+    let launch = spawn_launch(
         &d,
         "paper_tuned",
         &[
@@ -228,16 +221,10 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
             "600",
             "--respawn",
             "-q",
-            "--out",
         ],
-    )
-    .arg(&out)
-    .arg("--status-file")
-    .arg(&status)
-    .stdout(Stdio::null())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+        &out,
+        &status,
+    );
     // Wait until the recorder has closed at least two segments, then kill it.
     let deadline = Instant::now() + Duration::from_secs(60);
     let pid = loop {

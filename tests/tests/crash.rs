@@ -5,11 +5,11 @@
 //! the tracking error is back under 0.1 within 150 steps of the last
 //! restart; the bag stays readable.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ftc_tests::{
-    assert_ok, bag_fields, domain, json, kill9, launch_cmd, repo, ros_env, ros_python, temp_dir,
+    assert_ok, bag_fields, domain, json, kill9, repo, ros_env, ros_python, spawn_launch, temp_dir,
 };
 
 fn status(p: &std::path::Path) -> Option<serde_json::Value> {
@@ -23,7 +23,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     let out = t.join("run");
     let st = t.join("status.json");
     let steps = 1500u64;
-    let launch = launch_cmd(
+    let launch = spawn_launch(
         &d,
         "paper_tuned",
         &[
@@ -35,16 +35,10 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
             &steps.to_string(),
             "--respawn",
             "-q",
-            "--out",
         ],
-    )
-    .arg(&out)
-    .arg("--status-file")
-    .arg(&st)
-    .stdout(Stdio::null())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+        &out,
+        &st,
+    );
     let victims = [
         "/follower_1/agent",
         "/follower_2/observer",

@@ -6,7 +6,7 @@
 use std::process::Command;
 
 use ftc_tests::{
-    assert_launched, binary, check_bag, domain, launch, launch_cmd, read, repo, sim, stall,
+    assert_launched, binary, check_bag, domain, launch, read, repo, sim, spawn_launch, stall,
     status_when_closed, temp_dir,
 };
 
@@ -201,32 +201,18 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
 /// ended its event loops on the EINTR this gives (third_party/README.md).
 #[test]
 fn a_stalled_collector_loses_no_row() {
-    use std::process::Stdio;
     use std::time::Duration;
     let t = temp_dir("stalled-collector");
     sim("paper_tuned", &t.join("sim"), &["--steps", "1000"]);
     let d = domain();
     let status = t.join("status.json");
-    let child = launch_cmd(
+    let child = spawn_launch(
         &d,
         "paper_tuned",
-        &[
-            "--mode",
-            "lockstep",
-            "--no-record",
-            "-q",
-            "--steps",
-            "1000",
-            "--out",
-        ],
-    )
-    .arg(t.join("dds"))
-    .arg("--status-file")
-    .arg(&status)
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+        &["--mode", "lockstep", "--no-record", "-q", "--steps", "1000"],
+        &t.join("dds"),
+        &status,
+    );
     status_when_closed(&status, 100);
     stall(child.id(), Duration::from_secs(2));
     let o = child.wait_with_output().unwrap();

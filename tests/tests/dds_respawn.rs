@@ -4,10 +4,10 @@
 //! so the run still equals the reference simulation byte for byte; the
 //! relay resumes with fresh random streams and loses what was in flight.
 
-use std::process::{Child, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
-use ftc_tests::{domain, json, kill9, launch_cmd, sim, temp_dir};
+use ftc_tests::{domain, json, kill9, sim, spawn_launch, temp_dir};
 
 struct Run {
     child: Child,
@@ -20,7 +20,7 @@ fn start(scenario: &str, dir: &std::path::Path, steps: u64) -> Run {
     let d = domain();
     let status = dir.join("status.json");
     let out = dir.join("dds");
-    let child = launch_cmd(
+    let child = spawn_launch(
         &d,
         scenario,
         &[
@@ -30,16 +30,10 @@ fn start(scenario: &str, dir: &std::path::Path, steps: u64) -> Run {
             "-q",
             "--steps",
             &steps.to_string(),
-            "--out",
         ],
-    )
-    .arg(&out)
-    .arg("--status-file")
-    .arg(&status)
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+        &out,
+        &status,
+    );
     Run {
         child,
         status,

@@ -10,7 +10,7 @@
 //! within 0.02. With random delays it equals log `network_random` within
 //! 0.05.
 
-use ftc_params::design::{lqr, observer_gain};
+use ftc_params::design::{default_observer_gain, lqr};
 use ftc_params::rng::Rng;
 use ftc_params::scenario::{abar, cbar};
 use ftc_params::{linalg, ParamMap, ParamValue, Scenario};
@@ -115,13 +115,7 @@ fn random_scenario(seed: u64, random_delays: bool) -> Option<Scenario> {
     )?;
     let m1 = -((f.transpose() * &f).try_inverse()? * f.transpose());
     let (ab, cb) = (abar(&a, &c, &e, &m1), cbar(&c, &f, qa));
-    let dim = n + qa + qs;
-    let lbar = observer_gain(
-        &ab,
-        &cb,
-        &DMatrix::identity(dim, dim),
-        &DMatrix::identity(p, p),
-    )?;
+    let lbar = default_observer_gain(&ab, &cb)?;
     // A connected follower graph: a random tree, then extra edges.
     let nf = pick(&mut rng, 2, 6);
     let mut adj = DMatrix::zeros(nf, nf);
@@ -325,30 +319,73 @@ fn shipped_scenarios_decay_at_the_certified_rate_with_fixed_delays() {
     assert_eq!(whole, 18);
 }
 
-#[test]
-fn random_systems_decay_or_grow_at_the_certified_rate_with_fixed_delays() {
-    let mut checked = 0;
-    let mut unstable = 0;
-    let mut whole = 0;
-    let mut failures = Vec::new();
-    for seed in 0..400u64 {
-        let Some(sc) = random_scenario(seed, false) else {
+/// What `check_random` found.
+struct RandomCheck {
+    /// Scenarios measured (at most `want`).
+    checked: usize,
+    /// Of those, the ones that were unstable (network radius >= 1),
+    /// counted over every valid scenario drawn.
+    unstable: usize,
+    /// Measured over the whole window.
+    whole: usize,
+    failures: Vec<String>,
+}
+
+/// Draws `random_scenario(seed, random_delays)` over `seeds` and measures
+/// each valid one with `measure` until `want` are measured ("too few"
+/// points: skipped).
+fn check_random(
+    seeds: std::ops::Range<u64>,
+    random_delays: bool,
+    want: usize,
+    measure: impl Fn(&Scenario) -> Result<Measured, String>,
+) -> RandomCheck {
+    let mut r = RandomCheck {
+        checked: 0,
+        unstable: 0,
+        whole: 0,
+        failures: Vec::new(),
+    };
+    for seed in seeds {
+        let Some(sc) = random_scenario(seed, random_delays) else {
             continue;
         };
         if sc.radii.network >= 1.0 {
-            unstable += 1;
+            r.unstable += 1;
         }
-        match compare(&sc, sc.radii.network, 0.02) {
-            Ok(m) => whole += usize::from(m == Measured::Whole),
+        match measure(&sc) {
+            Ok(m) => r.whole += usize::from(m == Measured::Whole),
             Err(e) if e.starts_with("too few") => continue,
-            Err(e) => failures.push(format!("seed {seed}: {e}")),
+            Err(e) => r.failures.push(format!("seed {seed}: {e}")),
         }
-        checked += 1;
-        if checked == 60 {
+        r.checked += 1;
+        if r.checked == want {
             break;
         }
     }
-    assert!(checked >= 60, "only {checked} random systems were valid");
+    assert!(
+        r.checked >= want,
+        "only {} random systems were valid",
+        r.checked
+    );
+    r
+}
+
+/// No measured scenario failed.
+fn assert_no_failures(r: &RandomCheck) {
+    assert!(
+        r.failures.is_empty(),
+        "{} of {}:\n{}",
+        r.failures.len(),
+        r.checked,
+        r.failures.join("\n")
+    );
+}
+
+#[test]
+fn random_systems_decay_or_grow_at_the_certified_rate_with_fixed_delays() {
+    let r = check_random(0..400, false, 60, |sc| compare(sc, sc.radii.network, 0.02));
+    let (checked, unstable, whole) = (r.checked, r.unstable, r.whole);
     assert!(
         unstable >= 5,
         "only {unstable} unstable loops among {checked}"
@@ -357,47 +394,23 @@ fn random_systems_decay_or_grow_at_the_certified_rate_with_fixed_delays() {
         whole >= 20,
         "only {whole} of {checked} measured over the whole window"
     );
-    assert!(
-        failures.is_empty(),
-        "{} of {checked}:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert_no_failures(&r);
 }
 
 #[test]
 fn random_systems_grow_at_the_random_rate_with_random_delays() {
-    let mut checked = 0;
-    let mut whole = 0;
-    let mut failures = Vec::new();
-    for seed in 1000..1400u64 {
-        let Some(sc) = random_scenario(seed, true) else {
-            continue;
-        };
-        let rate = ftc_sim::certify::network_random(&sc);
+    let r = check_random(1000..1400, true, 40, |sc| {
+        let rate = ftc_sim::certify::network_random(sc);
         // A switched system's growth is an average over its switching: a
         // window of a few dozen steps shows the few delays drawn in it.
-        match compare_min(&sc, rate, 0.05, RANDOM_MIN_POINTS) {
-            Ok(m) => whole += usize::from(m == Measured::Whole),
-            Err(e) if e.starts_with("too few") => continue,
-            Err(e) => failures.push(format!("seed {seed}: {e}")),
-        }
-        checked += 1;
-        if checked == 40 {
-            break;
-        }
-    }
-    assert!(checked >= 40, "only {checked} random systems were valid");
+        compare_min(sc, rate, 0.05, RANDOM_MIN_POINTS)
+    });
+    let (checked, whole) = (r.checked, r.whole);
     assert!(
         whole >= 10,
         "only {whole} of {checked} measured over the whole window"
     );
-    assert!(
-        failures.is_empty(),
-        "{} of {checked}:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert_no_failures(&r);
 }
 
 #[test]
@@ -426,7 +439,7 @@ fn debug_seed() {
 /// same rows.
 #[test]
 fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
-    use ftc_tests::{binary, json, launch, read, temp_dir};
+    use ftc_tests::{json, launch, read, temp_dir};
     let t = temp_dir("diverge");
     let args = [
         "--trigger",
@@ -440,14 +453,7 @@ fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
         "-p",
         "network.actuator.delay_fixed:=1",
     ];
-    let sim = std::process::Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(ftc_tests::repo().join("params/paper_as_printed.yaml"))
-        .args(args)
-        .args(["-q", "--out"])
-        .arg(t.join("sim"))
-        .output()
-        .unwrap();
+    let sim = ftc_tests::sim_output("paper_as_printed", &t.join("sim"), &args);
     assert_eq!(
         sim.status.code(),
         Some(3),
