@@ -124,39 +124,18 @@ fn every_invalid_file_exits_2_with_one_line_naming_the_parameter() {
 #[test]
 fn bad_arguments_exit_2() {
     let paper = repo().join("params/paper.yaml");
+    // `sim paper.yaml --out /tmp/x` and one bad option.
+    let on_paper = |bad: &[&'static str]| {
+        let mut v = vec!["sim", paper.to_str().unwrap(), "--out", "/tmp/x"];
+        v.extend_from_slice(bad);
+        v
+    };
     for args in [
         vec!["sim", "--out", "/tmp/x"],
-        vec![
-            "sim",
-            paper.to_str().unwrap(),
-            "--out",
-            "/tmp/x",
-            "-p",
-            "nonsense",
-        ],
-        vec![
-            "sim",
-            paper.to_str().unwrap(),
-            "--out",
-            "/tmp/x",
-            "-p",
-            "trigger.eps:=abc",
-        ],
-        vec![
-            "sim",
-            paper.to_str().unwrap(),
-            "--out",
-            "/tmp/x",
-            "--trigger",
-            "sometimes",
-        ],
-        vec![
-            "sim",
-            paper.to_str().unwrap(),
-            "--out",
-            "/tmp/x",
-            "--frobnicate",
-        ],
+        on_paper(&["-p", "nonsense"]),
+        on_paper(&["-p", "trigger.eps:=abc"]),
+        on_paper(&["--trigger", "sometimes"]),
+        on_paper(&["--frobnicate"]),
         vec!["sim", "/nonexistent.yaml", "--out", "/tmp/x"],
     ] {
         let out = ftc().args(&args).output().unwrap();

@@ -13,7 +13,6 @@ sample_time (the suite follows this clock, not its own); and every step
 0..steps-1 of every agent must arrive. Stop it with SIGTERM after the launch.
 """
 
-import argparse
 import os
 import sys
 import time
@@ -26,14 +25,10 @@ from ftc_msgs.msg import AgentState  # noqa: E402
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--scenario", required=True)
-    ap.add_argument("--fqn", default="/clock_driver")
+    ap = ic.probe_parser(fqn="/clock_driver")
     ap.add_argument("--steps", type=int, required=True)
     ap.add_argument("--period", type=float, default=0.02, help="wall seconds per tick")
     ap.add_argument("--min-readers", type=int, default=6)
-    ap.add_argument("--up")
-    ap.add_argument("--result")
     a = ap.parse_args()
     sc = ic.load_scenario(a.scenario)
     nf = int(sc["topology.followers"])

@@ -12,7 +12,6 @@ probe also received on /clock (and a step of the run), never a wall-clock
 time, non-decreasing, and finally the run's last step.
 """
 
-import argparse
 import os
 import sys
 
@@ -26,11 +25,7 @@ from ftc_msgs.msg import AgentState, StepDone  # noqa: E402
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--scenario", required=True)
-    ap.add_argument("--fqn", default="/interop_sim_time")
-    ap.add_argument("--up")
-    ap.add_argument("--result")
+    ap = ic.probe_parser(fqn="/interop_sim_time")
     a = ap.parse_args()
     sc = ic.load_scenario(a.scenario)
     steps = int(sc["steps"])

@@ -12,6 +12,7 @@ Conventions shared by the probes:
                  its final checks and exits.
 """
 
+import argparse
 import json
 import math
 import os
@@ -40,6 +41,18 @@ READY = StepDone.READY  # 2**64 - 1
 # The suite's classes (rosnode/src/topics.rs). Readers here keep a deep
 # history so a slow Python reader loses nothing: DDS acknowledges samples
 # when they reach the reader's history, not when rclpy takes them.
+
+
+def probe_parser(fqn=None):
+    """A parser with the options the probes share: --scenario (required),
+    --fqn (with this default, if given), --up and --result."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", required=True)
+    if fqn is not None:
+        ap.add_argument("--fqn", default=fqn)
+    ap.add_argument("--up")
+    ap.add_argument("--result")
+    return ap
 
 
 def qos(reliable=True, transient=True, depth=10000):

@@ -17,7 +17,6 @@ best_coupling over the networked loop, recomputed here), tau_bar and feed-forwar
 the scenario file (PyYAML). Stop it with SIGTERM after the launch exits.
 """
 
-import argparse
 import os
 import sys
 
@@ -220,13 +219,10 @@ class Law:
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--scenario", required=True)
+    ap = ic.probe_parser()
     ap.add_argument("--agent", type=int, default=2)
     ap.add_argument("--coupling-check", type=float, help="c as `ftc check` prints it")
     ap.add_argument("--bpe-check", type=float, help="B^+ E[0][0] as `ftc export` writes it")
-    ap.add_argument("--up")
-    ap.add_argument("--result")
     a = ap.parse_args()
     sc = ic.load_scenario(a.scenario)
     steps = int(sc["steps"])

@@ -12,7 +12,6 @@ Run it before `ftc launch ... --expect-node /interop_echo --out RUN_DIR`;
 stop it (SIGTERM) once the launch has exited: it drains, then checks.
 """
 
-import argparse
 import os
 import sys
 from collections import defaultdict
@@ -29,11 +28,7 @@ from ftc_msgs.msg import (AgentOutput, AgentState, ControlDelivery, ControlSeque
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--scenario", required=True)
-    ap.add_argument("--fqn", default="/interop_echo")
-    ap.add_argument("--up")
-    ap.add_argument("--result")
+    ap = ic.probe_parser(fqn="/interop_echo")
     ap.add_argument("--out", required=True, help="the run's --out directory")
     ap.add_argument("--nodes", help="the graph's nodes (ftc launch --dry-run), comma-separated")
     a = ap.parse_args()

@@ -292,14 +292,7 @@ pub fn json(p: &Path) -> serde_json::Value {
 /// What the independent bag reader (`tests/python/bag_check.py`: rosbags,
 /// and mcap with only the schemas in the file) finds in a bag.
 pub fn check_bag(bag: &Path) -> serde_json::Value {
-    let out = std::process::Command::new(ros_python())
-        .arg(repo().join("tests/python/bag_check.py"))
-        .arg(bag)
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ros_env())
-        .output()
-        .unwrap();
+    let out = bag_check(bag);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -336,4 +329,33 @@ pub fn spawn_launch(
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap()
+}
+
+/// The command-line arguments of a node of `ftc launch --dry-run`'s list.
+pub fn node_args(node: &serde_json::Value) -> Vec<String> {
+    node["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap().to_string())
+        .collect()
+}
+
+/// `tests/python/SCRIPT ARGS` run by the ROS 2 Python in its environment.
+pub fn ros_script<S: AsRef<std::ffi::OsStr>>(script: &str, args: &[S]) -> std::process::Output {
+    std::process::Command::new(ros_python())
+        .arg(repo().join("tests/python").join(script))
+        .args(args)
+        .envs(ros_env())
+        .output()
+        .unwrap()
+}
+
+/// `tests/python/bag_check.py BAG --msg-dir msgs/msg` (see `check_bag`).
+pub fn bag_check(bag: &Path) -> std::process::Output {
+    let msgs = repo().join("msgs/msg");
+    ros_script(
+        "bag_check.py",
+        &[bag.as_os_str(), "--msg-dir".as_ref(), msgs.as_os_str()],
+    )
 }

@@ -3,13 +3,11 @@
 //! type, serialized in Rust, is deserialized by rclpy to the same values
 //! and serialized back to the same bytes (tests/python/cdr_roundtrip.py).
 
-use std::process::Command;
-
 use ftc_msgs::builtin_interfaces::Time;
 use ftc_msgs::ftc_msgs::*;
 use ftc_msgs::std_msgs::Header;
 use ftc_msgs::RosMsg;
-use ftc_tests::{repo, ros_env, ros_python, temp_dir};
+use ftc_tests::{repo, temp_dir};
 use serde::Serialize;
 
 fn header(k: u32) -> Header {
@@ -149,12 +147,7 @@ fn every_message_type_round_trips_through_rclpy() {
     let obj: serde_json::Map<String, serde_json::Value> = cases.into_iter().collect();
     let file = temp_dir("cdr").join("cases.json");
     std::fs::write(&file, serde_json::Value::Object(obj).to_string()).unwrap();
-    let out = Command::new(ros_python())
-        .arg(repo().join("tests/python/cdr_roundtrip.py"))
-        .arg(&file)
-        .envs(ros_env())
-        .output()
-        .unwrap();
+    let out = ftc_tests::ros_script("cdr_roundtrip.py", &[&file]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),

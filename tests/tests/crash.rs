@@ -5,12 +5,9 @@
 //! the tracking error is back under 0.1 within 150 steps of the last
 //! restart; the bag stays readable.
 
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-use ftc_tests::{
-    assert_ok, bag_fields, domain, json, kill9, repo, ros_env, ros_python, spawn_launch, temp_dir,
-};
+use ftc_tests::{assert_ok, bag_fields, domain, json, kill9, spawn_launch, temp_dir};
 
 fn status(p: &std::path::Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
@@ -123,14 +120,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     }
     assert!(longest_hold >= 10, "no hold of the control sequence seen while the controller was down (longest {longest_hold} steps)");
     // The bag opens with both readers despite the recorder's kill -9.
-    let c = Command::new(ros_python())
-        .arg(repo().join("tests/python/bag_check.py"))
-        .arg(out.join("bag"))
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ros_env())
-        .output()
-        .unwrap();
+    let c = ftc_tests::bag_check(&out.join("bag"));
     assert_ok(&c);
     eprintln!("kills: {kills:?}; max tracking error after step {settle}: {worst:.4}; longest hold {longest_hold} steps");
 }

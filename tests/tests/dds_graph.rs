@@ -25,22 +25,23 @@ fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
     );
 }
 
-#[test]
-fn lockstep_paper_equals_sim_byte_for_byte() {
-    let t = temp_dir("ls-paper");
-    sim("paper", &t.join("sim"), &[]);
-    let o = launch("paper", &t.join("dds"), &["--mode", "lockstep"]);
+/// A lockstep `ftc launch` of `scenario` writes what `ftc sim` writes.
+fn lockstep_equals_sim(scenario: &str, dir: &str) {
+    let t = temp_dir(dir);
+    sim(scenario, &t.join("sim"), &[]);
+    let o = launch(scenario, &t.join("dds"), &["--mode", "lockstep"]);
     assert_launched(&o);
     assert_same_run(&t.join("sim"), &t.join("dds"));
 }
 
 #[test]
+fn lockstep_paper_equals_sim_byte_for_byte() {
+    lockstep_equals_sim("paper", "ls-paper");
+}
+
+#[test]
 fn lockstep_general_equals_sim_byte_for_byte() {
-    let t = temp_dir("ls-general");
-    sim("general", &t.join("sim"), &[]);
-    let o = launch("general", &t.join("dds"), &["--mode", "lockstep"]);
-    assert_launched(&o);
-    assert_same_run(&t.join("sim"), &t.join("dds"));
+    lockstep_equals_sim("general", "ls-general");
 }
 
 #[test]

@@ -6,7 +6,7 @@
 use std::process::Command;
 
 use ftc_rosnode::setup::{NodeSetup, Role};
-use ftc_tests::{assert_ok, binary, repo, ros_python};
+use ftc_tests::{assert_ok, binary, node_args, repo, ros_python};
 
 fn role(binary: &str) -> Role {
     match binary {
@@ -24,16 +24,10 @@ fn graph_of(v: &serde_json::Value) -> Vec<(String, String, Vec<String>)> {
         .unwrap()
         .iter()
         .map(|n| {
-            let args = n["args"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|a| a.as_str().unwrap().to_string())
-                .collect();
             (
                 n["fqn"].as_str().unwrap().to_string(),
                 n["binary"].as_str().unwrap().to_string(),
-                args,
+                node_args(n),
             )
         })
         .collect();

@@ -122,16 +122,10 @@ fn three_hosts_give_the_one_host_result() {
             f if f.starts_with("/follower_3/") || f.starts_with("/follower_4/") => &hosts.names[3],
             _ => continue,
         };
-        let args = n["args"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|a| a.as_str().unwrap().to_string())
-            .collect();
         remote.push((
             host.clone(),
             n["binary"].as_str().unwrap().to_string(),
-            args,
+            ftc_tests::node_args(n),
         ));
         external.push(fqn.to_string());
     }

@@ -189,33 +189,18 @@ fn random_scenario(seed: u64, random_delays: bool) -> Option<Scenario> {
     );
     put(&mut map, "network.tau_bar", ParamValue::Integer(tau_bar));
     put(&mut map, "network.seed", ParamValue::Integer(seed as i64));
-    if random_delays {
-        put(
-            &mut map,
-            "network.delay",
-            ParamValue::String("uniform".into()),
-        );
+    let delays = if random_delays {
+        vec![("network.delay", ParamValue::String("uniform".into()))]
     } else {
-        put(
-            &mut map,
-            "network.sensor.delay",
-            ParamValue::String("fixed".into()),
-        );
-        put(
-            &mut map,
-            "network.sensor.delay_fixed",
-            ParamValue::Integer(ts),
-        );
-        put(
-            &mut map,
-            "network.actuator.delay",
-            ParamValue::String("fixed".into()),
-        );
-        put(
-            &mut map,
-            "network.actuator.delay_fixed",
-            ParamValue::Integer(ta),
-        );
+        vec![
+            ("network.sensor.delay", ParamValue::String("fixed".into())),
+            ("network.sensor.delay_fixed", ParamValue::Integer(ts)),
+            ("network.actuator.delay", ParamValue::String("fixed".into())),
+            ("network.actuator.delay_fixed", ParamValue::Integer(ta)),
+        ]
+    };
+    for (k, v) in delays {
+        put(&mut map, k, v);
     }
     put(
         &mut map,
@@ -441,18 +426,17 @@ fn debug_seed() {
 fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
     use ftc_tests::{json, launch, read, temp_dir};
     let t = temp_dir("diverge");
-    let args = [
-        "--trigger",
-        "periodic",
-        "-p",
+    // Every sensor delay 3 steps, every actuator delay 1: the worst pair.
+    let over = [
         "network.sensor.delay:=fixed",
-        "-p",
         "network.sensor.delay_fixed:=3",
-        "-p",
         "network.actuator.delay:=fixed",
-        "-p",
         "network.actuator.delay_fixed:=1",
     ];
+    let mut args = vec!["--trigger", "periodic"];
+    for o in over {
+        args.extend(["-p", o]);
+    }
     let sim = ftc_tests::sim_output("paper_as_printed", &t.join("sim"), &args);
     assert_eq!(
         sim.status.code(),
