@@ -167,25 +167,26 @@ pub fn sim(scenario: &str, out: &Path, extra: &[&str]) {
 
 /// `ftc sim SCENARIO EXTRA -q --out OUT` (as `sim`), whatever its exit code.
 pub fn sim_output(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
-    std::process::Command::new(binary("ftc"))
-        .arg("sim")
+    ftc_quiet("sim", scenario, out, extra)
+        .output()
+        .expect("run ftc sim")
+}
+
+/// `ftc COMMAND SCENARIO EXTRA -q --out OUT`.
+fn ftc_quiet(command: &str, scenario: &str, out: &Path, extra: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new(binary("ftc"));
+    c.arg(command)
         .arg(scenario_file(scenario))
         .args(extra)
         .args(["-q", "--out"])
-        .arg(out)
-        .output()
-        .expect("run ftc sim")
+        .arg(out);
+    c
 }
 
 /// `ftc launch SCENARIO EXTRA -q --out OUT` in a ROS_DOMAIN_ID of its own.
 pub fn launch(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
     let d = domain();
-    std::process::Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(scenario_file(scenario))
-        .args(extra)
-        .args(["-q", "--out"])
-        .arg(out)
+    ftc_quiet("launch", scenario, out, extra)
         .env("ROS_DOMAIN_ID", d.id.to_string())
         .output()
         .expect("run ftc launch")
@@ -358,4 +359,19 @@ pub fn bag_check(bag: &Path) -> std::process::Output {
         "bag_check.py",
         &[bag.as_os_str(), "--msg-dir".as_ref(), msgs.as_os_str()],
     )
+}
+
+/// `--mode realtime --period-ms 10 --steps STEPS --respawn -q`: the
+/// realtime runs in which nodes are killed (and come back).
+pub fn realtime_respawn(steps: &str) -> [&str; 8] {
+    [
+        "--mode",
+        "realtime",
+        "--period-ms",
+        "10",
+        "--steps",
+        steps,
+        "--respawn",
+        "-q",
+    ]
 }

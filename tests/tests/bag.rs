@@ -212,16 +212,7 @@ fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
     let launch = spawn_launch(
         &d,
         "paper_tuned",
-        &[
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
-            "--steps",
-            "600",
-            "--respawn",
-            "-q",
-        ],
+        &ftc_tests::realtime_respawn("600"),
         &out,
         &status,
     );

@@ -23,16 +23,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     let launch = spawn_launch(
         &d,
         "paper_tuned",
-        &[
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
-            "--steps",
-            &steps.to_string(),
-            "--respawn",
-            "-q",
-        ],
+        &ftc_tests::realtime_respawn(&steps.to_string()),
         &out,
         &st,
     );
