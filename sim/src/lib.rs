@@ -220,12 +220,10 @@ where
         &self.triggers
     }
 
-    /// Runs one step of the whole system.
-    pub fn step<R: Recorder>(&mut self, rec: &mut R) {
-        let k = self.k;
-        let model = &self.model;
+    /// Phase 1 of step k: the relay hands the packets and control
+    /// sequences due at k to the controllers and agents.
+    fn deliver(&mut self, k: u64) {
         let ring = self.ring;
-        // 1. The relay delivers what is due at k.
         let Handover { sensor, actuator } = self.network.hand_over(k);
         for a in sensor {
             let slot = &self.packet_ring[a.from][(a.stamp % ring) as usize];
@@ -248,6 +246,15 @@ where
             let r = self.comps[a.to].offer(k, a.stamp, &slot.seq);
             count_offer(&mut self.actuator_arrivals, r);
         }
+    }
+
+    /// Runs one step of the whole system.
+    pub fn step<R: Recorder>(&mut self, rec: &mut R) {
+        let k = self.k;
+        // 1. The relay delivers what is due at k.
+        self.deliver(k);
+        let model = &self.model;
+        let ring = self.ring;
         // The leader's x(k), for the tracking errors after it has advanced.
         self.x_leader.copy_from(&self.plants[0].x);
         // Phases 2-5 for each agent in turn. Within a step nothing one agent
