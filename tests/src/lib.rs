@@ -157,14 +157,7 @@ fn unescape_q(v: &str) -> String {
 /// `ftc sim SCENARIO EXTRA -q --out OUT`, where SCENARIO is a path or the
 /// name of a file in `params/`; panics with its error output if it fails.
 pub fn sim(scenario: &str, out: &Path, extra: &[&str]) {
-    let o = std::process::Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(scenario_file(scenario))
-        .args(extra)
-        .args(["-q", "--out"])
-        .arg(out)
-        .output()
-        .expect("run ftc sim");
+    let o = sim_output(scenario, out, extra);
     assert!(
         o.status.success(),
         "ftc sim {scenario} failed: {}",
@@ -172,15 +165,28 @@ pub fn sim(scenario: &str, out: &Path, extra: &[&str]) {
     );
 }
 
-/// `ftc launch SCENARIO EXTRA -q --out OUT` in a ROS_DOMAIN_ID of its own.
-pub fn launch(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
-    let d = domain();
-    std::process::Command::new(binary("ftc"))
-        .arg("launch")
+/// `ftc sim SCENARIO EXTRA -q --out OUT` (as `sim`), whatever its exit code.
+pub fn sim_output(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
+    ftc_quiet("sim", scenario, out, extra)
+        .output()
+        .expect("run ftc sim")
+}
+
+/// `ftc COMMAND SCENARIO EXTRA -q --out OUT`.
+fn ftc_quiet(command: &str, scenario: &str, out: &Path, extra: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new(binary("ftc"));
+    c.arg(command)
         .arg(scenario_file(scenario))
         .args(extra)
         .args(["-q", "--out"])
-        .arg(out)
+        .arg(out);
+    c
+}
+
+/// `ftc launch SCENARIO EXTRA -q --out OUT` in a ROS_DOMAIN_ID of its own.
+pub fn launch(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Output {
+    let d = domain();
+    ftc_quiet("launch", scenario, out, extra)
         .env("ROS_DOMAIN_ID", d.id.to_string())
         .output()
         .expect("run ftc launch")
@@ -262,4 +268,112 @@ pub fn stall(pid: u32, d: std::time::Duration) {
         std::thread::sleep(wait);
     }
 }
+
+/// `ftc launch SCENARIO ARGS` in domain `d` (SCENARIO: a path or the name
+/// of a file in `params/`), for a test to add to and run.
+pub fn launch_cmd(d: &Domain, scenario: &str, args: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new(binary("ftc"));
+    c.arg("launch")
+        .arg(scenario_file(scenario))
+        .args(args)
+        .env("ROS_DOMAIN_ID", d.id.to_string());
+    c
+}
+
+/// Asserts that a command exited with 0, showing its standard error if not.
+pub fn assert_ok(o: &std::process::Output) {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A JSON file (summary.json, launch.json, ...), or a panic naming it.
+pub fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(p)).unwrap()
+}
+
+/// What the independent bag reader (`tests/python/bag_check.py`: rosbags,
+/// and mcap with only the schemas in the file) finds in a bag.
+pub fn check_bag(bag: &Path) -> serde_json::Value {
+    let out = bag_check(bag);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "bag_check failed: {}{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(stdout.lines().last().unwrap()).unwrap()
+}
+
+/// Kills process `pid` with SIGKILL.
+pub fn kill9(pid: impl std::fmt::Display) {
+    assert!(std::process::Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+}
+
+/// `launch_cmd(d, scenario, args) --out OUT --status-file STATUS`, started
+/// with its standard output and error piped (for `wait_with_output`).
+pub fn spawn_launch(
+    d: &Domain,
+    scenario: &str,
+    args: &[&str],
+    out: &Path,
+    status: &Path,
+) -> std::process::Child {
+    launch_cmd(d, scenario, args)
+        .arg("--out")
+        .arg(out)
+        .arg("--status-file")
+        .arg(status)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// The command-line arguments of a node of `ftc launch --dry-run`'s list.
+pub fn node_args(node: &serde_json::Value) -> Vec<String> {
+    node["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap().to_string())
+        .collect()
+}
+
+/// `tests/python/SCRIPT ARGS` run by the ROS 2 Python in its environment.
+pub fn ros_script<S: AsRef<std::ffi::OsStr>>(script: &str, args: &[S]) -> std::process::Output {
+    std::process::Command::new(ros_python())
+        .arg(repo().join("tests/python").join(script))
+        .args(args)
+        .envs(ros_env())
+        .output()
+        .unwrap()
+}
+
+/// `tests/python/bag_check.py BAG --msg-dir msgs/msg` (see `check_bag`).
+pub fn bag_check(bag: &Path) -> std::process::Output {
+    let msgs = repo().join("msgs/msg");
+    ros_script(
+        "bag_check.py",
+        &[bag.as_os_str(), "--msg-dir".as_ref(), msgs.as_os_str()],
+    )
+}
+
+/// `--mode realtime --period-ms 10 --steps STEPS --respawn -q`: the
+/// realtime runs in which nodes are killed (and come back).
+pub fn realtime_respawn(steps: &str) -> [&str; 8] {
+    [
+        "--mode",
+        "realtime",
+        "--period-ms",
+        "10",
+        "--steps",
+        steps,
+        "--respawn",
+        "-q",
+    ]
+}
+
 pub mod rate;

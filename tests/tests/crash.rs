@@ -5,10 +5,9 @@
 //! the tracking error is back under 0.1 within 150 steps of the last
 //! restart; the bag stays readable.
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ftc_tests::{bag_fields, binary, domain, repo, ros_env, ros_python, temp_dir};
+use ftc_tests::{assert_ok, bag_fields, domain, json, kill9, spawn_launch, temp_dir};
 
 fn status(p: &std::path::Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
@@ -21,28 +20,13 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     let out = t.join("run");
     let st = t.join("status.json");
     let steps = 1500u64;
-    let launch = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args([
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
-            "--steps",
-            &steps.to_string(),
-            "--respawn",
-            "-q",
-            "--out",
-        ])
-        .arg(&out)
-        .arg("--status-file")
-        .arg(&st)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let launch = spawn_launch(
+        &d,
+        "paper_tuned",
+        &ftc_tests::realtime_respawn(&steps.to_string()),
+        &out,
+        &st,
+    );
     let victims = [
         "/follower_1/agent",
         "/follower_2/observer",
@@ -70,11 +54,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
             }
             std::thread::sleep(Duration::from_millis(10));
         };
-        assert!(Command::new("kill")
-            .args(["-9", &pid.to_string()])
-            .status()
-            .unwrap()
-            .success());
+        kill9(pid);
         kills.push((v.to_string(), at));
     }
     let o = launch.wait_with_output().unwrap();
@@ -83,8 +63,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
         "launch failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let l: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("launch.json")).unwrap()).unwrap();
+    let l: serde_json::Value = json(&out.join("launch.json"));
     for v in victims {
         assert_eq!(l["restarts"][v], 1, "{v}: {l}");
     }
@@ -132,14 +111,7 @@ fn every_kind_of_node_killed_once_and_the_run_completes() {
     }
     assert!(longest_hold >= 10, "no hold of the control sequence seen while the controller was down (longest {longest_hold} steps)");
     // The bag opens with both readers despite the recorder's kill -9.
-    let c = Command::new(ros_python())
-        .arg(repo().join("tests/python/bag_check.py"))
-        .arg(out.join("bag"))
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ros_env())
-        .output()
-        .unwrap();
-    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    let c = ftc_tests::bag_check(&out.join("bag"));
+    assert_ok(&c);
     eprintln!("kills: {kills:?}; max tracking error after step {settle}: {worst:.4}; longest hold {longest_hold} steps");
 }

@@ -6,7 +6,8 @@
 use std::process::Command;
 
 use ftc_tests::{
-    assert_launched, binary, domain, launch, read, repo, sim, stall, status_when_closed, temp_dir,
+    assert_launched, binary, check_bag, domain, launch, read, repo, sim, spawn_launch, stall,
+    status_when_closed, temp_dir,
 };
 
 fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
@@ -24,22 +25,23 @@ fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
     );
 }
 
-#[test]
-fn lockstep_paper_equals_sim_byte_for_byte() {
-    let t = temp_dir("ls-paper");
-    sim("paper", &t.join("sim"), &[]);
-    let o = launch("paper", &t.join("dds"), &["--mode", "lockstep"]);
+/// A lockstep `ftc launch` of `scenario` writes what `ftc sim` writes.
+fn lockstep_equals_sim(scenario: &str, dir: &str) {
+    let t = temp_dir(dir);
+    sim(scenario, &t.join("sim"), &[]);
+    let o = launch(scenario, &t.join("dds"), &["--mode", "lockstep"]);
     assert_launched(&o);
     assert_same_run(&t.join("sim"), &t.join("dds"));
 }
 
 #[test]
+fn lockstep_paper_equals_sim_byte_for_byte() {
+    lockstep_equals_sim("paper", "ls-paper");
+}
+
+#[test]
 fn lockstep_general_equals_sim_byte_for_byte() {
-    let t = temp_dir("ls-general");
-    sim("general", &t.join("sim"), &[]);
-    let o = launch("general", &t.join("dds"), &["--mode", "lockstep"]);
-    assert_launched(&o);
-    assert_same_run(&t.join("sim"), &t.join("dds"));
+    lockstep_equals_sim("general", "ls-general");
 }
 
 #[test]
@@ -70,21 +72,7 @@ fn container_equals_processes_and_sim() {
     }
     // The recorder in the container gets the suite's messages through the
     // in-process bus; its bag holds every step.
-    let out = std::process::Command::new(ftc_tests::ros_python())
-        .arg(repo().join("tests/python/bag_check.py"))
-        .arg(t.join("container/bag"))
-        .arg("--msg-dir")
-        .arg(repo().join("msgs/msg"))
-        .envs(ftc_tests::ros_env())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let v = check_bag(&t.join("container/bag"));
     for topic in [
         "/leader/state",
         "/follower_3/estimate",
@@ -214,32 +202,18 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
 /// ended its event loops on the EINTR this gives (third_party/README.md).
 #[test]
 fn a_stalled_collector_loses_no_row() {
-    use std::process::Stdio;
     use std::time::Duration;
     let t = temp_dir("stalled-collector");
     sim("paper_tuned", &t.join("sim"), &["--steps", "1000"]);
     let d = domain();
     let status = t.join("status.json");
-    let child = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args([
-            "--mode",
-            "lockstep",
-            "--no-record",
-            "-q",
-            "--steps",
-            "1000",
-            "--out",
-        ])
-        .arg(t.join("dds"))
-        .arg("--status-file")
-        .arg(&status)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_launch(
+        &d,
+        "paper_tuned",
+        &["--mode", "lockstep", "--no-record", "-q", "--steps", "1000"],
+        &t.join("dds"),
+        &status,
+    );
     status_when_closed(&status, 100);
     stall(child.id(), Duration::from_secs(2));
     let o = child.wait_with_output().unwrap();

@@ -10,63 +10,12 @@
 //! within 0.02. With random delays it equals log `network_random` within
 //! 0.05.
 
-use ftc_params::design::{lqr, observer_gain};
+use ftc_params::design::{default_observer_gain, lqr};
 use ftc_params::rng::Rng;
 use ftc_params::scenario::{abar, cbar};
-use ftc_params::{linalg, ParamMap, ParamValue, Scenario};
-use ftc_sim::{Recorder, Row};
+use ftc_params::{linalg, PacketInputs, ParamMap, ParamValue, Scenario};
+use ftc_tests::rate::{run_track, slope, window};
 use nalgebra::DMatrix;
-
-/// max_i ||x_i(k) - x_0(k)|| per step.
-#[derive(Default)]
-struct Track {
-    leader: Vec<f64>,
-    worst: Vec<f64>,
-}
-
-impl Recorder for Track {
-    fn row(&mut self, r: &Row<'_>) {
-        if r.agent == 0 {
-            self.leader = r.x.to_vec();
-            self.worst.push(0.0);
-        } else {
-            let d: f64 =
-                r.x.iter()
-                    .zip(&self.leader)
-                    .map(|(a, b)| (a - b) * (a - b))
-                    .sum::<f64>()
-                    .sqrt();
-            let w = self.worst.last_mut().expect("leader first");
-            *w = w.max(d);
-        }
-    }
-}
-
-/// The points (k, log e(k)) with e(k) in [1e-10, 1e6].
-fn window(e: &[f64]) -> Vec<(f64, f64)> {
-    e.iter()
-        .enumerate()
-        .filter(|(_, &v)| (1e-10..=1e6).contains(&v))
-        .map(|(k, &v)| (k as f64, v.ln()))
-        .collect()
-}
-
-/// Least-squares slope of log e(k) against k.
-fn slope(pts: &[(f64, f64)]) -> f64 {
-    let n = pts.len() as f64;
-    let (sx, sy) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
-    let (mx, my) = (sx / n, sy / n);
-    let (sxy, sxx) = pts.iter().fold((0.0, 0.0), |a, p| {
-        (a.0 + (p.0 - mx) * (p.1 - my), a.1 + (p.0 - mx) * (p.0 - mx))
-    });
-    sxy / sxx
-}
-
-fn run_track(sc: &Scenario) -> Vec<f64> {
-    let mut t = Track::default();
-    let _ = ftc_sim::run(sc, &mut t);
-    t.worst
-}
 
 fn put(map: &mut ParamMap, k: &str, v: ParamValue) {
     map.insert(k.to_string(), v);
@@ -89,6 +38,11 @@ fn random_mat(rng: &mut Rng, r: usize, c: usize, scale: f64) -> DMatrix<f64> {
 /// (ts, ta) or uniform ones), or None when the draw is not a valid system
 /// (F rank-deficient, (Abar, Cbar) unobservable, no LQR gain).
 fn random_scenario(seed: u64, random_delays: bool) -> Option<Scenario> {
+    random_scenario_with(seed, random_delays, PacketInputs::Held)
+}
+
+/// `random_scenario` with packets carrying `inputs` (the same draw).
+fn random_scenario_with(seed: u64, random_delays: bool, inputs: PacketInputs) -> Option<Scenario> {
     let mut rng = Rng::new(0xC0FFEE ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let pick =
         |rng: &mut Rng, lo: usize, hi: usize| lo + (rng.uniform() * (hi - lo + 1) as f64) as usize;
@@ -115,13 +69,7 @@ fn random_scenario(seed: u64, random_delays: bool) -> Option<Scenario> {
     )?;
     let m1 = -((f.transpose() * &f).try_inverse()? * f.transpose());
     let (ab, cb) = (abar(&a, &c, &e, &m1), cbar(&c, &f, qa));
-    let dim = n + qa + qs;
-    let lbar = observer_gain(
-        &ab,
-        &cb,
-        &DMatrix::identity(dim, dim),
-        &DMatrix::identity(p, p),
-    )?;
+    let lbar = default_observer_gain(&ab, &cb)?;
     // A connected follower graph: a random tree, then extra edges.
     let nf = pick(&mut rng, 2, 6);
     let mut adj = DMatrix::zeros(nf, nf);
@@ -195,33 +143,18 @@ fn random_scenario(seed: u64, random_delays: bool) -> Option<Scenario> {
     );
     put(&mut map, "network.tau_bar", ParamValue::Integer(tau_bar));
     put(&mut map, "network.seed", ParamValue::Integer(seed as i64));
-    if random_delays {
-        put(
-            &mut map,
-            "network.delay",
-            ParamValue::String("uniform".into()),
-        );
+    let delays = if random_delays {
+        vec![("network.delay", ParamValue::String("uniform".into()))]
     } else {
-        put(
-            &mut map,
-            "network.sensor.delay",
-            ParamValue::String("fixed".into()),
-        );
-        put(
-            &mut map,
-            "network.sensor.delay_fixed",
-            ParamValue::Integer(ts),
-        );
-        put(
-            &mut map,
-            "network.actuator.delay",
-            ParamValue::String("fixed".into()),
-        );
-        put(
-            &mut map,
-            "network.actuator.delay_fixed",
-            ParamValue::Integer(ta),
-        );
+        vec![
+            ("network.sensor.delay", ParamValue::String("fixed".into())),
+            ("network.sensor.delay_fixed", ParamValue::Integer(ts)),
+            ("network.actuator.delay", ParamValue::String("fixed".into())),
+            ("network.actuator.delay_fixed", ParamValue::Integer(ta)),
+        ]
+    };
+    for (k, v) in delays {
+        put(&mut map, k, v);
     }
     put(
         &mut map,
@@ -229,6 +162,11 @@ fn random_scenario(seed: u64, random_delays: bool) -> Option<Scenario> {
         ParamValue::Bool(rng.uniform() < 0.5),
     );
     put(&mut map, "initial.x", ParamValue::DoubleArray(x0));
+    put(
+        &mut map,
+        "control.packet_inputs",
+        ParamValue::String(inputs.name().into()),
+    );
     Scenario::from_map(&map).ok()
 }
 
@@ -325,30 +263,76 @@ fn shipped_scenarios_decay_at_the_certified_rate_with_fixed_delays() {
     assert_eq!(whole, 18);
 }
 
-#[test]
-fn random_systems_decay_or_grow_at_the_certified_rate_with_fixed_delays() {
-    let mut checked = 0;
-    let mut unstable = 0;
-    let mut whole = 0;
-    let mut failures = Vec::new();
-    for seed in 0..400u64 {
-        let Some(sc) = random_scenario(seed, false) else {
+/// What `check_random` found.
+struct RandomCheck {
+    /// Scenarios measured (at most `want`).
+    checked: usize,
+    /// Of those, the ones that were unstable (network radius >= 1),
+    /// counted over every valid scenario drawn.
+    unstable: usize,
+    /// Measured over the whole window.
+    whole: usize,
+    failures: Vec<String>,
+}
+
+/// Draws `random_scenario_with(seed, random_delays, inputs)` over `seeds` and measures
+/// each valid one with `measure` until `want` are measured ("too few"
+/// points: skipped).
+fn check_random(
+    seeds: std::ops::Range<u64>,
+    random_delays: bool,
+    inputs: PacketInputs,
+    want: usize,
+    measure: impl Fn(&Scenario) -> Result<Measured, String>,
+) -> RandomCheck {
+    let mut r = RandomCheck {
+        checked: 0,
+        unstable: 0,
+        whole: 0,
+        failures: Vec::new(),
+    };
+    for seed in seeds {
+        let Some(sc) = random_scenario_with(seed, random_delays, inputs) else {
             continue;
         };
         if sc.radii.network >= 1.0 {
-            unstable += 1;
+            r.unstable += 1;
         }
-        match compare(&sc, sc.radii.network, 0.02) {
-            Ok(m) => whole += usize::from(m == Measured::Whole),
+        match measure(&sc) {
+            Ok(m) => r.whole += usize::from(m == Measured::Whole),
             Err(e) if e.starts_with("too few") => continue,
-            Err(e) => failures.push(format!("seed {seed}: {e}")),
+            Err(e) => r.failures.push(format!("seed {seed}: {e}")),
         }
-        checked += 1;
-        if checked == 60 {
+        r.checked += 1;
+        if r.checked == want {
             break;
         }
     }
-    assert!(checked >= 60, "only {checked} random systems were valid");
+    assert!(
+        r.checked >= want,
+        "only {} random systems were valid",
+        r.checked
+    );
+    r
+}
+
+/// No measured scenario failed.
+fn assert_no_failures(r: &RandomCheck) {
+    assert!(
+        r.failures.is_empty(),
+        "{} of {}:\n{}",
+        r.failures.len(),
+        r.checked,
+        r.failures.join("\n")
+    );
+}
+
+#[test]
+fn random_systems_decay_or_grow_at_the_certified_rate_with_fixed_delays() {
+    let r = check_random(0..400, false, PacketInputs::Held, 60, |sc| {
+        compare(sc, sc.radii.network, 0.02)
+    });
+    let (checked, unstable, whole) = (r.checked, r.unstable, r.whole);
     assert!(
         unstable >= 5,
         "only {unstable} unstable loops among {checked}"
@@ -357,47 +341,69 @@ fn random_systems_decay_or_grow_at_the_certified_rate_with_fixed_delays() {
         whole >= 20,
         "only {whole} of {checked} measured over the whole window"
     );
-    assert!(
-        failures.is_empty(),
-        "{} of {checked}:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert_no_failures(&r);
 }
 
 #[test]
 fn random_systems_grow_at_the_random_rate_with_random_delays() {
-    let mut checked = 0;
-    let mut whole = 0;
-    let mut failures = Vec::new();
-    for seed in 1000..1400u64 {
-        let Some(sc) = random_scenario(seed, true) else {
-            continue;
-        };
-        let rate = ftc_sim::certify::network_random(&sc);
+    let r = check_random(1000..1400, true, PacketInputs::Held, 40, |sc| {
+        let rate = ftc_sim::certify::network_random(sc);
         // A switched system's growth is an average over its switching: a
         // window of a few dozen steps shows the few delays drawn in it.
-        match compare_min(&sc, rate, 0.05, RANDOM_MIN_POINTS) {
-            Ok(m) => whole += usize::from(m == Measured::Whole),
-            Err(e) if e.starts_with("too few") => continue,
-            Err(e) => failures.push(format!("seed {seed}: {e}")),
-        }
-        checked += 1;
-        if checked == 40 {
-            break;
-        }
-    }
-    assert!(checked >= 40, "only {checked} random systems were valid");
+        compare_min(sc, rate, 0.05, RANDOM_MIN_POINTS)
+    });
+    let (checked, whole) = (r.checked, r.whole);
     assert!(
         whole >= 10,
         "only {whole} of {checked} measured over the whole window"
     );
+    assert_no_failures(&r);
+}
+
+/// `control.packet_inputs: sequence` (issue 9 item 6): the same random
+/// systems with packets carrying the sender's sequence decay or grow at
+/// that loop's certificate (`NetLoop::sequence_matrix`), with fixed
+/// delays; the certificate differs from the held one on many of them.
+#[test]
+fn random_systems_with_sequence_packets_decay_at_their_certified_rate() {
+    let r = check_random(0..400, false, PacketInputs::Sequence, 40, |sc| {
+        compare(sc, sc.radii.network, 0.02)
+    });
+    assert!(r.unstable >= 3, "only {} unstable loops", r.unstable);
     assert!(
-        failures.is_empty(),
-        "{} of {checked}:\n{}",
-        failures.len(),
-        failures.join("\n")
+        r.whole >= 12,
+        "only {} of {} over the whole window",
+        r.whole,
+        r.checked
     );
+    assert_no_failures(&r);
+    let differ = (0..400u64)
+        .filter_map(|seed| {
+            let held = random_scenario(seed, false)?;
+            let seq = random_scenario_with(seed, false, PacketInputs::Sequence)?;
+            Some((held.radii.network_loop - seq.radii.network_loop).abs() > 1e-3)
+        })
+        .take(40)
+        .filter(|&d| d)
+        .count();
+    assert!(differ >= 10, "only {differ} of 40 certificates differ");
+}
+
+/// The same with random delays: the run grows at `network_random` of the
+/// sequence loop.
+#[test]
+fn random_systems_with_sequence_packets_grow_at_the_random_rate() {
+    let r = check_random(1000..1400, true, PacketInputs::Sequence, 20, |sc| {
+        let rate = ftc_sim::certify::network_random(sc);
+        compare_min(sc, rate, 0.05, RANDOM_MIN_POINTS)
+    });
+    assert!(
+        r.whole >= 5,
+        "only {} of {} over the whole window",
+        r.whole,
+        r.checked
+    );
+    assert_no_failures(&r);
 }
 
 #[test]
@@ -426,28 +432,20 @@ fn debug_seed() {
 /// same rows.
 #[test]
 fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
-    use ftc_tests::{binary, launch, read, temp_dir};
+    use ftc_tests::{json, launch, read, temp_dir};
     let t = temp_dir("diverge");
-    let args = [
-        "--trigger",
-        "periodic",
-        "-p",
+    // Every sensor delay 3 steps, every actuator delay 1: the worst pair.
+    let over = [
         "network.sensor.delay:=fixed",
-        "-p",
         "network.sensor.delay_fixed:=3",
-        "-p",
         "network.actuator.delay:=fixed",
-        "-p",
         "network.actuator.delay_fixed:=1",
     ];
-    let sim = std::process::Command::new(binary("ftc"))
-        .arg("sim")
-        .arg(ftc_tests::repo().join("params/paper_as_printed.yaml"))
-        .args(args)
-        .args(["-q", "--out"])
-        .arg(t.join("sim"))
-        .output()
-        .unwrap();
+    let mut args = vec!["--trigger", "periodic"];
+    for o in over {
+        args.extend(["-p", o]);
+    }
+    let sim = ftc_tests::sim_output("paper_as_printed", &t.join("sim"), &args);
     assert_eq!(
         sim.status.code(),
         Some(3),
@@ -465,8 +463,7 @@ fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
         read(&t.join("dds/trajectory.csv"))
     );
     let step = |d: &str| -> serde_json::Value {
-        let s: serde_json::Value =
-            serde_json::from_str(&read(&t.join(d).join("summary.json"))).unwrap();
+        let s: serde_json::Value = json(&t.join(d).join("summary.json"));
         s["diverged_at_step"].clone()
     };
     assert!(step("sim").is_u64());
