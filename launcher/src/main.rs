@@ -8,6 +8,7 @@ mod export_bag;
 mod launch;
 mod plot;
 mod report;
+mod scenario_gen;
 mod stability;
 mod sweep;
 
@@ -54,6 +55,8 @@ enum Cmd {
     Report(report::ReportArgs),
     /// The networked loop's certified radius against c and tau_bar.
     Stability(stability::StabilityArgs),
+    /// Generate a scenario file: a base file's system and gains on a topology family of N followers.
+    Scenario(scenario_gen::ScenarioGenArgs),
 }
 
 #[derive(Args)]
@@ -377,6 +380,7 @@ fn main() -> ExitCode {
         Cmd::Plot(a) => plot::run(a),
         Cmd::Report(a) => report::run(a),
         Cmd::Stability(a) => stability::run(a),
+        Cmd::Scenario(a) => scenario_gen::run(a),
         Cmd::Export(ExportArgs {
             scenario,
             csv: Some(dir),
