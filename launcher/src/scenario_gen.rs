@@ -643,6 +643,12 @@ fn validate(
         spec.spread, spec.spread, spec.seed, spec.faults, spec.seed
     );
     let _ = writeln!(head, "# Loaded: {}", sc.coupling_note());
+    if spec.fix_coupling {
+        let _ = writeln!(
+            head,
+            "# gains.coupling: the c that `auto` chose for this graph, written as a number (--fix-coupling)."
+        );
+    }
     Ok((head + &body, sc))
 }
 
@@ -848,6 +854,17 @@ pub fn run(a: ScenarioGenArgs) -> ExitCode {
         eprintln!(
             "note: the base's sections for single nodes ({}) are not carried over",
             others.join(", ")
+        );
+    }
+    let coupling = spec
+        .overrides
+        .get("gains.coupling")
+        .cloned()
+        .or_else(|| base.global().get("gains.coupling").cloned());
+    if spec.followers >= 50 && matches!(&coupling, None | Some(ParamValue::String(_))) {
+        eprintln!(
+            "note: gains.coupling is auto: certifying it for {} followers searches c over dense matrices and may take minutes (--fix-coupling saves later loads the search)",
+            spec.followers
         );
     }
     let g = match generate(&base, &origin, &spec, &command_line()) {
