@@ -94,8 +94,9 @@ fn every_family_checks_and_runs() {
 
 #[test]
 fn a_hundred_followers_on_a_ring_with_chords() {
-    // coupling auto from paper_tuned.yaml, written as the number it chose
-    // (--fix-coupling) so that check and sim do not search again.
+    // A fixed c: `auto` at 100 followers searches c over 800 x 800 loop
+    // matrices for minutes (a scale problem of its own); the certificate
+    // of this c is still computed and checked at every load.
     let dir = tmp("rc100");
     let text = generate_check_sim(
         &dir,
@@ -106,11 +107,35 @@ fn a_hundred_followers_on_a_ring_with_chords() {
             "ring-chords",
             "--faults",
             "5",
-            "--fix-coupling",
+            "-p",
+            "gains.coupling:=0.1",
         ],
     );
     assert!(text.contains("followers: 100"));
     assert!(text.contains("150 edges, degrees 3..3"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn auto_coupling_is_written_as_the_number_it_chose() {
+    // coupling auto from paper_tuned.yaml, written as the number it chose
+    // (--fix-coupling) so that check and sim do not search again.
+    let dir = tmp("rc24");
+    let text = generate_check_sim(
+        &dir,
+        &[
+            "--followers",
+            "24",
+            "--topology",
+            "ring-chords",
+            "--faults",
+            "3",
+            "--fix-coupling",
+        ],
+    );
+    assert!(text.contains("followers: 24"));
+    assert!(text.contains("36 edges, degrees 3..3"), "{text}");
+    assert!(!text.contains("coupling: auto"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
