@@ -67,50 +67,9 @@ pub fn current_step(start_ns: u64, period_ns: u64, now_ns: u64) -> Option<u64> {
 }
 
 /// A control sequence as the agent reads it (the node's message type, or
-/// [`Sequence`] in tests): no copy between the transport and the machine.
-pub trait SequenceView {
-    fn agent(&self) -> u32;
-    fn generation_step(&self) -> u64;
-    fn horizon(&self) -> u32;
-    fn m(&self) -> u32;
-    fn u(&self) -> &[f64];
-}
-
-/// A control sequence U = [u(k|k) .. u(k + tau_bar|k)], flat.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Sequence {
-    pub agent: u32,
-    pub generation_step: u64,
-    pub horizon: u32,
-    pub m: u32,
-    pub u: Vec<f64>,
-}
-
-/// `impl SequenceView` for a struct with the fields of [`Sequence`].
-#[macro_export]
-macro_rules! impl_sequence_view {
-    ($t:ty) => {
-        impl $crate::machine::SequenceView for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn generation_step(&self) -> u64 {
-                self.generation_step
-            }
-            fn horizon(&self) -> u32 {
-                self.horizon
-            }
-            fn m(&self) -> u32 {
-                self.m
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-        }
-    };
-}
-
-impl_sequence_view!(Sequence);
+/// [`Sequence`] in `ftc sim` and the tests): no copy between the transport
+/// and the machine.
+pub use ftc_params::view::{Sequence, SequenceView};
 
 /// The sequences the relay hands over to agent `receiver` at `step`.
 #[derive(Debug, Clone, Default)]

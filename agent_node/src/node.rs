@@ -24,8 +24,6 @@ use crate::machine::{AgentIn, AgentMachine, AgentOut, Clocking, Delivery, FaultC
 
 pub use crate::machine::AGENT_PHASE;
 
-crate::impl_sequence_view!(ControlSequence);
-
 ftc_rosnode::impl_machine!(
     AgentMachine<D, ControlSequence>,
     input = AgentIn<ControlSequence>,

@@ -19,50 +19,9 @@ use serde::{Deserialize, Serialize};
 use crate::{Controller, PacketRef, Receive};
 
 /// A trigger packet as the controller reads it (the node's message type,
-/// or [`Packet`] in tests): no copy between the transport and the machine.
-pub trait PacketView {
-    fn agent(&self) -> u32;
-    fn stamp_step(&self) -> u64;
-    fn x_hat(&self) -> &[f64];
-    fn f_a_hat(&self) -> &[f64];
-    fn u(&self) -> &[f64];
-}
-
-/// A trigger packet (ftc_msgs/TriggerPacket without its header).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Packet {
-    pub agent: u32,
-    pub stamp_step: u64,
-    pub x_hat: Vec<f64>,
-    pub f_a_hat: Vec<f64>,
-    pub u: Vec<f64>,
-}
-
-/// `impl PacketView` for a struct with the fields of [`Packet`].
-#[macro_export]
-macro_rules! impl_packet_view {
-    ($t:ty) => {
-        impl $crate::machine::PacketView for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn stamp_step(&self) -> u64 {
-                self.stamp_step
-            }
-            fn x_hat(&self) -> &[f64] {
-                &self.x_hat
-            }
-            fn f_a_hat(&self) -> &[f64] {
-                &self.f_a_hat
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-        }
-    };
-}
-
-impl_packet_view!(Packet);
+/// or [`Packet`] in `ftc sim` and the tests): no copy between the
+/// transport and the machine.
+pub use ftc_params::view::{Packet, PacketView};
 
 /// The packets the relay hands over to controller `receiver` at `step`.
 #[derive(Debug, Clone, Default)]
@@ -83,14 +42,7 @@ pub enum ControllerIn<P> {
 }
 
 /// A control sequence (ftc_msgs/ControlSequence without its header).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SequenceOut {
-    pub agent: u32,
-    pub generation_step: u64,
-    pub horizon: u32,
-    pub m: u32,
-    pub u: Vec<f64>,
-}
+pub use ftc_params::view::Sequence as SequenceOut;
 
 /// What the controller sends, in this order per step.
 #[derive(Debug, Clone, PartialEq)]

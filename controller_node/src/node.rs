@@ -20,8 +20,6 @@ use tokio::sync::watch;
 
 use crate::machine::{ControllerIn, ControllerMachine, ControllerOut, Delivery, Resume};
 
-crate::impl_packet_view!(TriggerPacket);
-
 ftc_rosnode::impl_machine!(
     ControllerMachine<D, TriggerPacket>,
     input = ControllerIn<TriggerPacket>,

@@ -29,6 +29,11 @@ pub trait RosMsg: ros2_client::Message + Clone + std::fmt::Debug + Send + Sync +
     }
 }
 
+// The machines read the packets and sequences they are handed in place
+// (`ftc_params::view`), without a copy between the transport and them.
+ftc_params::impl_packet_view!(ftc_msgs::TriggerPacket);
+ftc_params::impl_sequence_view!(ftc_msgs::ControlSequence);
+
 /// The `.msg` text and direct dependencies of "pkg/Type".
 pub fn definition(full_name: &str) -> Option<(&'static str, &'static [&'static str])> {
     DEFINITIONS

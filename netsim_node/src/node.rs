@@ -35,9 +35,6 @@ use crate::relay::{self, Config, Input, Output, Pace, Relay};
 
 pub use crate::relay::{COLLECTOR_WINDOW, SETTABLE};
 
-relay::message_fields!(Packet for TriggerPacket);
-relay::message_fields!(Sequence for ControlSequence);
-
 type Machine = Relay<TriggerPacket, ControlSequence>;
 type RelayInput = Input<TriggerPacket, ControlSequence>;
 type RelayOutput = Output<TriggerPacket, ControlSequence>;

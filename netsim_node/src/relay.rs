@@ -59,70 +59,9 @@ pub fn loss_channel(param: &str) -> Option<Channel> {
     }
 }
 
-/// What the relay reads of a trigger packet (ftc_msgs/TriggerPacket).
-pub trait Packet: Clone {
-    fn agent(&self) -> u32;
-    fn stamp(&self) -> u64;
-    fn x_hat(&self) -> &[f64];
-    fn f_a_hat(&self) -> &[f64];
-    fn u(&self) -> &[f64];
-}
-
-/// What the relay reads of a control sequence (ftc_msgs/ControlSequence).
-pub trait Sequence: Clone {
-    fn agent(&self) -> u32;
-    fn generation_step(&self) -> u64;
-    fn horizon(&self) -> u32;
-    fn m(&self) -> u32;
-    fn u(&self) -> &[f64];
-}
-
-/// Implements [`Packet`] or [`Sequence`] for a struct with the fields of
-/// ftc_msgs/TriggerPacket or ftc_msgs/ControlSequence (the node's messages,
-/// and the tests' stand-ins).
-#[cfg_attr(not(feature = "node"), allow(unused_macros))]
-macro_rules! message_fields {
-    (Packet for $t:ty) => {
-        impl $crate::relay::Packet for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn stamp(&self) -> u64 {
-                self.stamp_step
-            }
-            fn x_hat(&self) -> &[f64] {
-                &self.x_hat
-            }
-            fn f_a_hat(&self) -> &[f64] {
-                &self.f_a_hat
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-        }
-    };
-    (Sequence for $t:ty) => {
-        impl $crate::relay::Sequence for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn generation_step(&self) -> u64 {
-                self.generation_step
-            }
-            fn horizon(&self) -> u32 {
-                self.horizon
-            }
-            fn m(&self) -> u32 {
-                self.m
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-        }
-    };
-}
-#[cfg_attr(not(feature = "node"), allow(unused_imports))]
-pub(crate) use message_fields;
+/// What the relay reads of a trigger packet and of a control sequence
+/// (the node's messages, or the plain structs in the tests).
+pub use ftc_params::view::{PacketView, SequenceView};
 
 /// What starts a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -374,7 +313,7 @@ pub struct Relay<P, C> {
     counters: Counters,
 }
 
-impl<P: Packet, C: Sequence> Relay<P, C> {
+impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
     /// The relay of scenario `sc`, started at wall-clock time `now_ns`.
     pub fn new(sc: &Scenario, config: Config, now_ns: u64) -> Relay<P, C> {
         let dims = sc.dims;
@@ -542,10 +481,10 @@ impl<P: Packet, C: Sequence> Relay<P, C> {
         validate::vector(p.x_hat(), self.n)
             .and_then(|_| validate::vector(p.f_a_hat(), self.qa))
             .and_then(|_| validate::vector(p.u(), self.m))
-            .and_then(|_| validate::step(p.stamp(), self.closed))
-            .and_then(|_| self.stale(p.stamp()))
+            .and_then(|_| validate::step(p.stamp_step(), self.closed))
+            .and_then(|_| self.stale(p.stamp_step()))
             .and(validate::refuse(
-                self.seen.contains(&(p.stamp(), p.agent(), false)),
+                self.seen.contains(&(p.stamp_step(), p.agent(), false)),
                 Reject::Duplicate,
             ))
     }
@@ -588,11 +527,11 @@ impl<P: Packet, C: Sequence> Relay<P, C> {
         self.counters.messages_in += 1;
         match self.check_packet(j, &p) {
             Ok(()) => {
-                self.seen.insert((p.stamp(), p.agent(), false));
-                if let Some(b) = self.book(p.stamp()) {
+                self.seen.insert((p.stamp_step(), p.agent(), false));
+                if let Some(b) = self.book(p.stamp_step()) {
                     b.arrived[j] += 1;
                 }
-                self.network.send_packet(j, p.stamp(), &p, |_, _| {});
+                self.network.send_packet(j, p.stamp_step(), &p, |_, _| {});
             }
             Err(r) => self.refuse(r),
         }
@@ -751,25 +690,8 @@ mod tests {
     use super::*;
     use ftc_params::{ParamMap, ParamValue};
 
-    #[derive(Debug, Clone, PartialEq)]
-    struct Pk {
-        agent: u32,
-        stamp_step: u64,
-        x_hat: Vec<f64>,
-        f_a_hat: Vec<f64>,
-        u: Vec<f64>,
-    }
-    message_fields!(Packet for Pk);
-
-    #[derive(Debug, Clone, PartialEq)]
-    struct Sq {
-        agent: u32,
-        generation_step: u64,
-        horizon: u32,
-        m: u32,
-        u: Vec<f64>,
-    }
-    message_fields!(Sequence for Sq);
+    type Pk = ftc_params::view::Packet;
+    type Sq = ftc_params::view::Sequence;
 
     type In = Input<Pk, Sq>;
     type Out = Output<Pk, Sq>;

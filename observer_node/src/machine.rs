@@ -62,14 +62,7 @@ pub struct TriggerRow {
 }
 
 /// ftc_msgs/TriggerPacket without its header.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Packet {
-    pub agent: u32,
-    pub stamp_step: u64,
-    pub x_hat: Vec<f64>,
-    pub f_a_hat: Vec<f64>,
-    pub u: Vec<f64>,
-}
+pub use ftc_params::view::Packet;
 
 /// What the observer sends, in this order per step: the packet and the
 /// step report (the relay's critical path), then estimate and trigger.

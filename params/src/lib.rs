@@ -18,6 +18,7 @@ pub mod rng;
 pub mod rosparams;
 pub mod scenario;
 pub mod validate;
+pub mod view;
 
 pub use error::ParamError;
 pub use model::{dispatch, padded_dim, DimVisitor, Mat, Model, Vect};

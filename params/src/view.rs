@@ -1,0 +1,99 @@
+//! The two messages every state machine reads without copying: a trigger
+//! packet (ftc_msgs/TriggerPacket) and a control sequence
+//! (ftc_msgs/ControlSequence), as traits over the node's message types
+//! (implemented in `ftc_msgs`) and over the plain structs here (`ftc sim`,
+//! the machines' outputs, the tests). The machines' crates depend on this
+//! crate only, not on ftc_msgs.
+//!
+//! A new field of the message: one accessor in the trait, one line in its
+//! `impl_*_view!` macro, one field in the plain struct.
+
+/// A trigger packet as a machine reads it (the controller, the relay).
+pub trait PacketView {
+    fn agent(&self) -> u32;
+    fn stamp_step(&self) -> u64;
+    fn x_hat(&self) -> &[f64];
+    fn f_a_hat(&self) -> &[f64];
+    fn u(&self) -> &[f64];
+}
+
+/// A control sequence U = [u(k|k) .. u(k + tau_bar|k)] as a machine reads
+/// it (the agent, the relay).
+pub trait SequenceView {
+    fn agent(&self) -> u32;
+    fn generation_step(&self) -> u64;
+    fn horizon(&self) -> u32;
+    fn m(&self) -> u32;
+    fn u(&self) -> &[f64];
+}
+
+/// A trigger packet (ftc_msgs/TriggerPacket without its header).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Packet {
+    pub agent: u32,
+    pub stamp_step: u64,
+    pub x_hat: Vec<f64>,
+    pub f_a_hat: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+/// A control sequence, flat (ftc_msgs/ControlSequence without its header).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Sequence {
+    pub agent: u32,
+    pub generation_step: u64,
+    pub horizon: u32,
+    pub m: u32,
+    pub u: Vec<f64>,
+}
+
+/// `impl PacketView` for a struct with the fields of [`Packet`].
+#[macro_export]
+macro_rules! impl_packet_view {
+    ($t:ty) => {
+        impl $crate::view::PacketView for $t {
+            fn agent(&self) -> u32 {
+                self.agent
+            }
+            fn stamp_step(&self) -> u64 {
+                self.stamp_step
+            }
+            fn x_hat(&self) -> &[f64] {
+                &self.x_hat
+            }
+            fn f_a_hat(&self) -> &[f64] {
+                &self.f_a_hat
+            }
+            fn u(&self) -> &[f64] {
+                &self.u
+            }
+        }
+    };
+}
+
+/// `impl SequenceView` for a struct with the fields of [`Sequence`].
+#[macro_export]
+macro_rules! impl_sequence_view {
+    ($t:ty) => {
+        impl $crate::view::SequenceView for $t {
+            fn agent(&self) -> u32 {
+                self.agent
+            }
+            fn generation_step(&self) -> u64 {
+                self.generation_step
+            }
+            fn horizon(&self) -> u32 {
+                self.horizon
+            }
+            fn m(&self) -> u32 {
+                self.m
+            }
+            fn u(&self) -> &[f64] {
+                &self.u
+            }
+        }
+    };
+}
+
+impl_packet_view!(Packet);
+impl_sequence_view!(Sequence);
