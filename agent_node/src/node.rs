@@ -10,7 +10,7 @@ use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, ControlDelivery, ControlSequen
 use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_params::Model;
 use ftc_rosnode::bus::Pub;
-use ftc_rosnode::runner::{self, Wiring};
+use ftc_rosnode::runner::{self, Machine, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::time::{step_of, wall_ns};
 use ftc_rosnode::topics::{self, QosClass};
@@ -33,18 +33,13 @@ ftc_rosnode::impl_machine!(
 );
 
 /// Where the agent's outputs go.
-struct Topics<D> {
+struct Topics {
     output: Pub<AgentOutput>,
     state: Pub<AgentState>,
-    _d: std::marker::PhantomData<D>,
 }
 
-impl<D: Dim + Copy> Wiring for Topics<D>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type M = AgentMachine<D, ControlSequence>;
-    fn publish(&mut self, host: &mut NodeHost, out: AgentOut) {
+impl<M: Machine<Input = AgentIn<ControlSequence>, Output = AgentOut>> Wiring<M> for Topics {
+    fn publish(&mut self, host: &mut NodeHost, _: &M, out: AgentOut) {
         match out {
             AgentOut::Output(o) => {
                 let m = AgentOutput {
@@ -106,10 +101,9 @@ where
 {
     let i = setup.agent.expect("an agent node has an agent");
     let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
-    let topics = Topics::<D> {
+    let topics = Topics {
         output: host.publisher(topics::OUTPUT, QosClass::Step)?,
         state: host.publisher(topics::STATE, QosClass::Step)?,
-        _d: std::marker::PhantomData,
     };
     let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
     let machine = AgentMachine::new(

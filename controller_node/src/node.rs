@@ -9,7 +9,7 @@
 use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery, TriggerPacket};
 use ftc_params::Model;
 use ftc_rosnode::bus::Pub;
-use ftc_rosnode::runner::{self, Wiring};
+use ftc_rosnode::runner::{self, Machine, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
@@ -29,17 +29,12 @@ ftc_rosnode::impl_machine!(
 );
 
 /// Where the controller's outputs go.
-struct Topics<D> {
+struct Topics {
     control: Pub<ControlSequence>,
-    _d: std::marker::PhantomData<D>,
 }
 
-impl<D: Dim + Copy> Wiring for Topics<D>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type M = ControllerMachine<D, TriggerPacket>;
-    fn publish(&mut self, host: &mut NodeHost, out: ControllerOut) {
+impl<M: Machine<Input = ControllerIn<TriggerPacket>, Output = ControllerOut>> Wiring<M> for Topics {
+    fn publish(&mut self, host: &mut NodeHost, _: &M, out: ControllerOut) {
         match out {
             ControllerOut::Sequence(s) => {
                 let msg = ControlSequence {
@@ -70,9 +65,8 @@ where
 {
     let i = setup.agent.expect("a controller has an agent");
     let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
-    let topics = Topics::<D> {
+    let topics = Topics {
         control: host.publisher(topics::CONTROL, QosClass::Step)?,
-        _d: std::marker::PhantomData,
     };
     let sub = host.subscription(topics::PACKETS_IN, QosClass::Deliveries)?;
     let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;

@@ -8,9 +8,7 @@
 //! `/ftc/step_closed`, `/diagnostics`.
 //!
 //! This file only turns messages into the machine's inputs and its outputs
-//! into messages.
-
-use std::time::Duration;
+//! into messages; [`ftc_rosnode::runner::run`] drives it, as every node.
 
 use ftc_msgs::builtin_interfaces::Time;
 use ftc_msgs::ftc_msgs::{
@@ -19,15 +17,14 @@ use ftc_msgs::ftc_msgs::{
 };
 use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_params::{agent_namespace, ParamValue};
-use ftc_rosnode::bus::{Pub, Sub};
+use ftc_rosnode::bus::Pub;
 use ftc_rosnode::host::as_f64;
-use ftc_rosnode::run::{linger, stopped, NodeFuture};
+use ftc_rosnode::run::NodeFuture;
+use ftc_rosnode::runner::{self, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::time::{step_of, wall_ns, Schedule};
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
-use futures::stream::{select_all, LocalBoxStream};
-use futures::StreamExt;
 use ros2_client::{Context, ParameterValue};
 use tokio::sync::watch;
 
@@ -35,7 +32,7 @@ use crate::relay::{self, Config, Input, Output, Pace, Relay};
 
 pub use crate::relay::{COLLECTOR_WINDOW, SETTABLE};
 
-type Machine = Relay<TriggerPacket, ControlSequence>;
+type RelayMachine = Relay<TriggerPacket, ControlSequence>;
 type RelayInput = Input<TriggerPacket, ControlSequence>;
 type RelayOutput = Output<TriggerPacket, ControlSequence>;
 
@@ -85,113 +82,58 @@ fn config(setup: &NodeSetup) -> Config {
     }
 }
 
-/// The relay's subscriptions.
-struct Inputs {
-    packets: Vec<Sub<TriggerPacket>>,
-    controls: Vec<Sub<ControlSequence>>,
-    done: Sub<StepDone>,
-    ready: Sub<StepDone>,
-    clock: Option<Sub<Clock>>,
-}
-
-impl Inputs {
-    fn new(host: &mut NodeHost, agents: usize, use_sim_time: bool) -> Result<Inputs, String> {
-        let mut packets = Vec::new();
-        let mut controls = Vec::new();
-        for j in 0..agents {
-            let ns = agent_namespace(j);
-            let name = format!("{ns}/{}", topics::PACKET);
-            packets.push(host.subscription(&name, QosClass::Step)?);
-            if j > 0 {
-                let name = format!("{ns}/{}", topics::CONTROL);
-                controls.push(host.subscription(&name, QosClass::Step)?);
+impl runner::Machine for RelayMachine {
+    type Input = RelayInput;
+    type Output = RelayOutput;
+    fn handle(&mut self, input: RelayInput, now_ns: u64) {
+        let tick = matches!(input, Input::Tick);
+        Relay::handle(self, input, now_ns);
+        let waiting = if tick { self.waiting_for() } else { Vec::new() };
+        if !waiting.is_empty() {
+            log::debug!("step {} waits for {waiting:?}", self.closed());
+        }
+    }
+    fn poll_output(&mut self) -> Option<RelayOutput> {
+        Relay::poll_output(self)
+    }
+    fn next_wakeup(&self) -> Option<u64> {
+        Relay::next_wakeup(self)
+    }
+    fn wakeup() -> RelayInput {
+        Input::Wake
+    }
+    fn tick() -> RelayInput {
+        Input::Tick
+    }
+    fn finished(&self) -> bool {
+        Relay::finished(self)
+    }
+    fn last_step(&self) -> Option<u64> {
+        Relay::counters(self).last_step
+    }
+    fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        for (key, n) in Relay::counters(self).by_key() {
+            if n > 0 {
+                f(key, n);
             }
         }
-        Ok(Inputs {
-            packets,
-            controls,
-            done: host.subscription(topics::STEP_DONE, QosClass::Step)?,
-            ready: host.subscription(topics::READY, QosClass::Step)?,
-            clock: match use_sim_time {
-                true => Some(host.subscription(topics::CLOCK, QosClass::Clock)?),
-                false => None,
-            },
-        })
-    }
-
-    /// Every sample as an input of the machine, in one stream.
-    fn stream(&self, sample_ns: u64) -> LocalBoxStream<'_, RelayInput> {
-        let mut all: Vec<LocalBoxStream<'_, RelayInput>> = Vec::new();
-        for (topic, s) in self.packets.iter().enumerate() {
-            all.push(
-                s.stream()
-                    .map(move |r| match r {
-                        Ok((packet, _)) => Input::Packet { topic, packet },
-                        Err(_) => Input::Undecodable,
-                    })
-                    .boxed_local(),
-            );
-        }
-        for (c, s) in self.controls.iter().enumerate() {
-            all.push(
-                s.stream()
-                    .map(move |r| match r {
-                        Ok((sequence, _)) => Input::Sequence {
-                            topic: c + 1,
-                            sequence,
-                        },
-                        Err(_) => Input::Undecodable,
-                    })
-                    .boxed_local(),
-            );
-        }
-        all.push(
-            self.done
-                .stream()
-                .map(|r| match r {
-                    Ok((d, _)) => Input::StepDone {
-                        node: d.node,
-                        step: d.step,
-                        sent: d.sent,
-                    },
-                    Err(_) => Input::Undecodable,
-                })
-                .boxed_local(),
-        );
-        // Undecodable READY and /clock samples are not counted.
-        all.push(
-            self.ready
-                .stream()
-                .map(|r| r.map_or(Input::Wake, |(d, _)| Input::Ready { node: d.node }))
-                .boxed_local(),
-        );
-        if let Some(clock) = &self.clock {
-            all.push(
-                clock
-                    .stream()
-                    .map(move |r| {
-                        r.map_or(Input::Wake, |(c, _)| Input::Clock {
-                            step: step_of(&c.clock, sample_ns),
-                        })
-                    })
-                    .boxed_local(),
-            );
-        }
-        select_all(all).boxed_local()
     }
 }
 
-/// The relay's publishers.
-struct Outputs {
+/// The relay's publishers, and what it delivered last.
+struct Topics {
     packets: Vec<Pub<PacketDelivery>>,
     control: Vec<Pub<ControlDelivery>>,
     stats: Pub<LinkStatsArray>,
     closed: Pub<StepDone>,
     clock: Option<Pub<Clock>>,
+    /// The last deliveries, sent again if the graph stalls (a sample lost
+    /// while a peer restarted); receivers drop the copies.
+    last: Vec<(PacketDelivery, ControlDelivery)>,
 }
 
-impl Outputs {
-    fn new(host: &mut NodeHost, followers: usize, use_sim_time: bool) -> Result<Outputs, String> {
+impl Topics {
+    fn new(host: &mut NodeHost, followers: usize, use_sim_time: bool) -> Result<Topics, String> {
         let mut packets = Vec::new();
         let mut control = Vec::new();
         for i in 1..=followers {
@@ -201,7 +143,7 @@ impl Outputs {
             let name = format!("{ns}/{}", topics::CONTROL_IN);
             control.push(host.publisher(&name, QosClass::Deliveries)?);
         }
-        Ok(Outputs {
+        Ok(Topics {
             packets,
             control,
             stats: host.publisher(topics::LINK_STATS, QosClass::Step)?,
@@ -210,62 +152,8 @@ impl Outputs {
                 true => None,
                 false => Some(host.publisher(topics::CLOCK, QosClass::Clock)?),
             },
+            last: Vec::new(),
         })
-    }
-}
-
-/// The node: the machine, its publishers, and what it sent last.
-struct Shell {
-    host: NodeHost,
-    relay: Machine,
-    outs: Outputs,
-    /// The last deliveries, sent again if the graph stalls (a sample lost
-    /// while a peer restarted); receivers drop the copies.
-    last: Vec<(PacketDelivery, ControlDelivery)>,
-}
-
-impl Shell {
-    fn handle(&mut self, input: RelayInput) {
-        for o in self.relay.handle(input, wall_ns()) {
-            self.publish(o);
-        }
-    }
-
-    fn publish(&mut self, o: RelayOutput) {
-        match o {
-            Output::Clock(k) => {
-                if let Some(p) = &self.outs.clock {
-                    let clock = Time::of_step(k, self.host.sample_ns);
-                    self.host.publish(p, Clock { clock });
-                }
-            }
-            Output::Deliver { step, deliveries } => self.deliver(step, deliveries),
-            Output::Forward { receiver, packet } => {
-                let m = PacketDelivery {
-                    header: packet.header.clone(),
-                    step: packet.stamp_step,
-                    receiver: receiver as u32,
-                    packets: vec![packet],
-                };
-                self.host.publish(&self.outs.packets[receiver - 1], m);
-            }
-            Output::LinkStats { step } => self.link_stats(step),
-            Output::StepClosed { step } => {
-                let m = StepDone {
-                    header: self.host.header(step),
-                    node: self.host.fqn().to_string(),
-                    step,
-                    sent: 0,
-                };
-                self.host.publish(&self.outs.closed, m);
-            }
-            Output::Republish => {
-                for (i, (p, c)) in self.last.iter().enumerate() {
-                    self.host.publish(&self.outs.packets[i], p.clone());
-                    self.host.publish(&self.outs.control[i], c.clone());
-                }
-            }
-        }
     }
 
     /// One delivery per receiver and channel. Agents first: their step is
@@ -273,10 +161,11 @@ impl Shell {
     /// controllers answer the relay directly.
     fn deliver(
         &mut self,
+        host: &mut NodeHost,
         k: u64,
         deliveries: Vec<relay::Delivery<TriggerPacket, ControlSequence>>,
     ) {
-        let header = self.host.header(k);
+        let header = host.header(k);
         self.last = deliveries
             .into_iter()
             .map(|d| {
@@ -297,16 +186,15 @@ impl Shell {
             })
             .collect();
         for (i, (_, c)) in self.last.iter().enumerate() {
-            self.host.publish(&self.outs.control[i], c.clone());
+            host.publish(&self.control[i], c.clone());
         }
         for (i, (p, _)) in self.last.iter().enumerate() {
-            self.host.publish(&self.outs.packets[i], p.clone());
+            host.publish(&self.packets[i], p.clone());
         }
     }
 
-    fn link_stats(&mut self, step: u64) {
-        let links = self
-            .relay
+    fn link_stats(&mut self, host: &mut NodeHost, relay: &RelayMachine, step: u64) {
+        let links = relay
             .link_reports()
             .map(|r| LinkStats {
                 channel: r.link.channel.name().to_string(),
@@ -322,94 +210,128 @@ impl Shell {
             })
             .collect();
         let m = LinkStatsArray {
-            header: self.host.header(step),
+            header: host.header(step),
             step,
             links,
         };
-        self.host.publish(&self.outs.stats, m);
+        host.publish(&self.stats, m);
+    }
+}
+
+impl Wiring<RelayMachine> for Topics {
+    fn publish(&mut self, host: &mut NodeHost, relay: &RelayMachine, o: RelayOutput) {
+        match o {
+            Output::Clock(k) => {
+                if let Some(p) = &self.clock {
+                    let clock = Time::of_step(k, host.sample_ns);
+                    host.publish(p, Clock { clock });
+                }
+            }
+            Output::Deliver { step, deliveries } => self.deliver(host, step, deliveries),
+            Output::Forward { receiver, packet } => {
+                let m = PacketDelivery {
+                    header: packet.header.clone(),
+                    step: packet.stamp_step,
+                    receiver: receiver as u32,
+                    packets: vec![packet],
+                };
+                host.publish(&self.packets[receiver - 1], m);
+            }
+            Output::LinkStats { step } => self.link_stats(host, relay, step),
+            Output::StepClosed { step } => {
+                let m = StepDone {
+                    header: host.header(step),
+                    node: host.fqn().to_string(),
+                    step,
+                    sent: 0,
+                };
+                host.publish(&self.closed, m);
+            }
+            Output::Republish => {
+                for (i, (p, c)) in self.last.iter().enumerate() {
+                    host.publish(&self.packets[i], p.clone());
+                    host.publish(&self.control[i], c.clone());
+                }
+            }
+        }
     }
 
-    /// A loss parameter set at run time (already validated).
-    fn on_param(&mut self, name: &str, value: &ParameterValue) {
-        let input = match as_f64(value) {
-            Some(p) => {
-                self.host
-                    .log(log::Level::Info, &format!("{name} set to {p}"));
-                let channel = relay::loss_channel(name);
-                Input::SetLoss { channel, p }
-            }
-            None => Input::Wake,
+    /// A loss parameter set at run time (already validated: a number).
+    fn param(&self, name: &str, value: &ParamValue) -> Option<RelayInput> {
+        let p = match value {
+            ParamValue::Double(p) => *p,
+            ParamValue::Integer(i) => *i as f64,
+            _ => return None,
         };
-        self.handle(input);
+        let channel = relay::loss_channel(name);
+        Some(Input::SetLoss { channel, p })
     }
 
-    /// The machine's counters into the host's, for /diagnostics (the host
-    /// counts what it published itself).
-    fn sync_counters(&mut self) {
-        let c = self.relay.counters();
-        for (key, n) in c.by_key() {
-            let had = self.host.counters.get(key);
-            if n > had {
-                self.host.counters.add(key, n - had);
-            }
-        }
-        self.host.counters.last_step = c.last_step;
-    }
-
-    /// The diagnostics period.
-    fn tick(&mut self) {
-        self.sync_counters();
-        self.host.tick();
-        self.handle(Input::Tick);
-        let waiting = self.relay.waiting_for();
-        if !waiting.is_empty() {
-            log::debug!("step {} waits for {waiting:?}", self.relay.closed());
-        }
-    }
-
-    /// When the machine wants to be woken without an input.
-    fn wake_at(&self) -> tokio::time::Instant {
-        let now = tokio::time::Instant::now();
-        match self.relay.next_wakeup() {
-            Some(t) => now + Duration::from_nanos(t.saturating_sub(wall_ns())),
-            None => now + Duration::from_secs(3600),
-        }
+    /// The last link counters, with the final diagnostics.
+    fn at_end(&mut self, host: &mut NodeHost, relay: &RelayMachine) {
+        self.link_stats(host, relay, relay.closed().saturating_sub(1));
     }
 }
 
 async fn run_relay(
     ctx: Context,
     setup: NodeSetup,
-    mut stop: watch::Receiver<bool>,
+    stop: watch::Receiver<bool>,
 ) -> Result<(), String> {
-    let sc = setup.scenario.clone();
+    let sc = &setup.scenario;
     let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
-    let inputs = Inputs::new(&mut host, sc.dims.agents(), setup.use_sim_time)?;
-    let outs = Outputs::new(&mut host, sc.dims.followers, setup.use_sim_time)?;
-    let relay = Relay::new(&sc, config(&setup), wall_ns());
-    let mut stream = inputs.stream(host.sample_ns);
-    let mut diag = tokio::time::interval(Duration::from_millis(1000));
-    host.ready();
-    let mut shell = Shell {
-        host,
-        relay,
-        outs,
-        last: Vec::new(),
-    };
-    shell.handle(Input::Wake);
-    while !shell.relay.finished() {
-        let wake = shell.wake_at();
-        tokio::select! {
-            Some(input) = stream.next() => shell.handle(input),
-            Some((name, value)) = shell.host.next_param() => shell.on_param(&name, &value),
-            _ = diag.tick() => shell.tick(),
-            _ = tokio::time::sleep_until(wake) => shell.handle(Input::Wake),
-            _ = stopped(&mut stop) => break,
+    // The subscriptions (every sample an input of the machine; undecodable
+    // READY and /clock samples are not counted).
+    let mut packets = Vec::new();
+    let mut controls = Vec::new();
+    for j in 0..sc.dims.agents() {
+        let ns = agent_namespace(j);
+        let name = format!("{ns}/{}", topics::PACKET);
+        packets.push(host.subscription::<TriggerPacket>(&name, QosClass::Step)?);
+        if j > 0 {
+            let name = format!("{ns}/{}", topics::CONTROL);
+            controls.push(host.subscription::<ControlSequence>(&name, QosClass::Step)?);
         }
     }
-    shell.link_stats(shell.relay.closed().saturating_sub(1));
-    shell.sync_counters();
-    shell.host.publish_diagnostics();
-    linger(&mut stop).await;
-    Ok(())
+    let done = host.subscription::<StepDone>(topics::STEP_DONE, QosClass::Step)?;
+    let ready = host.subscription::<StepDone>(topics::READY, QosClass::Step)?;
+    let clock = setup
+        .use_sim_time
+        .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
+        .transpose()?;
+    let wiring = Topics::new(&mut host, sc.dims.followers, setup.use_sim_time)?;
+    let bad = Input::Undecodable;
+    let mut inputs = Vec::new();
+    for (topic, s) in packets.iter().enumerate() {
+        inputs.push(runner::input_or(s, bad.clone(), move |packet| {
+            Input::Packet { topic, packet }
+        }));
+    }
+    for (c, s) in controls.iter().enumerate() {
+        inputs.push(runner::input_or(s, bad.clone(), move |sequence| {
+            Input::Sequence {
+                topic: c + 1,
+                sequence,
+            }
+        }));
+    }
+    inputs.push(runner::input_or(&done, bad, |d| Input::StepDone {
+        node: d.node,
+        step: d.step,
+        sent: d.sent,
+    }));
+    inputs.push(runner::input_or(&ready, Input::Wake, |d| Input::Ready {
+        node: d.node,
+    }));
+    if let Some(clock) = &clock {
+        let sample_ns = host.sample_ns;
+        inputs.push(runner::input_or(clock, Input::Wake, move |c| {
+            Input::Clock {
+                step: step_of(&c.clock, sample_ns),
+            }
+        }));
+    }
+    let relay = Relay::new(sc, config(&setup), wall_ns());
+    let inputs = futures::stream::select_all(inputs);
+    runner::run(host, relay, wiring, inputs, stop).await
 }

@@ -3,8 +3,8 @@
 //! starts, when a step is closed, and what it hands over.
 //!
 //! [`Relay::handle`] takes one input (a message that arrived, a timer, a
-//! parameter change) and the wall-clock time, and returns what to publish,
-//! in order; [`Relay::next_wakeup`] says when the next period starts
+//! parameter change) and the wall-clock time, [`Relay::poll_output`] gives
+//! what to publish, in order; [`Relay::next_wakeup`] says when the next period starts
 //! (realtime). Every rule of the node apart from moving messages is here,
 //! and unit-tested below with a virtual clock:
 //!
@@ -27,7 +27,7 @@
 //! - A lockstep graph that has not moved for a diagnostics period gets the
 //!   last deliveries again (a sample lost while a peer restarted).
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
 use ftc_params::validate::{self, Reject};
 use ftc_params::{agent_namespace, Scenario};
@@ -311,6 +311,8 @@ pub struct Relay<P, C> {
     progress_mark: (u64, u64),
     delivered_any: bool,
     counters: Counters,
+    /// What to publish, in order ([`Relay::poll_output`]).
+    out: VecDeque<Output<P, C>>,
 }
 
 impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
@@ -365,12 +367,13 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
             progress_mark: (u64::MAX, u64::MAX),
             delivered_any: false,
             counters: Counters::default(),
+            out: VecDeque::new(),
         }
     }
 
-    /// Takes one input at wall-clock time `now_ns`; returns what to publish,
-    /// in order.
-    pub fn handle(&mut self, input: Input<P, C>, now_ns: u64) -> Vec<Output<P, C>> {
+    /// Takes one input at wall-clock time `now_ns`; what it causes is
+    /// queued for [`Relay::poll_output`], in order.
+    pub fn handle(&mut self, input: Input<P, C>, now_ns: u64) {
         let mut out = Vec::new();
         match input {
             Input::Wake => {}
@@ -389,7 +392,12 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
         }
         self.forget_old_guards();
         self.advance(now_ns, &mut out);
-        out
+        self.out.extend(out);
+    }
+
+    /// What to publish next, in order.
+    pub fn poll_output(&mut self) -> Option<Output<P, C>> {
+        self.out.pop_front()
     }
 
     /// When the next step starts on the wall clock (realtime without
@@ -785,7 +793,8 @@ mod tests {
         }
 
         fn send(&mut self, input: In) -> Vec<Out> {
-            self.relay.handle(input, self.now)
+            self.relay.handle(input, self.now);
+            std::iter::from_fn(|| self.relay.poll_output()).collect()
         }
 
         /// Every agent, observer and controller announces itself.

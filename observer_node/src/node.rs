@@ -11,7 +11,7 @@ use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, TriggerPacket, TriggerStatus};
 use ftc_params::{Model, ParamValue, TriggerLaw};
 use ftc_rosnode::bus::Pub;
 use ftc_rosnode::host::as_f64;
-use ftc_rosnode::runner::{self, Wiring};
+use ftc_rosnode::runner::{self, Machine, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
@@ -68,19 +68,14 @@ ftc_rosnode::impl_machine!(
 );
 
 /// Where the observer's outputs go.
-struct Topics<D> {
+struct Topics {
     estimate: Pub<Estimate>,
     trigger: Pub<TriggerStatus>,
     packet: Pub<TriggerPacket>,
-    _d: std::marker::PhantomData<D>,
 }
 
-impl<D: Dim + Copy> Wiring for Topics<D>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type M = ObserverMachine<D>;
-    fn publish(&mut self, host: &mut NodeHost, out: ObserverOut) {
+impl<M: Machine<Input = ObserverIn, Output = ObserverOut>> Wiring<M> for Topics {
+    fn publish(&mut self, host: &mut NodeHost, _: &M, out: ObserverOut) {
         match out {
             ObserverOut::Packet(p) => {
                 let msg = TriggerPacket {
@@ -140,11 +135,10 @@ where
 {
     let i = setup.agent.expect("an observer has an agent");
     let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
-    let topics = Topics::<D> {
+    let topics = Topics {
         estimate: host.publisher(topics::ESTIMATE, QosClass::Step)?,
         trigger: host.publisher(topics::TRIGGER, QosClass::Step)?,
         packet: host.publisher(topics::PACKET, QosClass::Step)?,
-        _d: std::marker::PhantomData,
     };
     let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
     let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;

@@ -105,14 +105,18 @@ macro_rules! impl_machine {
     };
 }
 
-/// Where a machine's outputs go.
-pub trait Wiring {
-    type M: Machine;
-    fn publish(&mut self, host: &mut NodeHost, out: <Self::M as Machine>::Output);
+/// Where a machine's outputs go (its publishers), for any machine `M`
+/// with the outputs it knows: a node's topics need not name the model's
+/// dimension.
+pub trait Wiring<M: Machine> {
+    /// One output; `machine` is there to read (the relay's link counters).
+    fn publish(&mut self, host: &mut NodeHost, machine: &M, out: M::Output);
     /// A run-time parameter change (already validated) as an input.
-    fn param(&self, _name: &str, _value: &ParamValue) -> Option<<Self::M as Machine>::Input> {
+    fn param(&self, _name: &str, _value: &ParamValue) -> Option<M::Input> {
         None
     }
+    /// After the last step or the stop, before the final diagnostics.
+    fn at_end(&mut self, _host: &mut NodeHost, _machine: &M) {}
 }
 
 /// A subscription's messages as a machine's inputs (an undecodable
@@ -126,13 +130,25 @@ pub fn input<'a, M: RosMsg, I: 'a>(
         .boxed_local()
 }
 
+/// As [`input`], with an undecodable message as the input `bad` (for a
+/// machine that counts those itself, or ignores them).
+pub fn input_or<'a, M: RosMsg, I: Clone + 'a>(
+    sub: &'a Sub<M>,
+    bad: I,
+    mut f: impl FnMut(M) -> I + 'a,
+) -> LocalBoxStream<'a, Result<I, String>> {
+    sub.stream()
+        .map(move |r| Ok(r.map_or_else(|_| bad.clone(), |(m, ())| f(m))))
+        .boxed_local()
+}
+
 /// Drives `machine` until its last step or `stop`, then publishes the
 /// final diagnostics and lingers (so the last samples reach their readers).
-pub async fn run<W: Wiring>(
+pub async fn run<M: Machine, W: Wiring<M>>(
     mut host: NodeHost,
-    mut machine: W::M,
+    mut machine: M,
     mut wiring: W,
-    inputs: impl Stream<Item = Result<<W::M as Machine>::Input, String>>,
+    inputs: impl Stream<Item = Result<M::Input, String>>,
     mut stop: watch::Receiver<bool>,
 ) -> Result<(), String> {
     futures::pin_mut!(inputs);
@@ -145,7 +161,7 @@ pub async fn run<W: Wiring>(
     }
     let mut diag = tokio::time::interval(host.setup.diagnostics_period());
     host.ready();
-    machine.handle(W::M::wakeup(), wall_ns());
+    machine.handle(M::wakeup(), wall_ns());
     drain(&mut host, &mut machine, &mut wiring);
     while !machine.finished() {
         let wake = machine.next_wakeup().map(instant_of_wall_ns);
@@ -171,21 +187,22 @@ pub async fn run<W: Wiring>(
                     host.ready();
                 }
                 publish_diagnostics(&mut host, &machine);
-                machine.handle(W::M::tick(), wall_ns());
+                machine.handle(M::tick(), wall_ns());
             },
-            _ = sleep_until(wake) => machine.handle(W::M::wakeup(), wall_ns()),
+            _ = sleep_until(wake) => machine.handle(M::wakeup(), wall_ns()),
             _ = stopped(&mut stop) => break,
         }
         drain(&mut host, &mut machine, &mut wiring);
     }
+    wiring.at_end(&mut host, &machine);
     publish_diagnostics(&mut host, &machine);
     linger(&mut stop).await;
     Ok(())
 }
 
-fn drain<W: Wiring>(host: &mut NodeHost, machine: &mut W::M, wiring: &mut W) {
+fn drain<M: Machine, W: Wiring<M>>(host: &mut NodeHost, machine: &mut M, wiring: &mut W) {
     while let Some(o) = machine.poll_output() {
-        wiring.publish(host, o);
+        wiring.publish(host, machine, o);
     }
 }
 
