@@ -171,7 +171,7 @@ async fn run_recorder(
     let mut streams: SelectAll<RawStream<'static>> = SelectAll::new();
     let mut subscribed: BTreeSet<String> = BTreeSet::new();
     let mut discovery = tokio::time::interval(Duration::from_millis(200));
-    let mut diag = tokio::time::interval(Duration::from_millis(1000));
+    let mut diag = tokio::time::interval(setup.diagnostics_period());
     // The suite's topics are known: read them from the start (before their
     // writers exist), so nothing published after READY can be missed.
     for name in wanted.clone() {
