@@ -13,8 +13,9 @@
 //! of k has arrived, at the latest [`AGENT_PHASE`] of a period in; with
 //! use_sim_time every agent runs when /clock reaches k.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 
+use ftc_params::machine::{Machine, Steps};
 use ftc_params::model::load;
 use ftc_params::validate::{self, Reject};
 use ftc_params::{Dims, Fault, FaultKind, FaultShape, Model, Scenario, Vect};
@@ -276,25 +277,19 @@ where
 {
     model: Model<D>,
     dims: Dims,
-    steps: u64,
     i: usize,
     clocking: Clocking,
     plant: Plant<D>,
     comp: DelayCompensator<D>,
     u: Vect<D>,
     seq: Vec<Vect<D>>,
-    next: u64,
-    resumed: bool,
     /// Sequences by the step they are due at.
     pending: BTreeMap<u64, Vec<S>>,
     clock_step: Option<u64>,
-    /// What was sent for the last step, sent again if the graph stalls (a
-    /// sample lost while a peer restarted); receivers drop the copy.
-    last_sent: Option<(OutputRow, StateRow)>,
-    progress_mark: u64,
-    out: VecDeque<AgentOut>,
+    /// What was sent for the last step is sent again if the graph stalls
+    /// (a sample lost while a peer restarted); receivers drop the copy.
+    run: Steps<AgentOut, (OutputRow, StateRow)>,
     counters: AgentCounters,
-    last_step: Option<u64>,
 }
 
 impl<D: Dim + Copy, S: SequenceView> AgentMachine<D, S>
@@ -312,87 +307,36 @@ where
         let mut plant = Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i));
         let comp = DelayCompensator::new(&model, sc.control.delay_compensation);
         let mut u = model.zeros();
-        let mut next = 0;
         // Respawned: continue after the last step the previous process completed.
         if let Some(r) = resume {
             load(&mut plant.x, &r.x);
             load(&mut plant.f_a, &r.f_a);
             load(&mut u, &r.u);
             plant.advance(&model, &u);
-            next = r.step + 1;
         }
         AgentMachine {
             seq: (0..=model.tau_bar).map(|_| model.zeros()).collect(),
             dims: sc.dims,
-            steps: sc.steps,
             i,
             clocking,
             plant,
             comp,
             u,
-            next,
-            resumed: resume.is_some(),
             pending: BTreeMap::new(),
             clock_step: None,
-            last_sent: None,
-            progress_mark: u64::MAX,
-            out: VecDeque::with_capacity(8),
+            run: Steps::new(sc.steps, resume.map(|r| r.step), 8),
             counters: AgentCounters::default(),
-            last_step: None,
             model,
         }
     }
 
-    pub fn handle(&mut self, input: AgentIn<S>, now_ns: u64) {
-        match input {
-            AgentIn::Delivery(d) => self.on_delivery(d),
-            AgentIn::Clock(k) => self.on_clock(k),
-            AgentIn::Fault(c) => self.on_fault(&c),
-            AgentIn::Tick => self.on_tick(),
-            AgentIn::Wakeup => {}
-        }
-        self.run_due(now_ns);
-    }
-
-    /// What to send next, in order.
-    pub fn poll_output(&mut self) -> Option<AgentOut> {
-        self.out.pop_front()
-    }
-
-    /// When a step may become due with no input (realtime on the wall clock).
-    pub fn next_wakeup(&self) -> Option<u64> {
-        match self.clocking {
-            Clocking::Schedule {
-                start_ns,
-                period_ns,
-            } if !self.finished() => {
-                let phase = if self.i == 0 { 0.0 } else { AGENT_PHASE };
-                Some(step_start_ns(start_ns, period_ns, self.next, phase))
-            }
-            _ => None,
-        }
-    }
-
-    pub fn finished(&self) -> bool {
-        self.next >= self.steps
-    }
-
     /// The step the agent runs next.
     pub fn next_step(&self) -> u64 {
-        self.next
-    }
-
-    pub fn last_step(&self) -> Option<u64> {
-        self.last_step
+        self.run.next
     }
 
     pub fn counters(&self) -> &AgentCounters {
         &self.counters
-    }
-
-    /// The agent has no warning of its own (deadline misses are counted).
-    pub fn warning(&self) -> Option<&str> {
-        None
     }
 
     pub fn wants_clock(&self) -> bool {
@@ -405,7 +349,7 @@ where
 
     fn on_delivery(&mut self, d: Delivery<S>) {
         self.counters.messages_in += 1;
-        let next = self.next;
+        let next = self.run.next;
         let realtime = self.clocking.realtime();
         // A delivery with one malformed sequence is refused as a whole:
         // the relay never sends one, so it is not the relay's and must not
@@ -419,7 +363,7 @@ where
             Err(Reject::WrongReceiver)
         } else if let Some(r) = bad_seq {
             Err(r)
-        } else if d.step < next && !realtime && !self.resumed {
+        } else if d.step < next && !realtime && !self.run.resumed {
             Err(Reject::Stale)
         } else if let Err(r) = validate::step(d.step, next) {
             Err(r)
@@ -450,7 +394,7 @@ where
         let check = if self.clocking.realtime() {
             Ok(())
         } else {
-            validate::step(k, self.next)
+            validate::step(k, self.run.next)
         };
         match check {
             Err(r) => self.reject(r),
@@ -459,9 +403,9 @@ where
     }
 
     fn on_fault(&mut self, c: &FaultCommand) {
-        match fault_of_command(c, self.i, self.next, &self.dims) {
+        match fault_of_command(c, self.i, self.run.next, &self.dims) {
             Ok(f) => {
-                self.out.push_back(AgentOut::Log(
+                self.run.out.push_back(AgentOut::Log(
                     log::Level::Info,
                     format!(
                         "fault injected: {} {} component {} {} from step {}",
@@ -477,7 +421,7 @@ where
             }
             Err(e) => {
                 self.reject(Reject::BadField);
-                self.out.push_back(AgentOut::Log(
+                self.run.out.push_back(AgentOut::Log(
                     log::Level::Warn,
                     format!("fault command refused: {e}"),
                 ));
@@ -488,19 +432,18 @@ where
     /// Once per diagnostics period: no step since the last one, so the
     /// last step's messages go out again.
     fn on_tick(&mut self) {
-        if self.progress_mark == self.next {
-            if let Some((o, s)) = &self.last_sent {
-                self.out.push_back(AgentOut::Output(o.clone()));
-                self.out.push_back(AgentOut::State(s.clone()));
-                self.counters.republished += 1;
-            }
+        let resent = self.run.on_tick(|(o, s), out| {
+            out.push_back(AgentOut::Output(o.clone()));
+            out.push_back(AgentOut::State(s.clone()));
+        });
+        if resent {
+            self.counters.republished += 1;
         }
-        self.progress_mark = self.next;
     }
 
     /// Whether step `next` can run at `now_ns`.
     fn due(&self, now_ns: u64) -> bool {
-        let next = self.next;
+        let next = self.run.next;
         match self.clocking {
             Clocking::Lockstep if self.i != 0 => self.pending.contains_key(&next),
             Clocking::Lockstep | Clocking::SimTime => self.clock_step.is_some_and(|c| c >= next),
@@ -518,20 +461,20 @@ where
 
     /// Runs every step that can run now.
     fn run_due(&mut self, now_ns: u64) {
-        while !self.finished() && self.due(now_ns) {
+        while !self.run.finished() && self.due(now_ns) {
             if let Clocking::Schedule {
                 start_ns,
                 period_ns,
             } = self.clocking
             {
-                if current_step(start_ns, period_ns, now_ns).is_some_and(|c| c > self.next) {
+                if current_step(start_ns, period_ns, now_ns).is_some_and(|c| c > self.run.next) {
                     self.counters.deadline_misses += 1;
-                    let end = step_start_ns(start_ns, period_ns, self.next + 1, 0.0);
-                    self.out.push_back(AgentOut::Log(
+                    let end = step_start_ns(start_ns, period_ns, self.run.next + 1, 0.0);
+                    self.run.out.push_back(AgentOut::Log(
                         log::Level::Warn,
                         format!(
                             "step {}: deadline missed, ran {:.1} ms after the step's period ended",
-                            self.next,
+                            self.run.next,
                             now_ns.saturating_sub(end) as f64 * 1e-6
                         ),
                     ));
@@ -546,7 +489,7 @@ where
     fn hand_over(&mut self) {
         let m = self.dims.m;
         while let Some(e) = self.pending.first_entry() {
-            if *e.key() > self.next {
+            if *e.key() > self.run.next {
                 break;
             }
             // Every sequence here passed `sequence_fault` on arrival.
@@ -554,7 +497,10 @@ where
                 for (h, v) in self.seq.iter_mut().enumerate() {
                     load(v, &s.u()[h * m..(h + 1) * m]);
                 }
-                match self.comp.offer(self.next, s.generation_step(), &self.seq) {
+                match self
+                    .comp
+                    .offer(self.run.next, s.generation_step(), &self.seq)
+                {
                     Offer::Accepted => self.counters.arrivals_accepted += 1,
                     Offer::Stale => self.counters.arrivals_stale += 1,
                     Offer::Duplicate => self.counters.arrivals_duplicate += 1,
@@ -569,7 +515,7 @@ where
 
     /// u(k) (eq. 18), y(k) (eq. 3), the messages of step k, x(k+1).
     fn step(&mut self) {
-        let (next, dims) = (self.next, self.dims);
+        let (next, dims) = (self.run.next, self.dims);
         if self.i == 0 {
             self.u.fill(0.0);
         } else {
@@ -590,12 +536,68 @@ where
             f_a: self.plant.f_a.as_slice()[..dims.qa].to_vec(),
             f_s: self.plant.f_s.as_slice()[..dims.qs].to_vec(),
         };
-        self.out.push_back(AgentOut::Output(out.clone()));
-        self.out.push_back(AgentOut::State(state.clone()));
-        self.last_sent = Some((out, state));
+        self.run.out.push_back(AgentOut::Output(out.clone()));
+        self.run.out.push_back(AgentOut::State(state.clone()));
         self.plant.advance(&self.model, &self.u);
-        self.last_step = Some(next);
-        self.next += 1;
+        self.run.done((out, state));
+    }
+}
+
+impl<D: Dim + Copy, S: SequenceView> Machine for AgentMachine<D, S>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    type Input = AgentIn<S>;
+    type Output = AgentOut;
+
+    fn handle(&mut self, input: AgentIn<S>, now_ns: u64) {
+        match input {
+            AgentIn::Delivery(d) => self.on_delivery(d),
+            AgentIn::Clock(k) => self.on_clock(k),
+            AgentIn::Fault(c) => self.on_fault(&c),
+            AgentIn::Tick => self.on_tick(),
+            AgentIn::Wakeup => {}
+        }
+        self.run_due(now_ns);
+    }
+
+    fn poll_output(&mut self) -> Option<AgentOut> {
+        self.run.poll()
+    }
+
+    /// When a step may become due with no input (realtime on the wall clock).
+    fn next_wakeup(&self) -> Option<u64> {
+        match self.clocking {
+            Clocking::Schedule {
+                start_ns,
+                period_ns,
+            } if !self.run.finished() => {
+                let phase = if self.i == 0 { 0.0 } else { AGENT_PHASE };
+                Some(step_start_ns(start_ns, period_ns, self.run.next, phase))
+            }
+            _ => None,
+        }
+    }
+
+    fn wakeup() -> AgentIn<S> {
+        AgentIn::Wakeup
+    }
+
+    fn tick() -> AgentIn<S> {
+        AgentIn::Tick
+    }
+
+    fn finished(&self) -> bool {
+        self.run.finished()
+    }
+
+    fn last_step(&self) -> Option<u64> {
+        self.run.last_step
+    }
+
+    /// The agent has no warning of its own (deadline misses are counted).
+    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        self.counters.for_each(f)
     }
 }
 

@@ -24,14 +24,6 @@ use crate::machine::{AgentIn, AgentMachine, AgentOut, Clocking, Delivery, FaultC
 
 pub use crate::machine::AGENT_PHASE;
 
-ftc_rosnode::impl_machine!(
-    AgentMachine<D, ControlSequence>,
-    input = AgentIn<ControlSequence>,
-    output = AgentOut,
-    wakeup = AgentIn::Wakeup,
-    tick = AgentIn::Tick
-);
-
 /// Where the agent's outputs go.
 struct Topics {
     output: Pub<AgentOutput>,

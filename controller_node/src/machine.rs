@@ -8,8 +8,9 @@
 //! relay's history rebuilds the held packets) and republish on a stall.
 //! The ROS node (`node.rs`, feature `node`) only moves messages.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 
+use ftc_params::machine::{Machine, Steps};
 use ftc_params::validate::{self, Reject};
 use ftc_params::{model::load, Dims, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
@@ -104,21 +105,15 @@ where
 {
     model: Model<D>,
     dims: Dims,
-    steps: u64,
     i: usize,
     realtime: bool,
     ctl: Controller<D>,
     sources: Vec<usize>,
     bufs: (Vect<D>, Vect<D>, Vect<D>),
-    next: u64,
-    resumed: bool,
     pending: BTreeMap<u64, Delivery<P>>,
-    /// What was sent for the last step, sent again if the graph stalls.
-    last_sent: Option<(u64, Option<SequenceOut>, u32)>,
-    progress_mark: u64,
-    out: VecDeque<ControllerOut>,
+    /// Sent again if the graph stalls: the sequence, if any, and the report.
+    run: Steps<ControllerOut, (Option<SequenceOut>, ControllerOut)>,
     counters: ControllerCounters,
-    last_step: Option<u64>,
 }
 
 impl<D: Dim + Copy, P: PacketView> ControllerMachine<D, P>
@@ -139,62 +134,26 @@ where
             bufs: (model.zeros(), model.zeros(), model.zeros()),
             ctl,
             dims: sc.dims,
-            steps: sc.steps,
             i,
             realtime,
-            next: resume.map_or(0, |r| r.step + 1),
-            resumed: resume.is_some(),
             pending: BTreeMap::new(),
-            last_sent: None,
-            progress_mark: u64::MAX,
-            out: VecDeque::with_capacity(4),
+            run: Steps::new(sc.steps, resume.map(|r| r.step), 4),
             counters: ControllerCounters::default(),
-            last_step: None,
             model,
         }
     }
 
-    pub fn handle(&mut self, input: ControllerIn<P>, _now_ns: u64) {
-        match input {
-            ControllerIn::Delivery(d) => self.on_delivery(d),
-            ControllerIn::Tick => self.on_tick(),
-            ControllerIn::Wakeup => {}
-        }
-        self.run_due();
-    }
-
-    pub fn poll_output(&mut self) -> Option<ControllerOut> {
-        self.out.pop_front()
-    }
-
-    /// The controller runs on its inputs only: no timer.
-    pub fn next_wakeup(&self) -> Option<u64> {
-        None
-    }
-
-    pub fn finished(&self) -> bool {
-        self.next >= self.steps
-    }
-
     pub fn next_step(&self) -> u64 {
-        self.next
-    }
-
-    pub fn last_step(&self) -> Option<u64> {
-        self.last_step
+        self.run.next
     }
 
     pub fn counters(&self) -> &ControllerCounters {
         &self.counters
     }
 
-    pub fn warning(&self) -> Option<&str> {
-        None
-    }
-
     fn on_delivery(&mut self, d: Delivery<P>) {
         self.counters.messages_in += 1;
-        let next = self.next;
+        let next = self.run.next;
         // A delivery with one malformed packet is refused as a whole (the
         // relay never sends one), so it cannot take the place of the
         // relay's delivery of that step.
@@ -206,7 +165,7 @@ where
             Some(Reject::WrongReceiver)
         } else if let Some(r) = bad_packet {
             Some(r)
-        } else if d.step < next && self.resumed {
+        } else if d.step < next && self.run.resumed {
             // History from before a respawn: rebuild the held packets only.
             self.absorb(&d, d.step);
             self.ctl.clear_fresh();
@@ -233,42 +192,29 @@ where
     }
 
     fn on_tick(&mut self) {
-        if self.progress_mark == self.next {
-            if let Some((step, c, sent)) = &self.last_sent {
-                if let Some(c) = c {
-                    self.out.push_back(ControllerOut::Sequence(c.clone()));
-                }
-                self.out.push_back(ControllerOut::StepDone {
-                    step: *step,
-                    sent: *sent,
-                });
-                self.counters.republished += 1;
-            }
+        let resent = self.run.on_tick(|(c, done), out| {
+            out.extend(c.clone().map(ControllerOut::Sequence));
+            out.push_back(done.clone());
+        });
+        if resent {
+            self.counters.republished += 1;
         }
-        self.progress_mark = self.next;
     }
 
     fn run_due(&mut self) {
-        if self.finished() {
+        if self.run.finished() {
             return;
         }
-        // Realtime: a node that (re)starts mid-run, or an input that never
-        // comes, must not block it: go on with the oldest step at hand.
-        if self.realtime && !self.pending.contains_key(&self.next) {
-            if let Some((&k, _)) = self.pending.iter().next() {
-                if k > self.next {
-                    self.counters.skipped_steps += k - self.next;
-                    self.next = k;
-                }
-            }
+        if self.realtime {
+            self.counters.skipped_steps += self.run.skip_ahead(&self.pending);
         }
-        while let Some(del) = self.pending.remove(&self.next) {
+        while let Some(del) = self.pending.remove(&self.run.next) {
             self.step(&del);
         }
     }
 
     fn step(&mut self, del: &Delivery<P>) {
-        let next = self.next;
+        let next = self.run.next;
         self.absorb(del, next);
         let mut sent = 0;
         let mut last = None;
@@ -285,17 +231,15 @@ where
                 m: m as u32,
                 u: flat,
             };
-            self.out.push_back(ControllerOut::Sequence(s.clone()));
+            self.run.out.push_back(ControllerOut::Sequence(s.clone()));
             last = Some(s);
             self.counters.sequences += 1;
             sent = 1;
         }
-        self.out
-            .push_back(ControllerOut::StepDone { step: next, sent });
-        self.last_sent = Some((next, last, sent));
+        let done = ControllerOut::StepDone { step: next, sent };
+        self.run.out.push_back(done.clone());
         log::trace!("step {next} done, sent {sent}");
-        self.last_step = Some(next);
-        self.next += 1;
+        self.run.done((last, done));
     }
 
     /// Hands every packet of a delivery to the core, as of step `now`.
@@ -325,6 +269,48 @@ where
                 }
             }
         }
+    }
+}
+
+impl<D: Dim + Copy, P: PacketView> Machine for ControllerMachine<D, P>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    type Input = ControllerIn<P>;
+    type Output = ControllerOut;
+
+    fn handle(&mut self, input: ControllerIn<P>, _now_ns: u64) {
+        match input {
+            ControllerIn::Delivery(d) => self.on_delivery(d),
+            ControllerIn::Tick => self.on_tick(),
+            ControllerIn::Wakeup => {}
+        }
+        self.run_due();
+    }
+
+    fn poll_output(&mut self) -> Option<ControllerOut> {
+        self.run.poll()
+    }
+
+    /// The controller has no timer: the start only.
+    fn wakeup() -> ControllerIn<P> {
+        ControllerIn::Wakeup
+    }
+
+    fn tick() -> ControllerIn<P> {
+        ControllerIn::Tick
+    }
+
+    fn finished(&self) -> bool {
+        self.run.finished()
+    }
+
+    fn last_step(&self) -> Option<u64> {
+        self.run.last_step
+    }
+
+    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        self.counters.for_each(f)
     }
 }
 

@@ -20,14 +20,6 @@ use tokio::sync::watch;
 
 use crate::machine::{ControllerIn, ControllerMachine, ControllerOut, Delivery, Resume};
 
-ftc_rosnode::impl_machine!(
-    ControllerMachine<D, TriggerPacket>,
-    input = ControllerIn<TriggerPacket>,
-    output = ControllerOut,
-    wakeup = ControllerIn::Wakeup,
-    tick = ControllerIn::Tick
-);
-
 /// Where the controller's outputs go.
 struct Topics {
     control: Pub<ControlSequence>,

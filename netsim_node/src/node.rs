@@ -82,44 +82,6 @@ fn config(setup: &NodeSetup) -> Config {
     }
 }
 
-impl runner::Machine for RelayMachine {
-    type Input = RelayInput;
-    type Output = RelayOutput;
-    fn handle(&mut self, input: RelayInput, now_ns: u64) {
-        let tick = matches!(input, Input::Tick);
-        Relay::handle(self, input, now_ns);
-        let waiting = if tick { self.waiting_for() } else { Vec::new() };
-        if !waiting.is_empty() {
-            log::debug!("step {} waits for {waiting:?}", self.closed());
-        }
-    }
-    fn poll_output(&mut self) -> Option<RelayOutput> {
-        Relay::poll_output(self)
-    }
-    fn next_wakeup(&self) -> Option<u64> {
-        Relay::next_wakeup(self)
-    }
-    fn wakeup() -> RelayInput {
-        Input::Wake
-    }
-    fn tick() -> RelayInput {
-        Input::Tick
-    }
-    fn finished(&self) -> bool {
-        Relay::finished(self)
-    }
-    fn last_step(&self) -> Option<u64> {
-        Relay::counters(self).last_step
-    }
-    fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        for (key, n) in Relay::counters(self).by_key() {
-            if n > 0 {
-                f(key, n);
-            }
-        }
-    }
-}
-
 /// The relay's publishers, and what it delivered last.
 struct Topics {
     packets: Vec<Pub<PacketDelivery>>,

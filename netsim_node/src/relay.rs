@@ -29,6 +29,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
+use ftc_params::machine::Machine;
 use ftc_params::validate::{self, Reject};
 use ftc_params::{agent_namespace, Scenario};
 
@@ -371,52 +372,6 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
         }
     }
 
-    /// Takes one input at wall-clock time `now_ns`; what it causes is
-    /// queued for [`Relay::poll_output`], in order.
-    pub fn handle(&mut self, input: Input<P, C>, now_ns: u64) {
-        let mut out = Vec::new();
-        match input {
-            Input::Wake => {}
-            Input::Ready { node } => {
-                self.waiting.remove(&node);
-            }
-            Input::StepDone { node, step, sent } => self.on_step_done(&node, step, sent),
-            Input::Packet { topic, packet } => self.on_packet(topic, packet, &mut out),
-            Input::Sequence { topic, sequence } => self.on_sequence(topic, sequence),
-            Input::Undecodable => self.counters.refused.undecodable += 1,
-            Input::Clock { step } => {
-                self.clock_step = Some(self.clock_step.map_or(step, |s| s.max(step)));
-            }
-            Input::SetLoss { channel, p } => self.network.set_loss(channel, p),
-            Input::Tick => self.on_tick(&mut out),
-        }
-        self.forget_old_guards();
-        self.advance(now_ns, &mut out);
-        self.out.extend(out);
-    }
-
-    /// What to publish next, in order.
-    pub fn poll_output(&mut self) -> Option<Output<P, C>> {
-        self.out.pop_front()
-    }
-
-    /// When the next step starts on the wall clock (realtime without
-    /// use_sim_time), in ns since the epoch; None: on inputs only.
-    pub fn next_wakeup(&self) -> Option<u64> {
-        match self.config.pace {
-            Pace::Realtime {
-                start_ns,
-                period_ns,
-            } => Some(start_ns + self.network.next_step() * period_ns),
-            _ => None,
-        }
-    }
-
-    /// Every step of the run is closed.
-    pub fn finished(&self) -> bool {
-        self.closed >= self.steps
-    }
-
     /// Steps 0..closed() are closed.
     pub fn closed(&self) -> u64 {
         self.closed
@@ -678,6 +633,82 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
             out.push(Output::LinkStats { step: k });
         }
         k
+    }
+}
+
+impl<P: PacketView + Clone, C: SequenceView + Clone> Machine for Relay<P, C> {
+    type Input = Input<P, C>;
+    type Output = Output<P, C>;
+
+    /// Takes one input at wall-clock time `now_ns`; what it causes is
+    /// queued for [`Relay::poll_output`], in order.
+    fn handle(&mut self, input: Input<P, C>, now_ns: u64) {
+        let mut out = Vec::new();
+        let tick = matches!(input, Input::Tick);
+        match input {
+            Input::Wake => {}
+            Input::Ready { node } => {
+                self.waiting.remove(&node);
+            }
+            Input::StepDone { node, step, sent } => self.on_step_done(&node, step, sent),
+            Input::Packet { topic, packet } => self.on_packet(topic, packet, &mut out),
+            Input::Sequence { topic, sequence } => self.on_sequence(topic, sequence),
+            Input::Undecodable => self.counters.refused.undecodable += 1,
+            Input::Clock { step } => {
+                self.clock_step = Some(self.clock_step.map_or(step, |s| s.max(step)));
+            }
+            Input::SetLoss { channel, p } => self.network.set_loss(channel, p),
+            Input::Tick => self.on_tick(&mut out),
+        }
+        self.forget_old_guards();
+        self.advance(now_ns, &mut out);
+        self.out.extend(out);
+        let waiting = if tick { self.waiting_for() } else { Vec::new() };
+        if !waiting.is_empty() {
+            log::debug!("step {} waits for {waiting:?}", self.closed);
+        }
+    }
+
+    /// What to publish next, in order.
+    fn poll_output(&mut self) -> Option<Output<P, C>> {
+        self.out.pop_front()
+    }
+
+    /// When the next step starts on the wall clock (realtime without
+    /// use_sim_time), in ns since the epoch; None: on inputs only.
+    fn next_wakeup(&self) -> Option<u64> {
+        match self.config.pace {
+            Pace::Realtime {
+                start_ns,
+                period_ns,
+            } => Some(start_ns + self.network.next_step() * period_ns),
+            _ => None,
+        }
+    }
+
+    fn wakeup() -> Input<P, C> {
+        Input::Wake
+    }
+
+    fn tick() -> Input<P, C> {
+        Input::Tick
+    }
+
+    fn finished(&self) -> bool {
+        self.closed >= self.steps
+    }
+
+    /// The last step closed.
+    fn last_step(&self) -> Option<u64> {
+        self.counters.last_step
+    }
+
+    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        for (key, n) in self.counters.by_key() {
+            if n > 0 {
+                f(key, n);
+            }
+        }
     }
 }
 

@@ -8,8 +8,9 @@
 //! after a respawn), resume, republish on a stall and the run-time trigger
 //! parameters. The ROS node (`node.rs`, feature `node`) only moves messages.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 
+use ftc_params::machine::{Machine, Steps};
 use ftc_params::model::load;
 use ftc_params::validate::{self, Reject};
 use ftc_params::{Dims, Model, ParamValue, Scenario, TriggerLaw, Vect};
@@ -135,22 +136,16 @@ where
 {
     model: Model<D>,
     dims: Dims,
-    steps: u64,
     i: usize,
     realtime: bool,
     observer: Observer<D>,
     trigger: Trigger<D>,
     y: Vect<D>,
     u: Vect<D>,
-    next: u64,
-    resumed: bool,
     pending: BTreeMap<u64, AgentOutput>,
-    last_sent: Option<Sent>,
-    progress_mark: u64,
-    out: VecDeque<ObserverOut>,
+    run: Steps<ObserverOut, Sent>,
     counters: ObserverCounters,
     warning: Option<String>,
-    last_step: Option<u64>,
 }
 
 impl<D: Dim + Copy> ObserverMachine<D>
@@ -169,7 +164,6 @@ where
         let mut trigger = Trigger::new(&model, sc.trigger[i].clone());
         let mut y = model.zeros();
         let mut u = model.zeros();
-        let mut next = 0;
         // Respawned: continue after the last step the previous process completed.
         if let Some(r) = resume {
             let mut est = observer.estimate().clone();
@@ -194,68 +188,29 @@ where
                 in_stall: r.in_stall,
             };
             trigger.resume(&model, &t);
-            next = r.step + 1;
         }
         ObserverMachine {
             dims: sc.dims,
-            steps: sc.steps,
             i,
             realtime,
             observer,
             trigger,
             y,
             u,
-            next,
-            resumed: resume.is_some(),
             pending: BTreeMap::new(),
-            last_sent: None,
-            progress_mark: u64::MAX,
-            out: VecDeque::with_capacity(8),
+            run: Steps::new(sc.steps, resume.map(|r| r.step), 8),
             counters: ObserverCounters::default(),
             warning: None,
-            last_step: None,
             model,
         }
     }
 
-    pub fn handle(&mut self, input: ObserverIn, _now_ns: u64) {
-        match input {
-            ObserverIn::Output(o) => self.on_output(o),
-            ObserverIn::SetParam(name, v) => self.set_param(&name, &v),
-            ObserverIn::Tick => self.on_tick(),
-            ObserverIn::Wakeup => {}
-        }
-        self.run_due();
-    }
-
-    pub fn poll_output(&mut self) -> Option<ObserverOut> {
-        self.out.pop_front()
-    }
-
-    /// The observer runs on its inputs only: no timer.
-    pub fn next_wakeup(&self) -> Option<u64> {
-        None
-    }
-
-    pub fn finished(&self) -> bool {
-        self.next >= self.steps
-    }
-
     pub fn next_step(&self) -> u64 {
-        self.next
-    }
-
-    pub fn last_step(&self) -> Option<u64> {
-        self.last_step
+        self.run.next
     }
 
     pub fn counters(&self) -> &ObserverCounters {
         &self.counters
-    }
-
-    /// The trigger's stall, while it lasts.
-    pub fn warning(&self) -> Option<&str> {
-        self.warning.as_deref()
     }
 
     pub fn trigger(&self) -> &Trigger<D> {
@@ -264,12 +219,12 @@ where
 
     fn on_output(&mut self, m: AgentOutput) {
         self.counters.messages_in += 1;
-        let next = self.next;
+        let next = self.run.next;
         let check = validate::vector(&m.y, self.dims.p)
             .and_then(|_| validate::vector(&m.u, self.dims.m))
             .and_then(|_| validate::step(m.step, next))
             .and(validate::refuse(
-                m.step < next && !self.resumed,
+                m.step < next && !self.run.resumed,
                 Reject::Stale,
             ))
             .and(validate::refuse(
@@ -300,46 +255,35 @@ where
     }
 
     fn on_tick(&mut self) {
-        if self.progress_mark == self.next {
-            if let Some(s) = &self.last_sent {
-                self.out
-                    .push_back(ObserverOut::Estimate(s.estimate.clone()));
-                self.out.push_back(ObserverOut::Trigger(s.trigger));
-                if let Some(p) = &s.packet {
-                    self.out.push_back(ObserverOut::Packet(p.clone()));
-                }
-                self.out.push_back(ObserverOut::StepDone {
-                    step: s.estimate.step,
-                    sent: s.sent,
-                });
-                self.counters.republished += 1;
-            }
+        let resent = self.run.on_tick(|s, out| {
+            out.push_back(ObserverOut::Estimate(s.estimate.clone()));
+            out.push_back(ObserverOut::Trigger(s.trigger));
+            out.extend(s.packet.clone().map(ObserverOut::Packet));
+            out.push_back(ObserverOut::StepDone {
+                step: s.estimate.step,
+                sent: s.sent,
+            });
+        });
+        if resent {
+            self.counters.republished += 1;
         }
-        self.progress_mark = self.next;
     }
 
     fn run_due(&mut self) {
-        if self.finished() {
+        if self.run.finished() {
             return;
         }
-        // Realtime: a node that (re)starts mid-run, or an input that never
-        // comes, must not block it: go on with the oldest step at hand.
-        if self.realtime && !self.pending.contains_key(&self.next) {
-            if let Some((&k, _)) = self.pending.iter().next() {
-                if k > self.next {
-                    self.counters.skipped_steps += k - self.next;
-                    self.next = k;
-                }
-            }
+        if self.realtime {
+            self.counters.skipped_steps += self.run.skip_ahead(&self.pending);
         }
-        while let Some(o) = self.pending.remove(&self.next) {
+        while let Some(o) = self.pending.remove(&self.run.next) {
             self.step(o);
         }
     }
 
     /// Estimate and trigger of step k on the agent's output of step k.
     fn step(&mut self, o: AgentOutput) {
-        let (next, dims) = (self.next, self.dims);
+        let (next, dims) = (self.run.next, self.dims);
         load(&mut self.y, &o.y);
         load(&mut self.u, &o.u);
         let est = self.observer.step(&self.model, &self.y, &self.u);
@@ -372,7 +316,7 @@ where
                 "trigger stalled at step {next}: silent {} steps with ||e|| = {:.4}",
                 st.silent_steps, st.err_norm
             ));
-            self.out.push_back(ObserverOut::Log(log::Level::Warn, format!(
+            self.run.out.push_back(ObserverOut::Log(log::Level::Warn, format!(
                 "step {next}: no transmission for {} steps while ||e|| = {:.4} > eps: the trigger has stalled",
                 st.silent_steps, st.err_norm
             )));
@@ -383,21 +327,68 @@ where
         // what the collector and the recorder read.
         let sent = u32::from(packet.is_some());
         if let Some(p) = &packet {
-            self.out.push_back(ObserverOut::Packet(p.clone()));
+            self.run.out.push_back(ObserverOut::Packet(p.clone()));
             self.counters.transmissions += 1;
         }
-        self.out
+        self.run
+            .out
             .push_back(ObserverOut::StepDone { step: next, sent });
-        self.out.push_back(ObserverOut::Estimate(e.clone()));
-        self.out.push_back(ObserverOut::Trigger(t));
-        self.last_sent = Some(Sent {
+        self.run.out.push_back(ObserverOut::Estimate(e.clone()));
+        self.run.out.push_back(ObserverOut::Trigger(t));
+        self.run.done(Sent {
             estimate: e,
             trigger: t,
             packet,
             sent,
         });
-        self.last_step = Some(next);
-        self.next += 1;
+    }
+}
+
+impl<D: Dim + Copy> Machine for ObserverMachine<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    type Input = ObserverIn;
+    type Output = ObserverOut;
+
+    fn handle(&mut self, input: ObserverIn, _now_ns: u64) {
+        match input {
+            ObserverIn::Output(o) => self.on_output(o),
+            ObserverIn::SetParam(name, v) => self.set_param(&name, &v),
+            ObserverIn::Tick => self.on_tick(),
+            ObserverIn::Wakeup => {}
+        }
+        self.run_due();
+    }
+
+    fn poll_output(&mut self) -> Option<ObserverOut> {
+        self.run.poll()
+    }
+
+    /// The observer has no timer: the start only.
+    fn wakeup() -> ObserverIn {
+        ObserverIn::Wakeup
+    }
+
+    fn tick() -> ObserverIn {
+        ObserverIn::Tick
+    }
+
+    fn finished(&self) -> bool {
+        self.run.finished()
+    }
+
+    fn last_step(&self) -> Option<u64> {
+        self.run.last_step
+    }
+
+    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        self.counters.for_each(f)
+    }
+
+    /// The trigger's stall, while it lasts.
+    fn warning(&self) -> Option<&str> {
+        self.warning.as_deref()
     }
 }
 

@@ -59,14 +59,6 @@ pub fn validate_param(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
-ftc_rosnode::impl_machine!(
-    ObserverMachine<D>,
-    input = ObserverIn,
-    output = ObserverOut,
-    wakeup = ObserverIn::Wakeup,
-    tick = ObserverIn::Tick
-);
-
 /// Where the observer's outputs go.
 struct Topics {
     estimate: Pub<Estimate>,

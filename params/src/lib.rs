@@ -11,6 +11,7 @@ pub mod design;
 pub mod error;
 pub mod fpu;
 pub mod linalg;
+pub mod machine;
 pub mod model;
 pub mod netloop;
 pub mod reader;

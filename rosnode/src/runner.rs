@@ -2,9 +2,10 @@
 //! container's bus, `bus.rs`): the runtime half of dora-rs's node loop, the
 //! `quinn` half of quinn-proto. A node kind provides
 //!
-//! - a [`Machine`]: its protocol with no I/O (`handle(input, now)`, then
-//!   `poll_output()` until None, `next_wakeup()`), in its own crate without
-//!   ros2-client, RustDDS or tokio;
+//! - a [`Machine`] (`ftc_params::machine`): its protocol with no I/O
+//!   (`handle(input, now)`, then `poll_output()` until None,
+//!   `next_wakeup()`), implemented in its own crate without ros2-client,
+//!   RustDDS or tokio;
 //! - a [`Wiring`]: where each output goes (its publishers) and which
 //!   run-time parameter is which input;
 //! - its inputs as one stream ([`input`] maps a subscription to the
@@ -17,10 +18,10 @@
 //! the linger before the node leaves (the flush of its writers is
 //! [`crate::run::flushed`], around the whole node).
 //!
-//! Adopting it for another node (the relay): implement [`Machine`] for the
-//! protocol, [`Wiring`] for the publishers, and call
-//! `runner::run(host, machine, wiring, inputs, stop).await` from the
-//! node's body.
+//! Every node but the recorder runs on it: agent, observer, controller
+//! and the relay (`/netsim`). A node's body creates its host, publishers
+//! ([`Wiring`]) and subscriptions, and calls
+//! `runner::run(host, machine, wiring, inputs, stop).await`.
 
 use std::time::Duration;
 
@@ -35,75 +36,7 @@ use crate::run::{linger, stopped};
 use crate::time::{instant_of_wall_ns, wall_ns};
 use ftc_msgs::RosMsg;
 
-/// A node's protocol: a state machine with no I/O. Times are wall-clock
-/// nanoseconds since the Unix epoch (a test gives any numbers it likes).
-pub trait Machine {
-    type Input;
-    type Output;
-    /// One input at `now_ns`; what it causes is queued for [`Machine::poll_output`].
-    fn handle(&mut self, input: Self::Input, now_ns: u64);
-    fn poll_output(&mut self) -> Option<Self::Output>;
-    /// When to hand over [`Machine::wakeup`] with no input, if ever.
-    fn next_wakeup(&self) -> Option<u64>;
-    /// The input for "the time asked for has come" (also given at the start).
-    fn wakeup() -> Self::Input;
-    /// The input given once per diagnostics period (republish on a stall).
-    fn tick() -> Self::Input;
-    /// The node has run its last step.
-    fn finished(&self) -> bool;
-    fn last_step(&self) -> Option<u64>;
-    /// Every counter that is not 0, by its /diagnostics name.
-    fn counters(&self, f: &mut dyn FnMut(&'static str, u64));
-    /// A warning for the diagnostics status, if any.
-    fn warning(&self) -> Option<&str> {
-        None
-    }
-}
-
-/// `impl Machine for $ty` of a machine generic over the model's padded
-/// dimension `D`, by its inherent methods of the same names (`handle`,
-/// `poll_output`, `next_wakeup`, `finished`, `last_step`, `counters()
-/// .for_each`, `warning`) and the inputs a timer and the diagnostics period give.
-#[macro_export]
-macro_rules! impl_machine {
-    ($ty:ty, input = $in:ty, output = $out:ty, wakeup = $wake:expr, tick = $tick:expr) => {
-        impl<D: ::nalgebra::Dim + Copy> $crate::runner::Machine for $ty
-        where
-            ::nalgebra::DefaultAllocator:
-                ::nalgebra::allocator::Allocator<D, D> + ::nalgebra::allocator::Allocator<D>,
-        {
-            type Input = $in;
-            type Output = $out;
-            fn handle(&mut self, input: $in, now_ns: u64) {
-                <$ty>::handle(self, input, now_ns)
-            }
-            fn poll_output(&mut self) -> Option<$out> {
-                <$ty>::poll_output(self)
-            }
-            fn next_wakeup(&self) -> Option<u64> {
-                <$ty>::next_wakeup(self)
-            }
-            fn wakeup() -> $in {
-                $wake
-            }
-            fn tick() -> $in {
-                $tick
-            }
-            fn finished(&self) -> bool {
-                <$ty>::finished(self)
-            }
-            fn last_step(&self) -> Option<u64> {
-                <$ty>::last_step(self)
-            }
-            fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
-                <$ty>::counters(self).for_each(f)
-            }
-            fn warning(&self) -> Option<&str> {
-                <$ty>::warning(self)
-            }
-        }
-    };
-}
+pub use ftc_params::machine::Machine;
 
 /// Where a machine's outputs go (its publishers), for any machine `M`
 /// with the outputs it knows: a node's topics need not name the model's
@@ -217,7 +150,7 @@ async fn sleep_until(at: Option<tokio::time::Instant>) {
 /// `publish_errors`, `rejected:undecodable`) as one status on /diagnostics.
 pub fn publish_diagnostics<M: Machine>(host: &mut NodeHost, machine: &M) {
     let mut c: Counters = host.counters.clone();
-    machine.counters(&mut |k, v| c.add(k, v));
+    machine.for_each_counter(&mut |k, v| c.add(k, v));
     c.last_step = machine.last_step();
     c.warning = machine.warning().map(str::to_string);
     host.publish_counters(&c);

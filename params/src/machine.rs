@@ -1,0 +1,148 @@
+//! What every node's state machine is (quinn-proto's shape, no I/O), and
+//! the bookkeeping the step-driven ones share. `ftc_rosnode::runner`
+//! drives a [`Machine`] over DDS; a test drives it with a virtual clock.
+
+use std::collections::{BTreeMap, VecDeque};
+
+/// A node's protocol: a state machine with no I/O. Times are wall-clock
+/// nanoseconds since the Unix epoch (a test gives any numbers it likes).
+pub trait Machine {
+    type Input;
+    type Output;
+    /// One input at `now_ns`; what it causes is queued for [`Machine::poll_output`].
+    fn handle(&mut self, input: Self::Input, now_ns: u64);
+    /// What to send next, in order.
+    fn poll_output(&mut self) -> Option<Self::Output>;
+    /// When to hand over [`Machine::wakeup`] with no input, if ever.
+    fn next_wakeup(&self) -> Option<u64> {
+        None
+    }
+    /// The input for "the time asked for has come" (also given at the start).
+    fn wakeup() -> Self::Input;
+    /// The input given once per diagnostics period (republish on a stall).
+    fn tick() -> Self::Input;
+    /// The node has run its last step.
+    fn finished(&self) -> bool;
+    fn last_step(&self) -> Option<u64>;
+    /// Every counter that is not 0, by its /diagnostics name.
+    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64));
+    /// A warning for the diagnostics status, if any.
+    fn warning(&self) -> Option<&str> {
+        None
+    }
+}
+
+/// Where a step-driven machine (agent, observer, controller) is in the
+/// run: the next step, the last one done, what it sent for it (sent again
+/// on a stall), and its queue of outputs `O`.
+#[derive(Debug, Clone)]
+pub struct Steps<O, S> {
+    /// Steps of the run.
+    pub steps: u64,
+    /// The step it runs next.
+    pub next: u64,
+    /// Respawned: started after the step of its resume state.
+    pub resumed: bool,
+    pub last_step: Option<u64>,
+    /// What was sent for the last step.
+    pub last_sent: Option<S>,
+    /// What to send, in order.
+    pub out: VecDeque<O>,
+    /// `next` at the last tick.
+    mark: u64,
+}
+
+impl<O, S> Steps<O, S> {
+    /// A run of `steps` steps from step 0, or after `resume_step`.
+    pub fn new(steps: u64, resume_step: Option<u64>, capacity: usize) -> Steps<O, S> {
+        Steps {
+            steps,
+            next: resume_step.map_or(0, |s| s + 1),
+            resumed: resume_step.is_some(),
+            last_step: None,
+            last_sent: None,
+            out: VecDeque::with_capacity(capacity),
+            mark: u64::MAX,
+        }
+    }
+
+    pub fn finished(&self) -> bool {
+        self.next >= self.steps
+    }
+
+    pub fn poll(&mut self) -> Option<O> {
+        self.out.pop_front()
+    }
+
+    /// Step `next` is done, having sent `sent`.
+    pub fn done(&mut self, sent: S) {
+        self.last_sent = Some(sent);
+        self.last_step = Some(self.next);
+        self.next += 1;
+    }
+
+    /// Once per diagnostics period: when no step was made since the last
+    /// one, `resend` queues what was sent for the last step again; true
+    /// if it did.
+    pub fn on_tick(&mut self, resend: impl FnOnce(&S, &mut VecDeque<O>)) -> bool {
+        let stalled = self.mark == self.next;
+        self.mark = self.next;
+        match &self.last_sent {
+            Some(s) if stalled => {
+                resend(s, &mut self.out);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Realtime: a node that (re)starts mid-run, or an input that never
+    /// comes, must not block it: when step `next` is not at hand, go on
+    /// with the oldest step that is. Returns how many steps it skipped.
+    pub fn skip_ahead<V>(&mut self, pending: &BTreeMap<u64, V>) -> u64 {
+        if pending.contains_key(&self.next) {
+            return 0;
+        }
+        match pending.keys().next() {
+            Some(&k) if k > self.next => {
+                let skipped = k - self.next;
+                self.next = k;
+                skipped
+            }
+            _ => 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stall_resends_the_last_step_once_per_tick_without_progress() {
+        let mut s: Steps<u32, u32> = Steps::new(3, None, 4);
+        assert!(!s.on_tick(|_, _| unreachable!()), "nothing sent yet");
+        s.done(7);
+        assert_eq!((s.next, s.last_step), (1, Some(0)));
+        assert!(
+            !s.on_tick(|_, _| unreachable!()),
+            "a step since the last tick"
+        );
+        assert!(s.on_tick(|&x, out| out.push_back(x)));
+        assert!(s.on_tick(|&x, out| out.push_back(x)));
+        assert_eq!((s.poll(), s.poll(), s.poll()), (Some(7), Some(7), None));
+    }
+
+    #[test]
+    fn resume_and_skip_ahead() {
+        let mut s: Steps<(), ()> = Steps::new(10, Some(4), 0);
+        assert_eq!((s.next, s.resumed, s.finished()), (5, true, false));
+        let pending: BTreeMap<u64, ()> = [(8, ()), (9, ())].into();
+        assert_eq!(s.skip_ahead(&pending), 3);
+        assert_eq!(s.next, 8);
+        assert_eq!(s.skip_ahead(&pending), 0, "step 8 is at hand");
+        assert_eq!(s.skip_ahead(&BTreeMap::<u64, ()>::new()), 0);
+        s.next = 10;
+        assert!(s.finished());
+    }
+}
