@@ -436,9 +436,7 @@ where
             out.push_back(AgentOut::Output(o.clone()));
             out.push_back(AgentOut::State(s.clone()));
         });
-        if resent {
-            self.counters.republished += 1;
-        }
+        self.counters.republished += u64::from(resent);
     }
 
     /// Whether step `next` can run at `now_ns`.
@@ -561,10 +559,6 @@ where
         self.run_due(now_ns);
     }
 
-    fn poll_output(&mut self) -> Option<AgentOut> {
-        self.run.poll()
-    }
-
     /// When a step may become due with no input (realtime on the wall clock).
     fn next_wakeup(&self) -> Option<u64> {
         match self.clocking {
@@ -579,26 +573,12 @@ where
         }
     }
 
-    fn wakeup() -> AgentIn<S> {
-        AgentIn::Wakeup
-    }
-
-    fn tick() -> AgentIn<S> {
-        AgentIn::Tick
-    }
-
-    fn finished(&self) -> bool {
-        self.run.finished()
-    }
-
-    fn last_step(&self) -> Option<u64> {
-        self.run.last_step
-    }
-
-    /// The agent has no warning of its own (deadline misses are counted).
-    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        self.counters.for_each(f)
-    }
+    ftc_params::steps_machine!(
+        run = run,
+        counters = counters,
+        wakeup = AgentIn::Wakeup,
+        tick = AgentIn::Tick
+    );
 }
 
 #[cfg(test)]

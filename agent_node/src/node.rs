@@ -15,10 +15,6 @@ use ftc_rosnode::setup::{Mode, NodeSetup};
 use ftc_rosnode::time::{step_of, wall_ns};
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
-use nalgebra::allocator::Allocator;
-use nalgebra::{DefaultAllocator, Dim};
-use ros2_client::Context;
-use tokio::sync::watch;
 
 use crate::machine::{AgentIn, AgentMachine, AgentOut, Clocking, Delivery, FaultCommand, Resume};
 
@@ -77,85 +73,75 @@ pub fn clocking(setup: &NodeSetup) -> Clocking {
     }
 }
 
-ftc_rosnode::dim_node!(
+ftc_rosnode::dim_node! {
     /// Entry point (binary and container).
-    pub fn run => run_dim
-);
-
-async fn run_dim<D: Dim + Copy + 'static>(
-    ctx: Context,
-    setup: NodeSetup,
-    stop: watch::Receiver<bool>,
-    d: D,
-) -> Result<(), String>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    let i = setup.agent.expect("an agent node has an agent");
-    let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
-    let topics = Topics {
-        output: host.publisher(topics::OUTPUT, QosClass::Step)?,
-        state: host.publisher(topics::STATE, QosClass::Step)?,
-    };
-    let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
-    let machine = AgentMachine::new(
-        &setup.scenario,
-        Model::new(&setup.scenario, d),
-        i,
-        clocking(&setup),
-        resume.as_ref(),
-    );
-    let control_sub = (i > 0)
-        .then(|| host.subscription::<ControlDelivery>(topics::CONTROL_IN, QosClass::Deliveries))
-        .transpose()?;
-    let clock_sub = machine
-        .wants_clock()
-        .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
-        .transpose()?;
-    let fault_sub = host.subscription(topics::FAULT_INJECT, QosClass::Command)?;
-    let sample_ns = host.sample_ns;
-    let mut inputs = vec![runner::input(
-        &fault_sub,
-        |c: ftc_msgs::ftc_msgs::FaultCommand| {
-            AgentIn::Fault(FaultCommand {
-                agent: c.agent,
-                kind: c.kind,
-                component: c.component,
-                shape: c.shape,
-                onset: c.onset,
-                end: c.end,
-                amplitude: c.amplitude,
-                frequency: c.frequency,
-                phase: c.phase,
-                offset: c.offset,
-                period: c.period,
-                duty: c.duty,
-                tau: c.tau,
-            })
-        },
-    )];
-    if let Some(s) = &control_sub {
-        inputs.push(runner::input(s, |m: ControlDelivery| {
-            AgentIn::Delivery(Delivery {
-                step: m.step,
-                receiver: m.receiver,
-                sequences: m.sequences,
-            })
-        }));
+    pub fn run<D>(ctx, setup, stop, d) {
+        let i = setup.agent.expect("an agent node has an agent");
+        let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
+        let topics = Topics {
+            output: host.publisher(topics::OUTPUT, QosClass::Step)?,
+            state: host.publisher(topics::STATE, QosClass::Step)?,
+        };
+        let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+        let machine = AgentMachine::new(
+            &setup.scenario,
+            Model::new(&setup.scenario, d),
+            i,
+            clocking(&setup),
+            resume.as_ref(),
+        );
+        let control_sub = (i > 0)
+            .then(|| host.subscription::<ControlDelivery>(topics::CONTROL_IN, QosClass::Deliveries))
+            .transpose()?;
+        let clock_sub = machine
+            .wants_clock()
+            .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
+            .transpose()?;
+        let fault_sub = host.subscription(topics::FAULT_INJECT, QosClass::Command)?;
+        let sample_ns = host.sample_ns;
+        let mut inputs = vec![runner::input(
+            &fault_sub,
+            |c: ftc_msgs::ftc_msgs::FaultCommand| {
+                AgentIn::Fault(FaultCommand {
+                    agent: c.agent,
+                    kind: c.kind,
+                    component: c.component,
+                    shape: c.shape,
+                    onset: c.onset,
+                    end: c.end,
+                    amplitude: c.amplitude,
+                    frequency: c.frequency,
+                    phase: c.phase,
+                    offset: c.offset,
+                    period: c.period,
+                    duty: c.duty,
+                    tau: c.tau,
+                })
+            },
+        )];
+        if let Some(s) = &control_sub {
+            inputs.push(runner::input(s, |m: ControlDelivery| {
+                AgentIn::Delivery(Delivery {
+                    step: m.step,
+                    receiver: m.receiver,
+                    sequences: m.sequences,
+                })
+            }));
+        }
+        if let Some(s) = &clock_sub {
+            inputs.push(runner::input(s, move |c: Clock| {
+                AgentIn::Clock(step_of(&c.clock, sample_ns))
+            }));
+        }
+        host.log(
+            log::Level::Info,
+            &format!(
+                "agent {} up ({} mode)",
+                ftc_params::agent_name(i),
+                setup.mode.name()
+            ),
+        );
+        let inputs = futures::stream::select_all(inputs);
+        runner::run(host, machine, topics, inputs, stop).await
     }
-    if let Some(s) = &clock_sub {
-        inputs.push(runner::input(s, move |c: Clock| {
-            AgentIn::Clock(step_of(&c.clock, sample_ns))
-        }));
-    }
-    host.log(
-        log::Level::Info,
-        &format!(
-            "agent {} up ({} mode)",
-            ftc_params::agent_name(i),
-            setup.mode.name()
-        ),
-    );
-    let inputs = futures::stream::select_all(inputs);
-    runner::run(host, machine, topics, inputs, stop).await
 }

@@ -196,20 +196,15 @@ where
             out.extend(c.clone().map(ControllerOut::Sequence));
             out.push_back(done.clone());
         });
-        if resent {
-            self.counters.republished += 1;
-        }
+        self.counters.republished += u64::from(resent);
     }
 
     fn run_due(&mut self) {
-        if self.run.finished() {
-            return;
-        }
-        if self.realtime {
-            self.counters.skipped_steps += self.run.skip_ahead(&self.pending);
-        }
-        while let Some(del) = self.pending.remove(&self.run.next) {
-            self.step(&del);
+        if !self.run.finished() {
+            self.counters.skipped_steps += self.run.skip_ahead(&self.pending, self.realtime);
+            while let Some(del) = self.pending.remove(&self.run.next) {
+                self.step(&del);
+            }
         }
     }
 
@@ -288,30 +283,12 @@ where
         self.run_due();
     }
 
-    fn poll_output(&mut self) -> Option<ControllerOut> {
-        self.run.poll()
-    }
-
-    /// The controller has no timer: the start only.
-    fn wakeup() -> ControllerIn<P> {
-        ControllerIn::Wakeup
-    }
-
-    fn tick() -> ControllerIn<P> {
-        ControllerIn::Tick
-    }
-
-    fn finished(&self) -> bool {
-        self.run.finished()
-    }
-
-    fn last_step(&self) -> Option<u64> {
-        self.run.last_step
-    }
-
-    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        self.counters.for_each(f)
-    }
+    ftc_params::steps_machine!(
+        run = run,
+        counters = counters,
+        wakeup = ControllerIn::Wakeup,
+        tick = ControllerIn::Tick
+    );
 }
 
 #[cfg(test)]

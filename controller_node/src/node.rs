@@ -10,13 +10,9 @@ use ftc_msgs::ftc_msgs::{ControlSequence, PacketDelivery, TriggerPacket};
 use ftc_params::Model;
 use ftc_rosnode::bus::Pub;
 use ftc_rosnode::runner::{self, Machine, Wiring};
-use ftc_rosnode::setup::{Mode, NodeSetup};
+use ftc_rosnode::setup::Mode;
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
-use nalgebra::allocator::Allocator;
-use nalgebra::{DefaultAllocator, Dim};
-use ros2_client::Context;
-use tokio::sync::watch;
 
 use crate::machine::{ControllerIn, ControllerMachine, ControllerOut, Delivery, Resume};
 
@@ -44,37 +40,30 @@ impl<M: Machine<Input = ControllerIn<TriggerPacket>, Output = ControllerOut>> Wi
     }
 }
 
-ftc_rosnode::dim_node!(pub fn run => run_dim);
-
-async fn run_dim<D: Dim + Copy + 'static>(
-    ctx: Context,
-    setup: NodeSetup,
-    stop: watch::Receiver<bool>,
-    d: D,
-) -> Result<(), String>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    let i = setup.agent.expect("a controller has an agent");
-    let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
-    let topics = Topics {
-        control: host.publisher(topics::CONTROL, QosClass::Step)?,
-    };
-    let sub = host.subscription(topics::PACKETS_IN, QosClass::Deliveries)?;
-    let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
-    let machine = ControllerMachine::new(
-        &setup.scenario,
-        Model::new(&setup.scenario, d),
-        i,
-        setup.mode == Mode::Realtime,
-        resume.as_ref(),
-    );
-    let inputs = runner::input(&sub, |m: PacketDelivery| {
-        ControllerIn::Delivery(Delivery {
-            step: m.step,
-            receiver: m.receiver,
-            packets: m.packets,
-        })
-    });
-    runner::run(host, machine, topics, inputs, stop).await
+ftc_rosnode::dim_node! {
+    /// Entry point (binary and container).
+    pub fn run<D>(ctx, setup, stop, d) {
+        let i = setup.agent.expect("a controller has an agent");
+        let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
+        let topics = Topics {
+            control: host.publisher(topics::CONTROL, QosClass::Step)?,
+        };
+        let sub = host.subscription(topics::PACKETS_IN, QosClass::Deliveries)?;
+        let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+        let machine = ControllerMachine::new(
+            &setup.scenario,
+            Model::new(&setup.scenario, d),
+            i,
+            setup.mode == Mode::Realtime,
+            resume.as_ref(),
+        );
+        let inputs = runner::input(&sub, |m: PacketDelivery| {
+            ControllerIn::Delivery(Delivery {
+                step: m.step,
+                receiver: m.receiver,
+                packets: m.packets,
+            })
+        });
+        runner::run(host, machine, topics, inputs, stop).await
+    }
 }

@@ -264,20 +264,15 @@ where
                 sent: s.sent,
             });
         });
-        if resent {
-            self.counters.republished += 1;
-        }
+        self.counters.republished += u64::from(resent);
     }
 
     fn run_due(&mut self) {
-        if self.run.finished() {
-            return;
-        }
-        if self.realtime {
-            self.counters.skipped_steps += self.run.skip_ahead(&self.pending);
-        }
-        while let Some(o) = self.pending.remove(&self.run.next) {
-            self.step(o);
+        if !self.run.finished() {
+            self.counters.skipped_steps += self.run.skip_ahead(&self.pending, self.realtime);
+            while let Some(o) = self.pending.remove(&self.run.next) {
+                self.step(o);
+            }
         }
     }
 
@@ -361,30 +356,12 @@ where
         self.run_due();
     }
 
-    fn poll_output(&mut self) -> Option<ObserverOut> {
-        self.run.poll()
-    }
-
-    /// The observer has no timer: the start only.
-    fn wakeup() -> ObserverIn {
-        ObserverIn::Wakeup
-    }
-
-    fn tick() -> ObserverIn {
-        ObserverIn::Tick
-    }
-
-    fn finished(&self) -> bool {
-        self.run.finished()
-    }
-
-    fn last_step(&self) -> Option<u64> {
-        self.run.last_step
-    }
-
-    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
-        self.counters.for_each(f)
-    }
+    ftc_params::steps_machine!(
+        run = run,
+        counters = counters,
+        wakeup = ObserverIn::Wakeup,
+        tick = ObserverIn::Tick
+    );
 
     /// The trigger's stall, while it lasts.
     fn warning(&self) -> Option<&str> {

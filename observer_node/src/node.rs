@@ -12,13 +12,10 @@ use ftc_params::{Model, ParamValue, TriggerLaw};
 use ftc_rosnode::bus::Pub;
 use ftc_rosnode::host::as_f64;
 use ftc_rosnode::runner::{self, Machine, Wiring};
-use ftc_rosnode::setup::{Mode, NodeSetup};
+use ftc_rosnode::setup::Mode;
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
-use nalgebra::allocator::Allocator;
-use nalgebra::{DefaultAllocator, Dim};
-use ros2_client::{Context, ParameterValue};
-use tokio::sync::watch;
+use ros2_client::ParameterValue;
 
 use crate::machine::{self as m, ObserverIn, ObserverMachine, ObserverOut, Resume};
 
@@ -114,39 +111,32 @@ impl<M: Machine<Input = ObserverIn, Output = ObserverOut>> Wiring<M> for Topics 
     }
 }
 
-ftc_rosnode::dim_node!(pub fn run => run_dim);
-
-async fn run_dim<D: Dim + Copy + 'static>(
-    ctx: Context,
-    setup: NodeSetup,
-    stop: watch::Receiver<bool>,
-    d: D,
-) -> Result<(), String>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    let i = setup.agent.expect("an observer has an agent");
-    let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
-    let topics = Topics {
-        estimate: host.publisher(topics::ESTIMATE, QosClass::Step)?,
-        trigger: host.publisher(topics::TRIGGER, QosClass::Step)?,
-        packet: host.publisher(topics::PACKET, QosClass::Step)?,
-    };
-    let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
-    let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
-    let machine = ObserverMachine::new(
-        &setup.scenario,
-        Model::new(&setup.scenario, d),
-        i,
-        setup.mode == Mode::Realtime,
-        resume.as_ref(),
-    );
-    let inputs = runner::input(&out_sub, |o: AgentOutput| {
-        ObserverIn::Output(m::AgentOutput {
-            step: o.step,
-            y: o.y,
-            u: o.u,
-        })
-    });
-    runner::run(host, machine, topics, inputs, stop).await
+ftc_rosnode::dim_node! {
+    /// Entry point (binary and container).
+    pub fn run<D>(ctx, setup, stop, d) {
+        let i = setup.agent.expect("an observer has an agent");
+        let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
+        let topics = Topics {
+            estimate: host.publisher(topics::ESTIMATE, QosClass::Step)?,
+            trigger: host.publisher(topics::TRIGGER, QosClass::Step)?,
+            packet: host.publisher(topics::PACKET, QosClass::Step)?,
+        };
+        let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
+        let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+        let machine = ObserverMachine::new(
+            &setup.scenario,
+            Model::new(&setup.scenario, d),
+            i,
+            setup.mode == Mode::Realtime,
+            resume.as_ref(),
+        );
+        let inputs = runner::input(&out_sub, |o: AgentOutput| {
+            ObserverIn::Output(m::AgentOutput {
+                step: o.step,
+                y: o.y,
+                u: o.u,
+            })
+        });
+        runner::run(host, machine, topics, inputs, stop).await
+    }
 }

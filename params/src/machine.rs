@@ -32,6 +32,34 @@ pub trait Machine {
     }
 }
 
+/// The [`Machine`] methods of a step-driven machine whose [`Steps`] is
+/// its field `$run` and whose `counters!` struct is its field `$counters`
+/// (`poll_output`, `finished`, `last_step`, `for_each_counter`), and the
+/// inputs a timer and the diagnostics period give; inside its `impl Machine`.
+#[macro_export]
+macro_rules! steps_machine {
+    (run = $run:ident, counters = $c:ident, wakeup = $w:expr, tick = $t:expr) => {
+        fn poll_output(&mut self) -> Option<Self::Output> {
+            self.$run.poll()
+        }
+        fn wakeup() -> Self::Input {
+            $w
+        }
+        fn tick() -> Self::Input {
+            $t
+        }
+        fn finished(&self) -> bool {
+            self.$run.finished()
+        }
+        fn last_step(&self) -> Option<u64> {
+            self.$run.last_step
+        }
+        fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
+            self.$c.for_each(f)
+        }
+    };
+}
+
 /// Where a step-driven machine (agent, observer, controller) is in the
 /// run: the next step, the last one done, what it sent for it (sent again
 /// on a stall), and its queue of outputs `O`.
@@ -98,9 +126,10 @@ impl<O, S> Steps<O, S> {
 
     /// Realtime: a node that (re)starts mid-run, or an input that never
     /// comes, must not block it: when step `next` is not at hand, go on
-    /// with the oldest step that is. Returns how many steps it skipped.
-    pub fn skip_ahead<V>(&mut self, pending: &BTreeMap<u64, V>) -> u64 {
-        if pending.contains_key(&self.next) {
+    /// with the oldest step that is. Returns how many steps it skipped
+    /// (none in lockstep).
+    pub fn skip_ahead<V>(&mut self, pending: &BTreeMap<u64, V>, realtime: bool) -> u64 {
+        if !realtime || pending.contains_key(&self.next) {
             return 0;
         }
         match pending.keys().next() {
@@ -138,10 +167,11 @@ mod tests {
         let mut s: Steps<(), ()> = Steps::new(10, Some(4), 0);
         assert_eq!((s.next, s.resumed, s.finished()), (5, true, false));
         let pending: BTreeMap<u64, ()> = [(8, ()), (9, ())].into();
-        assert_eq!(s.skip_ahead(&pending), 3);
+        assert_eq!(s.skip_ahead(&pending, false), 0, "lockstep waits");
+        assert_eq!(s.skip_ahead(&pending, true), 3);
         assert_eq!(s.next, 8);
-        assert_eq!(s.skip_ahead(&pending), 0, "step 8 is at hand");
-        assert_eq!(s.skip_ahead(&BTreeMap::<u64, ()>::new()), 0);
+        assert_eq!(s.skip_ahead(&pending, true), 0, "step 8 is at hand");
+        assert_eq!(s.skip_ahead(&BTreeMap::<u64, ()>::new(), true), 0);
         s.next = 10;
         assert!(s.finished());
     }

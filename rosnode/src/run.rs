@@ -13,19 +13,35 @@ use tokio::sync::watch;
 
 use crate::setup::{NodeSetup, Role};
 
-/// `pub fn run(ctx, setup, stop) -> NodeFuture` of a node whose body
-/// `run_dim(ctx, setup, stop, d)` is generic over the model's padded
-/// dimension `d`: picks the dimension for the scenario
-/// (`ftc_params::dispatch`) and boxes the body.
+/// `pub fn run(ctx, setup, stop) -> NodeFuture` of a node whose body is
+/// generic over the model's padded dimension `D` (its value `d`): picks
+/// the dimension for the scenario (`ftc_params::dispatch`) and boxes the
+/// body, an `async` block returning `Result<(), String>`:
+///
+/// ```ignore
+/// ftc_rosnode::dim_node! {
+///     pub fn run<D>(ctx, setup, stop, d) { ... }
+/// }
+/// ```
 #[macro_export]
 macro_rules! dim_node {
-    ($(#[$m:meta])* $vis:vis fn $run:ident => $body:ident) => {
+    ($(#[$m:meta])* $vis:vis fn $run:ident<$D:ident>($ctx:ident, $setup:ident, $stop:ident, $d:ident) $body:block) => {
         $(#[$m])*
         $vis fn $run(
             ctx: ::ros2_client::Context,
             setup: $crate::setup::NodeSetup,
             stop: ::tokio::sync::watch::Receiver<bool>,
         ) -> $crate::run::NodeFuture {
+            async fn body<$D: ::nalgebra::Dim + Copy + 'static>(
+                $ctx: ::ros2_client::Context,
+                $setup: $crate::setup::NodeSetup,
+                $stop: ::tokio::sync::watch::Receiver<bool>,
+                $d: $D,
+            ) -> Result<(), String>
+            where
+                ::nalgebra::DefaultAllocator:
+                    ::nalgebra::allocator::Allocator<$D, $D> + ::nalgebra::allocator::Allocator<$D>,
+            $body
             struct V(
                 ::ros2_client::Context,
                 $crate::setup::NodeSetup,
@@ -41,7 +57,7 @@ macro_rules! dim_node {
                     ::nalgebra::DefaultAllocator:
                         ::nalgebra::allocator::Allocator<D, D> + ::nalgebra::allocator::Allocator<D>,
                 {
-                    Box::pin($body(self.0, self.1, self.2, d))
+                    Box::pin(body(self.0, self.1, self.2, d))
                 }
             }
             let max = setup.scenario.dims.max_dim();
