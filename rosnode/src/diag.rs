@@ -7,10 +7,11 @@ use ftc_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use ftc_msgs::std_msgs::Header;
 
 /// Counters by name: the transport's (`messages_out`, `publish_errors`,
-/// `rejected:undecodable`) and those of the nodes that are not state
-/// machines yet (relay, recorder). A state machine's own counters are a
-/// typed struct (`ftc_params::counters!`), merged into one of these only to
-/// be published ([`crate::runner::publish_diagnostics`]).
+/// `rejected:undecodable`) and those of the recorder, which is not a state
+/// machine. A state machine's own counters are a typed struct
+/// (`ftc_params::counters!`, the relay's `relay::Counters`), merged into
+/// one of these only to be published
+/// ([`crate::runner::publish_diagnostics`]).
 /// `rejected:<reason>` keys count refused messages.
 #[derive(Debug, Clone, Default)]
 pub struct Counters {
