@@ -3,6 +3,7 @@
 //! inputs (the default) it carries none.
 
 use agent_node::machine::{AgentIn, AgentMachine, AgentOut, Clocking, Delivery, Sequence};
+use ftc_params::machine::Machine;
 use ftc_params::{Model, Scenario};
 use nalgebra::Const;
 

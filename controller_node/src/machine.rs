@@ -8,8 +8,9 @@
 //! relay's history rebuilds the held packets) and republish on a stall.
 //! The ROS node (`node.rs`, feature `node`) only moves messages.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 
+use ftc_params::machine::{Machine, Steps};
 use ftc_params::validate::{self, Reject};
 use ftc_params::{model::load, Dims, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
@@ -19,62 +20,9 @@ use serde::{Deserialize, Serialize};
 use crate::{Controller, HeldSequence, PacketRef, Receive};
 
 /// A trigger packet as the controller reads it (the node's message type,
-/// or [`Packet`] in tests): no copy between the transport and the machine.
-pub trait PacketView {
-    fn agent(&self) -> u32;
-    fn stamp_step(&self) -> u64;
-    fn x_hat(&self) -> &[f64];
-    fn f_a_hat(&self) -> &[f64];
-    fn u(&self) -> &[f64];
-    /// k* of `control_sequence`, -1 with none.
-    fn control_stamp(&self) -> i64;
-    /// The sender's held sequence, row-major (tau_bar + 1) x m, or empty.
-    fn control_sequence(&self) -> &[f64];
-}
-
-/// A trigger packet (ftc_msgs/TriggerPacket without its header).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Packet {
-    pub agent: u32,
-    pub stamp_step: u64,
-    pub x_hat: Vec<f64>,
-    pub f_a_hat: Vec<f64>,
-    pub u: Vec<f64>,
-    pub control_stamp: i64,
-    pub control_sequence: Vec<f64>,
-}
-
-/// `impl PacketView` for a struct with the fields of [`Packet`].
-#[macro_export]
-macro_rules! impl_packet_view {
-    ($t:ty) => {
-        impl $crate::machine::PacketView for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn stamp_step(&self) -> u64 {
-                self.stamp_step
-            }
-            fn x_hat(&self) -> &[f64] {
-                &self.x_hat
-            }
-            fn f_a_hat(&self) -> &[f64] {
-                &self.f_a_hat
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-            fn control_stamp(&self) -> i64 {
-                self.control_stamp
-            }
-            fn control_sequence(&self) -> &[f64] {
-                &self.control_sequence
-            }
-        }
-    };
-}
-
-impl_packet_view!(Packet);
+/// or [`Packet`] in `ftc sim` and the tests): no copy between the
+/// transport and the machine.
+pub use ftc_params::view::{Packet, PacketView};
 
 /// The packets the relay hands over to controller `receiver` at `step`.
 #[derive(Debug, Clone, Default)]
@@ -95,14 +43,7 @@ pub enum ControllerIn<P> {
 }
 
 /// A control sequence (ftc_msgs/ControlSequence without its header).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SequenceOut {
-    pub agent: u32,
-    pub generation_step: u64,
-    pub horizon: u32,
-    pub m: u32,
-    pub u: Vec<f64>,
-}
+pub use ftc_params::view::Sequence as SequenceOut;
 
 /// What the controller sends, in this order per step.
 #[derive(Debug, Clone, PartialEq)]
@@ -173,21 +114,15 @@ where
 {
     model: Model<D>,
     dims: Dims,
-    steps: u64,
     i: usize,
     realtime: bool,
     ctl: Controller<D>,
     sources: Vec<usize>,
     bufs: (Vect<D>, Vect<D>, Vect<D>),
-    next: u64,
-    resumed: bool,
     pending: BTreeMap<u64, Delivery<P>>,
-    /// What was sent for the last step, sent again if the graph stalls.
-    last_sent: Option<(u64, Option<SequenceOut>, u32)>,
-    progress_mark: u64,
-    out: VecDeque<ControllerOut>,
+    /// Sent again if the graph stalls: the sequence, if any, and the report.
+    run: Steps<ControllerOut, (Option<SequenceOut>, ControllerOut)>,
     counters: ControllerCounters,
-    last_step: Option<u64>,
 }
 
 impl<D: Dim + Copy, P: PacketView> ControllerMachine<D, P>
@@ -208,62 +143,26 @@ where
             bufs: (model.zeros(), model.zeros(), model.zeros()),
             ctl,
             dims: sc.dims,
-            steps: sc.steps,
             i,
             realtime,
-            next: resume.map_or(0, |r| r.step + 1),
-            resumed: resume.is_some(),
             pending: BTreeMap::new(),
-            last_sent: None,
-            progress_mark: u64::MAX,
-            out: VecDeque::with_capacity(4),
+            run: Steps::new(sc.steps, resume.map(|r| r.step), 4),
             counters: ControllerCounters::default(),
-            last_step: None,
             model,
         }
     }
 
-    pub fn handle(&mut self, input: ControllerIn<P>, _now_ns: u64) {
-        match input {
-            ControllerIn::Delivery(d) => self.on_delivery(d),
-            ControllerIn::Tick => self.on_tick(),
-            ControllerIn::Wakeup => {}
-        }
-        self.run_due();
-    }
-
-    pub fn poll_output(&mut self) -> Option<ControllerOut> {
-        self.out.pop_front()
-    }
-
-    /// The controller runs on its inputs only: no timer.
-    pub fn next_wakeup(&self) -> Option<u64> {
-        None
-    }
-
-    pub fn finished(&self) -> bool {
-        self.next >= self.steps
-    }
-
     pub fn next_step(&self) -> u64 {
-        self.next
-    }
-
-    pub fn last_step(&self) -> Option<u64> {
-        self.last_step
+        self.run.next
     }
 
     pub fn counters(&self) -> &ControllerCounters {
         &self.counters
     }
 
-    pub fn warning(&self) -> Option<&str> {
-        None
-    }
-
     fn on_delivery(&mut self, d: Delivery<P>) {
         self.counters.messages_in += 1;
-        let next = self.next;
+        let next = self.run.next;
         // A delivery with one malformed packet is refused as a whole (the
         // relay never sends one), so it cannot take the place of the
         // relay's delivery of that step.
@@ -275,7 +174,7 @@ where
             Some(Reject::WrongReceiver)
         } else if let Some(r) = bad_packet {
             Some(r)
-        } else if d.step < next && self.resumed {
+        } else if d.step < next && self.run.resumed {
             // History from before a respawn: rebuild the held packets only.
             self.absorb(&d, d.step);
             self.ctl.clear_fresh();
@@ -302,42 +201,24 @@ where
     }
 
     fn on_tick(&mut self) {
-        if self.progress_mark == self.next {
-            if let Some((step, c, sent)) = &self.last_sent {
-                if let Some(c) = c {
-                    self.out.push_back(ControllerOut::Sequence(c.clone()));
-                }
-                self.out.push_back(ControllerOut::StepDone {
-                    step: *step,
-                    sent: *sent,
-                });
-                self.counters.republished += 1;
-            }
-        }
-        self.progress_mark = self.next;
+        let resent = self.run.on_tick(|(c, done), out| {
+            out.extend(c.clone().map(ControllerOut::Sequence));
+            out.push_back(done.clone());
+        });
+        self.counters.republished += u64::from(resent);
     }
 
     fn run_due(&mut self) {
-        if self.finished() {
-            return;
-        }
-        // Realtime: a node that (re)starts mid-run, or an input that never
-        // comes, must not block it: go on with the oldest step at hand.
-        if self.realtime && !self.pending.contains_key(&self.next) {
-            if let Some((&k, _)) = self.pending.iter().next() {
-                if k > self.next {
-                    self.counters.skipped_steps += k - self.next;
-                    self.next = k;
-                }
+        if !self.run.finished() {
+            self.counters.skipped_steps += self.run.skip_ahead(&self.pending, self.realtime);
+            while let Some(del) = self.pending.remove(&self.run.next) {
+                self.step(&del);
             }
-        }
-        while let Some(del) = self.pending.remove(&self.next) {
-            self.step(&del);
         }
     }
 
     fn step(&mut self, del: &Delivery<P>) {
-        let next = self.next;
+        let next = self.run.next;
         self.absorb(del, next);
         let mut sent = 0;
         let mut last = None;
@@ -354,17 +235,15 @@ where
                 m: m as u32,
                 u: flat,
             };
-            self.out.push_back(ControllerOut::Sequence(s.clone()));
+            self.run.out.push_back(ControllerOut::Sequence(s.clone()));
             last = Some(s);
             self.counters.sequences += 1;
             sent = 1;
         }
-        self.out
-            .push_back(ControllerOut::StepDone { step: next, sent });
-        self.last_sent = Some((next, last, sent));
+        let done = ControllerOut::StepDone { step: next, sent };
+        self.run.out.push_back(done.clone());
         log::trace!("step {next} done, sent {sent}");
-        self.last_step = Some(next);
-        self.next += 1;
+        self.run.done((last, done));
     }
 
     /// Hands every packet of a delivery to the core, as of step `now`.
@@ -403,6 +282,30 @@ where
             }
         }
     }
+}
+
+impl<D: Dim + Copy, P: PacketView> Machine for ControllerMachine<D, P>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    type Input = ControllerIn<P>;
+    type Output = ControllerOut;
+
+    fn handle(&mut self, input: ControllerIn<P>, _now_ns: u64) {
+        match input {
+            ControllerIn::Delivery(d) => self.on_delivery(d),
+            ControllerIn::Tick => self.on_tick(),
+            ControllerIn::Wakeup => {}
+        }
+        self.run_due();
+    }
+
+    ftc_params::steps_machine!(
+        run = run,
+        counters = counters,
+        wakeup = ControllerIn::Wakeup,
+        tick = ControllerIn::Tick
+    );
 }
 
 #[cfg(test)]

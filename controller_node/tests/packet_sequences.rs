@@ -5,6 +5,7 @@
 
 use controller_node::machine::{ControllerIn, ControllerMachine, ControllerOut, Delivery, Packet};
 use controller_node::{Controller, HeldSequence, PacketRef, Receive};
+use ftc_params::machine::Machine;
 use ftc_params::validate::Reject;
 use ftc_params::{Model, ParamMap, Scenario};
 use nalgebra::{Const, DVector, Vector2};

@@ -3,8 +3,8 @@
 //! starts, when a step is closed, and what it hands over.
 //!
 //! [`Relay::handle`] takes one input (a message that arrived, a timer, a
-//! parameter change) and the wall-clock time, and returns what to publish,
-//! in order; [`Relay::next_wakeup`] says when the next period starts
+//! parameter change) and the wall-clock time, [`Relay::poll_output`] gives
+//! what to publish, in order; [`Relay::next_wakeup`] says when the next period starts
 //! (realtime). Every rule of the node apart from moving messages is here,
 //! and unit-tested below with a virtual clock:
 //!
@@ -27,8 +27,9 @@
 //! - A lockstep graph that has not moved for a diagnostics period gets the
 //!   last deliveries again (a sample lost while a peer restarted).
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
+use ftc_params::machine::Machine;
 use ftc_params::validate::{self, Reject};
 use ftc_params::{agent_namespace, Scenario};
 
@@ -59,70 +60,9 @@ pub fn loss_channel(param: &str) -> Option<Channel> {
     }
 }
 
-/// What the relay reads of a trigger packet (ftc_msgs/TriggerPacket).
-pub trait Packet: Clone {
-    fn agent(&self) -> u32;
-    fn stamp(&self) -> u64;
-    fn x_hat(&self) -> &[f64];
-    fn f_a_hat(&self) -> &[f64];
-    fn u(&self) -> &[f64];
-}
-
-/// What the relay reads of a control sequence (ftc_msgs/ControlSequence).
-pub trait Sequence: Clone {
-    fn agent(&self) -> u32;
-    fn generation_step(&self) -> u64;
-    fn horizon(&self) -> u32;
-    fn m(&self) -> u32;
-    fn u(&self) -> &[f64];
-}
-
-/// Implements [`Packet`] or [`Sequence`] for a struct with the fields of
-/// ftc_msgs/TriggerPacket or ftc_msgs/ControlSequence (the node's messages,
-/// and the tests' stand-ins).
-#[cfg_attr(not(feature = "node"), allow(unused_macros))]
-macro_rules! message_fields {
-    (Packet for $t:ty) => {
-        impl $crate::relay::Packet for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn stamp(&self) -> u64 {
-                self.stamp_step
-            }
-            fn x_hat(&self) -> &[f64] {
-                &self.x_hat
-            }
-            fn f_a_hat(&self) -> &[f64] {
-                &self.f_a_hat
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-        }
-    };
-    (Sequence for $t:ty) => {
-        impl $crate::relay::Sequence for $t {
-            fn agent(&self) -> u32 {
-                self.agent
-            }
-            fn generation_step(&self) -> u64 {
-                self.generation_step
-            }
-            fn horizon(&self) -> u32 {
-                self.horizon
-            }
-            fn m(&self) -> u32 {
-                self.m
-            }
-            fn u(&self) -> &[f64] {
-                &self.u
-            }
-        }
-    };
-}
-#[cfg_attr(not(feature = "node"), allow(unused_imports))]
-pub(crate) use message_fields;
+/// What the relay reads of a trigger packet and of a control sequence
+/// (the node's messages, or the plain structs in the tests).
+pub use ftc_params::view::{PacketView, SequenceView};
 
 /// What starts a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -372,9 +312,11 @@ pub struct Relay<P, C> {
     progress_mark: (u64, u64),
     delivered_any: bool,
     counters: Counters,
+    /// What to publish, in order ([`Relay::poll_output`]).
+    out: VecDeque<Output<P, C>>,
 }
 
-impl<P: Packet, C: Sequence> Relay<P, C> {
+impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
     /// The relay of scenario `sc`, started at wall-clock time `now_ns`.
     pub fn new(sc: &Scenario, config: Config, now_ns: u64) -> Relay<P, C> {
         let dims = sc.dims;
@@ -426,48 +368,8 @@ impl<P: Packet, C: Sequence> Relay<P, C> {
             progress_mark: (u64::MAX, u64::MAX),
             delivered_any: false,
             counters: Counters::default(),
+            out: VecDeque::new(),
         }
-    }
-
-    /// Takes one input at wall-clock time `now_ns`; returns what to publish,
-    /// in order.
-    pub fn handle(&mut self, input: Input<P, C>, now_ns: u64) -> Vec<Output<P, C>> {
-        let mut out = Vec::new();
-        match input {
-            Input::Wake => {}
-            Input::Ready { node } => {
-                self.waiting.remove(&node);
-            }
-            Input::StepDone { node, step, sent } => self.on_step_done(&node, step, sent),
-            Input::Packet { topic, packet } => self.on_packet(topic, packet, &mut out),
-            Input::Sequence { topic, sequence } => self.on_sequence(topic, sequence),
-            Input::Undecodable => self.counters.refused.undecodable += 1,
-            Input::Clock { step } => {
-                self.clock_step = Some(self.clock_step.map_or(step, |s| s.max(step)));
-            }
-            Input::SetLoss { channel, p } => self.network.set_loss(channel, p),
-            Input::Tick => self.on_tick(&mut out),
-        }
-        self.forget_old_guards();
-        self.advance(now_ns, &mut out);
-        out
-    }
-
-    /// When the next step starts on the wall clock (realtime without
-    /// use_sim_time), in ns since the epoch; None: on inputs only.
-    pub fn next_wakeup(&self) -> Option<u64> {
-        match self.config.pace {
-            Pace::Realtime {
-                start_ns,
-                period_ns,
-            } => Some(start_ns + self.network.next_step() * period_ns),
-            _ => None,
-        }
-    }
-
-    /// Every step of the run is closed.
-    pub fn finished(&self) -> bool {
-        self.closed >= self.steps
     }
 
     /// Steps 0..closed() are closed.
@@ -542,10 +444,19 @@ impl<P: Packet, C: Sequence> Relay<P, C> {
         validate::vector(p.x_hat(), self.n)
             .and_then(|_| validate::vector(p.f_a_hat(), self.qa))
             .and_then(|_| validate::vector(p.u(), self.m))
-            .and_then(|_| validate::step(p.stamp(), self.closed))
-            .and_then(|_| self.stale(p.stamp()))
+            .and_then(|_| {
+                let len = (self.tau_bar as usize + 1) * self.m;
+                validate::control_sequence(
+                    p.control_sequence(),
+                    p.control_stamp(),
+                    p.stamp_step(),
+                    len,
+                )
+            })
+            .and_then(|_| validate::step(p.stamp_step(), self.closed))
+            .and_then(|_| self.stale(p.stamp_step()))
             .and(validate::refuse(
-                self.seen.contains(&(p.stamp(), p.agent(), false)),
+                self.seen.contains(&(p.stamp_step(), p.agent(), false)),
                 Reject::Duplicate,
             ))
     }
@@ -588,11 +499,11 @@ impl<P: Packet, C: Sequence> Relay<P, C> {
         self.counters.messages_in += 1;
         match self.check_packet(j, &p) {
             Ok(()) => {
-                self.seen.insert((p.stamp(), p.agent(), false));
-                if let Some(b) = self.book(p.stamp()) {
+                self.seen.insert((p.stamp_step(), p.agent(), false));
+                if let Some(b) = self.book(p.stamp_step()) {
                     b.arrived[j] += 1;
                 }
-                self.network.send_packet(j, p.stamp(), &p, |_, _| {});
+                self.network.send_packet(j, p.stamp_step(), &p, |_, _| {});
             }
             Err(r) => self.refuse(r),
         }
@@ -734,6 +645,82 @@ impl<P: Packet, C: Sequence> Relay<P, C> {
     }
 }
 
+impl<P: PacketView + Clone, C: SequenceView + Clone> Machine for Relay<P, C> {
+    type Input = Input<P, C>;
+    type Output = Output<P, C>;
+
+    /// Takes one input at wall-clock time `now_ns`; what it causes is
+    /// queued for [`Relay::poll_output`], in order.
+    fn handle(&mut self, input: Input<P, C>, now_ns: u64) {
+        let mut out = Vec::new();
+        let tick = matches!(input, Input::Tick);
+        match input {
+            Input::Wake => {}
+            Input::Ready { node } => {
+                self.waiting.remove(&node);
+            }
+            Input::StepDone { node, step, sent } => self.on_step_done(&node, step, sent),
+            Input::Packet { topic, packet } => self.on_packet(topic, packet, &mut out),
+            Input::Sequence { topic, sequence } => self.on_sequence(topic, sequence),
+            Input::Undecodable => self.counters.refused.undecodable += 1,
+            Input::Clock { step } => {
+                self.clock_step = Some(self.clock_step.map_or(step, |s| s.max(step)));
+            }
+            Input::SetLoss { channel, p } => self.network.set_loss(channel, p),
+            Input::Tick => self.on_tick(&mut out),
+        }
+        self.forget_old_guards();
+        self.advance(now_ns, &mut out);
+        self.out.extend(out);
+        let waiting = if tick { self.waiting_for() } else { Vec::new() };
+        if !waiting.is_empty() {
+            log::debug!("step {} waits for {waiting:?}", self.closed);
+        }
+    }
+
+    /// What to publish next, in order.
+    fn poll_output(&mut self) -> Option<Output<P, C>> {
+        self.out.pop_front()
+    }
+
+    /// When the next step starts on the wall clock (realtime without
+    /// use_sim_time), in ns since the epoch; None: on inputs only.
+    fn next_wakeup(&self) -> Option<u64> {
+        match self.config.pace {
+            Pace::Realtime {
+                start_ns,
+                period_ns,
+            } => Some(start_ns + self.network.next_step() * period_ns),
+            _ => None,
+        }
+    }
+
+    fn wakeup() -> Input<P, C> {
+        Input::Wake
+    }
+
+    fn tick() -> Input<P, C> {
+        Input::Tick
+    }
+
+    fn finished(&self) -> bool {
+        self.closed >= self.steps
+    }
+
+    /// The last step closed.
+    fn last_step(&self) -> Option<u64> {
+        self.counters.last_step
+    }
+
+    fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
+        for (key, n) in self.counters.by_key() {
+            if n > 0 {
+                f(key, n);
+            }
+        }
+    }
+}
+
 /// The step the wall clock is in at `now_ns` (realtime on the wall clock;
 /// None before step 0 and otherwise).
 fn current_step(pace: &Pace, now_ns: u64) -> Option<u64> {
@@ -751,25 +738,8 @@ mod tests {
     use super::*;
     use ftc_params::{ParamMap, ParamValue};
 
-    #[derive(Debug, Clone, PartialEq)]
-    struct Pk {
-        agent: u32,
-        stamp_step: u64,
-        x_hat: Vec<f64>,
-        f_a_hat: Vec<f64>,
-        u: Vec<f64>,
-    }
-    message_fields!(Packet for Pk);
-
-    #[derive(Debug, Clone, PartialEq)]
-    struct Sq {
-        agent: u32,
-        generation_step: u64,
-        horizon: u32,
-        m: u32,
-        u: Vec<f64>,
-    }
-    message_fields!(Sequence for Sq);
+    type Pk = ftc_params::view::Packet;
+    type Sq = ftc_params::view::Sequence;
 
     type In = Input<Pk, Sq>;
     type Out = Output<Pk, Sq>;
@@ -796,6 +766,7 @@ mod tests {
             x_hat: vec![0.5, -0.5],
             f_a_hat: vec![0.0],
             u: vec![0.1],
+            ..Pk::default()
         }
     }
 
@@ -863,7 +834,8 @@ mod tests {
         }
 
         fn send(&mut self, input: In) -> Vec<Out> {
-            self.relay.handle(input, self.now)
+            self.relay.handle(input, self.now);
+            std::iter::from_fn(|| self.relay.poll_output()).collect()
         }
 
         /// Every agent, observer and controller announces itself.
@@ -1065,6 +1037,49 @@ mod tests {
         }
         let handed: u64 = a.relay.link_reports().map(|l| l.handed.delivered).sum();
         assert!(handed > 400, "{handed} copies handed over");
+    }
+
+    /// A packet's control sequence (`control.packet_inputs: sequence`) is
+    /// checked as the controller checks it: a malformed one never reaches
+    /// a delivery (which the controller would refuse whole).
+    #[test]
+    fn packets_with_malformed_sequences_are_refused() {
+        let sc = scenario(&[]);
+        let mut r = Rig::running(&sc, Config::lockstep());
+        let with = |len: usize, stamp: i64, x: f64| {
+            let mut p = pk(1, 0);
+            p.control_stamp = stamp;
+            p.control_sequence = vec![x; len];
+            packet(p)
+        };
+        for bad in [
+            with(3, 0, 0.5),
+            with(4, 0, f64::NAN),
+            with(4, 1, 0.5),
+            with(4, -1, 0.5),
+        ] {
+            assert!(r.send(bad).is_empty());
+        }
+        assert!(r.send(with(4, 0, 0.5)).is_empty());
+        let c = r.relay.counters();
+        assert_eq!(
+            (
+                c.refused.wrong_length,
+                c.refused.not_finite,
+                c.refused.bad_field
+            ),
+            (1, 1, 2)
+        );
+        let out = r.report_with(0, |n| (n == observer(1)) as u32);
+        let d = deliveries(&out);
+        let seqs: Vec<Vec<f64>> = d
+            .iter()
+            .flat_map(|x| x.packets.iter().map(|p| p.control_sequence.clone()))
+            .collect();
+        assert!(
+            !seqs.is_empty() && seqs.iter().all(|s| s == &vec![0.5; 4]),
+            "{seqs:?}"
+        );
     }
 
     #[test]

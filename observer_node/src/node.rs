@@ -11,14 +11,11 @@ use ftc_msgs::ftc_msgs::{AgentOutput, Estimate, TriggerPacket, TriggerStatus};
 use ftc_params::{Model, ParamValue, TriggerLaw};
 use ftc_rosnode::bus::Pub;
 use ftc_rosnode::host::as_f64;
-use ftc_rosnode::runner::{self, Wiring};
-use ftc_rosnode::setup::{Mode, NodeSetup};
+use ftc_rosnode::runner::{self, Machine, Wiring};
+use ftc_rosnode::setup::Mode;
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
-use nalgebra::allocator::Allocator;
-use nalgebra::{DefaultAllocator, Dim};
-use ros2_client::{Context, ParameterValue};
-use tokio::sync::watch;
+use ros2_client::ParameterValue;
 
 use crate::machine::{self as m, ObserverIn, ObserverMachine, ObserverOut, Resume};
 
@@ -59,28 +56,15 @@ pub fn validate_param(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
-ftc_rosnode::impl_machine!(
-    ObserverMachine<D>,
-    input = ObserverIn,
-    output = ObserverOut,
-    wakeup = ObserverIn::Wakeup,
-    tick = ObserverIn::Tick
-);
-
 /// Where the observer's outputs go.
-struct Topics<D> {
+struct Topics {
     estimate: Pub<Estimate>,
     trigger: Pub<TriggerStatus>,
     packet: Pub<TriggerPacket>,
-    _d: std::marker::PhantomData<D>,
 }
 
-impl<D: Dim + Copy> Wiring for Topics<D>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    type M = ObserverMachine<D>;
-    fn publish(&mut self, host: &mut NodeHost, out: ObserverOut) {
+impl<M: Machine<Input = ObserverIn, Output = ObserverOut>> Wiring<M> for Topics {
+    fn publish(&mut self, host: &mut NodeHost, _: &M, out: ObserverOut) {
         match out {
             ObserverOut::Packet(p) => {
                 let msg = TriggerPacket {
@@ -129,42 +113,34 @@ where
     }
 }
 
-ftc_rosnode::dim_node!(pub fn run => run_dim);
-
-async fn run_dim<D: Dim + Copy + 'static>(
-    ctx: Context,
-    setup: NodeSetup,
-    stop: watch::Receiver<bool>,
-    d: D,
-) -> Result<(), String>
-where
-    DefaultAllocator: Allocator<D, D> + Allocator<D>,
-{
-    let i = setup.agent.expect("an observer has an agent");
-    let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
-    let topics = Topics::<D> {
-        estimate: host.publisher(topics::ESTIMATE, QosClass::Step)?,
-        trigger: host.publisher(topics::TRIGGER, QosClass::Step)?,
-        packet: host.publisher(topics::PACKET, QosClass::Step)?,
-        _d: std::marker::PhantomData,
-    };
-    let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
-    let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
-    let machine = ObserverMachine::new(
-        &setup.scenario,
-        Model::new(&setup.scenario, d),
-        i,
-        setup.mode == Mode::Realtime,
-        resume.as_ref(),
-    );
-    let inputs = runner::input(&out_sub, |o: AgentOutput| {
-        ObserverIn::Output(m::AgentOutput {
-            step: o.step,
-            y: o.y,
-            u: o.u,
-            control_stamp: o.control_stamp,
-            control_sequence: o.control_sequence,
-        })
-    });
-    runner::run(host, machine, topics, inputs, stop).await
+ftc_rosnode::dim_node! {
+    /// Entry point (binary and container).
+    pub fn run<D>(ctx, setup, stop, d) {
+        let i = setup.agent.expect("an observer has an agent");
+        let mut host = NodeHost::new(&ctx, &setup, SETTABLE, validate_param)?;
+        let topics = Topics {
+            estimate: host.publisher(topics::ESTIMATE, QosClass::Step)?,
+            trigger: host.publisher(topics::TRIGGER, QosClass::Step)?,
+            packet: host.publisher(topics::PACKET, QosClass::Step)?,
+        };
+        let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
+        let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+        let machine = ObserverMachine::new(
+            &setup.scenario,
+            Model::new(&setup.scenario, d),
+            i,
+            setup.mode == Mode::Realtime,
+            resume.as_ref(),
+        );
+        let inputs = runner::input(&out_sub, |o: AgentOutput| {
+            ObserverIn::Output(m::AgentOutput {
+                step: o.step,
+                y: o.y,
+                u: o.u,
+                control_stamp: o.control_stamp,
+                control_sequence: o.control_sequence,
+            })
+        });
+        runner::run(host, machine, topics, inputs, stop).await
+    }
 }

@@ -1,6 +1,7 @@
 //! `control.packet_inputs: sequence`: the observer puts its agent's held
 //! sequence into its packets and refuses a malformed one.
 
+use ftc_params::machine::Machine;
 use ftc_params::validate::Reject;
 use ftc_params::{Model, Scenario};
 use nalgebra::Const;

@@ -11,6 +11,7 @@ pub mod design;
 pub mod error;
 pub mod fpu;
 pub mod linalg;
+pub mod machine;
 pub mod model;
 pub mod netloop;
 pub mod reader;
@@ -18,6 +19,7 @@ pub mod rng;
 pub mod rosparams;
 pub mod scenario;
 pub mod validate;
+pub mod view;
 
 pub use error::ParamError;
 pub use model::{dispatch, padded_dim, DimVisitor, Mat, Model, Vect};

@@ -2,9 +2,10 @@
 //! container's bus, `bus.rs`): the runtime half of dora-rs's node loop, the
 //! `quinn` half of quinn-proto. A node kind provides
 //!
-//! - a [`Machine`]: its protocol with no I/O (`handle(input, now)`, then
-//!   `poll_output()` until None, `next_wakeup()`), in its own crate without
-//!   ros2-client, RustDDS or tokio;
+//! - a [`Machine`] (`ftc_params::machine`): its protocol with no I/O
+//!   (`handle(input, now)`, then `poll_output()` until None,
+//!   `next_wakeup()`), implemented in its own crate without ros2-client,
+//!   RustDDS or tokio;
 //! - a [`Wiring`]: where each output goes (its publishers) and which
 //!   run-time parameter is which input;
 //! - its inputs as one stream ([`input`] maps a subscription to the
@@ -17,10 +18,10 @@
 //! the linger before the node leaves (the flush of its writers is
 //! [`crate::run::flushed`], around the whole node).
 //!
-//! Adopting it for another node (the relay): implement [`Machine`] for the
-//! protocol, [`Wiring`] for the publishers, and call
-//! `runner::run(host, machine, wiring, inputs, stop).await` from the
-//! node's body.
+//! Every node but the recorder runs on it: agent, observer, controller
+//! and the relay (`/netsim`). A node's body creates its host, publishers
+//! ([`Wiring`]) and subscriptions, and calls
+//! `runner::run(host, machine, wiring, inputs, stop).await`.
 
 use std::time::Duration;
 
@@ -35,84 +36,20 @@ use crate::run::{linger, stopped};
 use crate::time::{instant_of_wall_ns, wall_ns};
 use ftc_msgs::RosMsg;
 
-/// A node's protocol: a state machine with no I/O. Times are wall-clock
-/// nanoseconds since the Unix epoch (a test gives any numbers it likes).
-pub trait Machine {
-    type Input;
-    type Output;
-    /// One input at `now_ns`; what it causes is queued for [`Machine::poll_output`].
-    fn handle(&mut self, input: Self::Input, now_ns: u64);
-    fn poll_output(&mut self) -> Option<Self::Output>;
-    /// When to hand over [`Machine::wakeup`] with no input, if ever.
-    fn next_wakeup(&self) -> Option<u64>;
-    /// The input for "the time asked for has come" (also given at the start).
-    fn wakeup() -> Self::Input;
-    /// The input given once per diagnostics period (republish on a stall).
-    fn tick() -> Self::Input;
-    /// The node has run its last step.
-    fn finished(&self) -> bool;
-    fn last_step(&self) -> Option<u64>;
-    /// Every counter that is not 0, by its /diagnostics name.
-    fn counters(&self, f: &mut dyn FnMut(&'static str, u64));
-    /// A warning for the diagnostics status, if any.
-    fn warning(&self) -> Option<&str> {
-        None
-    }
-}
+pub use ftc_params::machine::Machine;
 
-/// `impl Machine for $ty` of a machine generic over the model's padded
-/// dimension `D`, by its inherent methods of the same names (`handle`,
-/// `poll_output`, `next_wakeup`, `finished`, `last_step`, `counters()
-/// .for_each`, `warning`) and the inputs a timer and the diagnostics period give.
-#[macro_export]
-macro_rules! impl_machine {
-    ($ty:ty, input = $in:ty, output = $out:ty, wakeup = $wake:expr, tick = $tick:expr) => {
-        impl<D: ::nalgebra::Dim + Copy> $crate::runner::Machine for $ty
-        where
-            ::nalgebra::DefaultAllocator:
-                ::nalgebra::allocator::Allocator<D, D> + ::nalgebra::allocator::Allocator<D>,
-        {
-            type Input = $in;
-            type Output = $out;
-            fn handle(&mut self, input: $in, now_ns: u64) {
-                <$ty>::handle(self, input, now_ns)
-            }
-            fn poll_output(&mut self) -> Option<$out> {
-                <$ty>::poll_output(self)
-            }
-            fn next_wakeup(&self) -> Option<u64> {
-                <$ty>::next_wakeup(self)
-            }
-            fn wakeup() -> $in {
-                $wake
-            }
-            fn tick() -> $in {
-                $tick
-            }
-            fn finished(&self) -> bool {
-                <$ty>::finished(self)
-            }
-            fn last_step(&self) -> Option<u64> {
-                <$ty>::last_step(self)
-            }
-            fn counters(&self, f: &mut dyn FnMut(&'static str, u64)) {
-                <$ty>::counters(self).for_each(f)
-            }
-            fn warning(&self) -> Option<&str> {
-                <$ty>::warning(self)
-            }
-        }
-    };
-}
-
-/// Where a machine's outputs go.
-pub trait Wiring {
-    type M: Machine;
-    fn publish(&mut self, host: &mut NodeHost, out: <Self::M as Machine>::Output);
+/// Where a machine's outputs go (its publishers), for any machine `M`
+/// with the outputs it knows: a node's topics need not name the model's
+/// dimension.
+pub trait Wiring<M: Machine> {
+    /// One output; `machine` is there to read (the relay's link counters).
+    fn publish(&mut self, host: &mut NodeHost, machine: &M, out: M::Output);
     /// A run-time parameter change (already validated) as an input.
-    fn param(&self, _name: &str, _value: &ParamValue) -> Option<<Self::M as Machine>::Input> {
+    fn param(&self, _name: &str, _value: &ParamValue) -> Option<M::Input> {
         None
     }
+    /// After the last step or the stop, before the final diagnostics.
+    fn at_end(&mut self, _host: &mut NodeHost, _machine: &M) {}
 }
 
 /// A subscription's messages as a machine's inputs (an undecodable
@@ -126,13 +63,25 @@ pub fn input<'a, M: RosMsg, I: 'a>(
         .boxed_local()
 }
 
+/// As [`input`], with an undecodable message as the input `bad` (for a
+/// machine that counts those itself, or ignores them).
+pub fn input_or<'a, M: RosMsg, I: Clone + 'a>(
+    sub: &'a Sub<M>,
+    bad: I,
+    mut f: impl FnMut(M) -> I + 'a,
+) -> LocalBoxStream<'a, Result<I, String>> {
+    sub.stream()
+        .map(move |r| Ok(r.map_or_else(|_| bad.clone(), |(m, ())| f(m))))
+        .boxed_local()
+}
+
 /// Drives `machine` until its last step or `stop`, then publishes the
 /// final diagnostics and lingers (so the last samples reach their readers).
-pub async fn run<W: Wiring>(
+pub async fn run<M: Machine, W: Wiring<M>>(
     mut host: NodeHost,
-    mut machine: W::M,
+    mut machine: M,
     mut wiring: W,
-    inputs: impl Stream<Item = Result<<W::M as Machine>::Input, String>>,
+    inputs: impl Stream<Item = Result<M::Input, String>>,
     mut stop: watch::Receiver<bool>,
 ) -> Result<(), String> {
     futures::pin_mut!(inputs);
@@ -145,7 +94,7 @@ pub async fn run<W: Wiring>(
     }
     let mut diag = tokio::time::interval(host.setup.diagnostics_period());
     host.ready();
-    machine.handle(W::M::wakeup(), wall_ns());
+    machine.handle(M::wakeup(), wall_ns());
     drain(&mut host, &mut machine, &mut wiring);
     while !machine.finished() {
         let wake = machine.next_wakeup().map(instant_of_wall_ns);
@@ -171,21 +120,22 @@ pub async fn run<W: Wiring>(
                     host.ready();
                 }
                 publish_diagnostics(&mut host, &machine);
-                machine.handle(W::M::tick(), wall_ns());
+                machine.handle(M::tick(), wall_ns());
             },
-            _ = sleep_until(wake) => machine.handle(W::M::wakeup(), wall_ns()),
+            _ = sleep_until(wake) => machine.handle(M::wakeup(), wall_ns()),
             _ = stopped(&mut stop) => break,
         }
         drain(&mut host, &mut machine, &mut wiring);
     }
+    wiring.at_end(&mut host, &machine);
     publish_diagnostics(&mut host, &machine);
     linger(&mut stop).await;
     Ok(())
 }
 
-fn drain<W: Wiring>(host: &mut NodeHost, machine: &mut W::M, wiring: &mut W) {
+fn drain<M: Machine, W: Wiring<M>>(host: &mut NodeHost, machine: &mut M, wiring: &mut W) {
     while let Some(o) = machine.poll_output() {
-        wiring.publish(host, o);
+        wiring.publish(host, machine, o);
     }
 }
 
@@ -200,7 +150,7 @@ async fn sleep_until(at: Option<tokio::time::Instant>) {
 /// `publish_errors`, `rejected:undecodable`) as one status on /diagnostics.
 pub fn publish_diagnostics<M: Machine>(host: &mut NodeHost, machine: &M) {
     let mut c: Counters = host.counters.clone();
-    machine.counters(&mut |k, v| c.add(k, v));
+    machine.for_each_counter(&mut |k, v| c.add(k, v));
     c.last_step = machine.last_step();
     c.warning = machine.warning().map(str::to_string);
     host.publish_counters(&c);
