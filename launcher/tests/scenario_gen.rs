@@ -92,51 +92,41 @@ fn every_family_checks_and_runs() {
     }
 }
 
+/// A ring with chords of `n` followers from paper_tuned.yaml, checked and
+/// run: its text.
+fn ring_chords(name: &str, n: &str, faults: &str, extra: &[&str]) -> String {
+    let dir = tmp(name);
+    let mut args = vec![
+        "--followers",
+        n,
+        "--topology",
+        "ring-chords",
+        "--faults",
+        faults,
+    ];
+    args.extend(extra);
+    let text = generate_check_sim(&dir, &args);
+    assert!(text.contains(&format!("followers: {n}")), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+    text
+}
+
 #[test]
 fn a_hundred_followers_on_a_ring_with_chords() {
     // A fixed c: `auto` at 100 followers searches c over 800 x 800 loop
     // matrices for minutes (a scale problem of its own); the certificate
     // of this c is still computed and checked at every load.
-    let dir = tmp("rc100");
-    let text = generate_check_sim(
-        &dir,
-        &[
-            "--followers",
-            "100",
-            "--topology",
-            "ring-chords",
-            "--faults",
-            "5",
-            "-p",
-            "gains.coupling:=0.1",
-        ],
-    );
-    assert!(text.contains("followers: 100"));
+    let text = ring_chords("rc100", "100", "5", &["-p", "gains.coupling:=0.1"]);
     assert!(text.contains("150 edges, degrees 3..3"), "{text}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn auto_coupling_is_written_as_the_number_it_chose() {
     // coupling auto from paper_tuned.yaml, written as the number it chose
     // (--fix-coupling) so that check and sim do not search again.
-    let dir = tmp("rc24");
-    let text = generate_check_sim(
-        &dir,
-        &[
-            "--followers",
-            "24",
-            "--topology",
-            "ring-chords",
-            "--faults",
-            "3",
-            "--fix-coupling",
-        ],
-    );
-    assert!(text.contains("followers: 24"));
+    let text = ring_chords("rc24", "24", "3", &["--fix-coupling"]);
     assert!(text.contains("36 edges, degrees 3..3"), "{text}");
     assert!(!text.contains("coupling: auto"), "{text}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -169,66 +159,31 @@ fn stdout_is_deterministic_and_the_seed_matters() {
 
 #[test]
 fn bad_arguments_exit_2_with_a_message() {
-    let cases: &[(&[&str], &str)] = &[
-        (&["params/paper.yaml", "-N", "0", "-t", "ring"], ">= 1"),
+    // (arguments, split at spaces; what the message names)
+    let cases: &[(&str, &str)] = &[
+        ("params/paper.yaml -N 0 -t ring", ">= 1"),
+        ("params/paper.yaml -N 4 -t torus", "possible values"),
+        ("params/nope.yaml -N 4 -t ring", "cannot be read"),
         (
-            &["params/paper.yaml", "-N", "4", "-t", "torus"],
-            "possible values",
-        ),
-        (
-            &["params/nope.yaml", "-N", "4", "-t", "ring"],
-            "cannot be read",
-        ),
-        (
-            &["params/invalid/missing_a.yaml", "-N", "4", "-t", "ring"],
+            "params/invalid/missing_a.yaml -N 4 -t ring",
             "base scenario",
         ),
+        ("params/paper.yaml -N 3 -t ring-chords", "at least 4"),
+        ("params/paper.yaml -N 4 -t ring --pinning some", "--pinning"),
         (
-            &["params/paper.yaml", "-N", "3", "-t", "ring-chords"],
-            "at least 4",
-        ),
-        (
-            &[
-                "params/paper.yaml",
-                "-N",
-                "4",
-                "-t",
-                "ring",
-                "--pinning",
-                "some",
-            ],
-            "--pinning",
-        ),
-        (
-            &[
-                "params/paper.yaml",
-                "-N",
-                "4",
-                "-t",
-                "ring",
-                "--pinning",
-                "first:9",
-            ],
+            "params/paper.yaml -N 4 -t ring --pinning first:9",
             "first:9",
         ),
+        // A fixed c too large for the graph: the loader's refusal and a hint.
         (
-            // A fixed c too large for the graph: the loader's refusal and a hint.
-            &[
-                "params/paper.yaml",
-                "-N",
-                "10",
-                "-t",
-                "ring-chords",
-                "-p",
-                "gains.coupling:=1.0",
-            ],
+            "params/paper.yaml -N 10 -t ring-chords -p gains.coupling:=1.0",
             "gains.coupling:=auto",
         ),
     ];
     for (args, want) in cases {
         let o = ftc()
             .arg("scenario")
-            .args(*args)
+            .args(args.split(' '))
             .current_dir(repo())
             .output()
             .unwrap();

@@ -159,19 +159,7 @@ pub fn design_for_network(
 ) -> NetworkDesign {
     use crate::netloop::NetLoop;
     let (n, m) = (sc.dims.n, sc.dims.m);
-    let loop_of = |k: &DMatrix<f64>| {
-        NetLoop::new(
-            &sc.a,
-            &sc.b,
-            k,
-            &sc.adjacency,
-            &sc.pinning,
-            sc.network.tau_bar,
-            sc.control.prediction,
-            sc.control.delay_compensation,
-        )
-        .with_packet_inputs(sc.control.packet_inputs)
-    };
+    let loop_of = |k: &DMatrix<f64>| NetLoop::of_gain(sc, k);
     // The worst radius at the best c of a coarse grid (step 1 / steps).
     let coarse_at = |k: &DMatrix<f64>, steps: u32| {
         let nl = loop_of(k);

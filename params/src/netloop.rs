@@ -75,10 +75,15 @@ pub struct NetLoop {
 impl NetLoop {
     /// The loop of a scenario (its topology, K, tau_bar and control options).
     pub fn of(sc: &Scenario) -> NetLoop {
+        NetLoop::of_gain(sc, &sc.k_gain)
+    }
+
+    /// The loop of a scenario with another gain K.
+    pub fn of_gain(sc: &Scenario, k_gain: &DMatrix<f64>) -> NetLoop {
         NetLoop::new(
             &sc.a,
             &sc.b,
-            &sc.k_gain,
+            k_gain,
             &sc.adjacency,
             &sc.pinning,
             sc.network.tau_bar,

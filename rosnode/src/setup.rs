@@ -395,66 +395,53 @@ mod tests {
     fn bad_setups_are_refused_with_reasons() {
         let e = NodeSetup::from_args(Role::Observer, argv("--ros-args -p agent:=1")).unwrap_err();
         assert!(e.contains("--params-file"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Observer,
-            argv(&format!("--ros-args --params-file {}", paper())),
-        )
-        .unwrap_err();
-        assert!(e.contains("which agent"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Observer,
-            argv(&format!("--ros-args --params-file {} -p agent:=9", paper())),
-        )
-        .unwrap_err();
-        assert!(e.contains("names no agent"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Controller,
-            argv(&format!("--ros-args --params-file {} -p agent:=0", paper())),
-        )
-        .unwrap_err();
-        assert!(e.contains("no controller"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Agent,
-            argv(&format!(
+        // (role, arguments with {} for the paper's file, what the error names)
+        let cases: &[(Role, &str, &[&str])] = &[
+            (
+                Role::Observer,
+                "--ros-args --params-file {}",
+                &["which agent"],
+            ),
+            (
+                Role::Observer,
+                "--ros-args --params-file {} -p agent:=9",
+                &["names no agent"],
+            ),
+            (
+                Role::Controller,
+                "--ros-args --params-file {} -p agent:=0",
+                &["no controller"],
+            ),
+            (
+                Role::Agent,
                 "--ros-args --params-file {} -p agent:=1 -p mode:=fast",
-                paper()
-            )),
-        )
-        .unwrap_err();
-        assert!(e.contains("'mode'"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Agent,
-            argv(&format!("stray --ros-args --params-file {}", paper())),
-        )
-        .unwrap_err();
-        assert!(e.contains("unexpected argument"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Agent,
-            argv(&format!(
+                &["'mode'"],
+            ),
+            (
+                Role::Agent,
+                "stray --ros-args --params-file {}",
+                &["unexpected argument"],
+            ),
+            (
+                Role::Agent,
                 "--ros-args --params-file {} -p agent:=1 -p trigger.eps:=-1.0",
-                paper()
-            )),
-        )
-        .unwrap_err();
-        assert!(e.contains("trigger.eps"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Agent,
-            argv(&format!(
+                &["trigger.eps"],
+            ),
+            (
+                Role::Agent,
                 "--ros-args --params-file {} -p agent:=1 -p role:=observer",
-                paper()
-            )),
-        )
-        .unwrap_err();
-        assert!(e.contains("'role'") && e.contains("(agent)"), "{e}");
-        let e = NodeSetup::from_args(
-            Role::Agent,
-            argv(&format!(
+                &["'role'", "(agent)"],
+            ),
+            (
+                Role::Agent,
                 "--ros-args --params-file {} -p agent:=1 -p diagnostics_period_ms:=0",
-                paper()
-            )),
-        )
-        .unwrap_err();
-        assert!(e.contains("'diagnostics_period_ms'"), "{e}");
+                &["'diagnostics_period_ms'"],
+            ),
+        ];
+        for (role, args, want) in cases {
+            let e = NodeSetup::from_args(*role, argv(&args.replace("{}", &paper()))).unwrap_err();
+            assert!(want.iter().all(|w| e.contains(w)), "{e}");
+        }
     }
 
     #[test]

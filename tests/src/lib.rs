@@ -376,4 +376,27 @@ pub fn realtime_respawn(steps: &str) -> [&str; 8] {
     ]
 }
 
+/// Two run directories hold the same trajectory.csv and summary.json.
+pub fn assert_same_run(a: &Path, b: &Path) {
+    for f in ["trajectory.csv", "summary.json"] {
+        assert!(
+            read(&a.join(f)) == read(&b.join(f)),
+            "{f} differs: {} vs {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// `ftc sim` of `scenario` into `t/sim` and a lockstep `ftc launch` into
+/// `t/dds`, both with `extra`: the same run, byte for byte.
+pub fn lockstep_equals_sim(scenario: &str, t: &Path, extra: &[&str]) {
+    sim(scenario, &t.join("sim"), extra);
+    let mut args = vec!["--mode", "lockstep"];
+    args.extend(extra);
+    let o = launch(scenario, &t.join("dds"), &args);
+    assert_launched(&o);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+}
+
 pub mod rate;

@@ -10,28 +10,9 @@ use ftc_tests::{
     status_when_closed, temp_dir,
 };
 
-fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
-    assert!(
-        read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")),
-        "trajectory.csv differs: {} vs {}",
-        a.display(),
-        b.display()
-    );
-    assert!(
-        read(&a.join("summary.json")) == read(&b.join("summary.json")),
-        "summary.json differs: {} vs {}",
-        a.display(),
-        b.display()
-    );
-}
-
 /// A lockstep `ftc launch` of `scenario` writes what `ftc sim` writes.
 fn lockstep_equals_sim(scenario: &str, dir: &str) {
-    let t = temp_dir(dir);
-    sim(scenario, &t.join("sim"), &[]);
-    let o = launch(scenario, &t.join("dds"), &["--mode", "lockstep"]);
-    assert_launched(&o);
-    assert_same_run(&t.join("sim"), &t.join("dds"));
+    ftc_tests::lockstep_equals_sim(scenario, &temp_dir(dir), &[]);
 }
 
 #[test]
@@ -54,7 +35,7 @@ fn container_equals_processes_and_sim() {
         &["--mode", "lockstep", "--container", "--plot"],
     );
     assert_launched(&o);
-    assert_same_run(&t.join("sim"), &t.join("container"));
+    ftc_tests::assert_same_run(&t.join("sim"), &t.join("container"));
     // --plot drew the run's figures.
     for fig in [
         "fig06_states_prediction",
@@ -94,12 +75,7 @@ fn ablations_and_overrides_reach_every_node() {
         "--steps",
         "120",
     ];
-    sim("paper", &t.join("sim"), &extra);
-    let mut args = vec!["--mode", "lockstep"];
-    args.extend(extra);
-    let o = launch("paper", &t.join("dds"), &args);
-    assert_launched(&o);
-    assert_same_run(&t.join("sim"), &t.join("dds"));
+    ftc_tests::lockstep_equals_sim("paper", &t, &extra);
 }
 
 #[test]
@@ -223,5 +199,5 @@ fn a_stalled_collector_loses_no_row() {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    assert_same_run(&t.join("sim"), &t.join("dds"));
+    ftc_tests::assert_same_run(&t.join("sim"), &t.join("dds"));
 }

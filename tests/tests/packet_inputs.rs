@@ -9,7 +9,7 @@
 use ftc_params::netloop::{all_pairs, NetLoop, Predictor};
 use ftc_params::{PacketInputs, Scenario};
 use ftc_tests::rate::{run_track, slope, window};
-use ftc_tests::{launch, read, repo, sim, temp_dir};
+use ftc_tests::{read, repo, sim, temp_dir};
 
 fn shipped(file: &str, over: &[String]) -> Result<Scenario, String> {
     let map = ftc_params::parse_overrides(over.iter().map(|s| s.as_str())).unwrap();
@@ -120,17 +120,7 @@ fn lockstep_graph_with_sequence_packets_equals_sim() {
         "--steps",
         "300",
     ];
-    sim("paper", &t.join("sim"), &extra);
-    let mut args = vec!["--mode", "lockstep"];
-    args.extend(extra);
-    let o = launch("paper", &t.join("dds"), &args);
-    ftc_tests::assert_launched(&o);
-    for f in ["trajectory.csv", "summary.json"] {
-        assert!(
-            read(&t.join("sim").join(f)) == read(&t.join("dds").join(f)),
-            "{f} differs"
-        );
-    }
+    ftc_tests::lockstep_equals_sim("paper", &t, &extra);
     // The packets on the wire carry the sequences (read back from the bag
     // by the independent Python reader, with the types of msgs/msg).
     let rows = ftc_tests::bag_fields(
