@@ -409,6 +409,20 @@ pub fn consensus_radius(a: &DMatrix<f64>, bk: &DMatrix<f64>, ls_eigs: &[f64], c:
         .fold(0.0, f64::max)
 }
 
+/// The c in 0.001..=1 (grid 0.01, then 0.001 around the best) with the
+/// smallest undelayed consensus radius.
+fn best_consensus_coupling(a: &DMatrix<f64>, bk: &DMatrix<f64>, eigs: &[f64]) -> f64 {
+    let radius = |c: f64| consensus_radius(a, bk, eigs, c);
+    let best_of = |cs: &mut dyn Iterator<Item = f64>| {
+        cs.map(|c| (radius(c), c))
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+            .map_or(1.0, |(_, c)| c)
+    };
+    let coarse = best_of(&mut (1..=100).map(|i| i as f64 / 100.0));
+    let centre = (coarse * 1000.0).round() as i64;
+    best_of(&mut ((centre - 9).max(1)..=(centre + 9).min(1000)).map(|i| i as f64 / 1000.0))
+}
+
 fn unique_eigs(ls: &DMatrix<f64>) -> Vec<f64> {
     let mut e: Vec<f64> = ls.clone().symmetric_eigenvalues().iter().copied().collect();
     e.sort_by(|a, b| a.total_cmp(b));
@@ -777,6 +791,7 @@ struct RunParams {
     steps: u64,
     sample_time: f64,
     allow_unstable: bool,
+    network_certificate: bool,
 }
 
 /// Accepts the run-time parameters and reads the run-wide ones.
@@ -799,11 +814,13 @@ fn read_run(r: &Reader, map: &ParamMap) -> Result<RunParams, ParamError> {
         ));
     }
     let allow_unstable = r.bool("allow_unstable", false)?;
+    let network_certificate = r.bool("network_certificate", true)?;
     Ok(RunParams {
         name,
         steps,
         sample_time,
         allow_unstable,
+        network_certificate,
     })
 }
 
@@ -1176,6 +1193,7 @@ fn loop_model(
     control: &ControlOptions,
     coupling_mode: CouplingMode,
     rho_obs: f64,
+    certify: bool,
 ) -> (f64, Radii, NetLoop, Vec<DelayPair>) {
     let a = &sys.a;
     let bk = &sys.b * &gains.k_gain;
@@ -1192,19 +1210,32 @@ fn loop_model(
     )
     .with_packet_inputs(control.packet_inputs);
     let pairs = netloop::pairs_of(network);
-    let (coupling, loop_radius, worst_pair) = match coupling_mode {
-        CouplingMode::Auto => net_loop.best_coupling(&pairs),
-        CouplingMode::Fixed(c) => {
+    let (coupling, loop_radius, worst_pair) = match (coupling_mode, certify) {
+        (CouplingMode::Auto, true) => net_loop.best_coupling(&pairs),
+        (CouplingMode::Fixed(c), true) => {
             let (r, d) = net_loop.worst(c, &pairs);
             (c, r, d)
         }
+        // `network_certificate: false`: the networked loop is not
+        // certified (its matrix has N (n + 2 tau_bar m) rows: too large
+        // to take apart for thousands of followers); auto minimises the
+        // undelayed consensus radius.
+        (CouplingMode::Auto, false) => {
+            let c = best_consensus_coupling(a, &bk, &eigs);
+            (c, f64::NAN, pairs[0])
+        }
+        (CouplingMode::Fixed(c), false) => (c, f64::NAN, pairs[0]),
     };
     let radii = Radii {
         observer: rho_obs,
         controller: linalg::spectral_radius(&(a - &bk)),
         consensus: consensus_radius(a, &bk, &eigs, coupling),
         consensus_c1: consensus_radius(a, &bk, &eigs, 1.0),
-        network: loop_radius.max(rho_obs),
+        network: if loop_radius.is_nan() {
+            f64::NAN
+        } else {
+            loop_radius.max(rho_obs)
+        },
         network_loop: loop_radius,
         network_pair: worst_pair,
     };
@@ -1354,6 +1385,7 @@ impl Scenario {
             &control,
             coupling_mode,
             rho_obs,
+            run.network_certificate,
         );
         if !run.allow_unstable {
             check_radii(&radii, coupling, gains.lbar_name, &net_loop, &pairs)?;
@@ -1465,6 +1497,18 @@ impl Scenario {
             PacketInputs::Held => "",
             PacketInputs::Sequence => "; packets carry the senders' control sequences",
         };
+        if r.network.is_nan() {
+            let how = match self.coupling_mode {
+                CouplingMode::Auto => {
+                    "chosen automatically to minimise the undelayed consensus radius"
+                }
+                CouplingMode::Fixed(_) => "fixed",
+            };
+            return format!(
+                "coupling c = {} ({how}): the networked loop is not certified (network_certificate: false); consensus without the network {:.4} (c = 1, the paper as printed: {:.4}), observer {:.4}",
+                self.coupling, r.consensus, r.consensus_c1, r.observer
+            );
+        }
         format!(
             "coupling c = {} ({how}): networked loop {:.4} at the worst delay pair {} (periodic transmission; observer {:.4}{packets}), consensus without the network {:.4} (c = 1, the paper as printed: {:.4})",
             self.coupling, r.network, r.network_pair, r.observer, r.consensus, r.consensus_c1

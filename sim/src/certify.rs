@@ -359,6 +359,9 @@ impl<'a> RandomLoop<'a> {
 /// The per-step growth factor of the loop under the scenario's random
 /// network (at least the observer's radius), over max(steps, 4000) steps.
 pub fn network_random(sc: &Scenario) -> f64 {
+    if sc.radii.network.is_nan() {
+        return f64::NAN; // network_certificate: false
+    }
     growth(sc, sc.control.packet_inputs, sc.steps.max(LYAPUNOV_STEPS)).max(sc.radii.observer)
 }
 

@@ -37,6 +37,9 @@ pub fn ring_params(followers: usize, steps: u64) -> ParamMap {
     m.insert("topology.pinning".into(), ParamValue::DoubleArray(pin));
     m.insert("initial.x".into(), ParamValue::DoubleArray(x0));
     m.insert("steps".into(), ParamValue::Integer(steps as i64));
+    // The networked loop of a thousand followers is a matrix of 8000 rows
+    // per delay pair: not certified here (the benchmark times the steps).
+    m.insert("network_certificate".into(), ParamValue::Bool(false));
     m
 }
 

@@ -136,6 +136,11 @@ pub struct Options {
     pub packet_inputs: String,
 }
 
+/// A number, or NaN for JSON's null (serde_json writes NaN as null).
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 fn held() -> String {
     "held".into()
 }
@@ -147,10 +152,13 @@ pub struct RadiiOut {
     pub consensus: f64,
     pub consensus_at_c_1: f64,
     /// The networked loop, worst constant delay pair (docs/model.md).
+    /// null in JSON (NaN here) with `network_certificate: false`.
+    #[serde(deserialize_with = "nan_if_null")]
     pub network: f64,
     /// That pair, [tau_s, tau_a].
     pub network_pair: [u32; 2],
     /// Per-step growth under the scenario's random network (certify.rs).
+    #[serde(deserialize_with = "nan_if_null")]
     pub network_random: f64,
 }
 

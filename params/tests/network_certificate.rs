@@ -1,0 +1,43 @@
+//! `network_certificate: false`: no networked-loop certificate (for graphs
+//! too large to take its matrix apart), auto minimises the undelayed
+//! consensus radius, and the network check is the only one skipped.
+
+use ftc_params::{parse_overrides, Scenario};
+
+fn load(over: &[&str]) -> Result<Scenario, String> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
+    let map = parse_overrides(over.iter().copied()).unwrap();
+    Scenario::load(&path, &map).map_err(|e| e.to_string())
+}
+
+#[test]
+fn without_the_certificate_auto_is_the_undelayed_optimum() {
+    let sc = load(&["network_certificate:=false"]).unwrap();
+    assert!(sc.radii.network.is_nan() && sc.radii.network_loop.is_nan());
+    // The paper's undelayed optimum (paper_numbers.rs: 0.582, 0.776).
+    assert!((sc.coupling - 0.582).abs() < 1e-9, "{}", sc.coupling);
+    assert!((sc.radii.consensus - 0.776).abs() < 1e-3);
+    assert!(
+        sc.coupling_note().contains("not certified"),
+        "{}",
+        sc.coupling_note()
+    );
+    // With it (the default), auto is the networked optimum.
+    let with = load(&[]).unwrap();
+    assert!((with.coupling - 0.195).abs() < 1e-9);
+    assert!(with.radii.network < 1.0);
+}
+
+#[test]
+fn only_the_network_check_is_skipped() {
+    // c = 0.6 diverges over the network: refused with the certificate,
+    // loaded without it.
+    let e = load(&["gains.coupling:=0.6"]).unwrap_err();
+    assert!(e.contains("networked-loop spectral radius"), "{e}");
+    assert!(load(&["gains.coupling:=0.6", "network_certificate:=false"]).is_ok());
+    // The undelayed consensus check still refuses c = 1.
+    let e = load(&["gains.coupling:=1.0", "network_certificate:=false"]).unwrap_err();
+    assert!(e.contains("consensus spectral radius"), "{e}");
+    let e = load(&["network_certificate:=maybe"]).unwrap_err();
+    assert!(e.contains("network_certificate"), "{e}");
+}
