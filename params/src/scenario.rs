@@ -1185,6 +1185,7 @@ fn read_control(r: &Reader) -> Result<ControlOptions, ParamError> {
 /// The coupling gain c and the loop's radii: without the network
 /// (consensus) and with it (docs/model.md, "Stability of the networked
 /// loop"); with the loop and the delay pairs `check_radii` needs.
+#[allow(clippy::too_many_arguments)]
 fn loop_model(
     sys: &System,
     gains: &Gains,
