@@ -12,11 +12,12 @@ cargo clippy --workspace --all-targets -- -D warnings
 echo "== third_party/<crate> is the crates.io release + third_party/patches: scripts/check-patches.sh"
 bash scripts/check-patches.sh
 # Their own unit tests (third_party/README.md), outside the workspace, with
-# the crates' dev-dependencies and lock files; rustdds in release (its
-# timing tests), ros2-client against the patched rustdds.
+# the crates' dev-dependencies and lock files, ros2-client's against the
+# patched rustdds. Debug builds, as upstream runs them: they share most
+# dependencies (about 4 minutes from scratch on 2 cores, release 6).
 echo "== cargo test: rustdds's unit tests (third_party/rustdds)"
 cargo test --manifest-path third_party/rustdds/Cargo.toml --target-dir target/third_party \
-  --locked --release --lib
+  --locked --lib
 echo "== cargo test: ros2-client's unit tests (third_party/ros2-client)"
 cargo test --manifest-path third_party/ros2-client/Cargo.toml --target-dir target/third_party \
   --config 'patch.crates-io.rustdds.path="third_party/rustdds"' --locked --lib
