@@ -354,28 +354,32 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ftc_params::ParamMap;
+    use ftc_params::testing::paper;
     use nalgebra::{Const, Vector2};
 
-    fn paper() -> (Scenario, Model<Const<2>>) {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
-        let sc = Scenario::load(&path, &ParamMap::new()).unwrap();
-        let m = Model::new(&sc, Const::<2>);
-        (sc, m)
-    }
-
+    /// A packet with f_a_hat = u = z.
     fn pkt<'a>(
         agent: usize,
         stamp: u64,
         x: &'a Vector2<f64>,
         z: &'a Vector2<f64>,
     ) -> PacketRef<'a, Const<2>> {
+        pkt_fa(agent, stamp, x, z, z)
+    }
+
+    fn pkt_fa<'a>(
+        agent: usize,
+        stamp: u64,
+        x: &'a Vector2<f64>,
+        f_a: &'a Vector2<f64>,
+        u: &'a Vector2<f64>,
+    ) -> PacketRef<'a, Const<2>> {
         PacketRef {
             agent,
             stamp,
             x_hat: x,
-            f_a_hat: z,
-            u: z,
+            f_a_hat: f_a,
+            u,
             sequence: None,
         }
     }
@@ -411,17 +415,7 @@ mod tests {
         let x2 = Vector2::new(0.5, -1.0);
         let fa4 = Vector2::new(0.3, 0.0);
         let z = Vector2::zeros();
-        c.receive(
-            9,
-            PacketRef {
-                agent: 4,
-                stamp: 3,
-                x_hat: &x4,
-                f_a_hat: &fa4,
-                u: &z,
-                sequence: None,
-            },
-        );
+        c.receive(9, pkt_fa(4, 3, &x4, &fa4, &z));
         c.receive(9, pkt(2, 7, &x2, &z));
         let seq = c.step(&model, 9).unwrap().to_vec();
         let phi = x4 - x2;
@@ -441,28 +435,8 @@ mod tests {
         let x2 = Vector2::new(0.5, -1.0);
         let u2 = Vector2::new(0.2, 0.0);
         let z = Vector2::zeros();
-        c.receive(
-            4,
-            PacketRef {
-                agent: 4,
-                stamp: 3,
-                x_hat: &x4,
-                f_a_hat: &z,
-                u: &z,
-                sequence: None,
-            },
-        );
-        c.receive(
-            4,
-            PacketRef {
-                agent: 2,
-                stamp: 2,
-                x_hat: &x2,
-                f_a_hat: &z,
-                u: &u2,
-                sequence: None,
-            },
-        );
+        c.receive(4, pkt_fa(4, 3, &x4, &z, &z));
+        c.receive(4, pkt_fa(2, 2, &x2, &z, &u2));
         let seq = c.step(&model, 4).unwrap().to_vec();
         // By hand: bring both to k = 4, then roll the horizon.
         let adv = |x: Vector2<f64>, u: Vector2<f64>| model.a * x + model.b * u;
@@ -486,17 +460,7 @@ mod tests {
         let f2 = Vector2::new(0.05, 0.0);
         let z = Vector2::zeros();
         let silent = |c: &mut Controller<Const<2>>, now: u64| {
-            c.receive(
-                now,
-                PacketRef {
-                    agent: 2,
-                    stamp: 2,
-                    x_hat: &x2,
-                    f_a_hat: &f2,
-                    u: &u2,
-                    sequence: None,
-                },
-            );
+            c.receive(now, pkt_fa(2, 2, &x2, &f2, &u2));
         };
         let mut kept = Controller::new(&sc, &model, 4);
         silent(&mut kept, 3);

@@ -87,16 +87,7 @@ where
         e.x_hat.copy_from(&est.x_hat);
         e.f_a_hat.copy_from(&est.f_a_hat);
         e.f_s_hat.copy_from(&est.f_s_hat);
-        e.residual.copy_from(y);
-        e.residual.gemv(-1.0, &model.c_mat, &e.x_hat, 1.0);
-        e.residual.gemv(-1.0, &model.f, &e.f_s_hat, 1.0);
-        model.advance(&mut self.p, &e.x_hat, u, &e.f_a_hat);
-        self.x_next.copy_from(&self.p);
-        self.x_next.gemv(1.0, &model.l_obs, &e.residual, 1.0);
-        self.v_next.gemv(1.0, &model.m1_c, &self.p, 0.0);
-        self.v_next.gemv(1.0, &model.m2, &e.residual, 1.0);
-        self.f_a_next.copy_from(&e.f_a_hat);
-        self.f_a_next.gemv(1.0, &model.h_gain, &e.residual, 1.0);
+        self.predict(model, y, u);
         self.steps = self.steps.max(1);
     }
 
@@ -115,6 +106,16 @@ where
             e.f_s_hat.copy_from(&self.v);
             e.f_s_hat.gemv(-1.0, &model.m1, y, 1.0);
         }
+        self.predict(model, y, u);
+        self.steps += 1;
+        &self.est
+    }
+
+    /// From x_hat(k), f_a_hat(k), f_s_hat(k) and y(k), u(k): the residual
+    /// delta(k) and the predictions of step k + 1 (eqs. 5-7).
+    #[inline(always)]
+    fn predict(&mut self, model: &Model<D>, y: &Vect<D>, u: &Vect<D>) {
+        let e = &mut self.est;
         // 3. delta(k) = y(k) - C x_hat(k) - F f_s_hat(k)
         e.residual.copy_from(y);
         e.residual.gemv(-1.0, &model.c_mat, &e.x_hat, 1.0);
@@ -130,8 +131,6 @@ where
         // f_a_hat(k+1) = f_a_hat(k) + H delta(k)   (eq. 7)
         self.f_a_next.copy_from(&e.f_a_hat);
         self.f_a_next.gemv(1.0, &model.h_gain, &e.residual, 1.0);
-        self.steps += 1;
-        &self.est
     }
 }
 
@@ -303,15 +302,8 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ftc_params::{ParamMap, Scenario};
+    use ftc_params::testing::paper;
     use nalgebra::{Const, Vector2};
-
-    fn paper() -> (Scenario, Model<Const<2>>) {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
-        let sc = Scenario::load(&path, &ParamMap::new()).unwrap();
-        let m = Model::new(&sc, Const::<2>);
-        (sc, m)
-    }
 
     #[test]
     fn first_observer_steps_by_hand() {

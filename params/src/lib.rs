@@ -18,6 +18,7 @@ pub mod reader;
 pub mod rng;
 pub mod rosparams;
 pub mod scenario;
+pub mod testing;
 pub mod validate;
 pub mod view;
 

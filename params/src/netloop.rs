@@ -526,9 +526,7 @@ mod tests {
     use super::*;
 
     fn paper_loop() -> NetLoop {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("paper.yaml");
-        let sc = Scenario::load(&path, &crate::ParamMap::new()).unwrap();
-        NetLoop::of(&sc)
+        NetLoop::of(&crate::testing::shipped("paper.yaml"))
     }
 
     /// Simulates the loop in the time domain, step by step, as the

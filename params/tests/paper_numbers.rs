@@ -1,13 +1,10 @@
 //! The paper's numbers, checked against what loading computes.
 
-use std::path::Path;
-
-use ftc_params::{linalg, scenario, ParamMap, Scenario};
+use ftc_params::{linalg, scenario, Scenario};
 use nalgebra::DMatrix;
 
 fn paper() -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("paper.yaml");
-    Scenario::load(&path, &ParamMap::new()).expect("paper.yaml loads")
+    ftc_params::testing::shipped("paper.yaml")
 }
 
 fn sorted_moduli(m: &DMatrix<f64>) -> Vec<(f64, f64)> {

@@ -458,8 +458,7 @@ mod variant_tests {
     use ftc_params::netloop::{DelayPair, NetLoop};
 
     fn paper() -> Scenario {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
-        Scenario::load(&path, &ftc_params::ParamMap::new()).unwrap()
+        ftc_params::testing::shipped("paper.yaml")
     }
 
     /// With tau_a = tau_bar the sender applies the last element of the

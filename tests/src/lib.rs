@@ -20,6 +20,17 @@ pub fn scenario(name: &str, overrides: &[&str]) -> Scenario {
     Scenario::from_file(&file, &o).unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
+/// A shipped scenario file (`paper.yaml`) with `-p`-style overrides and
+/// no faults: the loop alone, as the stability tests want it; the
+/// scenario's error if the overrides make it invalid.
+pub fn fault_free<S: AsRef<str>>(file: &str, overrides: &[S]) -> Result<Scenario, String> {
+    let map = parse_overrides(overrides.iter().map(|s| s.as_ref())).unwrap();
+    let path = repo().join("params").join(file);
+    let mut sc = Scenario::load(&path, &map).map_err(|e| e.to_string())?;
+    sc.faults.clear();
+    Ok(sc)
+}
+
 /// Runs a scenario in memory: (summary, trajectory.csv text).
 pub fn run(sc: &Scenario) -> (ftc_sim::Summary, String) {
     let mut rec = ftc_sim::output::CsvRecorder::new(&sc.dims);

@@ -14,6 +14,7 @@ use ftc_params::design::{default_observer_gain, lqr};
 use ftc_params::rng::Rng;
 use ftc_params::scenario::{abar, cbar};
 use ftc_params::{linalg, PacketInputs, ParamMap, ParamValue, Scenario};
+use ftc_tests::fault_free;
 use ftc_tests::rate::{run_track, slope, window};
 use nalgebra::DMatrix;
 
@@ -224,16 +225,6 @@ fn compare_min(sc: &Scenario, certified: f64, tol: f64, min: usize) -> Result<Me
     Ok(Measured::LaterHalf)
 }
 
-fn shipped(file: &str, over: &[&str]) -> Scenario {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../params")
-        .join(file);
-    let map = ftc_params::parse_overrides(over.iter().copied()).unwrap();
-    let mut sc = Scenario::load(&path, &map).unwrap();
-    sc.faults.clear();
-    sc
-}
-
 #[test]
 fn shipped_scenarios_decay_at_the_certified_rate_with_fixed_delays() {
     let mut whole = 0;
@@ -252,7 +243,7 @@ fn shipped_scenarios_decay_at_the_certified_rate_with_fixed_delays() {
                     "steps:=1500".into(),
                 ];
                 let over: Vec<&str> = over.iter().map(|s| s.as_str()).collect();
-                let sc = shipped(file, &over);
+                let sc = fault_free(file, &over).unwrap();
                 if let Err(e) = compare(&sc, sc.radii.network, 0.02) {
                     panic!("{file} ({ts}, {ta}) c = {c}: {e}");
                 }

@@ -7,17 +7,9 @@
 //! loop's; and the graph over DDS runs it exactly as `ftc sim` does.
 
 use ftc_params::netloop::{all_pairs, NetLoop, Predictor};
-use ftc_params::{PacketInputs, Scenario};
+use ftc_params::PacketInputs;
 use ftc_tests::rate::{run_track, slope, window};
-use ftc_tests::{read, repo, sim, temp_dir};
-
-fn shipped(file: &str, over: &[String]) -> Result<Scenario, String> {
-    let map = ftc_params::parse_overrides(over.iter().map(|s| s.as_str())).unwrap();
-    let mut sc =
-        Scenario::load(&repo().join("params").join(file), &map).map_err(|e| e.to_string())?;
-    sc.faults.clear();
-    Ok(sc)
-}
+use ftc_tests::{fault_free, read, sim, temp_dir};
 
 fn periodic_fixed(ts: u32, ta: u32, c: &str, inputs: &str) -> Vec<String> {
     vec![
@@ -45,9 +37,9 @@ fn sequence_packets_decay_or_grow_at_their_certified_rate() {
     for (file, large_c) in [("paper.yaml", "0.6"), ("general.yaml", "0.45")] {
         for (ts, ta) in [(1, 1), (3, 1), (2, 3)] {
             for c in ["auto", "0.3", large_c] {
-                let sc = shipped(file, &periodic_fixed(ts, ta, c, "sequence")).unwrap();
+                let sc = fault_free(file, &periodic_fixed(ts, ta, c, "sequence")).unwrap();
                 assert_eq!(sc.control.packet_inputs, PacketInputs::Sequence);
-                let held = shipped(file, &periodic_fixed(ts, ta, c, "held")).unwrap();
+                let held = fault_free(file, &periodic_fixed(ts, ta, c, "held")).unwrap();
                 if (held.radii.network - sc.radii.network).abs() > 1e-3 {
                     differs += 1;
                 }
@@ -81,7 +73,7 @@ fn sequence_packets_decay_or_grow_at_their_certified_rate() {
 #[test]
 fn sequence_packets_widen_the_certified_range_of_c() {
     for (file, tau_bar) in [("paper.yaml", 3), ("general.yaml", 4), ("ring6.yaml", 3)] {
-        let sc = shipped(file, &[]).unwrap();
+        let sc = fault_free::<&str>(file, &[]).unwrap();
         let pairs = all_pairs(tau_bar);
         let mut nl = NetLoop::of(&sc);
         nl.tau_bar = tau_bar;
@@ -98,11 +90,11 @@ fn sequence_packets_widen_the_certified_range_of_c() {
             format!("control.packet_inputs:={inputs}"),
         ]
     };
-    let e = shipped("paper.yaml", &over("held")).unwrap_err();
+    let e = fault_free("paper.yaml", &over("held")).unwrap_err();
     assert!(e.contains("networked-loop spectral radius 1.06"), "{e}");
-    let sc = shipped("paper.yaml", &over("sequence")).unwrap();
+    let sc = fault_free("paper.yaml", &over("sequence")).unwrap();
     assert!(sc.radii.network < 0.94, "{}", sc.radii.network);
-    let bad = shipped("paper.yaml", &over("sequences")).unwrap_err();
+    let bad = fault_free("paper.yaml", &over("sequences")).unwrap_err();
     assert!(bad.contains("control.packet_inputs"), "{bad}");
     assert!(bad.contains("held, sequence"), "{bad}");
 }
