@@ -302,61 +302,7 @@ pub fn topology(family: &Family, n: usize, seed: u64) -> Result<Graph, String> {
             }
             g.note = format!("{rows} rows x {cols} columns, filled row by row");
         }
-        Family::RandomGeometric { radius } => {
-            if let Some(r) = radius {
-                if !(r.is_finite() && *r > 0.0) {
-                    return Err(format!("--radius {r} must be a number > 0"));
-                }
-            }
-            let mut rng = Rng::new(stream_seed(seed, &[STREAM_POINTS]));
-            let pts: Vec<(f64, f64)> = (0..n).map(|_| (rng.uniform(), rng.uniform())).collect();
-            let d2 = |i: usize, j: usize| {
-                let (dx, dy) = (pts[i].0 - pts[j].0, pts[i].1 - pts[j].1);
-                dx * dx + dy * dy
-            };
-            let r0 = radius.unwrap_or_else(|| {
-                let nf = n.max(2) as f64;
-                (2.0 * nf.ln() / (std::f64::consts::PI * nf)).sqrt()
-            });
-            // The smallest radius that connects the points: the longest
-            // edge of their minimum spanning tree (Prim).
-            let mut bottleneck2: f64 = 0.0;
-            let mut best = vec![f64::INFINITY; n];
-            let mut done = vec![false; n];
-            best[0] = 0.0;
-            for _ in 0..n {
-                let mut k = usize::MAX;
-                for i in 0..n {
-                    if !done[i] && (k == usize::MAX || best[i] < best[k]) {
-                        k = i;
-                    }
-                }
-                done[k] = true;
-                bottleneck2 = bottleneck2.max(best[k]);
-                for i in 0..n {
-                    if !done[i] {
-                        best[i] = best[i].min(d2(k, i));
-                    }
-                }
-            }
-            let r2 = (r0 * r0).max(bottleneck2);
-            for i in 0..n {
-                for j in i + 1..n {
-                    if d2(i, j) <= r2 {
-                        g.link(i, j);
-                    }
-                }
-            }
-            g.note = format!(
-                "points uniform in the unit square from seed {seed}, radius {:.4}{}",
-                r2.sqrt(),
-                if r2 > r0 * r0 {
-                    format!(" (raised from {r0:.4} to connect them)")
-                } else {
-                    String::new()
-                }
-            );
-        }
+        Family::RandomGeometric { radius } => random_geometric(&mut g, *radius, seed)?,
         Family::Complete => {
             for i in 0..n {
                 for j in i + 1..n {
@@ -367,6 +313,114 @@ pub fn topology(family: &Family, n: usize, seed: u64) -> Result<Graph, String> {
     }
     debug_assert!(g.connected());
     Ok(g)
+}
+
+/// Links the followers at points drawn uniformly in the unit square from
+/// `seed` that are within the radius (by default the connectivity radius
+/// sqrt(2 ln n / (pi n)), raised to connect them if it does not).
+fn random_geometric(g: &mut Graph, radius: Option<f64>, seed: u64) -> Result<(), String> {
+    let n = g.n;
+    if let Some(r) = radius {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(format!("--radius {r} must be a number > 0"));
+        }
+    }
+    let mut rng = Rng::new(stream_seed(seed, &[STREAM_POINTS]));
+    let pts: Vec<(f64, f64)> = (0..n).map(|_| (rng.uniform(), rng.uniform())).collect();
+    let d2 = |i: usize, j: usize| {
+        let (dx, dy) = (pts[i].0 - pts[j].0, pts[i].1 - pts[j].1);
+        dx * dx + dy * dy
+    };
+    let r0 = radius.unwrap_or_else(|| {
+        let nf = n.max(2) as f64;
+        (2.0 * nf.ln() / (std::f64::consts::PI * nf)).sqrt()
+    });
+    let bottleneck2 = connecting_radius2(n, &d2);
+    let r2 = (r0 * r0).max(bottleneck2);
+    for i in 0..n {
+        for j in i + 1..n {
+            if d2(i, j) <= r2 {
+                g.link(i, j);
+            }
+        }
+    }
+    g.note = format!(
+        "points uniform in the unit square from seed {seed}, radius {:.4}{}",
+        r2.sqrt(),
+        if r2 > r0 * r0 {
+            format!(" (raised from {r0:.4} to connect them)")
+        } else {
+            String::new()
+        }
+    );
+    Ok(())
+}
+
+/// The square of the smallest radius that connects the points: the longest
+/// edge of their minimum spanning tree (Prim), from squared distances.
+fn connecting_radius2(n: usize, d2: &impl Fn(usize, usize) -> f64) -> f64 {
+    let mut bottleneck2: f64 = 0.0;
+    let mut best = vec![f64::INFINITY; n];
+    let mut done = vec![false; n];
+    best[0] = 0.0;
+    for _ in 0..n {
+        let mut k = usize::MAX;
+        for i in 0..n {
+            if !done[i] && (k == usize::MAX || best[i] < best[k]) {
+                k = i;
+            }
+        }
+        done[k] = true;
+        bottleneck2 = bottleneck2.max(best[k]);
+        for i in 0..n {
+            if !done[i] {
+                best[i] = best[i].min(d2(k, i));
+            }
+        }
+    }
+    bottleneck2
+}
+
+/// Faults on random agents (the leader included), onsets in
+/// [steps / 10, steps / 2], written into `map` as `faults.*` entries;
+/// `widths` are (q_a, q_s).
+fn draw_faults(map: &mut ParamMap, spec: &Spec, steps: u64, widths: (usize, usize)) {
+    let (qa, qs) = widths;
+    let nf = spec.followers;
+    let mut rng = Rng::new(stream_seed(spec.seed, &[STREAM_FAULTS]));
+    let width = spec.faults.to_string().len();
+    for f in 1..=spec.faults {
+        let agent = below(&mut rng, nf + 1);
+        let actuator = rng.uniform() < 0.5;
+        let (kind, comps) = if actuator {
+            ("actuator", qa)
+        } else {
+            ("sensor", qs)
+        };
+        let component = below(&mut rng, comps);
+        let sine = rng.uniform() < 0.5;
+        let (lo, hi) = (steps / 10, (steps / 2).max(steps / 10 + 1));
+        let onset = lo + below(&mut rng, (hi - lo) as usize) as u64;
+        let amplitude = round_to(0.5 + rng.uniform(), 3);
+        let sign = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+        let key = format!("faults.fault{f:0width$}_{}_{kind}", agent_name(agent));
+        let put = |map: &mut ParamMap, k: &str, v: ParamValue| {
+            map.insert(format!("{key}.{k}"), v);
+        };
+        put(map, "agent", ParamValue::Integer(agent as i64));
+        put(map, "kind", ParamValue::String(kind.into()));
+        put(map, "component", ParamValue::Integer(component as i64));
+        put(map, "onset", ParamValue::Integer(onset as i64));
+        if sine {
+            let freq = round_to(0.05 + 0.25 * rng.uniform(), 3);
+            put(map, "shape", ParamValue::String("sine".into()));
+            put(map, "amplitude", ParamValue::Double(amplitude));
+            put(map, "frequency", ParamValue::Double(freq));
+        } else {
+            put(map, "shape", ParamValue::String("step".into()));
+            put(map, "amplitude", ParamValue::Double(sign * amplitude));
+        }
+    }
 }
 
 /// What to generate (the pure part of `ftc scenario`).
@@ -505,42 +559,7 @@ pub fn generate(
     }
     map.insert("initial.x".into(), ParamValue::DoubleArray(x0));
 
-    // Faults: on random agents (the leader included), onsets in
-    // [steps / 10, steps / 2].
-    let mut rng = Rng::new(stream_seed(spec.seed, &[STREAM_FAULTS]));
-    let width = spec.faults.to_string().len();
-    for f in 1..=spec.faults {
-        let agent = below(&mut rng, nf + 1);
-        let actuator = rng.uniform() < 0.5;
-        let (kind, comps) = if actuator {
-            ("actuator", qa)
-        } else {
-            ("sensor", qs)
-        };
-        let component = below(&mut rng, comps);
-        let sine = rng.uniform() < 0.5;
-        let (lo, hi) = (steps / 10, (steps / 2).max(steps / 10 + 1));
-        let onset = lo + below(&mut rng, (hi - lo) as usize) as u64;
-        let amplitude = round_to(0.5 + rng.uniform(), 3);
-        let sign = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
-        let key = format!("faults.fault{f:0width$}_{}_{kind}", agent_name(agent));
-        let put = |map: &mut ParamMap, k: &str, v: ParamValue| {
-            map.insert(format!("{key}.{k}"), v);
-        };
-        put(&mut map, "agent", ParamValue::Integer(agent as i64));
-        put(&mut map, "kind", ParamValue::String(kind.into()));
-        put(&mut map, "component", ParamValue::Integer(component as i64));
-        put(&mut map, "onset", ParamValue::Integer(onset as i64));
-        if sine {
-            let freq = round_to(0.05 + 0.25 * rng.uniform(), 3);
-            put(&mut map, "shape", ParamValue::String("sine".into()));
-            put(&mut map, "amplitude", ParamValue::Double(amplitude));
-            put(&mut map, "frequency", ParamValue::Double(freq));
-        } else {
-            put(&mut map, "shape", ParamValue::String("step".into()));
-            put(&mut map, "amplitude", ParamValue::Double(sign * amplitude));
-        }
-    }
+    draw_faults(&mut map, spec, steps, (qa, qs));
     for (k, v) in &spec.overrides {
         map.insert(k.clone(), v.clone());
     }
