@@ -1078,7 +1078,7 @@ impl<'a> Run<'a> {
     /// Every step run, every row in, the relay's last statistics and every
     /// started node's last step on /diagnostics; or the loop diverged.
     fn done(&self) -> bool {
-        if self.collector.diverged.is_some() {
+        if self.collector.diverged().is_some() {
             return true;
         }
         let last = self.steps.saturating_sub(1);
@@ -1105,7 +1105,7 @@ impl<'a> Run<'a> {
         if d.node == topics::NETSIM && d.step < self.steps {
             self.closed = Some(self.closed.map_or(d.step, |c| c.max(d.step)));
         } else {
-            self.collector.rejected += 1;
+            self.collector.reject();
         }
     }
 
@@ -1345,7 +1345,7 @@ fn launch_json(
         "steps_per_second": if secs > 0.0 { steps as f64 / secs } else { 0.0 },
         "deadline_misses": total("deadline_misses"),
         "rejected_messages": total("rejected"),
-        "collector_rejected": collector.rejected,
+        "collector_rejected": collector.rejected(),
         "restarts": restarts,
         "node_counters": counters,
     })

@@ -9,6 +9,7 @@
 //! and sends control sequences; the agents apply x(k+1).
 
 pub mod certify;
+pub mod collect;
 pub mod divergence;
 pub mod export;
 pub mod output;
