@@ -12,7 +12,7 @@ use ftc_params::Model;
 use ftc_rosnode::bus::Pub;
 use ftc_rosnode::runner::{self, Machine, Wiring};
 use ftc_rosnode::setup::{Mode, NodeSetup};
-use ftc_rosnode::time::{step_of, wall_ns};
+use ftc_rosnode::time::step_of;
 use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
 
@@ -56,16 +56,14 @@ impl<M: Machine<Input = AgentIn<ControlSequence>, Output = AgentOut>> Wiring<M> 
     }
 }
 
-/// What makes the agent's steps due, from its setup.
-pub fn clocking(setup: &NodeSetup) -> Clocking {
+/// What makes the agent's steps due, from its setup and (realtime on
+/// the wall clock) the time of step 0.
+pub fn clocking(setup: &NodeSetup, start_ns: u64) -> Clocking {
     match (setup.mode, setup.use_sim_time) {
         (Mode::Lockstep, _) => Clocking::Lockstep,
         (Mode::Realtime, true) => Clocking::SimTime,
         (Mode::Realtime, false) => {
-            let s = ftc_rosnode::time::Schedule::new(
-                setup.start_time_ns.unwrap_or_else(wall_ns),
-                setup.period_ms,
-            );
+            let s = ftc_rosnode::time::Schedule::new(start_ns, setup.period_ms);
             Clocking::Schedule {
                 start_ns: s.start_ns,
                 period_ns: s.period_ns,
@@ -84,21 +82,34 @@ ftc_rosnode::dim_node! {
             state: host.publisher(topics::STATE, QosClass::Step)?,
         };
         let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+        let control_sub = (i > 0)
+            .then(|| host.subscription::<ControlDelivery>(topics::CONTROL_IN, QosClass::Deliveries))
+            .transpose()?;
+        let clock_sub = clocking(&setup, 0)
+            .wants_clock(i)
+            .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
+            .transpose()?;
+        let fault_sub = host.subscription(topics::FAULT_INJECT, QosClass::Command)?;
+        // Realtime: no step before the relay has fixed step 0 (once every
+        // node is up), unless given by hand.
+        let start_sub = (setup.mode == Mode::Realtime)
+            .then(|| host.subscription::<Clock>(topics::START_TIME, QosClass::Clock))
+            .transpose()?;
+        let mut start_ns = 0;
+        if let (Some(s), false) = (&start_sub, setup.use_sim_time) {
+            let mut stop = stop.clone();
+            match runner::start_time(&mut host, s, &mut stop).await {
+                Some(t) => start_ns = t,
+                None => return Ok(()),
+            }
+        }
         let machine = AgentMachine::new(
             &setup.scenario,
             Model::new(&setup.scenario, d),
             i,
-            clocking(&setup),
+            clocking(&setup, start_ns),
             resume.as_ref(),
         );
-        let control_sub = (i > 0)
-            .then(|| host.subscription::<ControlDelivery>(topics::CONTROL_IN, QosClass::Deliveries))
-            .transpose()?;
-        let clock_sub = machine
-            .wants_clock()
-            .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
-            .transpose()?;
-        let fault_sub = host.subscription(topics::FAULT_INJECT, QosClass::Command)?;
         let sample_ns = host.sample_ns;
         let mut inputs = vec![runner::input(
             &fault_sub,

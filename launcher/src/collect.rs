@@ -197,6 +197,14 @@ impl Collector {
         })
     }
 
+    /// Whether any message of any row has come in (an agent, observer or
+    /// controller has run a step).
+    pub fn any_row(&self) -> bool {
+        self.cells.iter().any(|c| {
+            c.state.is_some() || c.output.is_some() || c.estimate.is_some() || c.trigger.is_some()
+        })
+    }
+
     /// Rows still missing.
     pub fn missing(&self) -> usize {
         self.cells.len() - self.complete

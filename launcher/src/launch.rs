@@ -22,6 +22,7 @@ use ftc_msgs::diagnostic_msgs::DiagnosticArray;
 use ftc_msgs::ftc_msgs::{
     AgentOutput, AgentState, Estimate, LinkStatsArray, StepDone, TriggerStatus,
 };
+use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_msgs::RosMsg;
 use ftc_params::{agent_namespace, ParamValue, Scenario};
 use ftc_rosnode::bus::{Pub, Sub};
@@ -144,7 +145,6 @@ pub fn graph(
     params: &[String],
     mode: Mode,
     period_ms: f64,
-    start_ns: Option<u64>,
 ) -> Vec<NodeSpec> {
     let mut common: Vec<String> = vec![
         "-p".into(),
@@ -152,9 +152,6 @@ pub fn graph(
         "-p".into(),
         format!("period_ms:={period_ms:?}"),
     ];
-    if let Some(t) = start_ns {
-        common.extend(["-p".to_string(), format!("start_time_ns:={t}")]);
-    }
     for p in params {
         common.extend(["-p".to_string(), p.clone()]);
     }
@@ -351,13 +348,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             .unwrap_or_else(|_| out.clone())
             .join("bag")
     });
-    let plan = plan(
-        &a,
-        &sc,
-        &scenario_file,
-        bag.as_deref(),
-        ftc_rosnode::time::wall_ns(),
-    )?;
+    let plan = plan(&a, &sc, &scenario_file, bag.as_deref())?;
     if a.dry_run {
         println!("{}", plan.dry_run_json());
         return Ok(ExitCode::SUCCESS);
@@ -381,7 +372,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     if let Some(f) = run.failure {
         return Err(f);
     }
-    outputs(&a, &sc, &plan, &run.collector, run_time, &nodes)
+    outputs(&a, &sc, &plan, &run, run_time, &nodes)
 }
 
 // ---------------------------------------------------------------------------
@@ -397,7 +388,9 @@ fn records(a: &LaunchArgs) -> bool {
 pub struct Plan {
     pub mode: Mode,
     pub period_ms: f64,
-    /// Realtime: the wall-clock time (ns since the Unix epoch) of step 0.
+    /// Realtime: the wall-clock time (ns since the Unix epoch) of step 0
+    /// when fixed before the launch (`-p start_time_ns:=T`); otherwise the
+    /// relay fixes it once every node is READY (`/ftc/start_time`).
     pub start_ns: Option<u64>,
     pub specs: Vec<NodeSpec>,
     /// Every node that must announce READY before step 0: the graph's, the
@@ -426,13 +419,12 @@ impl Plan {
 }
 
 /// The plan of a launch (pure): `scenario_file` canonical, `bag` the
-/// recorder's directory (None: no recorder), `now_ns` the wall clock.
+/// recorder's directory (None: no recorder).
 pub fn plan(
     a: &LaunchArgs,
     sc: &Scenario,
     scenario_file: &Path,
     bag: Option<&Path>,
-    now_ns: u64,
 ) -> Result<Plan, String> {
     let realtime = a.mode == Mode::Realtime;
     let period_ms = a.period_ms.unwrap_or(sc.sample_time * 1000.0);
@@ -447,11 +439,13 @@ pub fn plan(
     if bag.is_some() {
         waits.push(RECORDER.to_string());
     }
-    let n_nodes = graph(sc, scenario_file, &params, a.mode, period_ms, None).len();
-    // Realtime: step 0 starts once every node has had time to come up.
-    let start_ns = (realtime && !a.dry_run)
-        .then(|| now_ns + 2_000_000_000 + (100 + a.stagger_ms) * 1_000_000 * n_nodes as u64);
-    let mut specs = graph(sc, scenario_file, &params, a.mode, period_ms, start_ns);
+    // Realtime: step 0 is fixed by the relay once every node is READY,
+    // unless the user fixed it (`-p start_time_ns:=T`, in `params`).
+    let start_ns = match a.scenario.overrides().map_err(|e| e.to_string())?.get("start_time_ns") {
+        Some(ParamValue::Integer(t)) if realtime && *t > 0 => Some(*t as u64),
+        _ => None,
+    };
+    let mut specs = graph(sc, scenario_file, &params, a.mode, period_ms);
     if let Some(dir) = bag {
         specs.push(recorder_spec(
             scenario_file,
@@ -595,6 +589,8 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
 struct Launcher {
     node: Node,
     ready: Sub<StepDone>,
+    /// Realtime: the time of step 0, once the relay has fixed it.
+    start: Option<Sub<Clock>>,
     closed: Sub<StepDone>,
     stats: Sub<LinkStatsArray>,
     diag: Sub<DiagnosticArray>,
@@ -616,6 +612,14 @@ impl Launcher {
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
         let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
+        let start = match mode {
+            Mode::Realtime => Some(make_sub::<Clock>(
+                &mut node,
+                topics::START_TIME,
+                QosClass::Clock,
+            )?),
+            Mode::Lockstep => None,
+        };
         let flow = match mode {
             Mode::Realtime => None,
             Mode::Lockstep => Some(FlowControl::new(&mut node, sc.sample_time)?),
@@ -649,6 +653,7 @@ impl Launcher {
         Ok(Launcher {
             node,
             ready,
+            start,
             closed,
             stats,
             diag,
@@ -798,6 +803,7 @@ impl Nodes {
         a: &LaunchArgs,
         collector: &Collector,
         closed: Option<u64>,
+        start_ns: Option<u64>,
         finished_steps: bool,
     ) -> Option<String> {
         let mut failure = None;
@@ -830,6 +836,15 @@ impl Nodes {
                     );
                 }
                 again.args.extend(resume);
+                // Realtime: the time of step 0 the graph runs on (the
+                // relay that published it may be the one that died).
+                if let (true, Some(t)) = (self.realtime, start_ns) {
+                    if !again.args.iter().any(|x| x.starts_with("start_time_ns:=")) {
+                        again
+                            .args
+                            .extend(["-p".to_string(), format!("start_time_ns:={t}")]);
+                    }
+                }
                 match spawn(&again, &self.bins, self.logs.as_deref(), self.realtime) {
                     Ok(c) => {
                         p.child = Some(c);
@@ -929,11 +944,26 @@ struct Run<'a> {
     discovery_deadline: Instant,
     /// Realtime: the wait for the last rows after the last step has begun.
     final_wait: bool,
+    /// Realtime: the wall-clock time of step 0 (given, or as the relay
+    /// fixed it on /ftc/start_time).
+    start_ns: Option<u64>,
+    /// When step 0 started (realtime: the instant of `start_ns`).
     started: Option<Instant>,
     bar: Option<indicatif::ProgressBar>,
     /// Divergence (the rule of `ftc sim`, on the collected rows).
     watch: Watch,
     network_radius: f64,
+}
+
+/// The `Instant` of a wall-clock time (ns since the Unix epoch).
+fn instant_of_wall(t: u64) -> Instant {
+    let now = ftc_rosnode::time::wall_ns();
+    let i = Instant::now();
+    if t >= now {
+        i + Duration::from_nanos(t - now)
+    } else {
+        i.checked_sub(Duration::from_nanos(now - t)).unwrap_or(i)
+    }
 }
 
 /// The messages of one topic per agent, as one stream of (agent, message).
@@ -964,6 +994,7 @@ impl<'a> Run<'a> {
             last_progress: Instant::now(),
             discovery_deadline: Instant::now() + Duration::from_secs_f64(a.discovery_timeout),
             final_wait: false,
+            start_ns: plan.start_ns,
             started: None,
             bar: (!a.quiet).then(|| crate::progress_bar(sc.steps, "steps")),
             watch: Watch::new(sc),
@@ -976,6 +1007,10 @@ impl<'a> Run<'a> {
         let mut flow = launcher.flow.take();
         let node = &launcher.node;
         let ready = launcher.ready.stream();
+        let start = match &launcher.start {
+            Some(s) => s.stream().left_stream(),
+            None => futures::stream::pending().right_stream(),
+        };
         let closed = launcher.closed.stream();
         let stats = launcher.stats.stream();
         let diag = launcher.diag.stream();
@@ -983,7 +1018,7 @@ impl<'a> Run<'a> {
         let outputs = per_agent(&launcher.outputs);
         let ests = per_agent(&launcher.estimates);
         let trigs = per_agent(&launcher.triggers);
-        futures::pin_mut!(ready, closed, stats, diag, states, outputs, ests, trigs);
+        futures::pin_mut!(ready, start, closed, stats, diag, states, outputs, ests, trigs);
         let mut tick = tokio::time::interval(Duration::from_millis(50));
         let ctrl_c = ftc_rosnode::run::wait_for_signal();
         futures::pin_mut!(ctrl_c);
@@ -998,6 +1033,7 @@ impl<'a> Run<'a> {
             }
             tokio::select! {
                 Some(r) = ready.next() => if let Ok((d, _)) = r { self.on_ready(d) },
+                Some(r) = start.next() => if let Ok((c, _)) = r { self.on_start(c) },
                 Some(r) = closed.next() => if let Ok((d, _)) = r { self.on_closed(d) },
                 Some((i, r)) = states.next() => if let Ok((m, _)) = r { self.collector.state(i, m) },
                 Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { self.collector.output(i, m) },
@@ -1011,11 +1047,20 @@ impl<'a> Run<'a> {
         }
     }
 
-    /// Advances the run as far as it can go: step 0 once every node is up,
-    /// then as the relay closes steps (lockstep), as every row is in (an
-    /// external /clock), or with the wall clock (realtime).
+    /// Whether step 0 is fixed: lockstep and an outside /clock always
+    /// (the steps follow the graph, or that clock); realtime once the
+    /// relay has published the time of step 0.
+    fn start_known(&self) -> bool {
+        !self.plan.realtime() || self.a.use_sim_time || self.start_ns.is_some()
+    }
+
+    /// Advances the run as far as it can go: step 0 once every node is up
+    /// (realtime: and the relay has fixed its time), then as the relay
+    /// closes steps (lockstep), as every row is in (an external /clock), or
+    /// with the wall clock (realtime).
     fn advance(&mut self) {
-        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) {
+        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) && self.start_known()
+        {
             if !self.a.quiet {
                 eprintln!(
                     "all {} nodes up after {:.1} s",
@@ -1023,7 +1068,11 @@ impl<'a> Run<'a> {
                     self.t_start.elapsed().as_secs_f64()
                 );
             }
-            self.started = Some(Instant::now());
+            // Realtime: the run's time counts from step 0 on the wall clock.
+            self.started = Some(match (self.plan.realtime(), self.start_ns) {
+                (true, Some(t0)) => instant_of_wall(t0),
+                _ => Instant::now(),
+            });
             self.k = Some(0);
             self.last_progress = Instant::now();
         }
@@ -1047,7 +1096,7 @@ impl<'a> Run<'a> {
                 self.last_progress = Instant::now();
             }
         } else if realtime && !self.finished_steps {
-            let now_step = self.plan.start_ns.and_then(|t0| {
+            let now_step = self.start_ns.and_then(|t0| {
                 let now = ftc_rosnode::time::wall_ns();
                 (now >= t0).then(|| (now - t0) / (self.plan.period_ms * 1e6) as u64)
             });
@@ -1094,6 +1143,14 @@ impl<'a> Run<'a> {
         self.finished_steps && c.missing() == 0 && stats_ok && diags_ok
     }
 
+    /// The relay has fixed step 0 (a copy of the same time changes nothing).
+    fn on_start(&mut self, c: Clock) {
+        let t = c.clock.as_nanos();
+        if self.start_ns.is_none() && t > 0 {
+            self.start_ns = Some(t);
+        }
+    }
+
     fn on_ready(&mut self, d: StepDone) {
         if d.step == StepDone::READY {
             self.ready.insert(d.node);
@@ -1135,7 +1192,10 @@ impl<'a> Run<'a> {
             self.write_status(f, nodes);
         }
         let closed = self.closed;
-        if let Some(f) = nodes.check_procs(self.a, &self.collector, closed, self.finished_steps) {
+        let start = self.start_ns;
+        if let Some(f) =
+            nodes.check_procs(self.a, &self.collector, closed, start, self.finished_steps)
+        {
             self.failure = Some(f);
         }
         if let Some(f) = nodes.check_tasks(self.a, self.finished_steps)? {
@@ -1177,10 +1237,30 @@ impl<'a> Run<'a> {
     /// every node not up (so the cause is in the error).
     fn not_up(&self, logs: Option<&Path>) -> String {
         let missing: Vec<&String> = self.plan.expected.difference(&self.ready).collect();
-        let mut msg = format!(
-            "nodes not up after {} s: {missing:?}",
-            self.a.discovery_timeout
-        );
+        let mut msg = if missing.is_empty() {
+            format!(
+                "every node is up, but the relay has not fixed step 0 on {} after {} s",
+                topics::START_TIME,
+                self.a.discovery_timeout
+            )
+        } else {
+            format!(
+                "nodes not up after {} s: {missing:?}",
+                self.a.discovery_timeout
+            )
+        };
+        // The graph never started: say whether anything stepped anyway.
+        let stepped = self.collector.any_row()
+            || self.collector.diagnostics.values().any(|st| {
+                st.values
+                    .iter()
+                    .any(|kv| kv.key == "last_step" && kv.value.parse::<u64>().is_ok())
+            });
+        msg.push_str(if stepped {
+            "; some nodes had run steps"
+        } else {
+            "; stopped before step 0 (no node has run a step)"
+        });
         let Some(dir) = logs else {
             return msg;
         };
@@ -1243,10 +1323,11 @@ fn outputs(
     a: &LaunchArgs,
     sc: &Scenario,
     plan: &Plan,
-    collector: &Collector,
+    run: &Run,
     run_time: Duration,
     nodes: &Nodes,
 ) -> Result<ExitCode, String> {
+    let (collector, start_ns) = (&run.collector, run.start_ns);
     let (csv, summary) = collector.finish(sc);
     let restarts: BTreeMap<&String, u32> = nodes
         .procs
@@ -1254,7 +1335,15 @@ fn outputs(
         .filter(|p| p.restarts > 0)
         .map(|p| (&p.spec.fqn, p.restarts))
         .collect();
-    let launch = launch_json(plan, a.container, sc.steps, collector, run_time, &restarts);
+    let launch = launch_json(
+        plan,
+        a.container,
+        start_ns,
+        sc.steps,
+        collector,
+        run_time,
+        &restarts,
+    );
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
@@ -1305,6 +1394,7 @@ fn outputs(
 fn launch_json(
     plan: &Plan,
     container: bool,
+    start_ns: Option<u64>,
     steps: u64,
     collector: &Collector,
     run_time: Duration,
@@ -1338,7 +1428,7 @@ fn launch_json(
         "mode": plan.mode.name(),
         "container": container,
         "period_ms": plan.period_ms,
-        "start_time_ns": plan.start_ns,
+        "start_time_ns": start_ns,
         "nodes": plan.specs.len(),
         "steps": steps,
         "run_seconds": secs,
@@ -1363,7 +1453,7 @@ mod tests {
         a: LaunchArgs,
     }
 
-    /// The plan of `ftc launch params/paper.yaml ARGS` at wall-clock time 1000 ns.
+    /// The plan of `ftc launch params/paper.yaml ARGS`.
     fn try_plan(args: &[&str], bag: Option<&Path>) -> Result<Plan, String> {
         let repo = Path::new(env!("CARGO_MANIFEST_DIR"))
             .parent()
@@ -1374,7 +1464,7 @@ mod tests {
             .chain(args.iter().copied());
         let a = Cli::try_parse_from(words).map_err(|e| e.to_string())?.a;
         let sc = a.scenario.load().map_err(|e| e.to_string())?;
-        plan(&a, &sc, &file, bag, 1_000)
+        plan(&a, &sc, &file, bag)
     }
 
     fn relay(p: &Plan) -> &NodeSpec {
@@ -1413,14 +1503,24 @@ mod tests {
     }
 
     #[test]
-    fn realtime_step_0_leaves_every_node_time_to_come_up() {
+    fn realtime_step_0_is_fixed_once_the_graph_is_up_unless_given() {
         let p = try_plan(&["--mode", "realtime", "--stagger-ms", "0"], None).unwrap();
-        // now + 2 s + 100 ms a node.
-        let t0 = 1_000 + 2_000_000_000 + 15 * 100_000_000;
-        assert_eq!(p.start_ns, Some(t0));
-        assert!(has(relay(&p), &format!("start_time_ns:={t0}")));
+        // No start time before the launch: the relay fixes it on /ftc/start_time.
+        assert_eq!(p.start_ns, None);
+        assert!(p
+            .specs
+            .iter()
+            .all(|s| !s.args.iter().any(|x| x.starts_with("start_time_ns:="))));
         assert!(has(relay(&p), "mode:=realtime"));
         assert!(!has(relay(&p), "collector:=/ftc_launch"));
+        let t0 = 1_800_000_000_000_000_000u64;
+        let p = try_plan(
+            &["--mode", "realtime", "-p", &format!("start_time_ns:={t0}")],
+            None,
+        )
+        .unwrap();
+        assert_eq!(p.start_ns, Some(t0));
+        assert!(has(relay(&p), &format!("start_time_ns:={t0}")));
     }
 
     #[test]

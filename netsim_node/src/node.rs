@@ -57,11 +57,18 @@ fn config(setup: &NodeSetup) -> Config {
     let pace = if setup.use_sim_time {
         Pace::SimTime { realtime }
     } else if realtime {
-        let start_ns = setup.start_time_ns.unwrap_or_else(wall_ns);
-        let period_ns = Schedule::new(start_ns, setup.period_ms).period_ns;
-        Pace::Realtime {
-            start_ns,
-            period_ns,
+        let period_ns = Schedule::new(0, setup.period_ms).period_ns;
+        // Given by hand (or to a respawned relay): step 0 at that time;
+        // otherwise fixed once every node is up (`/ftc/start_time`).
+        match setup.start_time_ns {
+            Some(start_ns) => Pace::Realtime {
+                start_ns,
+                period_ns,
+            },
+            None => Pace::RealtimeOnReady {
+                period_ns,
+                margin_ns: relay::START_MARGIN_MS * 1_000_000,
+            },
         }
     } else {
         Pace::Lockstep
@@ -89,13 +96,20 @@ struct Topics {
     stats: Pub<LinkStatsArray>,
     closed: Pub<StepDone>,
     clock: Option<Pub<Clock>>,
+    /// Realtime: the wall-clock time of step 0, once fixed.
+    start: Option<Pub<Clock>>,
     /// The last deliveries, sent again if the graph stalls (a sample lost
     /// while a peer restarted); receivers drop the copies.
     last: Vec<(PacketDelivery, ControlDelivery)>,
 }
 
 impl Topics {
-    fn new(host: &mut NodeHost, followers: usize, use_sim_time: bool) -> Result<Topics, String> {
+    fn new(
+        host: &mut NodeHost,
+        followers: usize,
+        use_sim_time: bool,
+        realtime: bool,
+    ) -> Result<Topics, String> {
         let mut packets = Vec::new();
         let mut control = Vec::new();
         for i in 1..=followers {
@@ -113,6 +127,10 @@ impl Topics {
             clock: match use_sim_time {
                 true => None,
                 false => Some(host.publisher(topics::CLOCK, QosClass::Clock)?),
+            },
+            start: match realtime {
+                true => Some(host.publisher(topics::START_TIME, QosClass::Clock)?),
+                false => None,
             },
             last: Vec::new(),
         })
@@ -209,6 +227,16 @@ impl Wiring<RelayMachine> for Topics {
                 };
                 host.publish(&self.closed, m);
             }
+            Output::StartTime(t) => {
+                let clock = Time::of_step(t, 1);
+                if let Some(p) = &self.start {
+                    host.publish(p, Clock { clock });
+                }
+                host.log(
+                    log::Level::Info,
+                    &format!("every node is up: step 0 at {t} ns (wall clock)"),
+                );
+            }
             Output::Republish => {
                 for (i, (p, c)) in self.last.iter().enumerate() {
                     host.publish(&self.packets[i], p.clone());
@@ -261,7 +289,8 @@ async fn run_relay(
         .use_sim_time
         .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
         .transpose()?;
-    let wiring = Topics::new(&mut host, sc.dims.followers, setup.use_sim_time)?;
+    let realtime = setup.mode == Mode::Realtime;
+    let wiring = Topics::new(&mut host, sc.dims.followers, setup.use_sim_time, realtime)?;
     let bad = Input::Undecodable;
     let mut inputs = Vec::new();
     for (topic, s) in packets.iter().enumerate() {

@@ -38,6 +38,10 @@ use crate::{Channel, Handed, Link, Network};
 /// Lockstep: how many steps the collector may be behind the step handed over
 /// (every per-step writer keeps 64 samples: what it missed is still there).
 pub const COLLECTOR_WINDOW: u64 = 32;
+
+/// Realtime: step 0 starts this long after the relay has seen every node
+/// READY (time for `/ftc/start_time` to reach every agent).
+pub const START_MARGIN_MS: u64 = 500;
 const _: () = assert!(COLLECTOR_WINDOW < 64);
 
 /// Duplicate guards this many steps before the first step not closed are
@@ -71,6 +75,10 @@ pub enum Pace {
     Lockstep,
     /// The wall clock: step k at `start_ns + k * period_ns` (ns since the epoch).
     Realtime { start_ns: u64, period_ns: u64 },
+    /// The wall clock, step 0 not fixed yet: once every node of the graph
+    /// is up (READY), step 0 is fixed `margin_ns` later and announced
+    /// ([`Output::StartTime`], `/ftc/start_time`); then as `Realtime`.
+    RealtimeOnReady { period_ns: u64, margin_ns: u64 },
     /// Someone else's `/clock` (use_sim_time); in lockstep mode a step
     /// also waits for the previous one to close.
     SimTime { realtime: bool },
@@ -161,6 +169,9 @@ pub enum Output<P, C> {
     StepClosed { step: u64 },
     /// The graph has stalled: the last deliveries again.
     Republish,
+    /// Realtime: step 0 starts at this wall-clock time (ns since the
+    /// epoch), on `/ftc/start_time`; every agent waits for it.
+    StartTime(u64),
 }
 
 /// Refused messages by reason (`rejected:<reason>` on /diagnostics).
@@ -571,6 +582,25 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
         out.extend(closed);
     }
 
+    /// Realtime: once every node is up, step 0 is fixed (`margin_ns`
+    /// from now) and announced.
+    fn fix_start(&mut self, now_ns: u64, out: &mut Vec<Output<P, C>>) {
+        if let Pace::RealtimeOnReady {
+            period_ns,
+            margin_ns,
+        } = self.config.pace
+        {
+            if self.waiting.is_empty() {
+                let start_ns = now_ns + margin_ns;
+                self.config.pace = Pace::Realtime {
+                    start_ns,
+                    period_ns,
+                };
+                out.push(Output::StartTime(start_ns));
+            }
+        }
+    }
+
     /// Whether the next step may start now.
     fn may_start(&self, now_ns: u64) -> bool {
         let k = self.network.next_step();
@@ -584,6 +614,7 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
             Pace::Realtime { .. } => {
                 current_step(&self.config.pace, now_ns).is_some_and(|c| c >= k)
             }
+            Pace::RealtimeOnReady { .. } => false,
             Pace::Lockstep => {
                 self.waiting.is_empty()
                     && self.closed == k
@@ -669,6 +700,7 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Machine for Relay<P, C> {
             Input::SetLoss { channel, p } => self.network.set_loss(channel, p),
             Input::Tick => self.on_tick(&mut out),
         }
+        self.fix_start(now_ns, &mut out);
         self.forget_old_guards();
         self.advance(now_ns, &mut out);
         self.out.extend(out);
@@ -1300,6 +1332,45 @@ mod tests {
         let config = realtime(start, period);
         let mut r = Rig::new(&sc, config, start + 11 * period / 2);
         assert_eq!(started(&r.send(Input::Wake)), vec![5]);
+        assert_eq!(r.relay.counters().deadline_misses, 0);
+    }
+
+    #[test]
+    fn realtime_step_0_is_fixed_once_every_node_is_up() {
+        let sc = scenario(&[]);
+        let (period, margin) = (10_000_000, 500_000_000);
+        let config = Config {
+            pace: Pace::RealtimeOnReady {
+                period_ns: period,
+                margin_ns: margin,
+            },
+            expected_nodes: vec!["/recorder".into()],
+            ..Config::lockstep()
+        };
+        let mut r = Rig::new(&sc, config, 1_000);
+        assert!(r.send(Input::Wake).is_empty());
+        assert_eq!(r.relay.next_wakeup(), None, "no step before the graph is up");
+        // However long the graph takes to come up.
+        r.now = 60_000_000_000;
+        assert!(r.up().is_empty(), "the recorder is not up yet");
+        assert!(r.send(Input::Tick).is_empty());
+        r.now += 7;
+        let t0 = r.now + margin;
+        let out = r.send(Input::Ready {
+            node: "/recorder".into(),
+        });
+        assert_eq!(out, vec![Output::StartTime(t0)]);
+        assert_eq!(r.relay.next_wakeup(), Some(t0));
+        // Fixed once: a late READY changes nothing.
+        assert!(r.send(Input::Ready {
+            node: "/recorder".into()
+        })
+        .is_empty());
+        r.now = t0;
+        assert_eq!(
+            r.send(Input::Wake),
+            vec![Output::Clock(0), deliver_empty(0, 4)]
+        );
         assert_eq!(r.relay.counters().deadline_misses, 0);
     }
 

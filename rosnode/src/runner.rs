@@ -75,6 +75,56 @@ pub fn input_or<'a, M: RosMsg, I: Clone + 'a>(
         .boxed_local()
 }
 
+/// Realtime on the wall clock: when step 0 starts (ns since the epoch).
+/// `-p start_time_ns:=T` gives it (a node started by hand, or respawned by
+/// the launcher); otherwise the node, already subscribed (`start` is its
+/// subscription to `/ftc/start_time`), announces READY every diagnostics
+/// period (after `start_delay_ms`) and waits for the first sample there:
+/// the relay publishes it once every node of the graph is READY. None:
+/// stopped first. No step can run before it returns.
+pub async fn start_time(
+    host: &mut NodeHost,
+    start: &Sub<ftc_msgs::rosgraph_msgs::Clock>,
+    stop: &mut watch::Receiver<bool>,
+) -> Option<u64> {
+    if let Some(t) = host.setup.start_time_ns {
+        return Some(t);
+    }
+    if host.setup.start_delay_ms > 0 {
+        let delay = Duration::from_millis(host.setup.start_delay_ms);
+        tokio::select! {
+            _ = tokio::time::sleep(delay) => {},
+            _ = stopped(stop) => return None,
+        }
+        // Waited: `run` must not wait again.
+        host.setup.start_delay_ms = 0;
+    }
+    let mut diag = tokio::time::interval(host.setup.diagnostics_period());
+    let times = start.stream();
+    futures::pin_mut!(times);
+    host.log(
+        log::Level::Info,
+        &format!("waiting for the start time on {}", crate::topics::START_TIME),
+    );
+    loop {
+        tokio::select! {
+            Some(r) = times.next() => match r {
+                Ok((c, ())) if c.clock.as_nanos() > 0 => {
+                    let t = c.clock.as_nanos();
+                    host.log(log::Level::Info, &format!("step 0 at {t} ns (wall clock)"));
+                    return Some(t);
+                }
+                _ => host.counters.reject("undecodable"),
+            },
+            _ = diag.tick() => {
+                host.ready();
+                host.publish_diagnostics();
+            },
+            _ = stopped(stop) => return None,
+        }
+    }
+}
+
 /// Drives `machine` until its last step or `stop`, then publishes the
 /// final diagnostics and lingers (so the last samples reach their readers).
 pub async fn run<M: Machine, W: Wiring<M>>(

@@ -86,6 +86,9 @@ pub const LINK_STATS: &str = "/netsim/link_stats";
 pub const STEP_DONE: &str = "/ftc/step_done";
 pub const STEP_CLOSED: &str = "/ftc/step_closed";
 pub const READY: &str = "/ftc/ready";
+/// Realtime: the wall-clock time of step 0 (the relay fixes it once every
+/// node is READY).
+pub const START_TIME: &str = "/ftc/start_time";
 /// The relay's node (the lockstep step clock).
 pub const NETSIM: &str = "/netsim";
 pub const CLOCK: &str = "/clock";
@@ -196,6 +199,14 @@ pub const TOPICS: &[TopicSpec] = &[
         publishers: "every node",
         subscribers: "launcher, netsim",
         what: "a node is up (step = READY)",
+    },
+    TopicSpec {
+        name: START_TIME,
+        ros_type: "rosgraph_msgs/msg/Clock",
+        qos: QosClass::Clock,
+        publishers: "netsim (realtime)",
+        subscribers: "agents, launcher (realtime)",
+        what: "realtime: the wall-clock time of step 0, fixed once every node is READY",
     },
     TopicSpec {
         name: CLOCK,
