@@ -55,8 +55,14 @@ pub struct LaunchArgs {
     /// Restart a node that dies during the run.
     #[arg(long)]
     pub respawn: bool,
+    /// How nodes share processes: node (one process per node, as `ros2
+    /// launch` starts them), agent (one process per agent with its agent,
+    /// observer and controller on one DDS participant; the relay, the
+    /// recorder and the collector each in their own).
+    #[arg(long, value_enum, default_value_t = Grouping::Node)]
+    pub group: Grouping,
     /// Run every node in this process on one shared DDS participant.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "group")]
     pub container: bool,
     /// Seconds to wait for every node to come up.
     #[arg(long, default_value_t = 60.0)]
@@ -100,6 +106,15 @@ pub struct LaunchArgs {
     pub plot: bool,
 }
 
+/// `--group`: which nodes share a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Grouping {
+    /// One process per node.
+    Node,
+    /// One process per agent (agent, observer, controller).
+    Agent,
+}
+
 /// `--mode`: the names of [`Mode`], parsed into it.
 fn mode_parser() -> impl TypedValueParser<Value = Mode> {
     PossibleValuesParser::new([Mode::Lockstep.name(), Mode::Realtime.name()]).map(|s| {
@@ -122,6 +137,8 @@ const RECORDER: &str = "/recorder";
 pub struct NodeSpec {
     pub role: Role,
     pub fqn: String,
+    /// The agent the node belongs to (None: the relay, the recorder).
+    pub agent: Option<usize>,
     pub args: Vec<String>,
 }
 
@@ -175,7 +192,12 @@ pub fn graph(
             None => format!("/{}", role.default_name()),
         };
         args.extend(common.iter().cloned());
-        NodeSpec { role, fqn, args }
+        NodeSpec {
+            role,
+            fqn,
+            agent,
+            args,
+        }
     };
     out.push(mk(Role::Netsim, None));
     for i in 0..sc.dims.agents() {
@@ -188,7 +210,29 @@ pub fn graph(
     out
 }
 
-fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
+/// The role a node binary runs (`agent_node` -> agent, ...).
+pub fn role_of_binary(b: &str) -> Option<Role> {
+    [
+        Role::Agent,
+        Role::Observer,
+        Role::Controller,
+        Role::Netsim,
+        Role::Recorder,
+    ]
+    .into_iter()
+    .find(|r| {
+        NodeSpec {
+            role: *r,
+            fqn: String::new(),
+            agent: None,
+            args: Vec::new(),
+        }
+        .binary()
+            == b
+    })
+}
+
+pub fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
     match role {
         Role::Agent => agent_node::node::run,
         Role::Observer => observer_node::node::run,
@@ -209,13 +253,89 @@ fn bin_dir() -> Result<PathBuf, String> {
     Ok(dir.to_path_buf())
 }
 
+/// One process the launcher starts: a node in its own binary, or
+/// (`--group agent`) an agent's nodes in `ftc host`.
+#[derive(Debug, Clone)]
+pub struct ProcSpec {
+    /// Its log file is `logs/<name>.log`: the node's name with dots
+    /// (`follower_1.agent`), or the agent's (`follower_1`).
+    pub name: String,
+    pub nodes: Vec<NodeSpec>,
+}
+
+impl ProcSpec {
+    /// The program (in the binaries' directory) and its arguments.
+    pub fn command(&self) -> (&'static str, Vec<String>) {
+        match self.nodes.as_slice() {
+            [one] => (one.binary(), one.args.clone()),
+            many => {
+                let mut args = vec!["host".to_string()];
+                for n in many {
+                    args.extend([crate::host::NODE.to_string(), n.binary().to_string()]);
+                    args.extend(n.args.iter().cloned());
+                }
+                ("ftc", args)
+            }
+        }
+    }
+
+    fn fqns(&self) -> Vec<&str> {
+        self.nodes.iter().map(|n| n.fqn.as_str()).collect()
+    }
+
+    fn has(&self, role: Role) -> bool {
+        self.nodes.iter().any(|n| n.role == role)
+    }
+}
+
+/// A node's log name: its full name with dots (`follower_1.agent`).
+fn log_name(fqn: &str) -> String {
+    fqn.trim_start_matches('/').replace('/', ".")
+}
+
+/// The processes of a launch: every node but the `--external` ones, alone
+/// (`--group node`) or with the other nodes of its agent (`--group agent`).
+pub fn processes(specs: &[NodeSpec], group: Grouping, external: &[String]) -> Vec<ProcSpec> {
+    let mut out: Vec<(Option<usize>, ProcSpec)> = Vec::new();
+    for s in specs.iter().filter(|s| !external.contains(&s.fqn)) {
+        let key = match group {
+            Grouping::Agent => s.agent,
+            Grouping::Node => None,
+        };
+        if let Some(p) = key.and_then(|i| out.iter_mut().find(|(k, _)| *k == Some(i))) {
+            p.1.nodes.push(s.clone());
+            continue;
+        }
+        let name = match key {
+            Some(i) => ftc_params::agent_name(i),
+            None => log_name(&s.fqn),
+        };
+        out.push((
+            key,
+            ProcSpec {
+                name,
+                nodes: vec![s.clone()],
+            },
+        ));
+    }
+    out.into_iter()
+        .map(|(_, mut p)| {
+            if let [one] = p.nodes.as_slice() {
+                p.name = log_name(&one.fqn);
+            }
+            p
+        })
+        .collect()
+}
+
 fn spawn(
-    spec: &NodeSpec,
+    spec: &ProcSpec,
     bins: &Path,
     logs: Option<&Path>,
     realtime: bool,
 ) -> Result<Child, String> {
-    let path = bins.join(spec.binary());
+    let (program, args) = spec.command();
+    let path = bins.join(program);
     if !path.exists() {
         return Err(format!(
             "node binary {} not found (build it: cargo build --release --workspace)",
@@ -223,23 +343,22 @@ fn spawn(
         ));
     }
     let mut cmd = Command::new(&path);
-    cmd.args(&spec.args)
+    cmd.args(&args)
         .stdin(std::process::Stdio::null())
         .kill_on_drop(true);
     if let Some(dir) = logs {
-        let name = spec.fqn.trim_start_matches('/').replace('/', ".");
         let f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
-            .open(dir.join(format!("{name}.log")))
-            .map_err(|e| format!("cannot open the log of {}: {e}", spec.fqn))?;
+            .open(dir.join(format!("{}.log", spec.name)))
+            .map_err(|e| format!("cannot open the log of {}: {e}", spec.name))?;
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
         cmd.stdout(f).stderr(f2);
     }
-    let nice = match (realtime, spec.role) {
+    let nice = match (realtime, spec.has(Role::Recorder)) {
         (false, _) => None,
-        (true, Role::Recorder) => Some(RECORDER_NICE),
-        (true, _) => Some(CONTROL_NICE),
+        (true, true) => Some(RECORDER_NICE),
+        (true, false) => Some(CONTROL_NICE),
     };
     if let Some(n) = nice {
         // SAFETY: runs in the child between fork and exec; setpriority(2)
@@ -441,7 +560,12 @@ pub fn plan(
     }
     // Realtime: step 0 is fixed by the relay once every node is READY,
     // unless the user fixed it (`-p start_time_ns:=T`, in `params`).
-    let start_ns = match a.scenario.overrides().map_err(|e| e.to_string())?.get("start_time_ns") {
+    let start_ns = match a
+        .scenario
+        .overrides()
+        .map_err(|e| e.to_string())?
+        .get("start_time_ns")
+    {
         Some(ParamValue::Integer(t)) if realtime && *t > 0 => Some(*t as u64),
         _ => None,
     };
@@ -516,6 +640,7 @@ fn recorder_spec(
     NodeSpec {
         role: Role::Recorder,
         fqn: RECORDER.to_string(),
+        agent: None,
         args,
     }
 }
@@ -567,10 +692,11 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
         eprintln!(
             "launched {} nodes ({}, {} mode{}) in domain {}",
             plan.specs.len(),
-            if a.container {
-                "one process"
-            } else {
-                "one process each"
+            match (a.container, a.group) {
+                (true, _) => "one process".to_string(),
+                (false, Grouping::Node) => "one process each".to_string(),
+                (false, Grouping::Agent) =>
+                    format!("{} processes: one per agent", nodes.procs.len()),
             },
             plan.mode.name(),
             if plan.realtime() {
@@ -713,8 +839,7 @@ impl FlowControl {
 
 /// One node started as a child process.
 struct Proc {
-    spec: NodeSpec,
-    agent: Option<usize>,
+    spec: ProcSpec,
     child: Option<Child>,
     restarts: u32,
     exit: Option<std::process::ExitStatus>,
@@ -766,22 +891,20 @@ impl Nodes {
             logs,
             realtime: plan.realtime(),
         };
-        for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
-            if a.container {
+        if a.container {
+            for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
                 let task = start_task(s, &nodes.ctx, &nodes.stop_rx)?;
                 nodes.tasks.push((s.clone(), task));
-                continue;
             }
+            return Ok(nodes);
+        }
+        for p in processes(&plan.specs, a.group, &a.external) {
             if a.stagger_ms > 0 && !nodes.procs.is_empty() {
                 tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
             }
-            let child = spawn(s, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
-            let agent = NodeSetup::from_args(s.role, s.args.clone())
-                .ok()
-                .and_then(|x| x.agent);
+            let child = spawn(&p, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
             nodes.procs.push(Proc {
-                spec: s.clone(),
-                agent,
+                spec: p,
                 child: Some(child),
                 restarts: 0,
                 exit: None,
@@ -819,30 +942,33 @@ impl Nodes {
             let early = !finished_steps || !status.success();
             if early && a.respawn && !finished_steps {
                 p.restarts += 1;
+                let fqns = p.spec.fqns().join(", ");
                 if !a.quiet {
                     eprintln!(
-                        "{} exited ({status}); restarting it (restart {})",
-                        p.spec.fqn, p.restarts
+                        "{fqns} exited ({status}); restarting it (restart {})",
+                        p.restarts
                     );
                 }
-                // Continue exactly where the dead process stopped.
+                // Continue exactly where the dead process stopped: every
+                // node of it (an agent's three with --group agent).
                 let mut again = p.spec.clone();
-                let resume = collector.resume_args(p.spec.role, p.agent, closed);
-                if !a.quiet && !resume.is_empty() {
-                    eprintln!(
-                        "{} resumes after step {}",
-                        p.spec.fqn,
-                        resume[1].split(":=").nth(1).unwrap_or("?")
-                    );
-                }
-                again.args.extend(resume);
-                // Realtime: the time of step 0 the graph runs on (the
-                // relay that published it may be the one that died).
-                if let (true, Some(t)) = (self.realtime, start_ns) {
-                    if !again.args.iter().any(|x| x.starts_with("start_time_ns:=")) {
-                        again
-                            .args
-                            .extend(["-p".to_string(), format!("start_time_ns:={t}")]);
+                for n in &mut again.nodes {
+                    let resume = collector.resume_args(n.role, n.agent, closed);
+                    if !a.quiet && !resume.is_empty() {
+                        eprintln!(
+                            "{} resumes after step {}",
+                            n.fqn,
+                            resume[1].split(":=").nth(1).unwrap_or("?")
+                        );
+                    }
+                    n.args.extend(resume);
+                    // Realtime: the time of step 0 the graph runs on (the
+                    // relay that published it may be the one that died).
+                    if let (true, Some(t)) = (self.realtime, start_ns) {
+                        if !n.args.iter().any(|x| x.starts_with("start_time_ns:=")) {
+                            n.args
+                                .extend(["-p".to_string(), format!("start_time_ns:={t}")]);
+                        }
                     }
                 }
                 match spawn(&again, &self.bins, self.logs.as_deref(), self.realtime) {
@@ -853,7 +979,7 @@ impl Nodes {
                     Err(e) => failure = Some(e),
                 }
             } else if early && !status.success() {
-                failure = Some(format!("{} failed ({status})", p.spec.fqn));
+                failure = Some(format!("{} failed ({status})", p.spec.fqns().join(", ")));
             }
         }
         failure
@@ -894,7 +1020,7 @@ impl Nodes {
     async fn shutdown(&mut self) {
         let _ = self.stop_tx.send(true);
         for last in [false, true] {
-            let batch = |p: &Proc| (p.spec.role == Role::Recorder) == last;
+            let batch = |p: &Proc| p.spec.has(Role::Recorder) == last;
             for p in self.procs.iter().filter(|p| batch(p)) {
                 if let Some(c) = &p.child {
                     signal(c, SIGINT);
@@ -1059,8 +1185,7 @@ impl<'a> Run<'a> {
     /// closes steps (lockstep), as every row is in (an external /clock), or
     /// with the wall clock (realtime).
     fn advance(&mut self) {
-        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) && self.start_known()
-        {
+        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) && self.start_known() {
             if !self.a.quiet {
                 eprintln!(
                     "all {} nodes up after {:.1} s",
@@ -1202,7 +1327,7 @@ impl<'a> Run<'a> {
             self.failure = Some(f);
         }
         if self.k.is_none() && Instant::now() > self.discovery_deadline {
-            self.failure = Some(self.not_up(nodes.logs.as_deref()));
+            self.failure = Some(self.not_up(nodes));
         }
         self.check_timeouts();
         Ok(())
@@ -1213,10 +1338,8 @@ impl<'a> Run<'a> {
         let pids: BTreeMap<String, u32> = nodes
             .procs
             .iter()
-            .filter_map(|p| {
-                let id = p.child.as_ref().and_then(|c| c.id())?;
-                Some((p.spec.fqn.clone(), id))
-            })
+            .filter_map(|p| Some((p, p.child.as_ref().and_then(|c| c.id())?)))
+            .flat_map(|(p, id)| p.spec.nodes.iter().map(move |n| (n.fqn.clone(), id)))
             .collect();
         let st = serde_json::json!({
             "ready": self.ready.len(),
@@ -1235,7 +1358,7 @@ impl<'a> Run<'a> {
 
     /// The error of a discovery timeout, with the last lines of the log of
     /// every node not up (so the cause is in the error).
-    fn not_up(&self, logs: Option<&Path>) -> String {
+    fn not_up(&self, nodes: &Nodes) -> String {
         let missing: Vec<&String> = self.plan.expected.difference(&self.ready).collect();
         let mut msg = if missing.is_empty() {
             format!(
@@ -1261,11 +1384,16 @@ impl<'a> Run<'a> {
         } else {
             "; stopped before step 0 (no node has run a step)"
         });
-        let Some(dir) = logs else {
+        let Some(dir) = nodes.logs.as_deref() else {
             return msg;
         };
         for fqn in &missing {
-            let name = fqn.trim_start_matches('/').replace('/', ".");
+            // The log of the process the node runs in.
+            let name = nodes
+                .procs
+                .iter()
+                .find(|p| p.spec.nodes.iter().any(|n| &&n.fqn == fqn))
+                .map_or_else(|| log_name(fqn), |p| p.spec.name.clone());
             if let Ok(text) = std::fs::read_to_string(dir.join(format!("{name}.log"))) {
                 let lines: Vec<&str> = text
                     .lines()
@@ -1333,11 +1461,16 @@ fn outputs(
         .procs
         .iter()
         .filter(|p| p.restarts > 0)
-        .map(|p| (&p.spec.fqn, p.restarts))
+        .flat_map(|p| p.spec.nodes.iter().map(|n| (&n.fqn, p.restarts)))
         .collect();
+    let group = match (a.container, a.group) {
+        (true, _) => "container",
+        (false, Grouping::Node) => "node",
+        (false, Grouping::Agent) => "agent",
+    };
     let launch = launch_json(
         plan,
-        a.container,
+        (group, nodes.procs.len()),
         start_ns,
         sc.steps,
         collector,
@@ -1393,7 +1526,7 @@ fn outputs(
 /// every node's counters.
 fn launch_json(
     plan: &Plan,
-    container: bool,
+    (group, processes): (&str, usize),
     start_ns: Option<u64>,
     steps: u64,
     collector: &Collector,
@@ -1426,7 +1559,9 @@ fn launch_json(
     let secs = run_time.as_secs_f64();
     serde_json::json!({
         "mode": plan.mode.name(),
-        "container": container,
+        "container": group == "container",
+        "group": group,
+        "processes": processes,
         "period_ms": plan.period_ms,
         "start_time_ns": start_ns,
         "nodes": plan.specs.len(),

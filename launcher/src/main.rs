@@ -5,6 +5,7 @@
 mod bench;
 mod collect;
 mod export_bag;
+mod host;
 mod launch;
 mod plot;
 mod report;
@@ -39,6 +40,8 @@ enum Cmd {
     BenchDds(bench::DdsBenchArgs),
     /// Run the scenario as a ROS 2 graph over DDS (every node its own process).
     Launch(launch::LaunchArgs),
+    /// Run several suite nodes in one process on one DDS participant (`--node BINARY ARGS`, repeated).
+    Host(host::HostArgs),
     /// The closed loop against packet loss (Bernoulli and bursts), over seeds.
     Sweep(sweep::SweepArgs),
     /// Print the table of topics (name, type, QoS, publishers, subscribers).
@@ -370,6 +373,7 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => bench::run(a),
         Cmd::Check(a) => cmd_check(a),
         Cmd::Launch(a) => launch::run(a),
+        Cmd::Host(a) => host::run(a),
         Cmd::Sweep(a) => sweep::run(a),
         Cmd::BenchDds(a) => bench::run_dds(a),
         Cmd::Topics => {

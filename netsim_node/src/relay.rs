@@ -1349,7 +1349,11 @@ mod tests {
         };
         let mut r = Rig::new(&sc, config, 1_000);
         assert!(r.send(Input::Wake).is_empty());
-        assert_eq!(r.relay.next_wakeup(), None, "no step before the graph is up");
+        assert_eq!(
+            r.relay.next_wakeup(),
+            None,
+            "no step before the graph is up"
+        );
         // However long the graph takes to come up.
         r.now = 60_000_000_000;
         assert!(r.up().is_empty(), "the recorder is not up yet");
@@ -1362,10 +1366,11 @@ mod tests {
         assert_eq!(out, vec![Output::StartTime(t0)]);
         assert_eq!(r.relay.next_wakeup(), Some(t0));
         // Fixed once: a late READY changes nothing.
-        assert!(r.send(Input::Ready {
-            node: "/recorder".into()
-        })
-        .is_empty());
+        assert!(r
+            .send(Input::Ready {
+                node: "/recorder".into()
+            })
+            .is_empty());
         r.now = t0;
         assert_eq!(
             r.send(Input::Wake),

@@ -280,7 +280,7 @@ fn subscribe_suite_topics(
     for name in wanted.clone() {
         if let Some((ros_type, qos)) = suite_topic(&name) {
             // In a container the suite's messages come through the bus.
-            let via_bus = if ftc_rosnode::bus::enabled() {
+            let via_bus = if ftc_rosnode::bus::enabled_for(&name) {
                 bus_stream(&name, &ros_type)
             } else {
                 None

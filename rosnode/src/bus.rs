@@ -9,7 +9,11 @@
 //! not supported in a container.
 //!
 //! Off unless [`enable`] is called (by the container, before it starts the
-//! nodes).
+//! nodes), or [`enable_only`] (a process that hosts some nodes of the
+//! graph, `ftc host`: `ftc launch --group agent`): then the bus carries only
+//! the topics whose every publisher is in the process (an agent's `output`
+//! to its observer, ...), and every message on them also goes out on DDS;
+//! every other topic is DDS only.
 
 use std::any::{Any, TypeId};
 use std::collections::{HashMap, VecDeque};
@@ -36,6 +40,8 @@ struct Bus {
     /// Publish on DDS even without a reader outside the participant (a
     /// recorder in the same process reads DDS).
     dds_always: bool,
+    /// Only these topics (full names) go through the bus; None: all.
+    only: Option<std::collections::BTreeSet<String>>,
 }
 
 static BUS: OnceLock<Bus> = OnceLock::new();
@@ -46,6 +52,18 @@ static BUS: OnceLock<Bus> = OnceLock::new();
 pub fn enable(dds_always: bool) {
     let _ = BUS.set(Bus {
         dds_always,
+        ..Bus::default()
+    });
+}
+
+/// Turns the intra-process transport on for `topics` only (full names:
+/// topics every publisher of which is in this process). Their messages
+/// also go out on DDS, always: the readers of the rest of the graph are in
+/// other processes.
+pub fn enable_only(topics: impl IntoIterator<Item = String>) {
+    let _ = BUS.set(Bus {
+        dds_always: true,
+        only: Some(topics.into_iter().collect()),
         ..Bus::default()
     });
 }
@@ -96,10 +114,17 @@ pub fn enabled() -> bool {
     BUS.get().is_some()
 }
 
+/// Whether the bus is on for topic `name` (all topics in a container;
+/// in a process hosting part of the graph, those of [`enable_only`]).
+pub fn enabled_for(name: &str) -> bool {
+    BUS.get()
+        .is_some_and(|b| b.only.as_ref().is_none_or(|t| t.contains(name)))
+}
+
 /// Whether a topic of this QoS goes through the bus when it is on: inputs
 /// users give from outside (commands) stay on DDS.
-fn local(qos: QosClass) -> bool {
-    enabled() && qos != QosClass::Command
+fn local(name: &str, qos: QosClass) -> bool {
+    enabled_for(name) && qos != QosClass::Command
 }
 
 fn channel<M: RosMsg>(name: &str, depth: usize) -> Arc<Mutex<Channel<M>>> {
@@ -138,7 +163,7 @@ pub struct Pub<M: RosMsg> {
 
 impl<M: RosMsg> Pub<M> {
     pub fn new(dds: Publisher<M>, name: &str, qos: QosClass) -> Pub<M> {
-        let local = local(qos).then(|| channel::<M>(name, depth(qos)));
+        let local = local(name, qos).then(|| channel::<M>(name, depth(qos)));
         let dds = Arc::new(dds);
         crate::run::register_writer(Arc::new(Writer {
             dds: dds.clone(),
@@ -208,7 +233,7 @@ impl<M: RosMsg> Sub<M> {
         name: &str,
         qos: QosClass,
     ) -> Result<Sub<M>, String> {
-        if local(qos) {
+        if local(name, qos) {
             let ch = channel::<M>(name, depth(qos));
             let (tx, rx) = mpsc::unbounded_channel();
             let mut c = ch.lock().expect("channel lock");

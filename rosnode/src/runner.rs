@@ -104,7 +104,10 @@ pub async fn start_time(
     futures::pin_mut!(times);
     host.log(
         log::Level::Info,
-        &format!("waiting for the start time on {}", crate::topics::START_TIME),
+        &format!(
+            "waiting for the start time on {}",
+            crate::topics::START_TIME
+        ),
     );
     loop {
         tokio::select! {
