@@ -1,0 +1,168 @@
+//! How `ftc launch` groups nodes into processes (issue 11): `--group node`
+//! (one process per node), `--group agent` (one process per agent: its
+//! agent, observer and controller on one DDS participant) and
+//! `--container` (every node in the launcher's process) run the same graph:
+//! the same nodes as ROS 2 sees them, and in lockstep the same run as
+//! `ftc sim`, byte for byte. With `--group agent` a killed agent process
+//! comes back with its three nodes, which resume exactly.
+
+use std::time::{Duration, Instant};
+
+use ftc_tests::{
+    assert_launched, assert_same_run, domain, json, kill9, launch, launch_cmd, sim, spawn_launch,
+    status_when_closed, temp_dir,
+};
+
+/// The three groupings, as `ftc launch` arguments.
+const GROUPINGS: [(&str, &[&str]); 3] = [
+    ("node", &["--group", "node"]),
+    ("agent", &["--group", "agent"]),
+    ("container", &["--container"]),
+];
+
+#[test]
+fn lockstep_is_sim_byte_for_byte_in_every_grouping() {
+    let t = temp_dir("group-lockstep");
+    let steps = ["--steps", "200"];
+    sim("paper_tuned", &t.join("sim"), &steps);
+    for (name, args) in GROUPINGS {
+        let mut all = vec!["--mode", "lockstep"];
+        all.extend(args);
+        all.extend(steps);
+        let o = launch("paper_tuned", &t.join(name), &all);
+        assert_launched(&o);
+        assert_same_run(&t.join("sim"), &t.join(name));
+        let l = json(&t.join(name).join("launch.json"));
+        assert_eq!(l["group"], name, "{l}");
+    }
+    // 15 nodes and the recorder: 16 processes, or one per agent (5), the
+    // relay and the recorder; the container's are the launcher's own.
+    let procs = |g: &str| json(&t.join(g).join("launch.json"))["processes"].clone();
+    assert_eq!(procs("node"), 16);
+    assert_eq!(procs("agent"), 7);
+    assert_eq!(procs("container"), 0);
+}
+
+/// The full names of the graph's nodes (`ftc launch --dry-run`) and the
+/// launcher's own.
+fn graph_fqns() -> Vec<String> {
+    let d = domain();
+    let o = launch_cmd(&d, "paper", &["--mode", "realtime", "--dry-run"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let mut names: Vec<String> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n["fqn"].as_str().unwrap().to_string())
+        .collect();
+    names.push("/ftc_launch".into());
+    names.sort();
+    names
+}
+
+/// What rclpy's graph API (`ros2 node list`) shows during a realtime run,
+/// in each grouping: the same nodes, with the same names and namespaces.
+#[test]
+fn ros2_sees_the_same_nodes_in_every_grouping() {
+    let expect = graph_fqns();
+    let t = temp_dir("group-names");
+    let mut seen = Vec::new();
+    for (name, args) in GROUPINGS {
+        let d = domain();
+        let status = t.join(format!("{name}.status.json"));
+        let mut all = vec!["--mode", "realtime", "--steps", "3000", "-q", "--no-record"];
+        all.extend(args);
+        let mut run = launch_cmd(&d, "paper", &all)
+            .arg("--status-file")
+            .arg(&status)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(t.join(format!("{name}.stderr"))).unwrap())
+            .spawn()
+            .unwrap();
+        // Once every node is READY.
+        let deadline = Instant::now() + Duration::from_secs(90);
+        loop {
+            assert!(Instant::now() < deadline, "{name}: the graph did not come up");
+            let st = std::fs::read_to_string(&status)
+                .ok()
+                .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
+            if st.is_some_and(|s| s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let o = std::process::Command::new(ftc_tests::ros_python())
+            .arg(ftc_tests::repo().join("tests/python/node_names.py"))
+            .args(["--expect", &expect.join(","), "--timeout", "40"])
+            .envs(ftc_tests::ros_env())
+            .env("ROS_DOMAIN_ID", d.id.to_string())
+            .output()
+            .unwrap();
+        let _ = std::process::Command::new("kill")
+            .args(["-INT", &run.id().to_string()])
+            .status();
+        let _ = run.wait();
+        assert!(
+            o.status.success(),
+            "{name}: rclpy did not see every node: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let names: Vec<String> = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(names, expect, "{name}: the nodes rclpy sees");
+        seen.push(names);
+    }
+    assert!(seen.windows(2).all(|w| w[0] == w[1]));
+}
+
+/// `--group agent --respawn`: killing the process of follower 3 (its
+/// agent, observer and controller) brings back all three; each resumes
+/// exactly, so the run is still `ftc sim`'s byte for byte.
+#[test]
+fn a_killed_agent_process_brings_back_its_three_nodes_exactly() {
+    let t = temp_dir("group-respawn");
+    let steps = "400";
+    sim("paper", &t.join("sim"), &["--steps", steps]);
+    let d = domain();
+    let status = t.join("status.json");
+    let out = t.join("dds");
+    let run = spawn_launch(
+        &d,
+        "paper",
+        &[
+            "--mode",
+            "lockstep",
+            "--group",
+            "agent",
+            "--respawn",
+            "-q",
+            "--steps",
+            steps,
+        ],
+        &out,
+        &status,
+    );
+    let st = status_when_closed(&status, 150);
+    let nodes = [
+        "/follower_3/agent",
+        "/follower_3/observer",
+        "/follower_3/controller",
+    ];
+    let pid = st["pids"][nodes[0]].as_u64().unwrap();
+    for n in nodes {
+        assert_eq!(st["pids"][n].as_u64(), Some(pid), "one process: {st}");
+    }
+    assert_ne!(st["pids"]["/follower_2/agent"].as_u64(), Some(pid));
+    kill9(pid);
+    let o = run.wait_with_output().unwrap();
+    assert_launched(&o);
+    let l = json(&out.join("launch.json"));
+    for n in nodes {
+        assert_eq!(l["restarts"][n], 1, "{n}: {l}");
+    }
+    assert_eq!(l["restarts"].as_object().unwrap().len(), 3, "{l}");
+    assert_same_run(&t.join("sim"), &out);
+}

@@ -1,0 +1,127 @@
+//! Realtime step 0 (issue 11): fixed only once every node of the graph is
+//! READY (the relay publishes it on /ftc/start_time, the agents wait for
+//! it), so a graph that does not come up fails before step 0 with the
+//! missing nodes named and nothing stepped; `-p start_time_ns:=T` fixes it
+//! by hand; launch.json's run_seconds measures steps 0..end.
+
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use ftc_tests::{assert_launched, json, launch, read, temp_dir};
+
+/// A node that never appears (`--external`, nobody runs it): the launch
+/// fails at the discovery timeout, naming it, before any step.
+#[test]
+fn a_graph_that_does_not_come_up_fails_before_step_0() {
+    let t = temp_dir("start-missing");
+    let out = t.join("run");
+    let o = launch(
+        "paper",
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "10",
+            "--external",
+            "/follower_2/controller",
+            "--discovery-timeout",
+            "8",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "the launch should fail: {err}");
+    assert!(
+        err.contains("nodes not up after 8 s: [\"/follower_2/controller\"]"),
+        "{err}"
+    );
+    assert!(
+        err.contains("stopped before step 0 (no node has run a step)"),
+        "{err}"
+    );
+    assert!(!out.join("trajectory.csv").exists());
+    // Every agent was up and waited; none was given a start time.
+    for a in ["leader", "follower_1", "follower_2", "follower_3", "follower_4"] {
+        let log = read(&out.join("logs").join(format!("{a}.agent.log")));
+        assert!(log.contains("waiting for the start time"), "{a}: {log}");
+        assert!(!log.contains("step 0 at"), "{a}: {log}");
+    }
+    let relay = read(&out.join("logs/netsim.log"));
+    assert!(!relay.contains("every node is up"), "{relay}");
+}
+
+/// A realtime run: every agent starts at the time the relay fixed (the
+/// one in launch.json), and run_seconds is about steps x period.
+#[test]
+fn realtime_step_0_is_the_relays_and_run_seconds_measure_the_steps() {
+    let t = temp_dir("start-rt");
+    let out = t.join("run");
+    let o = launch(
+        "paper",
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "10",
+            "--steps",
+            "300",
+            "--group",
+            "agent",
+        ],
+    );
+    assert_launched(&o);
+    let l = json(&out.join("launch.json"));
+    let t0 = l["start_time_ns"].as_u64().expect("start_time_ns");
+    // The agents' processes (--group agent) log each node's start.
+    for a in ["leader", "follower_1", "follower_4"] {
+        let log = read(&out.join("logs").join(format!("{a}.log")));
+        assert!(
+            log.contains(&format!("[/{a}/agent] step 0 at {t0} ns")),
+            "{a}: {log}"
+        );
+    }
+    let relay = read(&out.join("logs/netsim.log"));
+    assert!(relay.contains(&format!("step 0 at {t0} ns")), "{relay}");
+    let secs = l["run_seconds"].as_f64().unwrap();
+    let nominal = 300.0 * 0.010;
+    assert!(
+        secs >= 0.8 * nominal && secs <= 3.0 * nominal,
+        "run_seconds {secs} for 300 steps of 10 ms: {l}"
+    );
+    let rate = l["steps_per_second"].as_f64().unwrap();
+    assert!((rate - 300.0 / secs).abs() < 1e-6 * rate, "{l}");
+}
+
+/// `-p start_time_ns:=T` (as for a node started by hand): every node
+/// starts at T, the relay does not fix another.
+#[test]
+fn a_start_time_given_by_hand_is_kept() {
+    let t = temp_dir("start-given");
+    let out = t.join("run");
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    let t0 = now + 12_000_000_000;
+    let o = launch(
+        "paper",
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "10",
+            "--steps",
+            "100",
+            "-p",
+            &format!("start_time_ns:={t0}"),
+        ],
+    );
+    assert_launched(&o);
+    let l = json(&out.join("launch.json"));
+    assert_eq!(l["start_time_ns"].as_u64(), Some(t0), "{l}");
+    let relay = read(&out.join("logs/netsim.log"));
+    assert!(!relay.contains("every node is up"), "{relay}");
+    let secs = l["run_seconds"].as_f64().unwrap();
+    assert!((0.8..=3.0).contains(&secs), "run_seconds {secs}: {l}");
+}
