@@ -8,7 +8,9 @@ The same nodes, names, namespaces and parameters as `ftc launch`
 followers. In lockstep mode the relay is the step clock, so no launcher
 process is needed; `ftc launch` adds the collector that writes
 trajectory.csv and summary.json, and exact resume of respawned nodes
-(a node respawned by launch_ros starts afresh).
+(a node respawned by launch_ros starts afresh). In realtime mode the relay
+fixes step 0 once every node is READY and publishes it on /ftc/start_time;
+the agents wait for it.
 
 This file cannot be run on machines without a ROS 2 install (PyPI has no
 ros2launch); it is kept in step with `ftc launch` by tests/tests/launch_file.rs.

@@ -1,8 +1,10 @@
 //! `ftc launch`: the whole graph on DDS. Starts every node (its own
-//! process, or with `--container` all on one shared participant in this
+//! process; with `--group agent` an agent's nodes in one process, `ftc
+//! host`; with `--container` all on one shared participant in this
 //! process), waits for discovery, runs the steps (lockstep: advances
 //! /clock when every node has finished the step; realtime: each node on
-//! its own wall-clock timer), collects what the nodes publish, shuts down
+//! its own wall-clock timer from the step 0 the relay fixes once every
+//! node is up), collects what the nodes publish, shuts down
 //! cleanly, and writes `trajectory.csv`, `summary.json` and `launch.json`.
 //!
 //! One function a phase: [`plan`] (pure: every node and its arguments,

@@ -38,7 +38,7 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// Benchmark the graph over DDS: lockstep steps/s (processes, container), relay latency.
     BenchDds(bench::DdsBenchArgs),
-    /// Run the scenario as a ROS 2 graph over DDS (every node its own process).
+    /// Run the scenario as a ROS 2 graph over DDS (a process per node or per agent, or one container).
     Launch(launch::LaunchArgs),
     /// Run several suite nodes in one process on one DDS participant (`--node BINARY ARGS`, repeated).
     Host(host::HostArgs),

@@ -85,7 +85,10 @@ fn ros2_sees_the_same_nodes_in_every_grouping() {
         // Once every node is READY.
         let deadline = Instant::now() + Duration::from_secs(90);
         loop {
-            assert!(Instant::now() < deadline, "{name}: the graph did not come up");
+            assert!(
+                Instant::now() < deadline,
+                "{name}: the graph did not come up"
+            );
             let st = std::fs::read_to_string(&status)
                 .ok()
                 .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());

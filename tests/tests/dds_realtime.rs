@@ -86,6 +86,9 @@ fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
         );
     };
     assert_eq!(l["rejected_messages"], 0, "{l}");
+    // run_seconds counts steps 0..end: about 300 periods of 10 ms.
+    let secs = l["run_seconds"].as_f64().unwrap();
+    assert!((2.4..=9.0).contains(&secs), "run_seconds {secs}: {l}");
     let a: serde_json::Value = json(&t.join("rt/summary.json"));
     let b: serde_json::Value = json(&t.join("sim/summary.json"));
     let f = |v: &serde_json::Value, k: &str| v["overall"][k].as_f64().unwrap();

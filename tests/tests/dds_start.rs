@@ -40,7 +40,13 @@ fn a_graph_that_does_not_come_up_fails_before_step_0() {
     );
     assert!(!out.join("trajectory.csv").exists());
     // Every agent was up and waited; none was given a start time.
-    for a in ["leader", "follower_1", "follower_2", "follower_3", "follower_4"] {
+    for a in [
+        "leader",
+        "follower_1",
+        "follower_2",
+        "follower_3",
+        "follower_4",
+    ] {
         let log = read(&out.join("logs").join(format!("{a}.agent.log")));
         assert!(log.contains("waiting for the start time"), "{a}: {log}");
         assert!(!log.contains("step 0 at"), "{a}: {log}");
