@@ -169,3 +169,54 @@ fn a_killed_agent_process_brings_back_its_three_nodes_exactly() {
     assert_eq!(l["restarts"].as_object().unwrap().len(), 3, "{l}");
     assert_same_run(&t.join("sim"), &out);
 }
+
+/// The same in realtime: follower 1's process killed mid-run comes back
+/// with its three nodes (on the run's step 0, which the launcher hands
+/// them), and every row of every step is in the trajectory.
+#[test]
+fn realtime_a_killed_agent_process_comes_back_and_the_run_completes() {
+    let t = temp_dir("group-respawn-rt");
+    let d = domain();
+    let status = t.join("status.json");
+    let out = t.join("run");
+    let steps = 800u64;
+    let steps_arg = steps.to_string();
+    let mut args = ftc_tests::realtime_respawn(&steps_arg).to_vec();
+    args.extend(["--group", "agent"]);
+    let run = spawn_launch(&d, "paper_tuned", &args, &out, &status);
+    // Kill once the realtime steps are under way (status "step" >= 250).
+    let deadline = Instant::now() + Duration::from_secs(90);
+    let pid = loop {
+        assert!(Instant::now() < deadline, "the run did not reach step 250");
+        let s = std::fs::read_to_string(&status)
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
+        if let Some(s) = s {
+            if s["step"].as_u64().is_some_and(|k| k >= 250) {
+                break s["pids"]["/follower_1/observer"].as_u64().unwrap();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    kill9(pid);
+    let o = run.wait_with_output().unwrap();
+    assert_launched(&o);
+    let l = json(&out.join("launch.json"));
+    for n in [
+        "/follower_1/agent",
+        "/follower_1/observer",
+        "/follower_1/controller",
+    ] {
+        assert_eq!(l["restarts"][n], 1, "{n}: {l}");
+    }
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    assert_eq!(csv.lines().count() as u64, 1 + 5 * steps);
+    // The process's log (both lives): its agent took step 0 from the
+    // relay's /ftc/start_time; restarted, it was given the same time.
+    let log = std::fs::read_to_string(out.join("logs/follower_1.log")).unwrap();
+    let t0 = l["start_time_ns"].as_u64().unwrap();
+    assert!(
+        log.contains(&format!("[/follower_1/agent] step 0 at {t0} ns")),
+        "{log}"
+    );
+}
