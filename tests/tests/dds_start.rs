@@ -131,3 +131,67 @@ fn a_start_time_given_by_hand_is_kept() {
     let secs = l["run_seconds"].as_f64().unwrap();
     assert!((0.8..=3.0).contains(&secs), "run_seconds {secs}: {l}");
 }
+
+/// A node run by someone else (`--external`, here the agent binary started
+/// by hand with the arguments of `--dry-run`, after the launch): no step
+/// runs before it is up; it takes step 0 from `/ftc/start_time` as the
+/// launcher's own nodes do, and the run completes.
+#[test]
+fn an_external_node_started_late_gets_the_same_step_0() {
+    let t = temp_dir("start-external");
+    let out = t.join("run");
+    let d = ftc_tests::domain();
+    let fqn = "/follower_1/agent";
+    let common = ["--mode", "realtime", "--period-ms", "10", "--steps", "200"];
+    let dry = ftc_tests::launch_cmd(&d, "paper", &common)
+        .arg("--dry-run")
+        .output()
+        .unwrap();
+    assert!(dry.status.success());
+    let graph: serde_json::Value = serde_json::from_slice(&dry.stdout).unwrap();
+    let node = graph
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["fqn"] == fqn)
+        .unwrap();
+    let args = ftc_tests::node_args(node);
+    let status = t.join("status.json");
+    let mut all = common.to_vec();
+    all.extend(["--external", fqn, "-q"]);
+    let run = ftc_tests::spawn_launch(&d, "paper", &all, &out, &status);
+    // Every other node is up before the agent starts.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+    loop {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the graph did not come up"
+        );
+        let st = std::fs::read_to_string(&status)
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
+        if st.is_some_and(|s| s["nodes"].as_u64().is_some_and(|n| s["ready"] == n - 1)) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let log = t.join("agent.log");
+    let agent = std::process::Command::new(ftc_tests::binary("agent_node"))
+        .args(&args)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .stdout(std::fs::File::create(&log).unwrap())
+        .stderr(std::fs::File::create(t.join("agent.err")).unwrap())
+        .spawn()
+        .unwrap();
+    let o = run.wait_with_output().unwrap();
+    assert_launched(&o);
+    let mut agent = agent;
+    let _ = agent.wait();
+    let l = json(&out.join("launch.json"));
+    let t0 = l["start_time_ns"].as_u64().unwrap();
+    let text = read(&t.join("agent.err")) + &read(&log);
+    assert!(text.contains(&format!("step 0 at {t0} ns")), "{text}");
+    let csv = read(&out.join("trajectory.csv"));
+    assert_eq!(csv.lines().count(), 1 + 5 * 200);
+}
