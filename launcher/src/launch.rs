@@ -471,7 +471,8 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     });
     let plan = plan(&a, &sc, &scenario_file, bag.as_deref())?;
     if a.dry_run {
-        println!("{}", plan.dry_run_json());
+        let group = (!a.container).then_some(a.group);
+        println!("{}", plan.dry_run_json(group, &a.external));
         return Ok(ExitCode::SUCCESS);
     }
     if !a.quiet {
@@ -524,12 +525,30 @@ pub struct Plan {
 }
 
 impl Plan {
-    /// The graph as `--dry-run` prints it.
-    pub fn dry_run_json(&self) -> String {
+    /// The graph as `--dry-run` prints it: every node, and the process
+    /// it runs in (its log name; `group` None: the launcher's, the
+    /// container; an `--external` node: none).
+    pub fn dry_run_json(&self, group: Option<Grouping>, external: &[String]) -> String {
+        let procs = group.map(|g| processes(&self.specs, g, external));
         let v: Vec<serde_json::Value> = self
             .specs
             .iter()
-            .map(|s| serde_json::json!({"fqn": s.fqn, "binary": s.binary(), "args": s.args}))
+            .map(|s| {
+                let process = match &procs {
+                    None if external.contains(&s.fqn) => None,
+                    None => Some("ftc_launch".to_string()),
+                    Some(ps) => ps
+                        .iter()
+                        .find(|p| p.nodes.iter().any(|n| n.fqn == s.fqn))
+                        .map(|p| p.name.clone()),
+                };
+                serde_json::json!({
+                    "fqn": s.fqn,
+                    "binary": s.binary(),
+                    "args": s.args,
+                    "process": process,
+                })
+            })
             .collect();
         serde_json::to_string_pretty(&v).expect("json")
     }
@@ -1658,6 +1677,47 @@ mod tests {
         .unwrap();
         assert_eq!(p.start_ns, Some(t0));
         assert!(has(relay(&p), &format!("start_time_ns:={t0}")));
+    }
+
+    #[test]
+    fn group_agent_puts_each_agents_nodes_in_one_process() {
+        let p = try_plan(&[], Some(Path::new("/o/bag"))).unwrap();
+        let ps = processes(&p.specs, Grouping::Node, &[]);
+        assert_eq!(ps.len(), 16);
+        assert!(ps.iter().all(|x| x.nodes.len() == 1));
+        assert_eq!(ps[1].name, "leader.agent");
+        let ext = vec!["/follower_2/controller".to_string()];
+        let ps = processes(&p.specs, Grouping::Agent, &ext);
+        let names: Vec<&str> = ps.iter().map(|x| x.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "netsim",
+                "leader",
+                "follower_1",
+                "follower_2",
+                "follower_3",
+                "follower_4",
+                "recorder"
+            ]
+        );
+        let fqns = |i: usize| ps[i].fqns().join(" ");
+        assert_eq!(fqns(1), "/leader/agent /leader/observer");
+        assert_eq!(fqns(3), "/follower_2/agent /follower_2/observer");
+        assert_eq!(
+            fqns(4),
+            "/follower_3/agent /follower_3/observer /follower_3/controller"
+        );
+        // One `ftc host` with each node's own command line.
+        let (program, args) = ps[4].command();
+        assert_eq!(program, "ftc");
+        assert_eq!(args[..3], ["host", "--node", "agent_node"]);
+        let hosted = crate::host::split(&args[1..]).unwrap();
+        assert_eq!(hosted.len(), 3);
+        for ((role, a), n) in hosted.iter().zip(&ps[4].nodes) {
+            assert_eq!((*role, a), (n.role, &n.args));
+        }
+        assert_eq!(ps[0].command(), ("netsim_node", p.specs[0].args.clone()));
     }
 
     #[test]
