@@ -212,25 +212,16 @@ pub fn graph(
     out
 }
 
-/// The role a node binary runs (`agent_node` -> agent, ...).
+/// The role a node binary runs (`agent_node` -> agent, ...: the inverse
+/// of [`NodeSpec::binary`]).
 pub fn role_of_binary(b: &str) -> Option<Role> {
-    [
-        Role::Agent,
-        Role::Observer,
-        Role::Controller,
-        Role::Netsim,
-        Role::Recorder,
-    ]
-    .into_iter()
-    .find(|r| {
-        NodeSpec {
-            role: *r,
-            fqn: String::new(),
-            agent: None,
-            args: Vec::new(),
-        }
-        .binary()
-            == b
+    Some(match b {
+        "agent_node" => Role::Agent,
+        "observer_node" => Role::Observer,
+        "controller_node" => Role::Controller,
+        "netsim_node" => Role::Netsim,
+        "recorder_node" => Role::Recorder,
+        _ => return None,
     })
 }
 
