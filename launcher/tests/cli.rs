@@ -386,3 +386,39 @@ fn stable_loops_never_warn_of_divergence() {
         assert!(!err.contains("diverg"), "{f} {extra:?}: {err}");
     }
 }
+
+#[test]
+fn ftc_host_refuses_bad_node_lists_with_exit_2() {
+    let paper = repo().join("params/paper.yaml");
+    let paper = paper.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["--node", "nope_node"], "not a node binary"),
+        (&["agent_node", "--ros-args"], "expected --node"),
+        (&["--node", "agent_node", "--ros-args"], "--params-file"),
+        (
+            &[
+                "--node",
+                "agent_node",
+                "--ros-args",
+                "--params-file",
+                paper,
+                "-p",
+                "agent:=1",
+                "--node",
+                "agent_node",
+                "--ros-args",
+                "--params-file",
+                paper,
+                "-p",
+                "agent:=1",
+            ],
+            "/follower_1/agent given twice",
+        ),
+    ];
+    for (args, want) in cases {
+        let o = ftc().arg("host").args(*args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
