@@ -105,6 +105,12 @@ impl Collector {
         self.rows.watch(w)
     }
 
+    /// Whether any message of any row has come in (an agent, observer or
+    /// controller has run a step).
+    pub fn any_row(&self) -> bool {
+        self.rows.any_row()
+    }
+
     /// Rows still missing.
     pub fn missing(&self) -> usize {
         self.rows.missing()

@@ -1,8 +1,10 @@
 //! `ftc launch`: the whole graph on DDS. Starts every node (its own
-//! process, or with `--container` all on one shared participant in this
+//! process; with `--group agent` an agent's nodes in one process, `ftc
+//! host`; with `--container` all on one shared participant in this
 //! process), waits for discovery, runs the steps (lockstep: advances
 //! /clock when every node has finished the step; realtime: each node on
-//! its own wall-clock timer), collects what the nodes publish, shuts down
+//! its own wall-clock timer from the step 0 the relay fixes once every
+//! node is up), collects what the nodes publish, shuts down
 //! cleanly, and writes `trajectory.csv`, `summary.json` and `launch.json`.
 //!
 //! One function a phase: [`plan`] (pure: every node and its arguments,
@@ -22,6 +24,7 @@ use ftc_msgs::diagnostic_msgs::DiagnosticArray;
 use ftc_msgs::ftc_msgs::{
     AgentOutput, AgentState, Estimate, LinkStatsArray, StepDone, TriggerStatus,
 };
+use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_msgs::RosMsg;
 use ftc_params::{agent_namespace, ParamValue, Scenario};
 use ftc_rosnode::bus::{Pub, Sub};
@@ -54,8 +57,14 @@ pub struct LaunchArgs {
     /// Restart a node that dies during the run.
     #[arg(long)]
     pub respawn: bool,
+    /// How nodes share processes: node (one process per node, as `ros2
+    /// launch` starts them), agent (one process per agent with its agent,
+    /// observer and controller on one DDS participant; the relay, the
+    /// recorder and the collector each in their own).
+    #[arg(long, value_enum, default_value_t = Grouping::Node)]
+    pub group: Grouping,
     /// Run every node in this process on one shared DDS participant.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "group")]
     pub container: bool,
     /// Seconds to wait for every node to come up.
     #[arg(long, default_value_t = 60.0)]
@@ -99,6 +108,15 @@ pub struct LaunchArgs {
     pub plot: bool,
 }
 
+/// `--group`: which nodes share a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Grouping {
+    /// One process per node.
+    Node,
+    /// One process per agent (agent, observer, controller).
+    Agent,
+}
+
 /// `--mode`: the names of [`Mode`], parsed into it.
 fn mode_parser() -> impl TypedValueParser<Value = Mode> {
     PossibleValuesParser::new([Mode::Lockstep.name(), Mode::Realtime.name()]).map(|s| {
@@ -121,6 +139,8 @@ const RECORDER: &str = "/recorder";
 pub struct NodeSpec {
     pub role: Role,
     pub fqn: String,
+    /// The agent the node belongs to (None: the relay, the recorder).
+    pub agent: Option<usize>,
     pub args: Vec<String>,
 }
 
@@ -144,7 +164,6 @@ pub fn graph(
     params: &[String],
     mode: Mode,
     period_ms: f64,
-    start_ns: Option<u64>,
 ) -> Vec<NodeSpec> {
     let mut common: Vec<String> = vec![
         "-p".into(),
@@ -152,9 +171,6 @@ pub fn graph(
         "-p".into(),
         format!("period_ms:={period_ms:?}"),
     ];
-    if let Some(t) = start_ns {
-        common.extend(["-p".to_string(), format!("start_time_ns:={t}")]);
-    }
     for p in params {
         common.extend(["-p".to_string(), p.clone()]);
     }
@@ -178,7 +194,12 @@ pub fn graph(
             None => format!("/{}", role.default_name()),
         };
         args.extend(common.iter().cloned());
-        NodeSpec { role, fqn, args }
+        NodeSpec {
+            role,
+            fqn,
+            agent,
+            args,
+        }
     };
     out.push(mk(Role::Netsim, None));
     for i in 0..sc.dims.agents() {
@@ -191,7 +212,20 @@ pub fn graph(
     out
 }
 
-fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
+/// The role a node binary runs (`agent_node` -> agent, ...: the inverse
+/// of [`NodeSpec::binary`]).
+pub fn role_of_binary(b: &str) -> Option<Role> {
+    Some(match b {
+        "agent_node" => Role::Agent,
+        "observer_node" => Role::Observer,
+        "controller_node" => Role::Controller,
+        "netsim_node" => Role::Netsim,
+        "recorder_node" => Role::Recorder,
+        _ => return None,
+    })
+}
+
+pub fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
     match role {
         Role::Agent => agent_node::node::run,
         Role::Observer => observer_node::node::run,
@@ -212,13 +246,89 @@ fn bin_dir() -> Result<PathBuf, String> {
     Ok(dir.to_path_buf())
 }
 
+/// One process the launcher starts: a node in its own binary, or
+/// (`--group agent`) an agent's nodes in `ftc host`.
+#[derive(Debug, Clone)]
+pub struct ProcSpec {
+    /// Its log file is `logs/<name>.log`: the node's name with dots
+    /// (`follower_1.agent`), or the agent's (`follower_1`).
+    pub name: String,
+    pub nodes: Vec<NodeSpec>,
+}
+
+impl ProcSpec {
+    /// The program (in the binaries' directory) and its arguments.
+    pub fn command(&self) -> (&'static str, Vec<String>) {
+        match self.nodes.as_slice() {
+            [one] => (one.binary(), one.args.clone()),
+            many => {
+                let mut args = vec!["host".to_string()];
+                for n in many {
+                    args.extend([crate::host::NODE.to_string(), n.binary().to_string()]);
+                    args.extend(n.args.iter().cloned());
+                }
+                ("ftc", args)
+            }
+        }
+    }
+
+    fn fqns(&self) -> Vec<&str> {
+        self.nodes.iter().map(|n| n.fqn.as_str()).collect()
+    }
+
+    fn has(&self, role: Role) -> bool {
+        self.nodes.iter().any(|n| n.role == role)
+    }
+}
+
+/// A node's log name: its full name with dots (`follower_1.agent`).
+fn log_name(fqn: &str) -> String {
+    fqn.trim_start_matches('/').replace('/', ".")
+}
+
+/// The processes of a launch: every node but the `--external` ones, alone
+/// (`--group node`) or with the other nodes of its agent (`--group agent`).
+pub fn processes(specs: &[NodeSpec], group: Grouping, external: &[String]) -> Vec<ProcSpec> {
+    let mut out: Vec<(Option<usize>, ProcSpec)> = Vec::new();
+    for s in specs.iter().filter(|s| !external.contains(&s.fqn)) {
+        let key = match group {
+            Grouping::Agent => s.agent,
+            Grouping::Node => None,
+        };
+        if let Some(p) = key.and_then(|i| out.iter_mut().find(|(k, _)| *k == Some(i))) {
+            p.1.nodes.push(s.clone());
+            continue;
+        }
+        let name = match key {
+            Some(i) => ftc_params::agent_name(i),
+            None => log_name(&s.fqn),
+        };
+        out.push((
+            key,
+            ProcSpec {
+                name,
+                nodes: vec![s.clone()],
+            },
+        ));
+    }
+    out.into_iter()
+        .map(|(_, mut p)| {
+            if let [one] = p.nodes.as_slice() {
+                p.name = log_name(&one.fqn);
+            }
+            p
+        })
+        .collect()
+}
+
 fn spawn(
-    spec: &NodeSpec,
+    spec: &ProcSpec,
     bins: &Path,
     logs: Option<&Path>,
     realtime: bool,
 ) -> Result<Child, String> {
-    let path = bins.join(spec.binary());
+    let (program, args) = spec.command();
+    let path = bins.join(program);
     if !path.exists() {
         return Err(format!(
             "node binary {} not found (build it: cargo build --release --workspace)",
@@ -226,23 +336,22 @@ fn spawn(
         ));
     }
     let mut cmd = Command::new(&path);
-    cmd.args(&spec.args)
+    cmd.args(&args)
         .stdin(std::process::Stdio::null())
         .kill_on_drop(true);
     if let Some(dir) = logs {
-        let name = spec.fqn.trim_start_matches('/').replace('/', ".");
         let f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
-            .open(dir.join(format!("{name}.log")))
-            .map_err(|e| format!("cannot open the log of {}: {e}", spec.fqn))?;
+            .open(dir.join(format!("{}.log", spec.name)))
+            .map_err(|e| format!("cannot open the log of {}: {e}", spec.name))?;
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
         cmd.stdout(f).stderr(f2);
     }
-    let nice = match (realtime, spec.role) {
+    let nice = match (realtime, spec.has(Role::Recorder)) {
         (false, _) => None,
-        (true, Role::Recorder) => Some(RECORDER_NICE),
-        (true, _) => Some(CONTROL_NICE),
+        (true, true) => Some(RECORDER_NICE),
+        (true, false) => Some(CONTROL_NICE),
     };
     if let Some(n) = nice {
         // SAFETY: runs in the child between fork and exec; setpriority(2)
@@ -351,15 +460,10 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
             .unwrap_or_else(|_| out.clone())
             .join("bag")
     });
-    let plan = plan(
-        &a,
-        &sc,
-        &scenario_file,
-        bag.as_deref(),
-        ftc_rosnode::time::wall_ns(),
-    )?;
+    let plan = plan(&a, &sc, &scenario_file, bag.as_deref())?;
     if a.dry_run {
-        println!("{}", plan.dry_run_json());
+        let group = (!a.container).then_some(a.group);
+        println!("{}", plan.dry_run_json(group, &a.external));
         return Ok(ExitCode::SUCCESS);
     }
     if !a.quiet {
@@ -381,7 +485,7 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     if let Some(f) = run.failure {
         return Err(f);
     }
-    outputs(&a, &sc, &plan, &run.collector, run_time, &nodes)
+    outputs(&a, &sc, &plan, &run, run_time, &nodes)
 }
 
 // ---------------------------------------------------------------------------
@@ -397,7 +501,9 @@ fn records(a: &LaunchArgs) -> bool {
 pub struct Plan {
     pub mode: Mode,
     pub period_ms: f64,
-    /// Realtime: the wall-clock time (ns since the Unix epoch) of step 0.
+    /// Realtime: the wall-clock time (ns since the Unix epoch) of step 0
+    /// when fixed before the launch (`-p start_time_ns:=T`); otherwise the
+    /// relay fixes it once every node is READY (`/ftc/start_time`).
     pub start_ns: Option<u64>,
     pub specs: Vec<NodeSpec>,
     /// Every node that must announce READY before step 0: the graph's, the
@@ -410,12 +516,30 @@ pub struct Plan {
 }
 
 impl Plan {
-    /// The graph as `--dry-run` prints it.
-    pub fn dry_run_json(&self) -> String {
+    /// The graph as `--dry-run` prints it: every node, and the process
+    /// it runs in (its log name; `group` None: the launcher's, the
+    /// container; an `--external` node: none).
+    pub fn dry_run_json(&self, group: Option<Grouping>, external: &[String]) -> String {
+        let procs = group.map(|g| processes(&self.specs, g, external));
         let v: Vec<serde_json::Value> = self
             .specs
             .iter()
-            .map(|s| serde_json::json!({"fqn": s.fqn, "binary": s.binary(), "args": s.args}))
+            .map(|s| {
+                let process = match &procs {
+                    None if external.contains(&s.fqn) => None,
+                    None => Some("ftc_launch".to_string()),
+                    Some(ps) => ps
+                        .iter()
+                        .find(|p| p.nodes.iter().any(|n| n.fqn == s.fqn))
+                        .map(|p| p.name.clone()),
+                };
+                serde_json::json!({
+                    "fqn": s.fqn,
+                    "binary": s.binary(),
+                    "args": s.args,
+                    "process": process,
+                })
+            })
             .collect();
         serde_json::to_string_pretty(&v).expect("json")
     }
@@ -426,13 +550,12 @@ impl Plan {
 }
 
 /// The plan of a launch (pure): `scenario_file` canonical, `bag` the
-/// recorder's directory (None: no recorder), `now_ns` the wall clock.
+/// recorder's directory (None: no recorder).
 pub fn plan(
     a: &LaunchArgs,
     sc: &Scenario,
     scenario_file: &Path,
     bag: Option<&Path>,
-    now_ns: u64,
 ) -> Result<Plan, String> {
     let realtime = a.mode == Mode::Realtime;
     let period_ms = a.period_ms.unwrap_or(sc.sample_time * 1000.0);
@@ -447,11 +570,18 @@ pub fn plan(
     if bag.is_some() {
         waits.push(RECORDER.to_string());
     }
-    let n_nodes = graph(sc, scenario_file, &params, a.mode, period_ms, None).len();
-    // Realtime: step 0 starts once every node has had time to come up.
-    let start_ns = (realtime && !a.dry_run)
-        .then(|| now_ns + 2_000_000_000 + (100 + a.stagger_ms) * 1_000_000 * n_nodes as u64);
-    let mut specs = graph(sc, scenario_file, &params, a.mode, period_ms, start_ns);
+    // Realtime: step 0 is fixed by the relay once every node is READY,
+    // unless the user fixed it (`-p start_time_ns:=T`, in `params`).
+    let start_ns = match a
+        .scenario
+        .overrides()
+        .map_err(|e| e.to_string())?
+        .get("start_time_ns")
+    {
+        Some(ParamValue::Integer(t)) if realtime && *t > 0 => Some(*t as u64),
+        _ => None,
+    };
+    let mut specs = graph(sc, scenario_file, &params, a.mode, period_ms);
     if let Some(dir) = bag {
         specs.push(recorder_spec(
             scenario_file,
@@ -522,6 +652,7 @@ fn recorder_spec(
     NodeSpec {
         role: Role::Recorder,
         fqn: RECORDER.to_string(),
+        agent: None,
         args,
     }
 }
@@ -573,10 +704,11 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
         eprintln!(
             "launched {} nodes ({}, {} mode{}) in domain {}",
             plan.specs.len(),
-            if a.container {
-                "one process"
-            } else {
-                "one process each"
+            match (a.container, a.group) {
+                (true, _) => "one process".to_string(),
+                (false, Grouping::Node) => "one process each".to_string(),
+                (false, Grouping::Agent) =>
+                    format!("{} processes: one per agent", nodes.procs.len()),
             },
             plan.mode.name(),
             if plan.realtime() {
@@ -595,6 +727,8 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
 struct Launcher {
     node: Node,
     ready: Sub<StepDone>,
+    /// Realtime: the time of step 0, once the relay has fixed it.
+    start: Option<Sub<Clock>>,
     closed: Sub<StepDone>,
     stats: Sub<LinkStatsArray>,
     diag: Sub<DiagnosticArray>,
@@ -616,6 +750,14 @@ impl Launcher {
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
         let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
+        let start = match mode {
+            Mode::Realtime => Some(make_sub::<Clock>(
+                &mut node,
+                topics::START_TIME,
+                QosClass::Clock,
+            )?),
+            Mode::Lockstep => None,
+        };
         let flow = match mode {
             Mode::Realtime => None,
             Mode::Lockstep => Some(FlowControl::new(&mut node, sc.sample_time)?),
@@ -649,6 +791,7 @@ impl Launcher {
         Ok(Launcher {
             node,
             ready,
+            start,
             closed,
             stats,
             diag,
@@ -708,8 +851,7 @@ impl FlowControl {
 
 /// One node started as a child process.
 struct Proc {
-    spec: NodeSpec,
-    agent: Option<usize>,
+    spec: ProcSpec,
     child: Option<Child>,
     restarts: u32,
     exit: Option<std::process::ExitStatus>,
@@ -761,22 +903,20 @@ impl Nodes {
             logs,
             realtime: plan.realtime(),
         };
-        for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
-            if a.container {
+        if a.container {
+            for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
                 let task = start_task(s, &nodes.ctx, &nodes.stop_rx)?;
                 nodes.tasks.push((s.clone(), task));
-                continue;
             }
+            return Ok(nodes);
+        }
+        for p in processes(&plan.specs, a.group, &a.external) {
             if a.stagger_ms > 0 && !nodes.procs.is_empty() {
                 tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
             }
-            let child = spawn(s, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
-            let agent = NodeSetup::from_args(s.role, s.args.clone())
-                .ok()
-                .and_then(|x| x.agent);
+            let child = spawn(&p, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
             nodes.procs.push(Proc {
-                spec: s.clone(),
-                agent,
+                spec: p,
                 child: Some(child),
                 restarts: 0,
                 exit: None,
@@ -798,6 +938,7 @@ impl Nodes {
         a: &LaunchArgs,
         collector: &Collector,
         closed: Option<u64>,
+        start_ns: Option<u64>,
         finished_steps: bool,
     ) -> Option<String> {
         let mut failure = None;
@@ -813,23 +954,35 @@ impl Nodes {
             let early = !finished_steps || !status.success();
             if early && a.respawn && !finished_steps {
                 p.restarts += 1;
+                let fqns = p.spec.fqns().join(", ");
                 if !a.quiet {
                     eprintln!(
-                        "{} exited ({status}); restarting it (restart {})",
-                        p.spec.fqn, p.restarts
+                        "{fqns} exited ({status}); restarting it (restart {})",
+                        p.restarts
                     );
                 }
-                // Continue exactly where the dead process stopped.
+                // Continue exactly where the dead process stopped: every
+                // node of it (an agent's three with --group agent).
                 let mut again = p.spec.clone();
-                let resume = collector.resume_args(p.spec.role, p.agent, closed);
-                if !a.quiet && !resume.is_empty() {
-                    eprintln!(
-                        "{} resumes after step {}",
-                        p.spec.fqn,
-                        resume[1].split(":=").nth(1).unwrap_or("?")
-                    );
+                for n in &mut again.nodes {
+                    let resume = collector.resume_args(n.role, n.agent, closed);
+                    if !a.quiet && !resume.is_empty() {
+                        eprintln!(
+                            "{} resumes after step {}",
+                            n.fqn,
+                            resume[1].split(":=").nth(1).unwrap_or("?")
+                        );
+                    }
+                    n.args.extend(resume);
+                    // Realtime: the time of step 0 the graph runs on (the
+                    // relay that published it may be the one that died).
+                    if let (true, Some(t)) = (self.realtime, start_ns) {
+                        if !n.args.iter().any(|x| x.starts_with("start_time_ns:=")) {
+                            n.args
+                                .extend(["-p".to_string(), format!("start_time_ns:={t}")]);
+                        }
+                    }
                 }
-                again.args.extend(resume);
                 match spawn(&again, &self.bins, self.logs.as_deref(), self.realtime) {
                     Ok(c) => {
                         p.child = Some(c);
@@ -838,7 +991,7 @@ impl Nodes {
                     Err(e) => failure = Some(e),
                 }
             } else if early && !status.success() {
-                failure = Some(format!("{} failed ({status})", p.spec.fqn));
+                failure = Some(format!("{} failed ({status})", p.spec.fqns().join(", ")));
             }
         }
         failure
@@ -879,7 +1032,7 @@ impl Nodes {
     async fn shutdown(&mut self) {
         let _ = self.stop_tx.send(true);
         for last in [false, true] {
-            let batch = |p: &Proc| (p.spec.role == Role::Recorder) == last;
+            let batch = |p: &Proc| p.spec.has(Role::Recorder) == last;
             for p in self.procs.iter().filter(|p| batch(p)) {
                 if let Some(c) = &p.child {
                     signal(c, SIGINT);
@@ -929,11 +1082,26 @@ struct Run<'a> {
     discovery_deadline: Instant,
     /// Realtime: the wait for the last rows after the last step has begun.
     final_wait: bool,
+    /// Realtime: the wall-clock time of step 0 (given, or as the relay
+    /// fixed it on /ftc/start_time).
+    start_ns: Option<u64>,
+    /// When step 0 started (realtime: the instant of `start_ns`).
     started: Option<Instant>,
     bar: Option<indicatif::ProgressBar>,
     /// Divergence (the rule of `ftc sim`, on the collected rows).
     watch: Watch,
     network_radius: f64,
+}
+
+/// The `Instant` of a wall-clock time (ns since the Unix epoch).
+fn instant_of_wall(t: u64) -> Instant {
+    let now = ftc_rosnode::time::wall_ns();
+    let i = Instant::now();
+    if t >= now {
+        i + Duration::from_nanos(t - now)
+    } else {
+        i.checked_sub(Duration::from_nanos(now - t)).unwrap_or(i)
+    }
 }
 
 /// The messages of one topic per agent, as one stream of (agent, message).
@@ -964,6 +1132,7 @@ impl<'a> Run<'a> {
             last_progress: Instant::now(),
             discovery_deadline: Instant::now() + Duration::from_secs_f64(a.discovery_timeout),
             final_wait: false,
+            start_ns: plan.start_ns,
             started: None,
             bar: (!a.quiet).then(|| crate::progress_bar(sc.steps, "steps")),
             watch: Watch::new(sc),
@@ -976,6 +1145,10 @@ impl<'a> Run<'a> {
         let mut flow = launcher.flow.take();
         let node = &launcher.node;
         let ready = launcher.ready.stream();
+        let start = match &launcher.start {
+            Some(s) => s.stream().left_stream(),
+            None => futures::stream::pending().right_stream(),
+        };
         let closed = launcher.closed.stream();
         let stats = launcher.stats.stream();
         let diag = launcher.diag.stream();
@@ -983,7 +1156,7 @@ impl<'a> Run<'a> {
         let outputs = per_agent(&launcher.outputs);
         let ests = per_agent(&launcher.estimates);
         let trigs = per_agent(&launcher.triggers);
-        futures::pin_mut!(ready, closed, stats, diag, states, outputs, ests, trigs);
+        futures::pin_mut!(ready, start, closed, stats, diag, states, outputs, ests, trigs);
         let mut tick = tokio::time::interval(Duration::from_millis(50));
         let ctrl_c = ftc_rosnode::run::wait_for_signal();
         futures::pin_mut!(ctrl_c);
@@ -998,6 +1171,7 @@ impl<'a> Run<'a> {
             }
             tokio::select! {
                 Some(r) = ready.next() => if let Ok((d, _)) = r { self.on_ready(d) },
+                Some(r) = start.next() => if let Ok((c, _)) = r { self.on_start(c) },
                 Some(r) = closed.next() => if let Ok((d, _)) = r { self.on_closed(d) },
                 Some((i, r)) = states.next() => if let Ok((m, _)) = r { self.collector.state(i, m) },
                 Some((i, r)) = outputs.next() => if let Ok((m, _)) = r { self.collector.output(i, m) },
@@ -1011,11 +1185,19 @@ impl<'a> Run<'a> {
         }
     }
 
-    /// Advances the run as far as it can go: step 0 once every node is up,
-    /// then as the relay closes steps (lockstep), as every row is in (an
-    /// external /clock), or with the wall clock (realtime).
+    /// Whether step 0 is fixed: lockstep and an outside /clock always
+    /// (the steps follow the graph, or that clock); realtime once the
+    /// relay has published the time of step 0.
+    fn start_known(&self) -> bool {
+        !self.plan.realtime() || self.a.use_sim_time || self.start_ns.is_some()
+    }
+
+    /// Advances the run as far as it can go: step 0 once every node is up
+    /// (realtime: and the relay has fixed its time), then as the relay
+    /// closes steps (lockstep), as every row is in (an external /clock), or
+    /// with the wall clock (realtime).
     fn advance(&mut self) {
-        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) {
+        if self.k.is_none() && self.ready.is_superset(&self.plan.expected) && self.start_known() {
             if !self.a.quiet {
                 eprintln!(
                     "all {} nodes up after {:.1} s",
@@ -1023,7 +1205,11 @@ impl<'a> Run<'a> {
                     self.t_start.elapsed().as_secs_f64()
                 );
             }
-            self.started = Some(Instant::now());
+            // Realtime: the run's time counts from step 0 on the wall clock.
+            self.started = Some(match (self.plan.realtime(), self.start_ns) {
+                (true, Some(t0)) => instant_of_wall(t0),
+                _ => Instant::now(),
+            });
             self.k = Some(0);
             self.last_progress = Instant::now();
         }
@@ -1047,7 +1233,7 @@ impl<'a> Run<'a> {
                 self.last_progress = Instant::now();
             }
         } else if realtime && !self.finished_steps {
-            let now_step = self.plan.start_ns.and_then(|t0| {
+            let now_step = self.start_ns.and_then(|t0| {
                 let now = ftc_rosnode::time::wall_ns();
                 (now >= t0).then(|| (now - t0) / (self.plan.period_ms * 1e6) as u64)
             });
@@ -1094,6 +1280,14 @@ impl<'a> Run<'a> {
         self.finished_steps && c.missing() == 0 && stats_ok && diags_ok
     }
 
+    /// The relay has fixed step 0 (a copy of the same time changes nothing).
+    fn on_start(&mut self, c: Clock) {
+        let t = c.clock.as_nanos();
+        if self.start_ns.is_none() && t > 0 {
+            self.start_ns = Some(t);
+        }
+    }
+
     fn on_ready(&mut self, d: StepDone) {
         if d.step == StepDone::READY {
             self.ready.insert(d.node);
@@ -1135,14 +1329,17 @@ impl<'a> Run<'a> {
             self.write_status(f, nodes);
         }
         let closed = self.closed;
-        if let Some(f) = nodes.check_procs(self.a, &self.collector, closed, self.finished_steps) {
+        let start = self.start_ns;
+        if let Some(f) =
+            nodes.check_procs(self.a, &self.collector, closed, start, self.finished_steps)
+        {
             self.failure = Some(f);
         }
         if let Some(f) = nodes.check_tasks(self.a, self.finished_steps)? {
             self.failure = Some(f);
         }
         if self.k.is_none() && Instant::now() > self.discovery_deadline {
-            self.failure = Some(self.not_up(nodes.logs.as_deref()));
+            self.failure = Some(self.not_up(nodes));
         }
         self.check_timeouts();
         Ok(())
@@ -1153,10 +1350,8 @@ impl<'a> Run<'a> {
         let pids: BTreeMap<String, u32> = nodes
             .procs
             .iter()
-            .filter_map(|p| {
-                let id = p.child.as_ref().and_then(|c| c.id())?;
-                Some((p.spec.fqn.clone(), id))
-            })
+            .filter_map(|p| Some((p, p.child.as_ref().and_then(|c| c.id())?)))
+            .flat_map(|(p, id)| p.spec.nodes.iter().map(move |n| (n.fqn.clone(), id)))
             .collect();
         let st = serde_json::json!({
             "ready": self.ready.len(),
@@ -1175,17 +1370,42 @@ impl<'a> Run<'a> {
 
     /// The error of a discovery timeout, with the last lines of the log of
     /// every node not up (so the cause is in the error).
-    fn not_up(&self, logs: Option<&Path>) -> String {
+    fn not_up(&self, nodes: &Nodes) -> String {
         let missing: Vec<&String> = self.plan.expected.difference(&self.ready).collect();
-        let mut msg = format!(
-            "nodes not up after {} s: {missing:?}",
-            self.a.discovery_timeout
-        );
-        let Some(dir) = logs else {
+        let mut msg = if missing.is_empty() {
+            format!(
+                "every node is up, but the relay has not fixed step 0 on {} after {} s",
+                topics::START_TIME,
+                self.a.discovery_timeout
+            )
+        } else {
+            format!(
+                "nodes not up after {} s: {missing:?}",
+                self.a.discovery_timeout
+            )
+        };
+        // The graph never started: say whether anything stepped anyway.
+        let stepped = self.collector.any_row()
+            || self.collector.diagnostics.values().any(|st| {
+                st.values
+                    .iter()
+                    .any(|kv| kv.key == "last_step" && kv.value.parse::<u64>().is_ok())
+            });
+        msg.push_str(if stepped {
+            "; some nodes had run steps"
+        } else {
+            "; stopped before step 0 (no node has run a step)"
+        });
+        let Some(dir) = nodes.logs.as_deref() else {
             return msg;
         };
         for fqn in &missing {
-            let name = fqn.trim_start_matches('/').replace('/', ".");
+            // The log of the process the node runs in.
+            let name = nodes
+                .procs
+                .iter()
+                .find(|p| p.spec.nodes.iter().any(|n| &&n.fqn == fqn))
+                .map_or_else(|| log_name(fqn), |p| p.spec.name.clone());
             if let Ok(text) = std::fs::read_to_string(dir.join(format!("{name}.log"))) {
                 let lines: Vec<&str> = text
                     .lines()
@@ -1243,18 +1463,32 @@ fn outputs(
     a: &LaunchArgs,
     sc: &Scenario,
     plan: &Plan,
-    collector: &Collector,
+    run: &Run,
     run_time: Duration,
     nodes: &Nodes,
 ) -> Result<ExitCode, String> {
+    let (collector, start_ns) = (&run.collector, run.start_ns);
     let (csv, summary) = collector.finish(sc);
     let restarts: BTreeMap<&String, u32> = nodes
         .procs
         .iter()
         .filter(|p| p.restarts > 0)
-        .map(|p| (&p.spec.fqn, p.restarts))
+        .flat_map(|p| p.spec.nodes.iter().map(|n| (&n.fqn, p.restarts)))
         .collect();
-    let launch = launch_json(plan, a.container, sc.steps, collector, run_time, &restarts);
+    let group = match (a.container, a.group) {
+        (true, _) => "container",
+        (false, Grouping::Node) => "node",
+        (false, Grouping::Agent) => "agent",
+    };
+    let launch = launch_json(
+        plan,
+        (group, nodes.procs.len()),
+        start_ns,
+        sc.steps,
+        collector,
+        run_time,
+        &restarts,
+    );
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
@@ -1304,7 +1538,8 @@ fn outputs(
 /// every node's counters.
 fn launch_json(
     plan: &Plan,
-    container: bool,
+    (group, processes): (&str, usize),
+    start_ns: Option<u64>,
     steps: u64,
     collector: &Collector,
     run_time: Duration,
@@ -1336,9 +1571,11 @@ fn launch_json(
     let secs = run_time.as_secs_f64();
     serde_json::json!({
         "mode": plan.mode.name(),
-        "container": container,
+        "container": group == "container",
+        "group": group,
+        "processes": processes,
         "period_ms": plan.period_ms,
-        "start_time_ns": plan.start_ns,
+        "start_time_ns": start_ns,
         "nodes": plan.specs.len(),
         "steps": steps,
         "run_seconds": secs,
@@ -1363,7 +1600,7 @@ mod tests {
         a: LaunchArgs,
     }
 
-    /// The plan of `ftc launch params/paper.yaml ARGS` at wall-clock time 1000 ns.
+    /// The plan of `ftc launch params/paper.yaml ARGS`.
     fn try_plan(args: &[&str], bag: Option<&Path>) -> Result<Plan, String> {
         let repo = Path::new(env!("CARGO_MANIFEST_DIR"))
             .parent()
@@ -1374,7 +1611,7 @@ mod tests {
             .chain(args.iter().copied());
         let a = Cli::try_parse_from(words).map_err(|e| e.to_string())?.a;
         let sc = a.scenario.load().map_err(|e| e.to_string())?;
-        plan(&a, &sc, &file, bag, 1_000)
+        plan(&a, &sc, &file, bag)
     }
 
     fn relay(p: &Plan) -> &NodeSpec {
@@ -1413,14 +1650,65 @@ mod tests {
     }
 
     #[test]
-    fn realtime_step_0_leaves_every_node_time_to_come_up() {
+    fn realtime_step_0_is_fixed_once_the_graph_is_up_unless_given() {
         let p = try_plan(&["--mode", "realtime", "--stagger-ms", "0"], None).unwrap();
-        // now + 2 s + 100 ms a node.
-        let t0 = 1_000 + 2_000_000_000 + 15 * 100_000_000;
-        assert_eq!(p.start_ns, Some(t0));
-        assert!(has(relay(&p), &format!("start_time_ns:={t0}")));
+        // No start time before the launch: the relay fixes it on /ftc/start_time.
+        assert_eq!(p.start_ns, None);
+        assert!(p
+            .specs
+            .iter()
+            .all(|s| !s.args.iter().any(|x| x.starts_with("start_time_ns:="))));
         assert!(has(relay(&p), "mode:=realtime"));
         assert!(!has(relay(&p), "collector:=/ftc_launch"));
+        let t0 = 1_800_000_000_000_000_000u64;
+        let p = try_plan(
+            &["--mode", "realtime", "-p", &format!("start_time_ns:={t0}")],
+            None,
+        )
+        .unwrap();
+        assert_eq!(p.start_ns, Some(t0));
+        assert!(has(relay(&p), &format!("start_time_ns:={t0}")));
+    }
+
+    #[test]
+    fn group_agent_puts_each_agents_nodes_in_one_process() {
+        let p = try_plan(&[], Some(Path::new("/o/bag"))).unwrap();
+        let ps = processes(&p.specs, Grouping::Node, &[]);
+        assert_eq!(ps.len(), 16);
+        assert!(ps.iter().all(|x| x.nodes.len() == 1));
+        assert_eq!(ps[1].name, "leader.agent");
+        let ext = vec!["/follower_2/controller".to_string()];
+        let ps = processes(&p.specs, Grouping::Agent, &ext);
+        let names: Vec<&str> = ps.iter().map(|x| x.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "netsim",
+                "leader",
+                "follower_1",
+                "follower_2",
+                "follower_3",
+                "follower_4",
+                "recorder"
+            ]
+        );
+        let fqns = |i: usize| ps[i].fqns().join(" ");
+        assert_eq!(fqns(1), "/leader/agent /leader/observer");
+        assert_eq!(fqns(3), "/follower_2/agent /follower_2/observer");
+        assert_eq!(
+            fqns(4),
+            "/follower_3/agent /follower_3/observer /follower_3/controller"
+        );
+        // One `ftc host` with each node's own command line.
+        let (program, args) = ps[4].command();
+        assert_eq!(program, "ftc");
+        assert_eq!(args[..3], ["host", "--node", "agent_node"]);
+        let hosted = crate::host::split(&args[1..]).unwrap();
+        assert_eq!(hosted.len(), 3);
+        for ((role, a), n) in hosted.iter().zip(&ps[4].nodes) {
+            assert_eq!((*role, a), (n.role, &n.args));
+        }
+        assert_eq!(ps[0].command(), ("netsim_node", p.specs[0].args.clone()));
     }
 
     #[test]

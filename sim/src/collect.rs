@@ -175,6 +175,13 @@ impl Rows {
         self.prefix
     }
 
+    /// Whether any row has come in (an agent or observer has run a step).
+    pub fn any_row(&self) -> bool {
+        self.cells.iter().any(|c| {
+            c.state.is_some() || c.output.is_some() || c.estimate.is_some() || c.trigger.is_some()
+        })
+    }
+
     /// Rows still missing.
     pub fn missing(&self) -> usize {
         self.cells.len() - self.complete
@@ -579,6 +586,7 @@ mod tests {
         let d = sc.dims;
         let mut rows = Rows::new(&sc);
         assert_eq!(rows.first_missing(), Some((0, 0, "state")));
+        assert!(!rows.any_row());
         assert!(rows.agent_resume(1).is_none());
         rows.state(
             1,
