@@ -138,15 +138,9 @@ pub fn run(a: HostArgs) -> ExitCode {
         .max()
         .unwrap_or(log::LevelFilter::Info);
     ftc_rosnode::run::init_logging(level);
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
+    let rt = match ftc_rosnode::run::runtime() {
         Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            return ExitCode::from(1);
-        }
+        Err(code) => return code,
     };
     let local = tokio::task::LocalSet::new();
     match rt.block_on(local.run_until(host(setups))) {

@@ -415,15 +415,9 @@ pub fn run(a: LaunchArgs) -> ExitCode {
         eprintln!("error: --plot needs --out DIR");
         return ExitCode::from(2);
     }
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
+    let rt = match ftc_rosnode::run::runtime() {
         Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            return ExitCode::from(1);
-        }
+        Err(code) => return code,
     };
     let local = tokio::task::LocalSet::new();
     match rt.block_on(local.run_until(launch(a, sc))) {

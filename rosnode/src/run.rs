@@ -70,6 +70,18 @@ macro_rules! dim_node {
 pub type NodeFuture = Pin<Box<dyn Future<Output = Result<(), String>>>>;
 pub type NodeFn = fn(Context, NodeSetup, watch::Receiver<bool>) -> NodeFuture;
 
+/// The single-threaded tokio runtime a node process (or the launcher)
+/// runs on; exit code 1 with a message if it cannot start.
+pub fn runtime() -> Result<tokio::runtime::Runtime, ExitCode> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| {
+            eprintln!("error: cannot start the async runtime: {e}");
+            ExitCode::from(1)
+        })
+}
+
 /// Initialises stderr logging once per process (RUST_LOG overrides).
 pub fn init_logging(level: log::LevelFilter) {
     let mut b = env_logger::Builder::new();
@@ -99,15 +111,9 @@ pub fn node_main(role: Role, body: NodeFn) -> ExitCode {
         }
     };
     init_logging(setup.log_level);
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
+    let rt = match runtime() {
         Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            return ExitCode::from(1);
-        }
+        Err(code) => return code,
     };
     let result = rt.block_on(async move {
         let ctx = crate::context()?;
