@@ -8,20 +8,22 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use ftc_tests::{assert_launched, json, launch, read, temp_dir};
 
+/// `ftc launch` of the paper's example, realtime at 10 ms, with `extra`.
+fn realtime(out: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["--mode", "realtime", "--period-ms", "10"];
+    args.extend_from_slice(extra);
+    launch("paper", out, &args)
+}
+
 /// A node that never appears (`--external`, nobody runs it): the launch
 /// fails at the discovery timeout, naming it, before any step.
 #[test]
 fn a_graph_that_does_not_come_up_fails_before_step_0() {
     let t = temp_dir("start-missing");
     let out = t.join("run");
-    let o = launch(
-        "paper",
+    let o = realtime(
         &out,
         &[
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
             "--external",
             "/follower_2/controller",
             "--discovery-timeout",
@@ -61,20 +63,7 @@ fn a_graph_that_does_not_come_up_fails_before_step_0() {
 fn realtime_step_0_is_the_relays_and_run_seconds_measure_the_steps() {
     let t = temp_dir("start-rt");
     let out = t.join("run");
-    let o = launch(
-        "paper",
-        &out,
-        &[
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
-            "--steps",
-            "300",
-            "--group",
-            "agent",
-        ],
-    );
+    let o = realtime(&out, &["--steps", "300", "--group", "agent"]);
     assert_launched(&o);
     let l = json(&out.join("launch.json"));
     let t0 = l["start_time_ns"].as_u64().expect("start_time_ns");
@@ -109,19 +98,9 @@ fn a_start_time_given_by_hand_is_kept() {
         .unwrap()
         .as_nanos() as u64;
     let t0 = now + 12_000_000_000;
-    let o = launch(
-        "paper",
+    let o = realtime(
         &out,
-        &[
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
-            "--steps",
-            "100",
-            "-p",
-            &format!("start_time_ns:={t0}"),
-        ],
+        &["--steps", "100", "-p", &format!("start_time_ns:={t0}")],
     );
     assert_launched(&o);
     let l = json(&out.join("launch.json"));
