@@ -14,6 +14,7 @@
 //! use_sim_time every agent runs when /clock reaches k.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use ftc_params::machine::{Machine, Steps};
 use ftc_params::model::load;
@@ -278,7 +279,8 @@ pub struct AgentMachine<D: Dim, S>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    model: Model<D>,
+    /// Shared with every machine of the process (`ftc sim` runs thousands).
+    model: Arc<Model<D>>,
     dims: Dims,
     i: usize,
     clocking: Clocking,
@@ -304,11 +306,12 @@ where
     /// Agent `i` of the scenario, from step 0 or after `resume`.
     pub fn new(
         sc: &Scenario,
-        model: Model<D>,
+        model: impl Into<Arc<Model<D>>>,
         i: usize,
         clocking: Clocking,
         resume: Option<&Resume>,
     ) -> AgentMachine<D, S> {
+        let model = model.into();
         let mut plant = Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i));
         let comp = DelayCompensator::new(&model, sc.control.delay_compensation);
         let mut u = model.zeros();
@@ -491,67 +494,170 @@ where
 
     /// Hands over the sequences due by now (eqs. 15-16: newest stamp wins).
     fn hand_over(&mut self) {
-        let m = self.dims.m;
         while let Some(e) = self.pending.first_entry() {
             if *e.key() > self.run.next {
                 break;
             }
             // Every sequence here passed `sequence_fault` on arrival.
             for s in e.remove() {
-                for (h, v) in self.seq.iter_mut().enumerate() {
-                    load(v, &s.u()[h * m..(h + 1) * m]);
-                }
-                match self
-                    .comp
-                    .offer(self.run.next, s.generation_step(), &self.seq)
-                {
-                    Offer::Accepted => self.counters.arrivals_accepted += 1,
-                    Offer::Stale => self.counters.arrivals_stale += 1,
-                    Offer::Duplicate => self.counters.arrivals_duplicate += 1,
-                    Offer::FromFuture | Offer::WrongLength => {
-                        self.counters.arrivals_refused += 1;
-                        self.counters.rejected.count(Reject::FromFuture);
-                    }
-                }
+                self.offer(&s);
             }
         }
     }
 
-    /// u(k) (eq. 18), y(k) (eq. 3), the messages of step k, x(k+1).
-    fn step(&mut self) {
-        let (next, dims) = (self.run.next, self.dims);
+    /// One sequence to the compensator, as of the step the agent runs next.
+    #[inline]
+    fn offer(&mut self, s: &S) {
+        let m = self.dims.m;
+        for (h, v) in self.seq.iter_mut().enumerate() {
+            load(v, &s.u()[h * m..(h + 1) * m]);
+        }
+        let r = self
+            .comp
+            .offer(self.run.next, s.generation_step(), &self.seq);
+        self.count(r);
+    }
+
+    #[inline(always)]
+    fn count(&mut self, r: Offer) {
+        match r {
+            Offer::Accepted => self.counters.arrivals_accepted += 1,
+            Offer::Stale => self.counters.arrivals_stale += 1,
+            Offer::Duplicate => self.counters.arrivals_duplicate += 1,
+            Offer::FromFuture | Offer::WrongLength => {
+                self.counters.arrivals_refused += 1;
+                self.counters.rejected.count(Reject::FromFuture);
+            }
+        }
+    }
+
+    /// u(k) (eq. 18) and y(k) (eq. 3) of step k = `run.next`, as views.
+    #[inline(always)]
+    fn begin_step(&mut self) -> AgentStep<'_, D> {
+        let next = self.run.next;
         if self.i == 0 {
             self.u.fill(0.0);
         } else {
             self.comp.control(next, &mut self.u);
         }
         self.plant.output(&self.model, next);
-        let idx = self.comp.index(next);
-        let out = OutputRow {
+        AgentStep {
             step: next,
-            y: self.plant.y.as_slice()[..dims.p].to_vec(),
-            u: self.u.as_slice()[..dims.m].to_vec(),
-            control_stamp: self.comp.newest.map_or(-1, |s| s as i64),
-            control_index: idx.map_or(-1, |x| x as i32),
-            control_sequence: match self.comp.sequence() {
-                Some((_, seq)) if self.send_sequence => seq
-                    .iter()
-                    .flat_map(|v| &v.as_slice()[..dims.m])
-                    .copied()
-                    .collect(),
-                _ => Vec::new(),
+            dims: self.dims,
+            x: &self.plant.x,
+            y: &self.plant.y,
+            u: &self.u,
+            f_a: &self.plant.f_a,
+            f_s: &self.plant.f_s,
+            control_stamp: self.comp.newest,
+            control_index: self.comp.index(next),
+            sequence: match self.comp.sequence() {
+                Some((_, seq)) if self.send_sequence => Some(seq),
+                _ => None,
             },
-        };
-        let state = StateRow {
-            step: next,
-            x: self.plant.x.as_slice()[..dims.n].to_vec(),
-            f_a: self.plant.f_a.as_slice()[..dims.qa].to_vec(),
-            f_s: self.plant.f_s.as_slice()[..dims.qs].to_vec(),
+        }
+    }
+
+    /// u(k), y(k), the messages of step k, x(k+1).
+    fn step(&mut self) {
+        let (out, state) = {
+            let s = self.begin_step();
+            (s.output_row(), s.state_row())
         };
         self.run.out.push_back(AgentOut::Output(out.clone()));
         self.run.out.push_back(AgentOut::State(state.clone()));
         self.plant.advance(&self.model, &self.u);
         self.run.done((out, state));
+    }
+
+    /// `ftc sim`'s in-memory transport, lockstep: the relay's delivery of
+    /// step k = [`AgentMachine::next_step`] hands over the sequence U
+    /// stamped `stamp` in place, padded to D (made by a controller machine
+    /// in the same process: no checks, the checks are the transport
+    /// boundary's).
+    #[inline]
+    pub fn deliver_direct(&mut self, k: u64, stamp: u64, seq: &[Vect<D>]) {
+        debug_assert_eq!(k, self.run.next, "lockstep");
+        self.counters.messages_in += 1;
+        let r = self.comp.offer(k, stamp, seq);
+        self.count(r);
+    }
+
+    /// `ftc sim`'s in-memory transport, lockstep: runs step
+    /// [`AgentMachine::next_step`] (its delivery, if any, handed over by
+    /// [`AgentMachine::deliver_direct`]); `f` reads its messages in place
+    /// (what the node copies into `output` and `state`), before x(k+1).
+    #[inline(always)]
+    pub fn step_direct<R>(&mut self, f: impl FnOnce(&AgentStep<'_, D>) -> R) -> R {
+        debug_assert!(!self.run.finished());
+        let r = f(&self.begin_step());
+        self.plant.advance(&self.model, &self.u);
+        self.run.done_direct();
+        r
+    }
+}
+
+/// The messages of one step as views of the agent's state (padded to D):
+/// what the node copies into ftc_msgs/AgentOutput and AgentState, and what
+/// `ftc sim` hands straight to the observer.
+#[derive(Clone, Copy)]
+pub struct AgentStep<'a, D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub step: u64,
+    pub dims: Dims,
+    /// x(k), before x(k+1) is applied.
+    pub x: &'a Vect<D>,
+    pub y: &'a Vect<D>,
+    pub u: &'a Vect<D>,
+    pub f_a: &'a Vect<D>,
+    pub f_s: &'a Vect<D>,
+    /// k* of the applied sequence, if any.
+    pub control_stamp: Option<u64>,
+    /// The index into U applied, if any.
+    pub control_index: Option<usize>,
+    /// With `control.packet_inputs: sequence`: the held sequence, if any.
+    pub sequence: Option<&'a [Vect<D>]>,
+}
+
+impl<D: Dim> AgentStep<'_, D>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    /// The held sequence, row-major (tau_bar + 1) x m, appended to `out`
+    /// (nothing when the outputs carry none).
+    #[inline]
+    pub fn sequence_into(&self, out: &mut Vec<f64>) {
+        if let Some(seq) = self.sequence {
+            for v in seq {
+                out.extend_from_slice(&v.as_slice()[..self.dims.m]);
+            }
+        }
+    }
+
+    /// ftc_msgs/AgentOutput without its header.
+    pub fn output_row(&self) -> OutputRow {
+        let mut control_sequence = Vec::new();
+        self.sequence_into(&mut control_sequence);
+        OutputRow {
+            step: self.step,
+            y: self.y.as_slice()[..self.dims.p].to_vec(),
+            u: self.u.as_slice()[..self.dims.m].to_vec(),
+            control_stamp: self.control_stamp.map_or(-1, |s| s as i64),
+            control_index: self.control_index.map_or(-1, |x| x as i32),
+            control_sequence,
+        }
+    }
+
+    /// ftc_msgs/AgentState without its header.
+    pub fn state_row(&self) -> StateRow {
+        StateRow {
+            step: self.step,
+            x: self.x.as_slice()[..self.dims.n].to_vec(),
+            f_a: self.f_a.as_slice()[..self.dims.qa].to_vec(),
+            f_s: self.f_s.as_slice()[..self.dims.qs].to_vec(),
+        }
     }
 }
 

@@ -9,6 +9,7 @@
 //! The ROS node (`node.rs`, feature `node`) only moves messages.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use ftc_params::machine::{Machine, Steps};
 use ftc_params::validate::{self, Reject};
@@ -112,7 +113,8 @@ pub struct ControllerMachine<D: Dim, P>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    model: Model<D>,
+    /// Shared with every machine of the process (`ftc sim` runs thousands).
+    model: Arc<Model<D>>,
     dims: Dims,
     i: usize,
     realtime: bool,
@@ -132,11 +134,12 @@ where
     /// The controller of follower `i`, from step 0 or after `resume`.
     pub fn new(
         sc: &Scenario,
-        model: Model<D>,
+        model: impl Into<Arc<Model<D>>>,
         i: usize,
         realtime: bool,
         resume: Option<&Resume>,
     ) -> ControllerMachine<D, P> {
+        let model: Arc<Model<D>> = model.into();
         let ctl = Controller::new(sc, &model, i);
         ControllerMachine {
             sources: ctl.source_agents().collect(),
@@ -222,22 +225,10 @@ where
         self.absorb(del, next);
         let mut sent = 0;
         let mut last = None;
-        if let Some(seq) = self.ctl.step(&self.model, next) {
-            let m = self.dims.m;
-            let mut flat = Vec::with_capacity(seq.len() * m);
-            for v in seq {
-                flat.extend_from_slice(&v.as_slice()[..m]);
-            }
-            let s = SequenceOut {
-                agent: self.i as u32,
-                generation_step: next,
-                horizon: self.model.tau_bar as u32,
-                m: m as u32,
-                u: flat,
-            };
+        let mut s = SequenceOut::default();
+        if self.compute(&mut s) {
             self.run.out.push_back(ControllerOut::Sequence(s.clone()));
             last = Some(s);
-            self.counters.sequences += 1;
             sent = 1;
         }
         let done = ControllerOut::StepDone { step: next, sent };
@@ -246,39 +237,103 @@ where
         self.run.done((last, done));
     }
 
+    /// The control law at step `run.next`: true if it computed a sequence,
+    /// written into `out` (keeping its buffer).
+    #[inline]
+    fn compute(&mut self, out: &mut SequenceOut) -> bool {
+        let next = self.run.next;
+        let Some(seq) = self.ctl.step(&self.model, next) else {
+            return false;
+        };
+        let m = self.dims.m;
+        out.agent = self.i as u32;
+        out.generation_step = next;
+        out.horizon = self.model.tau_bar as u32;
+        out.m = m as u32;
+        out.u.clear();
+        for v in seq {
+            out.u.extend_from_slice(&v.as_slice()[..m]);
+        }
+        self.counters.sequences += 1;
+        true
+    }
+
+    /// `ftc sim`'s in-memory transport, lockstep: the relay's delivery of
+    /// step k = [`ControllerMachine::next_step`] hands over the packet `p`
+    /// in place, padded to D (made by an observer machine in the same
+    /// process: no checks, the checks are the transport boundary's).
+    #[inline]
+    pub fn deliver_direct(&mut self, k: u64, p: PacketRef<'_, D>) {
+        debug_assert_eq!(k, self.run.next, "lockstep");
+        self.counters.messages_in += 1;
+        let r = self.ctl.receive(k, p);
+        self.count(r);
+    }
+
+    /// `ftc sim`'s in-memory transport, lockstep: runs step
+    /// [`ControllerMachine::next_step`]; true if it sent a sequence,
+    /// copied into `out` (tau_bar + 1 controls padded to D).
+    #[inline(always)]
+    pub fn step_direct(&mut self, out: &mut [Vect<D>]) -> bool {
+        debug_assert!(!self.run.finished());
+        let sent = match self.ctl.step(&self.model, self.run.next) {
+            Some(seq) => {
+                for (dst, src) in out.iter_mut().zip(seq) {
+                    dst.copy_from(src);
+                }
+                self.counters.sequences += 1;
+                true
+            }
+            None => false,
+        };
+        self.run.done_direct();
+        sent
+    }
+
     /// Hands every packet of a delivery to the core, as of step `now`.
     fn absorb(&mut self, del: &Delivery<P>, now: u64) {
         // Every packet here passed `packet_fault` on arrival.
         for p in &del.packets {
-            load(&mut self.bufs.0, p.x_hat());
-            load(&mut self.bufs.1, p.f_a_hat());
-            load(&mut self.bufs.2, p.u());
-            let r = self.ctl.receive(
-                now,
-                PacketRef {
-                    agent: p.agent() as usize,
-                    stamp: p.stamp_step(),
-                    x_hat: &self.bufs.0,
-                    f_a_hat: &self.bufs.1,
-                    u: &self.bufs.2,
-                    sequence: (!p.control_sequence().is_empty()).then(|| HeldSequence {
-                        stamp: p.control_stamp() as u64,
-                        u: p.control_sequence(),
-                    }),
-                },
-            );
-            match r {
-                Receive::Accepted => self.counters.arrivals_accepted += 1,
-                Receive::Stale => self.counters.arrivals_stale += 1,
-                Receive::Duplicate => self.counters.arrivals_duplicate += 1,
-                Receive::UnknownSource | Receive::FromFuture => {
-                    self.counters.arrivals_refused += 1;
-                    self.counters.rejected.count(Reject::FromFuture);
-                }
-                Receive::BadSequence => {
-                    self.counters.arrivals_refused += 1;
-                    self.counters.rejected.count(Reject::BadField);
-                }
+            self.absorb_one(p, now);
+        }
+    }
+
+    /// Hands one packet to the core, as of step `now`.
+    #[inline]
+    fn absorb_one(&mut self, p: &P, now: u64) {
+        load(&mut self.bufs.0, p.x_hat());
+        load(&mut self.bufs.1, p.f_a_hat());
+        load(&mut self.bufs.2, p.u());
+        let r = self.ctl.receive(
+            now,
+            PacketRef {
+                agent: p.agent() as usize,
+                stamp: p.stamp_step(),
+                x_hat: &self.bufs.0,
+                f_a_hat: &self.bufs.1,
+                u: &self.bufs.2,
+                sequence: (!p.control_sequence().is_empty()).then(|| HeldSequence {
+                    stamp: p.control_stamp() as u64,
+                    u: p.control_sequence(),
+                }),
+            },
+        );
+        self.count(r);
+    }
+
+    #[inline(always)]
+    fn count(&mut self, r: Receive) {
+        match r {
+            Receive::Accepted => self.counters.arrivals_accepted += 1,
+            Receive::Stale => self.counters.arrivals_stale += 1,
+            Receive::Duplicate => self.counters.arrivals_duplicate += 1,
+            Receive::UnknownSource | Receive::FromFuture => {
+                self.counters.arrivals_refused += 1;
+                self.counters.rejected.count(Reject::FromFuture);
+            }
+            Receive::BadSequence => {
+                self.counters.arrivals_refused += 1;
+                self.counters.rejected.count(Reject::BadField);
             }
         }
     }

@@ -9,6 +9,7 @@
 //! parameters. The ROS node (`node.rs`, feature `node`) only moves messages.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use ftc_params::machine::{Machine, Steps};
 use ftc_params::model::load;
@@ -18,7 +19,7 @@ use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 use serde::{Deserialize, Serialize};
 
-use crate::{Observer, Trigger, TriggerResume};
+use crate::{Estimate, Observer, Trigger, TriggerResume, TriggerStatus};
 
 /// An agent's output of one step (ftc_msgs/AgentOutput, the fields read).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -139,7 +140,8 @@ pub struct ObserverMachine<D: Dim>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    model: Model<D>,
+    /// Shared with every machine of the process (`ftc sim` runs thousands).
+    model: Arc<Model<D>>,
     dims: Dims,
     i: usize,
     realtime: bool,
@@ -160,11 +162,12 @@ where
     /// The observer of agent `i`, from step 0 or after `resume`.
     pub fn new(
         sc: &Scenario,
-        model: Model<D>,
+        model: impl Into<Arc<Model<D>>>,
         i: usize,
         realtime: bool,
         resume: Option<&Resume>,
     ) -> ObserverMachine<D> {
+        let model: Arc<Model<D>> = model.into();
         let mut observer = Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i]);
         let mut trigger = Trigger::new(&model, sc.trigger[i].clone());
         let mut y = model.zeros();
@@ -287,58 +290,40 @@ where
 
     /// Estimate and trigger of step k on the agent's output of step k.
     fn step(&mut self, o: AgentOutput) {
-        let (next, dims) = (self.run.next, self.dims);
         load(&mut self.y, &o.y);
         load(&mut self.u, &o.u);
+        let (next, i, dims) = (self.run.next, self.i as u32, self.dims);
         let est = self.observer.step(&self.model, &self.y, &self.u);
-        let st = self.trigger.step(&self.model, next, est, &self.u);
-        let e = EstimateRow {
+        let status = self.trigger.step(&self.model, next, est, &self.u);
+        let s = ObserverStep {
             step: next,
-            x_hat: est.x_hat.as_slice()[..dims.n].to_vec(),
-            f_a_hat: est.f_a_hat.as_slice()[..dims.qa].to_vec(),
-            f_s_hat: est.f_s_hat.as_slice()[..dims.qs].to_vec(),
-            residual: est.residual.as_slice()[..dims.p].to_vec(),
+            agent: i,
+            dims,
+            est,
+            status,
+            u: &self.u,
         };
-        let packet = st.fired.then(|| Packet {
-            agent: self.i as u32,
-            stamp_step: next,
-            x_hat: e.x_hat.clone(),
-            f_a_hat: e.f_a_hat.clone(),
-            u: o.u,
-            control_stamp: if o.control_sequence.is_empty() {
-                -1
-            } else {
-                o.control_stamp
-            },
-            control_sequence: o.control_sequence,
+        let e = s.estimate_row();
+        let t = s.trigger_row();
+        let packet = status.fired.then(|| {
+            let mut p = Packet::default();
+            s.fill_packet(&mut p, o.control_stamp, |v| {
+                v.extend_from_slice(&o.control_sequence)
+            });
+            p
         });
-        let t = TriggerRow {
-            step: next,
-            fired: st.fired,
-            err_norm: st.err_norm,
-            threshold: st.threshold,
-            sigma: st.sigma,
-            silent_steps: st.silent_steps,
-            stall: st.stall_started,
-        };
-        if st.stall_started {
-            self.warning = Some(format!(
-                "trigger stalled at step {next}: silent {} steps with ||e|| = {:.4}",
-                st.silent_steps, st.err_norm
-            ));
+        if status.stall_started {
             self.run.out.push_back(ObserverOut::Log(log::Level::Warn, format!(
                 "step {next}: no transmission for {} steps while ||e|| = {:.4} > eps: the trigger has stalled",
-                st.silent_steps, st.err_norm
+                status.silent_steps, status.err_norm
             )));
-        } else if st.fired {
-            self.warning = None;
         }
+        self.note(next, &status);
         // What the relay waits for first (the step's critical path), then
         // what the collector and the recorder read.
         let sent = u32::from(packet.is_some());
         if let Some(p) = &packet {
             self.run.out.push_back(ObserverOut::Packet(p.clone()));
-            self.counters.transmissions += 1;
         }
         self.run
             .out
@@ -351,6 +336,127 @@ where
             packet,
             sent,
         });
+    }
+
+    /// The counters and the warning of a step's trigger decision.
+    #[inline(always)]
+    fn note(&mut self, next: u64, st: &TriggerStatus) {
+        if st.stall_started {
+            self.warning = Some(format!(
+                "trigger stalled at step {next}: silent {} steps with ||e|| = {:.4}",
+                st.silent_steps, st.err_norm
+            ));
+        } else if st.fired && self.warning.is_some() {
+            self.warning = None;
+        }
+        if st.fired {
+            self.counters.transmissions += 1;
+        }
+    }
+
+    /// `ftc sim`'s in-memory transport, lockstep: runs step
+    /// [`ObserverMachine::next_step`] on its agent's y(k) and u(k) handed
+    /// over in place (made by the agent machine in the same process: no
+    /// checks, the checks are the transport boundary's); `f` reads its
+    /// messages in place (what the node copies into its estimate, trigger
+    /// status and packet). Nothing is logged (the stall is in the status).
+    #[inline(always)]
+    pub fn step_direct<R>(
+        &mut self,
+        y: &Vect<D>,
+        u: &Vect<D>,
+        f: impl FnOnce(&ObserverStep<'_, D>) -> R,
+    ) -> R {
+        debug_assert!(!self.run.finished());
+        self.counters.messages_in += 1;
+        let (next, i, dims) = (self.run.next, self.i as u32, self.dims);
+        let est = self.observer.step(&self.model, y, u);
+        let status = self.trigger.step(&self.model, next, est, u);
+        let r = f(&ObserverStep {
+            step: next,
+            agent: i,
+            dims,
+            est,
+            status,
+            u,
+        });
+        self.note(next, &status);
+        self.run.done_direct();
+        r
+    }
+}
+
+/// The messages of one observer step as views of its state (padded to D):
+/// what the node copies into ftc_msgs/Estimate, TriggerStatus and
+/// TriggerPacket, and what `ftc sim` reads in place.
+pub struct ObserverStep<'a, D: Dim>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub step: u64,
+    pub agent: u32,
+    pub dims: Dims,
+    pub est: &'a Estimate<D>,
+    pub status: TriggerStatus,
+    /// The u(k) the agent applied.
+    pub u: &'a Vect<D>,
+}
+
+impl<D: Dim> ObserverStep<'_, D>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    pub fn estimate_row(&self) -> EstimateRow {
+        let (e, d) = (self.est, self.dims);
+        EstimateRow {
+            step: self.step,
+            x_hat: e.x_hat.as_slice()[..d.n].to_vec(),
+            f_a_hat: e.f_a_hat.as_slice()[..d.qa].to_vec(),
+            f_s_hat: e.f_s_hat.as_slice()[..d.qs].to_vec(),
+            residual: e.residual.as_slice()[..d.p].to_vec(),
+        }
+    }
+
+    pub fn trigger_row(&self) -> TriggerRow {
+        let st = &self.status;
+        TriggerRow {
+            step: self.step,
+            fired: st.fired,
+            err_norm: st.err_norm,
+            threshold: st.threshold,
+            sigma: st.sigma,
+            silent_steps: st.silent_steps,
+            stall: st.stall_started,
+        }
+    }
+
+    /// The packet of this step (sent when the trigger fired) into `p`,
+    /// keeping its buffers: the estimate, the u(k) applied, and the
+    /// agent's held sequence (`sequence` appends it, row-major, or nothing)
+    /// stamped `control_stamp`.
+    #[inline]
+    pub fn fill_packet(
+        &self,
+        p: &mut Packet,
+        control_stamp: i64,
+        sequence: impl FnOnce(&mut Vec<f64>),
+    ) {
+        let (e, d) = (self.est, self.dims);
+        p.agent = self.agent;
+        p.stamp_step = self.step;
+        p.x_hat.clear();
+        p.x_hat.extend_from_slice(&e.x_hat.as_slice()[..d.n]);
+        p.f_a_hat.clear();
+        p.f_a_hat.extend_from_slice(&e.f_a_hat.as_slice()[..d.qa]);
+        p.u.clear();
+        p.u.extend_from_slice(&self.u.as_slice()[..d.m]);
+        p.control_sequence.clear();
+        sequence(&mut p.control_sequence);
+        p.control_stamp = if p.control_sequence.is_empty() {
+            -1
+        } else {
+            control_stamp
+        };
     }
 }
 

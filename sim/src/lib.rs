@@ -1,12 +1,23 @@
 //! The reference simulation: docs/model.md's "A step of the whole system", in
-//! lockstep, in one process, composing the very cores the ROS nodes wrap
-//! (agent, observer, controller, relay). The result depends only on the
-//! scenario and its seed.
+//! lockstep, in one process. It drives the very state machines the ROS
+//! nodes run (agent_node's `AgentMachine`, observer_node's `ObserverMachine`,
+//! controller_node's `ControllerMachine`) through an in-memory transport:
+//! each machine's messages of a step are handed, in place and without a
+//! copy into a message, straight to the machine that reads them, and the
+//! packets and sequences between them go through the relay's
+//! [`netsim_node::Network`] (the links and wheels of `/netsim`, so the
+//! same fates in the same order). The result depends only on the scenario
+//! and its seed.
 //!
 //! At step k: the relay delivers what is due at k; each agent chooses
 //! u(k) and emits y(k); each observer completes its estimate of k, runs
 //! its trigger and sends packets; each controller reads what has arrived
 //! and sends control sequences; the agents apply x(k+1).
+//!
+//! The in-memory transport loses nothing, so it keeps nothing to send
+//! again, and it does not check what it hands over (the machines' checks
+//! on received messages are the DDS transport's boundary): a diverging
+//! run's non-finite numbers reach the divergence watch instead.
 
 pub mod certify;
 pub mod divergence;
@@ -15,13 +26,17 @@ pub mod output;
 pub mod ring;
 pub mod summary;
 
-use agent_node::{DelayCompensator, FaultSet, Offer, Plant};
-use controller_node::{Controller, HeldSequence, PacketRef, Receive};
+use std::sync::Arc;
+
+use agent_node::machine::{AgentMachine, Clocking};
+use controller_node::machine::ControllerMachine;
+use controller_node::{HeldSequence, PacketRef};
+use ftc_params::view::{Packet, Sequence};
 use ftc_params::{DimVisitor, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 use netsim_node::{Channel, Fate, Handover, Network};
-use observer_node::{Observer, Trigger};
+use observer_node::machine::ObserverMachine;
 
 pub use summary::{LinkSummary, Metrics, RunCounts, Summary};
 
@@ -76,6 +91,7 @@ pub struct ArrivalCounts {
     pub refused: u64,
 }
 
+/// A packet in flight, as the observer machine made it (padded to D).
 struct PacketSlot<D: Dim>
 where
     DefaultAllocator: Allocator<D>,
@@ -89,6 +105,7 @@ where
     seq: Option<(u64, Vec<f64>)>,
 }
 
+/// A control sequence in flight, as the controller machine made it.
 struct ControlSlot<D: Dim>
 where
     DefaultAllocator: Allocator<D>,
@@ -102,48 +119,24 @@ pub struct Sim<D: Dim>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    pub model: Model<D>,
-    n_agents: usize,
+    pub model: Arc<Model<D>>,
     dims: ftc_params::Dims,
-    plants: Vec<Plant<D>>,
-    comps: Vec<DelayCompensator<D>>,
-    observers: Vec<Observer<D>>,
-    triggers: Vec<Trigger<D>>,
-    controllers: Vec<Controller<D>>,
-    us: Vec<Vect<D>>,
+    agents: Vec<AgentMachine<D, Sequence>>,
+    observers: Vec<ObserverMachine<D>>,
+    controllers: Vec<ControllerMachine<D, Packet>>,
     x_leader: Vect<D>,
-    /// The relay's links and wheels; payloads stay in the rings below.
+    /// The relay's links and wheels; what a copy carries stays in the
+    /// rings below, found again by sender and stamp.
     pub network: Network<(), ()>,
+    /// The packet each agent sent at each step (stamp mod tau_bar + 1).
     packet_ring: Vec<Vec<PacketSlot<D>>>,
+    /// The sequence each follower's controller sent at each step.
     control_ring: Vec<Vec<ControlSlot<D>>>,
     ring: u64,
     k: u64,
     pub metrics: Metrics,
     /// Divergence at run time (a warning, the end of the run).
     pub watch: divergence::Watch,
-    pub sensor_arrivals: ArrivalCounts,
-    pub actuator_arrivals: ArrivalCounts,
-    pub control_packets: u64,
-    /// Packets carry the sender's sequence (`control.packet_inputs`).
-    send_sequences: bool,
-}
-
-fn count_receive(c: &mut ArrivalCounts, r: Receive) {
-    match r {
-        Receive::Accepted => c.accepted += 1,
-        Receive::Stale => c.stale += 1,
-        Receive::Duplicate => c.duplicate += 1,
-        Receive::UnknownSource | Receive::FromFuture | Receive::BadSequence => c.refused += 1,
-    }
-}
-
-fn count_offer(c: &mut ArrivalCounts, r: Offer) {
-    match r {
-        Offer::Accepted => c.accepted += 1,
-        Offer::Stale => c.stale += 1,
-        Offer::Duplicate => c.duplicate += 1,
-        Offer::FromFuture | Offer::WrongLength => c.refused += 1,
-    }
 }
 
 impl<D: Dim + Copy> Sim<D>
@@ -151,23 +144,18 @@ where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     pub fn new(sc: &Scenario, d: D) -> Sim<D> {
-        let model = Model::new(sc, d);
+        let model = Arc::new(Model::new(sc, d));
         let na = sc.dims.agents();
-        let tau_bar = sc.network.tau_bar;
-        let plants = (0..na)
-            .map(|i| Plant::new(&model, &sc.x0[i], FaultSet::for_agent(sc, i)))
-            .collect();
-        let comps = (0..na)
-            .map(|_| DelayCompensator::new(&model, sc.control.delay_compensation))
+        let ring = sc.network.tau_bar as u64 + 1;
+        let agents = (0..na)
+            .map(|i| AgentMachine::new(sc, model.clone(), i, Clocking::Lockstep, None))
             .collect();
         let observers = (0..na)
-            .map(|i| Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i]))
+            .map(|i| ObserverMachine::new(sc, model.clone(), i, false, None))
             .collect();
-        let triggers = (0..na)
-            .map(|i| Trigger::new(&model, sc.trigger[i].clone()))
+        let controllers = (1..na)
+            .map(|i| ControllerMachine::new(sc, model.clone(), i, false, None))
             .collect();
-        let controllers = (1..na).map(|i| Controller::new(sc, &model, i)).collect();
-        let ring = tau_bar as u64 + 1;
         let packet_ring = (0..na)
             .map(|_| {
                 (0..ring)
@@ -191,18 +179,13 @@ where
                     .collect()
             })
             .collect();
-        let us = (0..na).map(|_| model.zeros()).collect();
         Sim {
             x_leader: model.zeros(),
             model,
-            n_agents: na,
             dims: sc.dims,
-            plants,
-            comps,
+            agents,
             observers,
-            triggers,
             controllers,
-            us,
             // Packets are sent at the step being run only.
             network: Network::new(sc, 0),
             packet_ring,
@@ -211,10 +194,6 @@ where
             k: 0,
             metrics: Metrics::new(sc),
             watch: divergence::Watch::new(sc),
-            sensor_arrivals: ArrivalCounts::default(),
-            actuator_arrivals: ArrivalCounts::default(),
-            control_packets: 0,
-            send_sequences: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
         }
     }
 
@@ -223,39 +202,37 @@ where
         self.k
     }
 
-    pub fn triggers(&self) -> &[Trigger<D>] {
-        &self.triggers
+    /// Every agent's observer machine (its trigger, its counters).
+    pub fn observers(&self) -> &[ObserverMachine<D>] {
+        &self.observers
     }
 
     /// Phase 1 of step k: the relay hands the packets and control
     /// sequences due at k to the controllers and agents.
+    #[inline]
     fn deliver(&mut self, k: u64) {
         let ring = self.ring;
         let Handover { sensor, actuator } = self.network.hand_over(k);
         for a in sensor {
             let slot = &self.packet_ring[a.from][(a.stamp % ring) as usize];
             debug_assert_eq!(slot.stamp, a.stamp);
-            let r = self.controllers[a.to - 1].receive(
-                k,
-                PacketRef {
-                    agent: a.from,
-                    stamp: a.stamp,
-                    x_hat: &slot.x_hat,
-                    f_a_hat: &slot.f_a_hat,
-                    u: &slot.u,
-                    sequence: slot
-                        .seq
-                        .as_ref()
-                        .map(|(stamp, u)| HeldSequence { stamp: *stamp, u }),
-                },
-            );
-            count_receive(&mut self.sensor_arrivals, r);
+            let p = PacketRef {
+                agent: a.from,
+                stamp: a.stamp,
+                x_hat: &slot.x_hat,
+                f_a_hat: &slot.f_a_hat,
+                u: &slot.u,
+                sequence: slot
+                    .seq
+                    .as_ref()
+                    .map(|(stamp, u)| HeldSequence { stamp: *stamp, u }),
+            };
+            self.controllers[a.to - 1].deliver_direct(k, p);
         }
         for a in actuator {
             let slot = &self.control_ring[a.to - 1][(a.stamp % ring) as usize];
             debug_assert_eq!(slot.stamp, a.stamp);
-            let r = self.comps[a.to].offer(k, a.stamp, &slot.seq);
-            count_offer(&mut self.actuator_arrivals, r);
+            self.agents[a.to].deliver_direct(k, a.stamp, &slot.seq);
         }
     }
 
@@ -264,104 +241,105 @@ where
         let k = self.k;
         // 1. The relay delivers what is due at k.
         self.deliver(k);
-        let model = &self.model;
-        let ring = self.ring;
-        // The leader's x(k), for the tracking errors after it has advanced.
-        self.x_leader.copy_from(&self.plants[0].x);
+        let slot = (k % self.ring) as usize;
+        let dm = self.dims;
+        let Sim {
+            agents,
+            observers,
+            controllers,
+            x_leader,
+            network,
+            packet_ring,
+            control_ring,
+            metrics,
+            watch,
+            ..
+        } = self;
         // Phases 2-5 for each agent in turn. Within a step nothing one agent
         // does reaches another (every packet sent at k is due at k + 1 or
         // later, and each link has its own random stream), so this is the
         // order of docs/model.md's phases, agent by agent, with better locality.
-        let dm = self.dims;
-        for i in 0..self.n_agents {
-            // 2. The agent chooses u(k) and emits y(k).
-            if i == 0 {
-                self.us[0].fill(0.0);
-            } else {
-                self.comps[i].control(k, &mut self.us[i]);
-            }
-            self.plants[i].output(model, k);
-            // 3. Its observer estimates step k, runs the trigger, sends.
-            let est = self.observers[i].step(model, &self.plants[i].y, &self.us[i]);
-            let st = self.triggers[i].step(model, k, est, &self.us[i]);
-            if st.stall_started {
-                rec.stall(k, i, st.silent_steps, st.err_norm);
-            }
-            if st.fired {
-                let slot = &mut self.packet_ring[i][(k % ring) as usize];
-                slot.stamp = k;
-                slot.x_hat.copy_from(&est.x_hat);
-                slot.f_a_hat.copy_from(&est.f_a_hat);
-                slot.u.copy_from(&self.us[i]);
-                if self.send_sequences {
-                    fill_sequence(&mut slot.seq, self.comps[i].sequence(), dm.m);
+        for (i, agent) in agents.iter_mut().enumerate() {
+            // 2. The agent chooses u(k) and emits y(k) ...
+            agent.step_direct(|a| {
+                if i == 0 {
+                    // The leader's x(k), for the tracking errors.
+                    x_leader.copy_from(a.x);
                 }
-                self.network.send_packet(i, k, &(), |link, fate| {
-                    rec.packet(&PacketEvent {
-                        step: k,
-                        channel: Channel::Sensor,
-                        from: i,
-                        to: link.to,
-                        fate,
-                    })
-                });
-            }
-            // 4. Its controller reads what has arrived and sends its sequence.
-            if i > 0 {
-                let c = i - 1;
-                if let Some(seq) = self.controllers[c].step(model, k) {
-                    let slot = &mut self.control_ring[c][(k % ring) as usize];
-                    slot.stamp = k;
-                    for (dst, src) in slot.seq.iter_mut().zip(seq) {
-                        dst.copy_from(src);
+                // 3. ... its observer estimates step k, runs the trigger, sends ...
+                observers[i].step_direct(a.y, a.u, |o| {
+                    let st = &o.status;
+                    if st.stall_started {
+                        rec.stall(k, i, st.silent_steps, st.err_norm);
                     }
-                    self.control_packets += 1;
-                    let fate = self.network.send_sequence(i, k, &());
-                    rec.packet(&PacketEvent {
+                    if st.fired {
+                        // The packet (ftc_msgs/TriggerPacket's fields, padded).
+                        let p = &mut packet_ring[i][slot];
+                        p.stamp = k;
+                        p.x_hat.copy_from(&o.est.x_hat);
+                        p.f_a_hat.copy_from(&o.est.f_a_hat);
+                        p.u.copy_from(o.u);
+                        match (a.control_stamp, a.sequence) {
+                            (Some(stamp), Some(_)) => {
+                                let mut flat = p.seq.take().map(|(_, v)| v).unwrap_or_default();
+                                flat.clear();
+                                a.sequence_into(&mut flat);
+                                p.seq = Some((stamp, flat));
+                            }
+                            _ => p.seq = None,
+                        }
+                        network.send_packet(i, k, &(), |link, fate| {
+                            rec.packet(&PacketEvent {
+                                step: k,
+                                channel: Channel::Sensor,
+                                from: i,
+                                to: link.to,
+                                fate,
+                            })
+                        });
+                    }
+                    // 4. ... its controller reads what has arrived and sends its sequence ...
+                    let c = i.wrapping_sub(1);
+                    if i > 0 && controllers[c].step_direct(&mut control_ring[c][slot].seq) {
+                        control_ring[c][slot].stamp = k;
+                        let fate = network.send_sequence(i, k, &());
+                        rec.packet(&PacketEvent {
+                            step: k,
+                            channel: Channel::Actuator,
+                            from: i,
+                            to: i,
+                            fate,
+                        });
+                    }
+                    // 5. ... the step is recorded, then the agent applies x(k+1).
+                    let e = o.est;
+                    let row = Row {
                         step: k,
-                        channel: Channel::Actuator,
-                        from: i,
-                        to: i,
-                        fate,
-                    });
-                }
-            }
-            // 5. Record, then x(k+1).
-            let p = &self.plants[i];
-            let row = Row {
-                step: k,
-                agent: i,
-                x: &p.x.as_slice()[..dm.n],
-                y: &p.y.as_slice()[..dm.p],
-                u: &self.us[i].as_slice()[..dm.m],
-                x_hat: &est.x_hat.as_slice()[..dm.n],
-                f_a: &p.f_a.as_slice()[..dm.qa],
-                f_a_hat: &est.f_a_hat.as_slice()[..dm.qa],
-                f_s: &p.f_s.as_slice()[..dm.qs],
-                f_s_hat: &est.f_s_hat.as_slice()[..dm.qs],
-                triggered: st.fired,
-                sigma: st.sigma,
-                err_norm: st.err_norm,
-            };
-            rec.row(&row);
-            let track = if i == 0 {
-                0.0
-            } else {
-                p.x.metric_distance(&self.x_leader)
-            };
-            if let Some(e) = self.watch.observe(&row, track) {
-                rec.divergence(&e);
-            }
-            self.metrics.observe(
-                k,
-                i,
-                track,
-                &p.f_a.as_slice()[..dm.qa],
-                &p.f_s.as_slice()[..dm.qs],
-                &est.f_a_hat.as_slice()[..dm.qa],
-                &est.f_s_hat.as_slice()[..dm.qs],
-            );
-            self.plants[i].advance(model, &self.us[i]);
+                        agent: i,
+                        x: &a.x.as_slice()[..dm.n],
+                        y: &a.y.as_slice()[..dm.p],
+                        u: &a.u.as_slice()[..dm.m],
+                        x_hat: &e.x_hat.as_slice()[..dm.n],
+                        f_a: &a.f_a.as_slice()[..dm.qa],
+                        f_a_hat: &e.f_a_hat.as_slice()[..dm.qa],
+                        f_s: &a.f_s.as_slice()[..dm.qs],
+                        f_s_hat: &e.f_s_hat.as_slice()[..dm.qs],
+                        triggered: st.fired,
+                        sigma: st.sigma,
+                        err_norm: st.err_norm,
+                    };
+                    rec.row(&row);
+                    let track = if i == 0 {
+                        0.0
+                    } else {
+                        a.x.metric_distance(x_leader)
+                    };
+                    if let Some(e) = watch.observe(&row, track) {
+                        rec.divergence(&e);
+                    }
+                    metrics.observe(k, i, track, row.f_a, row.f_s, row.f_a_hat, row.f_s_hat);
+                })
+            });
         }
         self.k += 1;
     }
@@ -369,27 +347,6 @@ where
     /// The summary of the run so far.
     pub fn summary(&self, sc: &Scenario) -> Summary {
         Summary::build(sc, self)
-    }
-}
-
-/// `slot` := the sequence an agent holds, flat as in a packet (None before any).
-fn fill_sequence<D: Dim>(
-    slot: &mut Option<(u64, Vec<f64>)>,
-    held: Option<(u64, &[Vect<D>])>,
-    m: usize,
-) where
-    DefaultAllocator: Allocator<D>,
-{
-    match held {
-        Some((stamp, seq)) => {
-            let mut flat = slot.take().map(|(_, v)| v).unwrap_or_default();
-            flat.clear();
-            for v in seq {
-                flat.extend_from_slice(&v.as_slice()[..m]);
-            }
-            *slot = Some((stamp, flat));
-        }
-        None => *slot = None,
     }
 }
 
@@ -487,18 +444,60 @@ impl<R: Recorder + ?Sized> Recorder for &mut R {
     }
 }
 
-// Accessors the summary needs.
+// Accessors the summary needs: the machines' counters.
 impl<D: Dim + Copy> Sim<D>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     pub(crate) fn trigger_counts(&self) -> Vec<(u64, u64)> {
-        self.triggers
+        self.observers
             .iter()
-            .map(|t| (t.transmissions, t.stalls))
+            .map(|o| (o.trigger().transmissions, o.trigger().stalls))
             .collect()
     }
     pub(crate) fn steps_run(&self) -> u64 {
         self.k
+    }
+    /// Control sequences the controllers sent.
+    pub fn control_packets(&self) -> u64 {
+        self.controllers
+            .iter()
+            .map(|c| c.counters().sequences)
+            .sum()
+    }
+    /// What the controllers did with the packets that arrived.
+    pub fn sensor_arrivals(&self) -> ArrivalCounts {
+        let mut a = ArrivalCounts::default();
+        for c in self.controllers.iter().map(|c| c.counters()) {
+            a.add(
+                c.arrivals_accepted,
+                c.arrivals_stale,
+                c.arrivals_duplicate,
+                c.arrivals_refused,
+            );
+        }
+        a
+    }
+    /// What the agents did with the sequences that arrived.
+    pub fn actuator_arrivals(&self) -> ArrivalCounts {
+        let mut a = ArrivalCounts::default();
+        for c in self.agents.iter().map(|a| a.counters()) {
+            a.add(
+                c.arrivals_accepted,
+                c.arrivals_stale,
+                c.arrivals_duplicate,
+                c.arrivals_refused,
+            );
+        }
+        a
+    }
+}
+
+impl ArrivalCounts {
+    fn add(&mut self, accepted: u64, stale: u64, duplicate: u64, refused: u64) {
+        self.accepted += accepted;
+        self.stale += stale;
+        self.duplicate += duplicate;
+        self.refused += refused;
     }
 }

@@ -296,9 +296,9 @@ impl Summary {
             steps: sim.steps_run(),
             triggers: sim.trigger_counts(),
             links: sim.network.links().map(LinkSummary::from_link).collect(),
-            control_packets: sim.control_packets,
-            sensor_arrivals: sim.sensor_arrivals.clone(),
-            actuator_arrivals: sim.actuator_arrivals.clone(),
+            control_packets: sim.control_packets(),
+            sensor_arrivals: sim.sensor_arrivals(),
+            actuator_arrivals: sim.actuator_arrivals(),
             diverged: sim.watch.diverged,
         };
         Summary::from_parts(sc, &sim.metrics, &counts)
