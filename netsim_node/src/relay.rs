@@ -33,7 +33,7 @@ use ftc_params::machine::Machine;
 use ftc_params::validate::{self, Reject};
 use ftc_params::{agent_namespace, Scenario};
 
-use crate::{Channel, Handed, Link, Network};
+use crate::{Channel, Fate, Handed, Handover, Link, Network};
 
 /// Lockstep: how many steps the collector may be behind the step handed over
 /// (every per-step writer keeps 64 samples: what it missed is still there).
@@ -316,9 +316,27 @@ pub struct Relay<P, C> {
     out: VecDeque<Output<P, C>>,
 }
 
-impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
+impl<P: Clone, C: Clone> Relay<P, C> {
     /// The relay of scenario `sc`, started at wall-clock time `now_ns`.
     pub fn new(sc: &Scenario, config: Config, now_ns: u64) -> Relay<P, C> {
+        Relay::with_lead(sc, config, now_ns, validate::FUTURE_WINDOW)
+    }
+
+    /// `ftc sim`'s in-memory transport: the relay of a lockstep run whose
+    /// machines are all in this process, driven by [`Relay::start_direct`],
+    /// [`Relay::packet_direct`], [`Relay::sequence_direct`] and
+    /// [`Relay::close_direct`] instead of messages. There is no graph to
+    /// wait for and no copy is sent ahead of the step being run (its
+    /// wheels span tau_bar + 1 steps).
+    pub fn in_memory(sc: &Scenario) -> Relay<P, C> {
+        let mut r = Relay::with_lead(sc, Config::lockstep(), 0, 0);
+        r.waiting.clear();
+        r
+    }
+
+    /// The relay, accepting copies up to `lead` steps after the first step
+    /// not handed over yet.
+    fn with_lead(sc: &Scenario, config: Config, now_ns: u64, lead: u64) -> Relay<P, C> {
         let dims = sc.dims;
         let na = dims.agents();
         let names: Vec<String> = (0..na)
@@ -331,7 +349,7 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
             .chain(names.iter().cloned())
             .collect();
         waiting.extend(config.expected_nodes.iter().cloned());
-        let mut network = Network::new(sc, validate::FUTURE_WINDOW);
+        let mut network = Network::new(sc, lead);
         let mut closed = 0;
         if let Some(s) = config.resume {
             // The links start their random streams afresh and packets in
@@ -437,47 +455,6 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
         validate::refuse(!self.realtime && step < self.closed, Reject::Stale)
     }
 
-    fn check_packet(&self, j: usize, p: &P) -> Result<(), Reject> {
-        if p.agent() as usize != j {
-            return Err(Reject::UnknownAgent);
-        }
-        validate::vector(p.x_hat(), self.n)
-            .and_then(|_| validate::vector(p.f_a_hat(), self.qa))
-            .and_then(|_| validate::vector(p.u(), self.m))
-            .and_then(|_| {
-                let len = (self.tau_bar as usize + 1) * self.m;
-                validate::control_sequence(
-                    p.control_sequence(),
-                    p.control_stamp(),
-                    p.stamp_step(),
-                    len,
-                )
-            })
-            .and_then(|_| validate::step(p.stamp_step(), self.closed))
-            .and_then(|_| self.stale(p.stamp_step()))
-            .and(validate::refuse(
-                self.seen.contains(&(p.stamp_step(), p.agent(), false)),
-                Reject::Duplicate,
-            ))
-    }
-
-    fn check_sequence(&self, i: usize, s: &C) -> Result<(), Reject> {
-        if s.agent() as usize != i {
-            return Err(Reject::UnknownAgent);
-        }
-        let len = (s.horizon() as usize + 1) * self.m;
-        if s.m() as usize != self.m || s.horizon() != self.tau_bar || s.u().len() != len {
-            return Err(Reject::WrongLength);
-        }
-        validate::refuse(s.u().iter().any(|x| !x.is_finite()), Reject::NotFinite)
-            .and_then(|_| validate::step(s.generation_step(), self.closed))
-            .and_then(|_| self.stale(s.generation_step()))
-            .and(validate::refuse(
-                self.seen.contains(&(s.generation_step(), s.agent(), true)),
-                Reject::Duplicate,
-            ))
-    }
-
     /// A refused message: counted, or after a respawn a replay of a step
     /// closed before it.
     fn refuse(&mut self, r: Reject) {
@@ -485,43 +462,6 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
             self.counters.replayed_ignored += 1;
         } else {
             self.counters.refuse(r);
-        }
-    }
-
-    fn on_packet(&mut self, j: usize, p: P, out: &mut Vec<Output<P, C>>) {
-        if self.config.passthrough {
-            for &receiver in &self.subscribers[j] {
-                let packet = p.clone();
-                out.push(Output::Forward { receiver, packet });
-            }
-            return;
-        }
-        self.counters.messages_in += 1;
-        match self.check_packet(j, &p) {
-            Ok(()) => {
-                self.seen.insert((p.stamp_step(), p.agent(), false));
-                if let Some(b) = self.book(p.stamp_step()) {
-                    b.arrived[j] += 1;
-                }
-                self.network.send_packet(j, p.stamp_step(), &p, |_, _| {});
-            }
-            Err(r) => self.refuse(r),
-        }
-    }
-
-    fn on_sequence(&mut self, i: usize, s: C) {
-        self.counters.messages_in += 1;
-        match self.check_sequence(i, &s) {
-            Ok(()) => {
-                let k = s.generation_step();
-                self.seen.insert((k, s.agent(), true));
-                let reporter = self.followers + i;
-                if let Some(b) = self.book(k) {
-                    b.arrived[reporter] += 1;
-                }
-                self.network.send_sequence(i, k, &s);
-            }
-            Err(r) => self.refuse(r),
         }
     }
 
@@ -634,14 +574,145 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
     /// Closes the first step not closed (link stats every 100 steps and at
     /// the end); returns it.
     fn close(&mut self, out: &mut Vec<Output<P, C>>) -> u64 {
-        let k = self.closed;
-        self.books.remove(&k);
-        self.counters.last_step = Some(k);
-        self.closed += 1;
+        let k = self.close_step();
         if self.closed.is_multiple_of(100) || self.closed == self.steps {
             out.push(Output::LinkStats { step: k });
         }
         k
+    }
+
+    #[inline]
+    fn close_step(&mut self) -> u64 {
+        let k = self.closed;
+        self.books.remove(&k);
+        self.counters.last_step = Some(k);
+        self.closed += 1;
+        k
+    }
+
+    /// The network of links and wheels.
+    pub fn network(&self) -> &Network<P, C> {
+        &self.network
+    }
+
+    /// In memory ([`Relay::in_memory`]): step k, the first not started,
+    /// starts (step k - 1 is closed): what is due at k, to hand to the
+    /// machines. The caller must drain both channels.
+    #[inline]
+    pub fn start_direct(&mut self) -> Handover<'_, P, C> {
+        let k = self.network.next_step();
+        debug_assert!(k == self.closed && self.waiting.is_empty());
+        self.delivered_any = true;
+        self.network.hand_over(k)
+    }
+
+    /// In memory: the packet `p` of agent `j`, stamped with the step
+    /// being run, enters its links (made by an observer machine in this
+    /// process: no checks and no duplicate guard, the checks are the
+    /// transport boundary's); `seen` is told each link's fate.
+    #[inline]
+    pub fn packet_direct(&mut self, j: usize, stamp: u64, p: &P, seen: impl FnMut(&Link, Fate)) {
+        debug_assert_eq!(stamp, self.closed);
+        self.counters.messages_in += 1;
+        self.network.send_packet(j, stamp, p, seen);
+    }
+
+    /// In memory: the control sequence `s` of follower `i`, of the step
+    /// being run, enters its actuator link; returns its fate.
+    #[inline]
+    pub fn sequence_direct(&mut self, i: usize, stamp: u64, s: &C) -> Fate {
+        debug_assert_eq!(stamp, self.closed);
+        self.counters.messages_in += 1;
+        self.network.send_sequence(i, stamp, s)
+    }
+
+    /// In memory: every machine has run the step started last, which
+    /// closes; returns it.
+    #[inline]
+    pub fn close_direct(&mut self) -> u64 {
+        debug_assert_eq!(self.closed + 1, self.network.next_step());
+        self.close_step()
+    }
+}
+
+/// What needs to read the messages: the checks on arrival.
+impl<P: PacketView + Clone, C: SequenceView + Clone> Relay<P, C> {
+    fn check_packet(&self, j: usize, p: &P) -> Result<(), Reject> {
+        if p.agent() as usize != j {
+            return Err(Reject::UnknownAgent);
+        }
+        validate::vector(p.x_hat(), self.n)
+            .and_then(|_| validate::vector(p.f_a_hat(), self.qa))
+            .and_then(|_| validate::vector(p.u(), self.m))
+            .and_then(|_| {
+                let len = (self.tau_bar as usize + 1) * self.m;
+                validate::control_sequence(
+                    p.control_sequence(),
+                    p.control_stamp(),
+                    p.stamp_step(),
+                    len,
+                )
+            })
+            .and_then(|_| validate::step(p.stamp_step(), self.closed))
+            .and_then(|_| self.stale(p.stamp_step()))
+            .and(validate::refuse(
+                self.seen.contains(&(p.stamp_step(), p.agent(), false)),
+                Reject::Duplicate,
+            ))
+    }
+
+    fn check_sequence(&self, i: usize, s: &C) -> Result<(), Reject> {
+        if s.agent() as usize != i {
+            return Err(Reject::UnknownAgent);
+        }
+        let len = (s.horizon() as usize + 1) * self.m;
+        if s.m() as usize != self.m || s.horizon() != self.tau_bar || s.u().len() != len {
+            return Err(Reject::WrongLength);
+        }
+        validate::refuse(s.u().iter().any(|x| !x.is_finite()), Reject::NotFinite)
+            .and_then(|_| validate::step(s.generation_step(), self.closed))
+            .and_then(|_| self.stale(s.generation_step()))
+            .and(validate::refuse(
+                self.seen.contains(&(s.generation_step(), s.agent(), true)),
+                Reject::Duplicate,
+            ))
+    }
+
+    fn on_packet(&mut self, j: usize, p: P, out: &mut Vec<Output<P, C>>) {
+        if self.config.passthrough {
+            for &receiver in &self.subscribers[j] {
+                let packet = p.clone();
+                out.push(Output::Forward { receiver, packet });
+            }
+            return;
+        }
+        self.counters.messages_in += 1;
+        match self.check_packet(j, &p) {
+            Ok(()) => {
+                self.seen.insert((p.stamp_step(), p.agent(), false));
+                if let Some(b) = self.book(p.stamp_step()) {
+                    b.arrived[j] += 1;
+                }
+                self.network.send_packet(j, p.stamp_step(), &p, |_, _| {});
+            }
+            Err(r) => self.refuse(r),
+        }
+    }
+
+    fn on_sequence(&mut self, i: usize, s: C) {
+        self.counters.messages_in += 1;
+        match self.check_sequence(i, &s) {
+            Ok(()) => {
+                let k = s.generation_step();
+                self.seen.insert((k, s.agent(), true));
+                let reporter = self.followers + i;
+                if let Some(b) = self.book(k) {
+                    b.arrived[reporter] += 1;
+                }
+                self.network.send_sequence(i, k, &s);
+            }
+            Err(r) => self.refuse(r),
+        }
     }
 }
 

@@ -35,7 +35,8 @@ use ftc_params::view::{Packet, Sequence};
 use ftc_params::{DimVisitor, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
-use netsim_node::{Channel, Fate, Handover, Network};
+use netsim_node::relay::Relay;
+use netsim_node::{Channel, Fate, Handover};
 use observer_node::machine::ObserverMachine;
 
 pub use summary::{LinkSummary, Metrics, RunCounts, Summary};
@@ -125,9 +126,10 @@ where
     observers: Vec<ObserverMachine<D>>,
     controllers: Vec<ControllerMachine<D, Packet>>,
     x_leader: Vect<D>,
-    /// The relay's links and wheels; what a copy carries stays in the
-    /// rings below, found again by sender and stamp.
-    pub network: Network<(), ()>,
+    /// The relay (netsim_node's, in memory): its links and wheels carry
+    /// no payload, what a copy carries stays in the rings below, found
+    /// again by sender and stamp.
+    pub relay: Relay<(), ()>,
     /// The packet each agent sent at each step (stamp mod tau_bar + 1).
     packet_ring: Vec<Vec<PacketSlot<D>>>,
     /// The sequence each follower's controller sent at each step.
@@ -186,8 +188,7 @@ where
             agents,
             observers,
             controllers,
-            // Packets are sent at the step being run only.
-            network: Network::new(sc, 0),
+            relay: Relay::in_memory(sc),
             packet_ring,
             control_ring,
             ring,
@@ -212,7 +213,7 @@ where
     #[inline]
     fn deliver(&mut self, k: u64) {
         let ring = self.ring;
-        let Handover { sensor, actuator } = self.network.hand_over(k);
+        let Handover { sensor, actuator } = self.relay.start_direct();
         for a in sensor {
             let slot = &self.packet_ring[a.from][(a.stamp % ring) as usize];
             debug_assert_eq!(slot.stamp, a.stamp);
@@ -248,7 +249,7 @@ where
             observers,
             controllers,
             x_leader,
-            network,
+            relay,
             packet_ring,
             control_ring,
             metrics,
@@ -288,7 +289,7 @@ where
                             }
                             _ => p.seq = None,
                         }
-                        network.send_packet(i, k, &(), |link, fate| {
+                        relay.packet_direct(i, k, &(), |link, fate| {
                             rec.packet(&PacketEvent {
                                 step: k,
                                 channel: Channel::Sensor,
@@ -302,7 +303,7 @@ where
                     let c = i.wrapping_sub(1);
                     if i > 0 && controllers[c].step_direct(&mut control_ring[c][slot].seq) {
                         control_ring[c][slot].stamp = k;
-                        let fate = network.send_sequence(i, k, &());
+                        let fate = relay.sequence_direct(i, k, &());
                         rec.packet(&PacketEvent {
                             step: k,
                             channel: Channel::Actuator,
@@ -341,6 +342,7 @@ where
                 })
             });
         }
+        self.relay.close_direct();
         self.k += 1;
     }
 

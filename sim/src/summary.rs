@@ -295,7 +295,12 @@ impl Summary {
         let counts = RunCounts {
             steps: sim.steps_run(),
             triggers: sim.trigger_counts(),
-            links: sim.network.links().map(LinkSummary::from_link).collect(),
+            links: sim
+                .relay
+                .network()
+                .links()
+                .map(LinkSummary::from_link)
+                .collect(),
             control_packets: sim.control_packets(),
             sensor_arrivals: sim.sensor_arrivals(),
             actuator_arrivals: sim.actuator_arrivals(),
