@@ -278,7 +278,7 @@ fn random_scenario(rng: &mut Rng) -> (String, Scenario) {
         }
         _ => {}
     }
-    if rng.next_u64() % 2 == 0 {
+    if rng.next_u64().is_multiple_of(2) {
         set("network.loss", ParamValue::Double(0.3 * rng.uniform()));
     } else {
         set(
@@ -301,7 +301,7 @@ fn random_scenario(rng: &mut Rng) -> (String, Scenario) {
         "control.prediction",
         "control.ftc",
     ] {
-        set(k, ParamValue::Bool(rng.next_u64() % 4 != 0));
+        set(k, ParamValue::Bool(!rng.next_u64().is_multiple_of(4)));
     }
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../params")
