@@ -1,8 +1,8 @@
 //! The relay's network: every link of a scenario, set up once, and the two
-//! timing wheels that hold each copy of a packet until its step. The relay
-//! machine (`relay.rs`, the node `/netsim`) and the reference simulation
-//! (`ftc sim`) both carry their packets through it, so they cannot draw
-//! different fates or hand over in a different order.
+//! timing wheels that hold each copy of a packet until its step, inside the
+//! relay machine (`relay.rs`), which the node `/netsim` drives with
+//! messages and the reference simulation (`ftc sim`) in memory: they cannot
+//! draw different fates or hand over in a different order.
 //!
 //! What a copy carries is the caller's: the node keeps the message itself,
 //! the simulation `()` (its payloads stay in its own preallocated rings,
