@@ -275,28 +275,33 @@ pub fn fault_of_command(
 }
 
 /// One agent's protocol around its core (plant, faults, compensator).
+///
+/// `repr(C)`, what a step touches first, from a cache line's start:
+/// `ftc sim` steps thousands of machines in turn, and what it reads of
+/// each should be as few cache lines as can be.
+#[repr(C, align(64))]
 pub struct AgentMachine<D: Dim, S>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    /// Shared with every machine of the process (`ftc sim` runs thousands).
-    model: Arc<Model<D>>,
-    dims: Dims,
-    i: usize,
-    clocking: Clocking,
     plant: Plant<D>,
     comp: DelayCompensator<D>,
     u: Vect<D>,
-    seq: Vec<Vect<D>>,
-    /// Sequences by the step they are due at.
-    pending: BTreeMap<u64, Vec<S>>,
-    clock_step: Option<u64>,
+    /// Shared with every machine of the process (`ftc sim` runs thousands).
+    model: Arc<Model<D>>,
+    i: usize,
+    /// Outputs carry the held sequence (`control.packet_inputs`).
+    send_sequence: bool,
     /// What was sent for the last step is sent again if the graph stalls
     /// (a sample lost while a peer restarted); receivers drop the copy.
     run: Steps<AgentOut, (OutputRow, StateRow)>,
     counters: AgentCounters,
-    /// Outputs carry the held sequence (`control.packet_inputs`).
-    send_sequence: bool,
+    dims: Dims,
+    clocking: Clocking,
+    seq: Vec<Vect<D>>,
+    /// Sequences by the step they are due at.
+    pending: BTreeMap<u64, Vec<S>>,
+    clock_step: Option<u64>,
 }
 
 impl<D: Dim + Copy, S: SequenceView> AgentMachine<D, S>
@@ -332,7 +337,7 @@ where
             u,
             pending: BTreeMap::new(),
             clock_step: None,
-            run: Steps::new(sc.steps, resume.map(|r| r.step), 8),
+            run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: AgentCounters::default(),
             send_sequence: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
             model,
@@ -543,7 +548,7 @@ where
         self.plant.output(&self.model, next);
         AgentStep {
             step: next,
-            dims: self.dims,
+            dims: &self.dims,
             x: &self.plant.x,
             y: &self.plant.y,
             u: &self.u,
@@ -578,7 +583,6 @@ where
     #[inline]
     pub fn deliver_direct(&mut self, k: u64, stamp: u64, seq: &[Vect<D>]) {
         debug_assert_eq!(k, self.run.next, "lockstep");
-        self.counters.messages_in += 1;
         let r = self.comp.offer(k, stamp, seq);
         self.count(r);
     }
@@ -606,7 +610,7 @@ where
     DefaultAllocator: Allocator<D>,
 {
     pub step: u64,
-    pub dims: Dims,
+    pub dims: &'a Dims,
     /// x(k), before x(k+1) is applied.
     pub x: &'a Vect<D>,
     pub y: &'a Vect<D>,

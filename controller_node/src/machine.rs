@@ -109,22 +109,27 @@ pub fn packet_fault<P: PacketView>(
 }
 
 /// One controller's protocol around its core.
+///
+/// `repr(C)`, what a step touches first, from a cache line's start:
+/// `ftc sim` steps thousands of machines in turn, and what it reads of
+/// each should be as few cache lines as can be.
+#[repr(C, align(64))]
 pub struct ControllerMachine<D: Dim, P>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
+    ctl: Controller<D>,
     /// Shared with every machine of the process (`ftc sim` runs thousands).
     model: Arc<Model<D>>,
-    dims: Dims,
-    i: usize,
-    realtime: bool,
-    ctl: Controller<D>,
-    sources: Vec<usize>,
-    bufs: (Vect<D>, Vect<D>, Vect<D>),
-    pending: BTreeMap<u64, Delivery<P>>,
     /// Sent again if the graph stalls: the sequence, if any, and the report.
     run: Steps<ControllerOut, (Option<SequenceOut>, ControllerOut)>,
     counters: ControllerCounters,
+    dims: Dims,
+    i: usize,
+    realtime: bool,
+    sources: Vec<usize>,
+    bufs: (Vect<D>, Vect<D>, Vect<D>),
+    pending: BTreeMap<u64, Delivery<P>>,
 }
 
 impl<D: Dim + Copy, P: PacketView> ControllerMachine<D, P>
@@ -149,7 +154,7 @@ where
             i,
             realtime,
             pending: BTreeMap::new(),
-            run: Steps::new(sc.steps, resume.map(|r| r.step), 4),
+            run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: ControllerCounters::default(),
             model,
         }
@@ -265,7 +270,6 @@ where
     #[inline]
     pub fn deliver_direct(&mut self, k: u64, p: PacketRef<'_, D>) {
         debug_assert_eq!(k, self.run.next, "lockstep");
-        self.counters.messages_in += 1;
         let r = self.ctl.receive(k, p);
         self.count(r);
     }

@@ -613,7 +613,6 @@ impl<P: Clone, C: Clone> Relay<P, C> {
     #[inline]
     pub fn packet_direct(&mut self, j: usize, stamp: u64, p: &P, seen: impl FnMut(&Link, Fate)) {
         debug_assert_eq!(stamp, self.closed);
-        self.counters.messages_in += 1;
         self.network.send_packet(j, stamp, p, seen);
     }
 
@@ -622,7 +621,6 @@ impl<P: Clone, C: Clone> Relay<P, C> {
     #[inline]
     pub fn sequence_direct(&mut self, i: usize, stamp: u64, s: &C) -> Fate {
         debug_assert_eq!(stamp, self.closed);
-        self.counters.messages_in += 1;
         self.network.send_sequence(i, stamp, s)
     }
 

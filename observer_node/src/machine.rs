@@ -136,23 +136,28 @@ struct Sent {
 }
 
 /// One observer's protocol around its core (observer, trigger).
+///
+/// `repr(C)`, what a step touches first, from a cache line's start:
+/// `ftc sim` steps thousands of machines in turn, and what it reads of
+/// each should be as few cache lines as can be.
+#[repr(C, align(64))]
 pub struct ObserverMachine<D: Dim>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    /// Shared with every machine of the process (`ftc sim` runs thousands).
-    model: Arc<Model<D>>,
-    dims: Dims,
-    i: usize,
-    realtime: bool,
     observer: Observer<D>,
     trigger: Trigger<D>,
+    /// Shared with every machine of the process (`ftc sim` runs thousands).
+    model: Arc<Model<D>>,
+    i: usize,
+    run: Steps<ObserverOut, Sent>,
+    warning: Option<String>,
+    counters: ObserverCounters,
+    dims: Dims,
+    realtime: bool,
     y: Vect<D>,
     u: Vect<D>,
     pending: BTreeMap<u64, AgentOutput>,
-    run: Steps<ObserverOut, Sent>,
-    counters: ObserverCounters,
-    warning: Option<String>,
 }
 
 impl<D: Dim + Copy> ObserverMachine<D>
@@ -206,7 +211,7 @@ where
             y,
             u,
             pending: BTreeMap::new(),
-            run: Steps::new(sc.steps, resume.map(|r| r.step), 8),
+            run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: ObserverCounters::default(),
             warning: None,
             model,
@@ -292,13 +297,13 @@ where
     fn step(&mut self, o: AgentOutput) {
         load(&mut self.y, &o.y);
         load(&mut self.u, &o.u);
-        let (next, i, dims) = (self.run.next, self.i as u32, self.dims);
+        let (next, i) = (self.run.next, self.i as u32);
         let est = self.observer.step(&self.model, &self.y, &self.u);
         let status = self.trigger.step(&self.model, next, est, &self.u);
         let s = ObserverStep {
             step: next,
             agent: i,
-            dims,
+            dims: &self.dims,
             est,
             status,
             u: &self.u,
@@ -368,14 +373,13 @@ where
         f: impl FnOnce(&ObserverStep<'_, D>) -> R,
     ) -> R {
         debug_assert!(!self.run.finished());
-        self.counters.messages_in += 1;
-        let (next, i, dims) = (self.run.next, self.i as u32, self.dims);
+        let (next, i) = (self.run.next, self.i as u32);
         let est = self.observer.step(&self.model, y, u);
         let status = self.trigger.step(&self.model, next, est, u);
         let r = f(&ObserverStep {
             step: next,
             agent: i,
-            dims,
+            dims: &self.dims,
             est,
             status,
             u,
@@ -395,7 +399,7 @@ where
 {
     pub step: u64,
     pub agent: u32,
-    pub dims: Dims,
+    pub dims: &'a Dims,
     pub est: &'a Estimate<D>,
     pub status: TriggerStatus,
     /// The u(k) the agent applied.

@@ -63,17 +63,22 @@ macro_rules! steps_machine {
 /// Where a step-driven machine (agent, observer, controller) is in the
 /// run: the next step, the last one done, what it sent for it (sent again
 /// on a stall), and its queue of outputs `O`.
+///
+/// `repr(C)`, the fields a step touches first: `ftc sim` steps thousands
+/// of machines in turn, and what it reads of each should be a few cache lines.
 #[derive(Debug, Clone)]
+#[repr(C)]
 pub struct Steps<O, S> {
-    /// Steps of the run.
-    pub steps: u64,
     /// The step it runs next.
     pub next: u64,
+    pub last_step: Option<u64>,
+    /// Steps of the run.
+    pub steps: u64,
     /// Respawned: started after the step of its resume state.
     pub resumed: bool,
-    pub last_step: Option<u64>,
-    /// What was sent for the last step.
-    pub last_sent: Option<S>,
+    /// What was sent for the last step (boxed: cold, and a machine's hot
+    /// state stays small; `ftc sim` runs thousands of them).
+    pub last_sent: Option<Box<S>>,
     /// What to send, in order.
     pub out: VecDeque<O>,
     /// `next` at the last tick.
@@ -81,15 +86,17 @@ pub struct Steps<O, S> {
 }
 
 impl<O, S> Steps<O, S> {
-    /// A run of `steps` steps from step 0, or after `resume_step`.
-    pub fn new(steps: u64, resume_step: Option<u64>, capacity: usize) -> Steps<O, S> {
+    /// A run of `steps` steps from step 0, or after `resume_step`. The
+    /// output queue allocates at its first output (none on `ftc sim`'s
+    /// in-memory transport).
+    pub fn new(steps: u64, resume_step: Option<u64>) -> Steps<O, S> {
         Steps {
             steps,
             next: resume_step.map_or(0, |s| s + 1),
             resumed: resume_step.is_some(),
             last_step: None,
             last_sent: None,
-            out: VecDeque::with_capacity(capacity),
+            out: VecDeque::new(),
             mark: u64::MAX,
         }
     }
@@ -104,7 +111,7 @@ impl<O, S> Steps<O, S> {
 
     /// Step `next` is done, having sent `sent`.
     pub fn done(&mut self, sent: S) {
-        self.last_sent = Some(sent);
+        self.last_sent = Some(Box::new(sent));
         self.last_step = Some(self.next);
         self.next += 1;
     }
@@ -125,7 +132,7 @@ impl<O, S> Steps<O, S> {
     pub fn on_tick(&mut self, resend: impl FnOnce(&S, &mut VecDeque<O>)) -> bool {
         let stalled = self.mark == self.next;
         self.mark = self.next;
-        match &self.last_sent {
+        match self.last_sent.as_deref() {
             Some(s) if stalled => {
                 resend(s, &mut self.out);
                 true
@@ -159,7 +166,7 @@ mod tests {
 
     #[test]
     fn a_stall_resends_the_last_step_once_per_tick_without_progress() {
-        let mut s: Steps<u32, u32> = Steps::new(3, None, 4);
+        let mut s: Steps<u32, u32> = Steps::new(3, None);
         assert!(!s.on_tick(|_, _| unreachable!()), "nothing sent yet");
         s.done(7);
         assert_eq!((s.next, s.last_step), (1, Some(0)));
@@ -174,7 +181,7 @@ mod tests {
 
     #[test]
     fn resume_and_skip_ahead() {
-        let mut s: Steps<(), ()> = Steps::new(10, Some(4), 0);
+        let mut s: Steps<(), ()> = Steps::new(10, Some(4));
         assert_eq!((s.next, s.resumed, s.finished()), (5, true, false));
         let pending: BTreeMap<u64, ()> = [(8, ()), (9, ())].into();
         assert_eq!(s.skip_ahead(&pending, false), 0, "lockstep waits");
