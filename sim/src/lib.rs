@@ -1,13 +1,15 @@
 //! The reference simulation: docs/model.md's "A step of the whole system", in
 //! lockstep, in one process. It drives the very state machines the ROS
 //! nodes run (agent_node's `AgentMachine`, observer_node's `ObserverMachine`,
-//! controller_node's `ControllerMachine`) through an in-memory transport:
-//! each machine's messages of a step are handed, in place and without a
-//! copy into a message, straight to the machine that reads them, and the
-//! packets and sequences between them go through the relay's
-//! [`netsim_node::Network`] (the links and wheels of `/netsim`, so the
-//! same fates in the same order). The result depends only on the scenario
-//! and its seed.
+//! controller_node's `ControllerMachine`, netsim_node's `Relay`) through an
+//! in-memory transport: each machine's messages of a step are handed, in
+//! place and without a copy into a message, straight to the machine that
+//! reads them (their `deliver_direct` / `step_direct`), and the packets
+//! and sequences between them go through the relay (`Relay::in_memory`:
+//! the links and wheels of `/netsim`, so the same fates in the same order)
+//! while what they carry waits in preallocated rings. A warm step
+//! allocates nothing. The result depends only on the scenario and its
+//! seed; `tests/machines.rs` checks that it is the machines' message path's.
 //!
 //! At step k: the relay delivers what is due at k; each agent chooses
 //! u(k) and emits y(k); each observer completes its estimate of k, runs
