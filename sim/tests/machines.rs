@@ -103,7 +103,9 @@ where
                                 ));
                             }
                         }
-                        Output::Forward { .. } | Output::Republish => unreachable!(),
+                        Output::Forward { .. } | Output::Republish | Output::StartTime(_) => {
+                            unreachable!()
+                        }
                         Output::LinkStats { .. } | Output::StepClosed { .. } => {}
                     }
                 }
