@@ -114,29 +114,9 @@ pub enum AgentIn<S> {
     Tick,
 }
 
-/// y(k) and u(k) (ftc_msgs/AgentOutput without its header).
-#[derive(Debug, Clone, PartialEq)]
-pub struct OutputRow {
-    pub step: u64,
-    pub y: Vec<f64>,
-    pub u: Vec<f64>,
-    /// k* of the applied sequence, -1 before any.
-    pub control_stamp: i64,
-    /// The index into U applied, -1 before any.
-    pub control_index: i32,
-    /// With `control.packet_inputs: sequence`: that sequence, row-major
-    /// (tau_bar + 1) x m; else (and before any) empty.
-    pub control_sequence: Vec<f64>,
-}
-
-/// The ground truth of step k (ftc_msgs/AgentState without its header).
-#[derive(Debug, Clone, PartialEq)]
-pub struct StateRow {
-    pub step: u64,
-    pub x: Vec<f64>,
-    pub f_a: Vec<f64>,
-    pub f_s: Vec<f64>,
-}
+/// y(k) and u(k), the ground truth of step k (ftc_msgs/AgentOutput and
+/// AgentState without their headers).
+pub use ftc_params::view::{OutputRow, StateRow};
 
 /// What the agent sends.
 #[derive(Debug, Clone, PartialEq)]

@@ -30,25 +30,11 @@ impl<M: Machine<Input = AgentIn<ControlSequence>, Output = AgentOut>> Wiring<M> 
     fn publish(&mut self, host: &mut NodeHost, _: &M, out: AgentOut) {
         match out {
             AgentOut::Output(o) => {
-                let m = AgentOutput {
-                    header: host.header(o.step),
-                    step: o.step,
-                    y: o.y,
-                    u: o.u,
-                    control_stamp: o.control_stamp,
-                    control_index: o.control_index,
-                    control_sequence: o.control_sequence,
-                };
+                let m = AgentOutput::from_row(host.header(o.step), o);
                 host.publish(&self.output, m);
             }
             AgentOut::State(s) => {
-                let m = AgentState {
-                    header: host.header(s.step),
-                    step: s.step,
-                    x: s.x,
-                    f_a: s.f_a,
-                    f_s: s.f_s,
-                };
+                let m = AgentState::from_row(host.header(s.step), s);
                 host.publish(&self.state, m);
             }
             AgentOut::Log(level, text) => host.log(level, &text),

@@ -25,14 +25,7 @@ impl<M: Machine<Input = ControllerIn<TriggerPacket>, Output = ControllerOut>> Wi
     fn publish(&mut self, host: &mut NodeHost, _: &M, out: ControllerOut) {
         match out {
             ControllerOut::Sequence(s) => {
-                let msg = ControlSequence {
-                    header: host.header(s.generation_step),
-                    agent: s.agent,
-                    generation_step: s.generation_step,
-                    horizon: s.horizon,
-                    m: s.m,
-                    u: s.u,
-                };
+                let msg = ControlSequence::from_row(host.header(s.generation_step), s);
                 host.publish(&self.control, msg);
             }
             ControllerOut::StepDone { step, sent } => host.step_done(step, sent),

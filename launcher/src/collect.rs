@@ -6,7 +6,6 @@
 
 use std::collections::BTreeMap;
 
-use agent_node::machine::{OutputRow, StateRow};
 use ftc_msgs::diagnostic_msgs::DiagnosticStatus;
 use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, Estimate, LinkStatsArray, TriggerStatus};
 use ftc_params::Scenario;
@@ -15,7 +14,6 @@ use ftc_sim::collect::{Rows, RunReport};
 use ftc_sim::divergence::{Event, Watch};
 use ftc_sim::summary::LinkSummary;
 use ftc_sim::{ArrivalCounts, Summary};
-use observer_node::machine::{EstimateRow, TriggerRow};
 
 /// The rows, the relay's last statistics, each node's last diagnostics.
 pub struct Collector {
@@ -39,49 +37,19 @@ impl Collector {
     }
 
     pub fn state(&mut self, agent: usize, m: AgentState) {
-        let row = StateRow {
-            step: m.step,
-            x: m.x,
-            f_a: m.f_a,
-            f_s: m.f_s,
-        };
-        self.rows.state(agent, row);
+        self.rows.state(agent, m.into_row());
     }
 
     pub fn output(&mut self, agent: usize, m: AgentOutput) {
-        let row = OutputRow {
-            step: m.step,
-            y: m.y,
-            u: m.u,
-            control_stamp: m.control_stamp,
-            control_index: m.control_index,
-            control_sequence: m.control_sequence,
-        };
-        self.rows.output(agent, row);
+        self.rows.output(agent, m.into_row());
     }
 
     pub fn estimate(&mut self, agent: usize, m: Estimate) {
-        let row = EstimateRow {
-            step: m.step,
-            x_hat: m.x_hat,
-            f_a_hat: m.f_a_hat,
-            f_s_hat: m.f_s_hat,
-            residual: m.residual,
-        };
-        self.rows.estimate(agent, row);
+        self.rows.estimate(agent, m.into_row());
     }
 
     pub fn trigger(&mut self, agent: usize, m: TriggerStatus) {
-        let row = TriggerRow {
-            step: m.step,
-            fired: m.fired,
-            err_norm: m.err_norm,
-            threshold: m.threshold,
-            sigma: m.sigma,
-            silent_steps: m.silent_steps,
-            stall: m.stall,
-        };
-        self.rows.trigger(agent, row);
+        self.rows.trigger(agent, m.into_row());
     }
 
     /// A message refused before it became a row.

@@ -34,6 +34,37 @@ pub trait RosMsg: ros2_client::Message + Clone + std::fmt::Debug + Send + Sync +
 ftc_params::impl_packet_view!(ftc_msgs::TriggerPacket);
 ftc_params::impl_sequence_view!(ftc_msgs::ControlSequence);
 
+/// A message and its row (the plain struct of `ftc_params::view` with the
+/// same fields, without the header): `from_row` and `into_row`, written
+/// once for every node and the collector.
+macro_rules! row_conversions {
+    ($($msg:ty => $row:ident { $($f:ident),* $(,)? };)*) => {$(
+        impl $msg {
+            pub fn from_row(header: std_msgs::Header, r: ftc_params::view::$row) -> $msg {
+                Self { header, $($f: r.$f),* }
+            }
+            pub fn into_row(self) -> ftc_params::view::$row {
+                ftc_params::view::$row { $($f: self.$f),* }
+            }
+        }
+    )*};
+}
+
+row_conversions! {
+    ftc_msgs::AgentState => StateRow { step, x, f_a, f_s };
+    ftc_msgs::AgentOutput => OutputRow {
+        step, y, u, control_stamp, control_index, control_sequence
+    };
+    ftc_msgs::Estimate => EstimateRow { step, x_hat, f_a_hat, f_s_hat, residual };
+    ftc_msgs::TriggerStatus => TriggerRow {
+        step, fired, err_norm, threshold, sigma, silent_steps, stall
+    };
+    ftc_msgs::TriggerPacket => Packet {
+        agent, stamp_step, x_hat, f_a_hat, u, control_stamp, control_sequence
+    };
+    ftc_msgs::ControlSequence => Sequence { agent, generation_step, horizon, m, u };
+}
+
 /// The `.msg` text and direct dependencies of "pkg/Type".
 pub fn definition(full_name: &str) -> Option<(&'static str, &'static [&'static str])> {
     DEFINITIONS

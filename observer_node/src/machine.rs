@@ -21,23 +21,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Estimate, Observer, Trigger, TriggerResume, TriggerStatus};
 
-/// An agent's output of one step (ftc_msgs/AgentOutput, the fields read).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct AgentOutput {
-    pub step: u64,
-    pub y: Vec<f64>,
-    pub u: Vec<f64>,
-    /// k* of `control_sequence`, -1 with none.
-    pub control_stamp: i64,
-    /// With `control.packet_inputs: sequence`: the sequence u(k) was taken
-    /// from (row-major (tau_bar + 1) x m), put in the packets; else empty.
-    pub control_sequence: Vec<f64>,
-}
-
 /// What the observer is given.
 #[derive(Debug, Clone)]
 pub enum ObserverIn {
-    Output(AgentOutput),
+    Output(OutputRow),
     /// A run-time change of a `trigger.*` parameter (already validated).
     SetParam(String, ParamValue),
     /// The diagnostics period: republish the last step if nothing moved.
@@ -46,27 +33,11 @@ pub enum ObserverIn {
     Wakeup,
 }
 
-/// ftc_msgs/Estimate without its header.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EstimateRow {
-    pub step: u64,
-    pub x_hat: Vec<f64>,
-    pub f_a_hat: Vec<f64>,
-    pub f_s_hat: Vec<f64>,
-    pub residual: Vec<f64>,
-}
+/// ftc_msgs/Estimate and TriggerStatus without their headers.
+pub use ftc_params::view::{EstimateRow, TriggerRow};
 
-/// ftc_msgs/TriggerStatus without its header.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TriggerRow {
-    pub step: u64,
-    pub fired: bool,
-    pub err_norm: f64,
-    pub threshold: f64,
-    pub sigma: f64,
-    pub silent_steps: u64,
-    pub stall: bool,
-}
+/// An agent's output of one step (ftc_msgs/AgentOutput without its header).
+pub use ftc_params::view::OutputRow;
 
 /// ftc_msgs/TriggerPacket without its header.
 pub use ftc_params::view::Packet;
@@ -157,7 +128,7 @@ where
     realtime: bool,
     y: Vect<D>,
     u: Vect<D>,
-    pending: BTreeMap<u64, AgentOutput>,
+    pending: BTreeMap<u64, OutputRow>,
 }
 
 impl<D: Dim + Copy> ObserverMachine<D>
@@ -230,7 +201,7 @@ where
         &self.trigger
     }
 
-    fn on_output(&mut self, m: AgentOutput) {
+    fn on_output(&mut self, m: OutputRow) {
         self.counters.messages_in += 1;
         let next = self.run.next;
         let check = validate::vector(&m.y, self.dims.p)
@@ -294,7 +265,7 @@ where
     }
 
     /// Estimate and trigger of step k on the agent's output of step k.
-    fn step(&mut self, o: AgentOutput) {
+    fn step(&mut self, o: OutputRow) {
         load(&mut self.y, &o.y);
         load(&mut self.u, &o.u);
         let (next, i) = (self.run.next, self.i as u32);
@@ -511,11 +482,11 @@ mod tests {
     }
 
     fn output(step: u64) -> ObserverIn {
-        ObserverIn::Output(AgentOutput {
+        ObserverIn::Output(OutputRow {
             step,
             y: vec![0.1 * step as f64, 0.2],
             u: vec![0.0],
-            ..AgentOutput::default()
+            ..OutputRow::default()
         })
     }
 
@@ -554,11 +525,11 @@ mod tests {
         o.handle(output(2), 0); // pending already
         o.handle(output(validate::FUTURE_WINDOW), 0);
         o.handle(
-            ObserverIn::Output(AgentOutput {
+            ObserverIn::Output(OutputRow {
                 step: 0,
                 y: vec![0.0],
                 u: vec![0.0],
-                ..AgentOutput::default()
+                ..OutputRow::default()
             }),
             0,
         );

@@ -17,7 +17,7 @@ use ftc_rosnode::topics::{self, QosClass};
 use ftc_rosnode::NodeHost;
 use ros2_client::ParameterValue;
 
-use crate::machine::{self as m, ObserverIn, ObserverMachine, ObserverOut, Resume};
+use crate::machine::{ObserverIn, ObserverMachine, ObserverOut, Resume};
 
 /// Parameters a user may change while the node runs.
 pub const SETTABLE: &[&str] = &[
@@ -67,41 +67,16 @@ impl<M: Machine<Input = ObserverIn, Output = ObserverOut>> Wiring<M> for Topics 
     fn publish(&mut self, host: &mut NodeHost, _: &M, out: ObserverOut) {
         match out {
             ObserverOut::Packet(p) => {
-                let msg = TriggerPacket {
-                    header: host.header(p.stamp_step),
-                    agent: p.agent,
-                    stamp_step: p.stamp_step,
-                    x_hat: p.x_hat,
-                    f_a_hat: p.f_a_hat,
-                    u: p.u,
-                    control_stamp: p.control_stamp,
-                    control_sequence: p.control_sequence,
-                };
+                let msg = TriggerPacket::from_row(host.header(p.stamp_step), p);
                 host.publish(&self.packet, msg);
             }
             ObserverOut::StepDone { step, sent } => host.step_done(step, sent),
             ObserverOut::Estimate(e) => {
-                let msg = Estimate {
-                    header: host.header(e.step),
-                    step: e.step,
-                    x_hat: e.x_hat,
-                    f_a_hat: e.f_a_hat,
-                    f_s_hat: e.f_s_hat,
-                    residual: e.residual,
-                };
+                let msg = Estimate::from_row(host.header(e.step), e);
                 host.publish(&self.estimate, msg);
             }
             ObserverOut::Trigger(t) => {
-                let msg = TriggerStatus {
-                    header: host.header(t.step),
-                    step: t.step,
-                    fired: t.fired,
-                    err_norm: t.err_norm,
-                    threshold: t.threshold,
-                    sigma: t.sigma,
-                    silent_steps: t.silent_steps,
-                    stall: t.stall,
-                };
+                let msg = TriggerStatus::from_row(host.header(t.step), t);
                 host.publish(&self.trigger, msg);
             }
             ObserverOut::Log(level, text) => host.log(level, &text),
@@ -132,15 +107,7 @@ ftc_rosnode::dim_node! {
             setup.mode == Mode::Realtime,
             resume.as_ref(),
         );
-        let inputs = runner::input(&out_sub, |o: AgentOutput| {
-            ObserverIn::Output(m::AgentOutput {
-                step: o.step,
-                y: o.y,
-                u: o.u,
-                control_stamp: o.control_stamp,
-                control_sequence: o.control_sequence,
-            })
-        });
+        let inputs = runner::input(&out_sub, |o: AgentOutput| ObserverIn::Output(o.into_row()));
         runner::run(host, machine, topics, inputs, stop).await
     }
 }

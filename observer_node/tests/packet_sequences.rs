@@ -5,7 +5,7 @@ use ftc_params::machine::Machine;
 use ftc_params::validate::Reject;
 use ftc_params::{Model, Scenario};
 use nalgebra::Const;
-use observer_node::machine::{AgentOutput, ObserverIn, ObserverMachine, ObserverOut};
+use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut, OutputRow};
 
 fn observer() -> ObserverMachine<Const<2>> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
@@ -17,11 +17,12 @@ fn observer() -> ObserverMachine<Const<2>> {
 }
 
 fn output(step: u64, stamp: i64, seq: Vec<f64>) -> ObserverIn {
-    ObserverIn::Output(AgentOutput {
+    ObserverIn::Output(OutputRow {
         step,
         y: vec![0.1, 0.2],
         u: vec![0.5],
         control_stamp: stamp,
+        control_index: 0,
         control_sequence: seq,
     })
 }

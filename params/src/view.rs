@@ -6,7 +6,9 @@
 //! crate only, not on ftc_msgs.
 //!
 //! A new field of the message: one accessor in the trait, one line in its
-//! `impl_*_view!` macro, one field in the plain struct.
+//! `impl_*_view!` macro, one field in the plain struct. The rows the agent
+//! and the observer publish (and the collector files) are plain structs
+//! here too; `ftc_msgs` turns each into its message and back.
 
 /// A trigger packet as a machine reads it (the controller, the relay).
 pub trait PacketView {
@@ -52,6 +54,52 @@ pub struct Sequence {
     pub horizon: u32,
     pub m: u32,
     pub u: Vec<f64>,
+}
+
+/// y(k) and u(k) (ftc_msgs/AgentOutput without its header).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct OutputRow {
+    pub step: u64,
+    pub y: Vec<f64>,
+    pub u: Vec<f64>,
+    /// k* of the applied sequence, -1 before any.
+    pub control_stamp: i64,
+    /// The index into U applied, -1 before any.
+    pub control_index: i32,
+    /// With `control.packet_inputs: sequence`: that sequence, row-major
+    /// (tau_bar + 1) x m; else (and before any) empty.
+    pub control_sequence: Vec<f64>,
+}
+
+/// The ground truth of step k (ftc_msgs/AgentState without its header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateRow {
+    pub step: u64,
+    pub x: Vec<f64>,
+    pub f_a: Vec<f64>,
+    pub f_s: Vec<f64>,
+}
+
+/// ftc_msgs/Estimate without its header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateRow {
+    pub step: u64,
+    pub x_hat: Vec<f64>,
+    pub f_a_hat: Vec<f64>,
+    pub f_s_hat: Vec<f64>,
+    pub residual: Vec<f64>,
+}
+
+/// ftc_msgs/TriggerStatus without its header.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriggerRow {
+    pub step: u64,
+    pub fired: bool,
+    pub err_norm: f64,
+    pub threshold: f64,
+    pub sigma: f64,
+    pub silent_steps: u64,
+    pub stall: bool,
 }
 
 /// `impl PacketView` for a struct with the fields of [`Packet`].

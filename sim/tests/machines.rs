@@ -20,7 +20,7 @@ use ftc_sim::{Row, Sim};
 use nalgebra::{Dim, Dyn};
 use netsim_node::relay::{Config, Input, Output, Relay};
 use observer_node::machine::TriggerRow;
-use observer_node::machine::{AgentOutput, EstimateRow, ObserverIn, ObserverMachine, ObserverOut};
+use observer_node::machine::{EstimateRow, ObserverIn, ObserverMachine, ObserverOut};
 
 /// A message in flight between two machines.
 enum Msg {
@@ -115,16 +115,7 @@ where
                 while let Some(o) = agents[i].poll_output() {
                     match o {
                         AgentOut::Output(r) => {
-                            q.push_back(Msg::Observer(
-                                i,
-                                ObserverIn::Output(AgentOutput {
-                                    step: r.step,
-                                    y: r.y.clone(),
-                                    u: r.u.clone(),
-                                    control_stamp: r.control_stamp,
-                                    control_sequence: r.control_sequence.clone(),
-                                }),
-                            ));
+                            q.push_back(Msg::Observer(i, ObserverIn::Output(r.clone())));
                             let k = r.step as usize;
                             cells[k][i].output = Some(r);
                         }
