@@ -391,29 +391,21 @@ fn stable_loops_never_warn_of_divergence() {
 fn ftc_host_refuses_bad_node_lists_with_exit_2() {
     let paper = repo().join("params/paper.yaml");
     let paper = paper.to_str().unwrap();
+    let one = [
+        "--node",
+        "agent_node",
+        "--ros-args",
+        "--params-file",
+        paper,
+        "-p",
+        "agent:=1",
+    ];
+    let twice = [one, one].concat();
     let cases: &[(&[&str], &str)] = &[
         (&["--node", "nope_node"], "not a node binary"),
         (&["agent_node", "--ros-args"], "expected --node"),
         (&["--node", "agent_node", "--ros-args"], "--params-file"),
-        (
-            &[
-                "--node",
-                "agent_node",
-                "--ros-args",
-                "--params-file",
-                paper,
-                "-p",
-                "agent:=1",
-                "--node",
-                "agent_node",
-                "--ros-args",
-                "--params-file",
-                paper,
-                "-p",
-                "agent:=1",
-            ],
-            "/follower_1/agent given twice",
-        ),
+        (&twice, "/follower_1/agent given twice"),
     ];
     for (args, want) in cases {
         let o = ftc().arg("host").args(*args).output().unwrap();

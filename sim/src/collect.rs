@@ -30,6 +30,30 @@ pub struct Cell {
 }
 
 impl Cell {
+    /// The row of agent `agent` at step `step`, if all four are in.
+    pub fn row(&self, step: u64, agent: usize) -> Option<Row<'_>> {
+        let (Some(s), Some(o), Some(e), Some(t)) =
+            (&self.state, &self.output, &self.estimate, &self.trigger)
+        else {
+            return None;
+        };
+        Some(Row {
+            step,
+            agent,
+            x: &s.x,
+            y: &o.y,
+            u: &o.u,
+            x_hat: &e.x_hat,
+            f_a: &s.f_a,
+            f_a_hat: &e.f_a_hat,
+            f_s: &s.f_s,
+            f_s_hat: &e.f_s_hat,
+            triggered: t.fired,
+            sigma: t.sigma,
+            err_norm: t.err_norm,
+        })
+    }
+
     fn complete(&self) -> bool {
         self.state.is_some()
             && self.output.is_some()
@@ -216,26 +240,7 @@ impl Rows {
 
     /// The row of agent i at step k, if complete.
     fn row(&self, k: u64, i: usize) -> Option<Row<'_>> {
-        let c = self.at(k, i);
-        let (Some(s), Some(o), Some(e), Some(t)) = (&c.state, &c.output, &c.estimate, &c.trigger)
-        else {
-            return None;
-        };
-        Some(Row {
-            step: k,
-            agent: i,
-            x: &s.x,
-            y: &o.y,
-            u: &o.u,
-            x_hat: &e.x_hat,
-            f_a: &s.f_a,
-            f_a_hat: &e.f_a_hat,
-            f_s: &s.f_s,
-            f_s_hat: &e.f_s_hat,
-            triggered: t.fired,
-            sigma: t.sigma,
-            err_norm: t.err_norm,
-        })
+        self.at(k, i).row(k, i)
     }
 
     /// Agent i's state, input and fault of its last step with both rows:

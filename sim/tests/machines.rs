@@ -8,19 +8,18 @@
 use std::collections::VecDeque;
 
 use agent_node::machine::{AgentIn, AgentMachine, AgentOut, Clocking, Delivery as AgentDelivery};
-use agent_node::machine::{OutputRow, StateRow};
 use controller_node::machine::Delivery as ControllerDelivery;
 use controller_node::machine::{ControllerIn, ControllerMachine, ControllerOut};
 use ftc_params::machine::Machine;
 use ftc_params::rng::Rng;
 use ftc_params::view::{Packet, Sequence};
 use ftc_params::{agent_namespace, Model, ParamMap, ParamValue, Scenario};
+use ftc_sim::collect::Cell;
 use ftc_sim::output::{format_row, CsvRecorder};
-use ftc_sim::{Row, Sim};
+use ftc_sim::Sim;
 use nalgebra::{Dim, Dyn};
 use netsim_node::relay::{Config, Input, Output, Relay};
-use observer_node::machine::TriggerRow;
-use observer_node::machine::{EstimateRow, ObserverIn, ObserverMachine, ObserverOut};
+use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut};
 
 /// A message in flight between two machines.
 enum Msg {
@@ -28,15 +27,6 @@ enum Msg {
     Agent(usize, AgentIn<Sequence>),
     Observer(usize, ObserverIn),
     Controller(usize, ControllerIn<Packet>),
-}
-
-/// What the recorder reads of one agent at one step.
-#[derive(Default, Clone)]
-struct Cell {
-    output: Option<OutputRow>,
-    state: Option<StateRow>,
-    estimate: Option<EstimateRow>,
-    trigger: Option<TriggerRow>,
 }
 
 /// The run over the machines' messages, as trajectory.csv text, and the
@@ -181,26 +171,7 @@ where
     let mut csv = CsvRecorder::new(&sc.dims).trajectory;
     for (k, row) in cells.iter().enumerate() {
         for (i, c) in row.iter().enumerate() {
-            let (o, s) = (c.output.as_ref().unwrap(), c.state.as_ref().unwrap());
-            let (e, t) = (c.estimate.as_ref().unwrap(), c.trigger.as_ref().unwrap());
-            format_row(
-                &mut csv,
-                &Row {
-                    step: k as u64,
-                    agent: i,
-                    x: &s.x,
-                    y: &o.y,
-                    u: &o.u,
-                    x_hat: &e.x_hat,
-                    f_a: &s.f_a,
-                    f_a_hat: &e.f_a_hat,
-                    f_s: &s.f_s,
-                    f_s_hat: &e.f_s_hat,
-                    triggered: t.fired,
-                    sigma: t.sigma,
-                    err_norm: t.err_norm,
-                },
-            );
+            format_row(&mut csv, &c.row(k as u64, i).expect("a complete row"));
             csv.push('\n');
         }
     }
