@@ -30,12 +30,10 @@ impl<M: Machine<Input = AgentIn<ControlSequence>, Output = AgentOut>> Wiring<M> 
     fn publish(&mut self, host: &mut NodeHost, _: &M, out: AgentOut) {
         match out {
             AgentOut::Output(o) => {
-                let m = AgentOutput::from_row(host.header(o.step), o);
-                host.publish(&self.output, m);
+                host.publish(&self.output, AgentOutput::from_row(host.header(o.step), o));
             }
             AgentOut::State(s) => {
-                let m = AgentState::from_row(host.header(s.step), s);
-                host.publish(&self.state, m);
+                host.publish(&self.state, AgentState::from_row(host.header(s.step), s));
             }
             AgentOut::Log(level, text) => host.log(level, &text),
         }

@@ -25,8 +25,10 @@ impl<M: Machine<Input = ControllerIn<TriggerPacket>, Output = ControllerOut>> Wi
     fn publish(&mut self, host: &mut NodeHost, _: &M, out: ControllerOut) {
         match out {
             ControllerOut::Sequence(s) => {
-                let msg = ControlSequence::from_row(host.header(s.generation_step), s);
-                host.publish(&self.control, msg);
+                host.publish(
+                    &self.control,
+                    ControlSequence::from_row(host.header(s.generation_step), s),
+                );
             }
             ControllerOut::StepDone { step, sent } => host.step_done(step, sent),
         }

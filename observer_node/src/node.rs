@@ -67,17 +67,20 @@ impl<M: Machine<Input = ObserverIn, Output = ObserverOut>> Wiring<M> for Topics 
     fn publish(&mut self, host: &mut NodeHost, _: &M, out: ObserverOut) {
         match out {
             ObserverOut::Packet(p) => {
-                let msg = TriggerPacket::from_row(host.header(p.stamp_step), p);
-                host.publish(&self.packet, msg);
+                host.publish(
+                    &self.packet,
+                    TriggerPacket::from_row(host.header(p.stamp_step), p),
+                );
             }
             ObserverOut::StepDone { step, sent } => host.step_done(step, sent),
             ObserverOut::Estimate(e) => {
-                let msg = Estimate::from_row(host.header(e.step), e);
-                host.publish(&self.estimate, msg);
+                host.publish(&self.estimate, Estimate::from_row(host.header(e.step), e));
             }
             ObserverOut::Trigger(t) => {
-                let msg = TriggerStatus::from_row(host.header(t.step), t);
-                host.publish(&self.trigger, msg);
+                host.publish(
+                    &self.trigger,
+                    TriggerStatus::from_row(host.header(t.step), t),
+                );
             }
             ObserverOut::Log(level, text) => host.log(level, &text),
         }
