@@ -79,40 +79,126 @@ pub fn run(a: BenchArgs) -> ExitCode {
 }
 
 /// `ftc bench-dds`: lockstep steps per second of a scenario over DDS, in
-/// separate processes and in one container, and the relay's latency.
+/// separate processes and in one container, and the relay's latency; with
+/// `--scale`, realtime runs of generated scenarios of N followers per
+/// grouping (see `bench_scale.rs`).
 #[derive(Args)]
 pub struct DdsBenchArgs {
-    /// The scenario to run.
+    /// The scenario to run (with --scale: the lockstep runs' scenario).
     #[arg(long, default_value = "params/paper.yaml")]
-    scenario: std::path::PathBuf,
-    /// Steps per run.
-    #[arg(long, default_value_t = 2000)]
-    steps: u64,
-    /// Runs per configuration; the median is reported.
-    #[arg(long, default_value_t = 3)]
-    repeat: usize,
+    pub scenario: std::path::PathBuf,
+    /// Steps per run (default 2000; with --scale 1000).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Runs per configuration; the median is reported (default 3; with --scale 1).
+    #[arg(long)]
+    pub repeat: Option<usize>,
     /// Pings through the relay for the latency measurement.
     #[arg(long, default_value_t = 2000)]
     pings: usize,
     /// Only the latency measurement (no lockstep runs).
     #[arg(long)]
     latency_only: bool,
+    /// For each grouping and N: a ring-with-chords scenario of N followers
+    /// run realtime (deadline misses, late deliveries, time until READY,
+    /// CPU per step, RSS per process); then the lockstep steps/s of
+    /// --scenario per grouping, with and without the recorder.
+    #[arg(long)]
+    pub scale: bool,
+    /// --scale: the numbers of followers.
+    #[arg(long, value_delimiter = ',', default_value = "4,16,32,64")]
+    pub sizes: Vec<usize>,
+    /// --scale: the groupings (node: a process per node, agent: a process
+    /// per agent, container: one process).
+    #[arg(long, value_delimiter = ',', value_enum, default_values_t = Group::ALL)]
+    pub groups: Vec<Group>,
+    /// --scale: the realtime period in milliseconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub period_ms: f64,
+    /// --scale: the base scenario of the generated ones (`ftc scenario BASE`).
+    #[arg(long, default_value = "params/paper_tuned.yaml")]
+    pub base: std::path::PathBuf,
+    /// --scale: the leader pins every K-th follower.
+    #[arg(long, default_value_t = 4)]
+    pub pin_every: usize,
+    /// --scale: seconds a realtime run may take until every node is READY
+    /// (`ftc launch --discovery-timeout`); a run is stopped after this,
+    /// three times its steps and 60 s.
+    #[arg(long, default_value_t = 60.0)]
+    pub discovery_timeout: f64,
+    /// --scale: run the recorder in the realtime runs too.
+    #[arg(long)]
+    pub record: bool,
+    /// --scale: `ftc launch --stagger-ms` (default: the launcher's).
+    #[arg(long)]
+    pub stagger_ms: Option<u64>,
+    /// --scale: no lockstep runs.
+    #[arg(long)]
+    pub no_lockstep: bool,
+    /// --scale: where to write scale.json, scale.png, the scenarios and the runs.
+    #[arg(long, default_value = "out/bench-scale")]
+    pub out: std::path::PathBuf,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+impl DdsBenchArgs {
+    pub fn steps(&self) -> u64 {
+        self.steps.unwrap_or(if self.scale { 1000 } else { 2000 })
+    }
+
+    pub fn repeat(&self) -> usize {
+        self.repeat.unwrap_or(if self.scale { 1 } else { 3 }).max(1)
+    }
+}
+
+/// How `ftc launch` groups the nodes into processes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Group {
+    /// `--group node`: a process per node.
+    Node,
+    /// `--group agent`: a process per agent.
+    Agent,
+    /// `--container`: every node in the launcher's process.
+    Container,
+}
+
+impl Group {
+    pub const ALL: [Group; 3] = [Group::Node, Group::Agent, Group::Container];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Group::Node => "node",
+            Group::Agent => "agent",
+            Group::Container => "container",
+        }
+    }
+
+    pub fn launch_args(self) -> &'static [&'static str] {
+        match self {
+            Group::Node => &["--group", "node"],
+            Group::Agent => &["--group", "agent"],
+            Group::Container => &["--container"],
+        }
+    }
+}
+
+pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }
 
-fn launch_rate(
+/// Lockstep steps/s of `--scenario` with `group`, with or without the recorder.
+pub fn launch_rate(
     a: &DdsBenchArgs,
-    container: bool,
+    group: Group,
     record: bool,
     domain: u16,
 ) -> Result<f64, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let dir =
-        std::env::temp_dir().join(format!("ftc-bench-dds-{}-{container}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "ftc-bench-dds-{}-{}",
+        std::process::id(),
+        group.name()
+    ));
     let mut cmd = std::process::Command::new(exe);
     cmd.arg("launch")
         .arg(&a.scenario)
@@ -121,13 +207,11 @@ fn launch_rate(
             "lockstep",
             "-q",
             "--steps",
-            &a.steps.to_string(),
+            &a.steps().to_string(),
             "--out",
         ])
-        .arg(&dir);
-    if container {
-        cmd.arg("--container");
-    }
+        .arg(&dir)
+        .args(group.launch_args());
     if !record {
         cmd.arg("--no-record");
     }
@@ -152,6 +236,9 @@ fn launch_rate(
 }
 
 pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
+    if a.scale {
+        return crate::bench_scale::run(&a);
+    }
     let domain = ftc_rosnode::domain_id().unwrap_or(0);
     let mut report = Vec::new();
     // The graph as `ftc launch --out` runs it (with the recorder writing
@@ -163,8 +250,13 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
     };
     for &(container, record) in configs {
         let mut rates = Vec::new();
-        for _ in 0..a.repeat.max(1) {
-            match launch_rate(&a, container, record, domain) {
+        let group = if container {
+            Group::Container
+        } else {
+            Group::Node
+        };
+        for _ in 0..a.repeat() {
+            match launch_rate(&a, group, record, domain) {
                 Ok(r) => rates.push(r),
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -225,7 +317,7 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-fn cpu_model() -> String {
+pub fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| {

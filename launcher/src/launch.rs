@@ -1091,6 +1091,70 @@ struct Run<'a> {
     /// Divergence (the rule of `ftc sim`, on the collected rows).
     watch: Watch,
     network_radius: f64,
+    /// When the last expected READY arrived, counted from the launch's start.
+    all_ready: Option<Duration>,
+    /// The processes' CPU time and memory at step 0 and after the last step.
+    usage: (Option<Vec<ProcUsage>>, Option<Vec<ProcUsage>>),
+}
+
+/// One process's CPU time and memory, from /proc/<pid>/stat and status.
+#[derive(Debug, Clone)]
+struct ProcUsage {
+    name: String,
+    pid: u32,
+    /// utime + stime, seconds.
+    cpu_s: f64,
+    /// VmRSS and VmHWM (the peak since the process started), kB.
+    rss_kb: u64,
+    hwm_kb: u64,
+}
+
+extern "C" {
+    fn sysconf(name: i32) -> i64;
+}
+
+/// `_SC_CLK_TCK` on Linux.
+const SC_CLK_TCK: i32 = 2;
+
+impl ProcUsage {
+    /// The process `pid` now (`None` if /proc cannot tell: not Linux, or
+    /// the process is gone).
+    fn of(name: &str, pid: u32) -> Option<ProcUsage> {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        // The fields after the command name (which may hold spaces):
+        // state is field 3, utime 14, stime 15.
+        let rest = &stat[stat.rfind(')')? + 1..];
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+        // SAFETY: sysconf only reads a system constant.
+        let hz = unsafe { sysconf(SC_CLK_TCK) }.max(1) as f64;
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+        let kb = |key: &str| {
+            status
+                .lines()
+                .find(|l| l.starts_with(key))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse::<u64>().ok())
+                .unwrap_or(0)
+        };
+        Some(ProcUsage {
+            name: name.to_string(),
+            pid,
+            cpu_s: ticks as f64 / hz,
+            rss_kb: kb("VmRSS:"),
+            hwm_kb: kb("VmHWM:"),
+        })
+    }
+
+    /// The launcher (in a container: with every node) and every node process.
+    fn sample(nodes: &Nodes) -> Vec<ProcUsage> {
+        let me = ProcUsage::of("launcher", std::process::id());
+        let procs = nodes.procs.iter().filter_map(|p| {
+            let pid = p.child.as_ref().and_then(|c| c.id())?;
+            ProcUsage::of(&p.spec.name, pid)
+        });
+        me.into_iter().chain(procs).collect()
+    }
 }
 
 /// The `Instant` of a wall-clock time (ns since the Unix epoch).
@@ -1137,6 +1201,8 @@ impl<'a> Run<'a> {
             bar: (!a.quiet).then(|| crate::progress_bar(sc.steps, "steps")),
             watch: Watch::new(sc),
             network_radius: sc.radii.network,
+            all_ready: None,
+            usage: (None, None),
         }
     }
 
@@ -1162,6 +1228,7 @@ impl<'a> Run<'a> {
         futures::pin_mut!(ctrl_c);
         loop {
             self.advance();
+            self.sample_usage(nodes);
             if let Some(f) = &mut flow {
                 f.report(node, self.collector.complete_steps());
             }
@@ -1291,6 +1358,19 @@ impl<'a> Run<'a> {
     fn on_ready(&mut self, d: StepDone) {
         if d.step == StepDone::READY {
             self.ready.insert(d.node);
+            if self.all_ready.is_none() && self.ready.is_superset(&self.plan.expected) {
+                self.all_ready = Some(self.t_start.elapsed());
+            }
+        }
+    }
+
+    /// The processes' usage once at step 0 and once after the last step.
+    fn sample_usage(&mut self, nodes: &Nodes) {
+        if self.k.is_some() && self.usage.0.is_none() {
+            self.usage.0 = Some(ProcUsage::sample(nodes));
+        }
+        if self.finished_steps && self.usage.1.is_none() {
+            self.usage.1 = Some(ProcUsage::sample(nodes));
         }
     }
 
@@ -1480,7 +1560,7 @@ fn outputs(
         (false, Grouping::Node) => "node",
         (false, Grouping::Agent) => "agent",
     };
-    let launch = launch_json(
+    let mut launch = launch_json(
         plan,
         (group, nodes.procs.len()),
         start_ns,
@@ -1489,6 +1569,8 @@ fn outputs(
         run_time,
         &restarts,
     );
+    launch["ready_seconds"] = run.all_ready.map(|d| d.as_secs_f64()).into();
+    launch["resources"] = resources_json(&run.usage, sc.steps);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
@@ -1532,6 +1614,43 @@ fn outputs(
         return Ok(ExitCode::from(crate::DIVERGED));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// launch.json's `resources`: CPU time (user + system) of the launcher and
+/// every node process from step 0 to the last step, and each process's
+/// resident memory at step 0, after the last step, and at its peak.
+fn resources_json(
+    usage: &(Option<Vec<ProcUsage>>, Option<Vec<ProcUsage>>),
+    steps: u64,
+) -> serde_json::Value {
+    let (Some(start), Some(end)) = usage else {
+        return serde_json::Value::Null;
+    };
+    let procs: Vec<serde_json::Value> = end
+        .iter()
+        .map(|e| {
+            let s = start.iter().find(|s| s.pid == e.pid);
+            serde_json::json!({
+                "name": e.name,
+                "pid": e.pid,
+                "cpu_seconds": s.map(|s| e.cpu_s - s.cpu_s),
+                "rss_kb_step0": s.map(|s| s.rss_kb),
+                "rss_kb_end": e.rss_kb,
+                "hwm_kb": e.hwm_kb,
+            })
+        })
+        .collect();
+    // Only processes seen at both samples (a respawned one is not).
+    let cpu: f64 = end
+        .iter()
+        .filter_map(|e| Some(e.cpu_s - start.iter().find(|s| s.pid == e.pid)?.cpu_s))
+        .sum();
+    serde_json::json!({
+        "cpu_seconds": cpu,
+        "cpu_ms_per_step": if steps > 0 { 1e3 * cpu / steps as f64 } else { 0.0 },
+        "max_hwm_kb": end.iter().map(|e| e.hwm_kb).max(),
+        "processes": procs,
+    })
 }
 
 /// launch.json: mode, rate, deadline misses, rejected messages, restarts,

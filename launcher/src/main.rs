@@ -3,6 +3,7 @@
 //! input (usage, scenario, parameters), 3 the loop diverged (the run ended early).
 
 mod bench;
+mod bench_scale;
 mod collect;
 mod export_bag;
 mod host;
@@ -36,7 +37,8 @@ enum Cmd {
     Sim(SimArgs),
     /// Benchmark the reference simulation on a ring of followers.
     Bench(bench::BenchArgs),
-    /// Benchmark the graph over DDS: lockstep steps/s (processes, container), relay latency.
+    /// Benchmark the graph over DDS: lockstep steps/s (processes, container), relay latency;
+    /// --scale: realtime runs of N followers per grouping.
     BenchDds(bench::DdsBenchArgs),
     /// Run the scenario as a ROS 2 graph over DDS (a process per node or per agent, or one container).
     Launch(launch::LaunchArgs),
