@@ -1053,7 +1053,11 @@ impl Nodes {
             }
         }
         for (_, h) in std::mem::take(&mut self.tasks) {
-            let _ = tokio::time::timeout(Duration::from_secs(5), h).await;
+            // A finished task may have given its output to check_tasks
+            // already: polling it again would panic.
+            if !h.is_finished() {
+                let _ = tokio::time::timeout(Duration::from_secs(5), h).await;
+            }
         }
     }
 }
