@@ -457,6 +457,41 @@ pub fn figure(j: &Value) -> crate::plot::Figure {
     }
 }
 
+/// Lockstep steps/s of the lockstep scenario per grouping, without and
+/// with the recorder (median of the repeats; the error of a failed run).
+fn lockstep_rates(a: &DdsBenchArgs, domain: u16) -> Vec<serde_json::Value> {
+    let mut lockstep = Vec::new();
+    for &g in &a.groups {
+        for record in [false, true] {
+            let mut rates = Vec::new();
+            let mut error = None;
+            for _ in 0..a.repeat() {
+                match crate::bench::launch_rate(a, g, record, domain) {
+                    Ok(r) => rates.push(r),
+                    Err(e) => {
+                        error = Some(e);
+                        break;
+                    }
+                }
+            }
+            eprintln!(
+                "lockstep {} recorder {}: {:?}",
+                g.name(),
+                if record { "on" } else { "off" },
+                rates.iter().map(|r| r.round()).collect::<Vec<_>>()
+            );
+            lockstep.push(json!({
+                "group": g.name(),
+                "recorder": record,
+                "steps_per_second": (error.is_none() && !rates.is_empty()).then(|| median(rates.clone())),
+                "each_run": rates,
+                "error": error,
+            }));
+        }
+    }
+    lockstep
+}
+
 pub fn run(a: &DdsBenchArgs) -> ExitCode {
     let domain = ftc_rosnode::domain_id().unwrap_or(0);
     let exe = match std::env::current_exe() {
@@ -517,37 +552,11 @@ pub fn run(a: &DdsBenchArgs) -> ExitCode {
             rows.push(row);
         }
     }
-    let mut lockstep = Vec::new();
-    if !a.no_lockstep {
-        for &g in &a.groups {
-            for record in [false, true] {
-                let mut rates = Vec::new();
-                let mut error = None;
-                for _ in 0..a.repeat() {
-                    match crate::bench::launch_rate(a, g, record, domain) {
-                        Ok(r) => rates.push(r),
-                        Err(e) => {
-                            error = Some(e);
-                            break;
-                        }
-                    }
-                }
-                eprintln!(
-                    "lockstep {} recorder {}: {:?}",
-                    g.name(),
-                    if record { "on" } else { "off" },
-                    rates.iter().map(|r| r.round()).collect::<Vec<_>>()
-                );
-                lockstep.push(json!({
-                    "group": g.name(),
-                    "recorder": record,
-                    "steps_per_second": (error.is_none() && !rates.is_empty()).then(|| median(rates.clone())),
-                    "each_run": rates,
-                    "error": error,
-                }));
-            }
-        }
-    }
+    let lockstep = if a.no_lockstep {
+        Vec::new()
+    } else {
+        lockstep_rates(a, domain)
+    };
     let j = json!({
         "command": std::env::args().skip(1).collect::<Vec<_>>().join(" "),
         "date": utc_now(),
