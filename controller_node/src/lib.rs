@@ -94,6 +94,30 @@ where
             None => &self.u,
         }
     }
+
+    /// Advances x_bar over the steps `steps` with [`Source::input_at`]
+    /// (the held control chosen once, outside the loop, when there is no
+    /// sequence: this runs for every source at every computation).
+    #[inline]
+    fn advance(&mut self, model: &Model<D>, tmp: &mut Vect<D>, steps: std::ops::Range<u64>)
+    where
+        DefaultAllocator: Allocator<D, D>,
+    {
+        match self.seq_stamp {
+            None => {
+                for _ in steps {
+                    model.advance(tmp, &self.x_bar, &self.u, &self.f_a_hat);
+                    self.x_bar.copy_from(tmp);
+                }
+            }
+            Some(_) => {
+                for t in steps {
+                    model.advance(tmp, &self.x_bar, self.input_at(t), &self.f_a_hat);
+                    self.x_bar.copy_from(tmp);
+                }
+            }
+        }
+    }
 }
 
 /// Options of the control law (docs/model.md, "Ablations").
@@ -287,10 +311,7 @@ where
                         stamp
                     }
                 };
-                for t in from..k {
-                    model.advance(&mut self.tmp, &s.x_bar, s.input_at(t), &s.f_a_hat);
-                    s.x_bar.copy_from(&self.tmp);
-                }
+                s.advance(model, &mut self.tmp, from..k);
                 s.x_cached.copy_from(&s.x_bar);
                 s.cached_at = Some(k.max(stamp));
             } else {

@@ -59,6 +59,7 @@ impl<T: Clone> Lane<T> {
 
     /// Sends `item`, sent at step `stamp`, on link `li`; a copy due before
     /// `next` (the first step not handed over yet) goes out at `next`.
+    #[inline(always)]
     fn send(&mut self, li: usize, stamp: u64, item: &T, next: u64) -> Fate {
         let fate = self.links[li].transmit();
         for d in fate.delays() {

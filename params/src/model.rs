@@ -98,11 +98,36 @@ where
 
     /// `out = A x + B u + E f_a`: the plant (eq. 3) and the nominal
     /// predictor (eq. 35) alike.
+    ///
+    /// The same products and sums in the same order as nalgebra's
+    /// `out.gemv(1.0, A, x, 0.0); out.gemv(1.0, B, u, 1.0);
+    /// out.gemv(1.0, E, f_a, 1.0)` (column by column,
+    /// `y_i = alpha m_ij v_j + beta y_i`, the first column without
+    /// `beta y_i` when beta is 0), so the same bits: the multiplications by
+    /// alpha = beta = 1 are exact and left out (tested against the gemv
+    /// form below).
     #[inline]
     pub fn advance(&self, out: &mut Vect<D>, x: &Vect<D>, u: &Vect<D>, f_a: &Vect<D>) {
-        out.gemv(1.0, &self.a, x, 0.0);
-        out.gemv(1.0, &self.b, u, 1.0);
-        out.gemv(1.0, &self.e, f_a, 1.0);
+        let n = self.d.value();
+        let out = out.as_mut_slice();
+        let (x, a) = (&x.as_slice()[..n], &self.a.as_slice()[..n * n]);
+        let out = &mut out[..n];
+        for (o, &a_i0) in out.iter_mut().zip(&a[..n]) {
+            *o = a_i0 * x[0];
+        }
+        for (col, &x_j) in a.chunks_exact(n).zip(x).skip(1) {
+            for (o, &a_ij) in out.iter_mut().zip(col) {
+                *o += a_ij * x_j;
+            }
+        }
+        for (m, v) in [(&self.b, u), (&self.e, f_a)] {
+            let (m, v) = (&m.as_slice()[..n * n], &v.as_slice()[..n]);
+            for (col, &v_j) in m.chunks_exact(n).zip(v) {
+                for (o, &m_ij) in out.iter_mut().zip(col) {
+                    *o += m_ij * v_j;
+                }
+            }
+        }
     }
 }
 
@@ -142,4 +167,72 @@ where
 {
     dst.fill(0.0);
     dst.as_mut_slice()[..src.len()].copy_from_slice(src);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use crate::testing::paper;
+    use nalgebra::{Dyn, U4, U8};
+
+    /// A value of every kind the loop can meet: ordinary, tiny, huge,
+    /// negative zero, subnormal, and (rarely) infinite or NaN.
+    fn value(r: &mut Rng) -> f64 {
+        let u = r.uniform();
+        match (r.uniform() * 40.0) as u32 {
+            0 => -0.0,
+            1 => 0.0,
+            2 => f64::MIN_POSITIVE * u,
+            3 => 1e300 * (u - 0.5),
+            4 => f64::INFINITY,
+            5 => f64::NAN,
+            6..=12 => 1e-9 * (u - 0.5),
+            _ => 20.0 * (u - 0.5),
+        }
+    }
+
+    fn random_model<D: Dim + Copy>(sc: &Scenario, d: D, r: &mut Rng) -> Model<D>
+    where
+        DefaultAllocator: Allocator<D, D> + Allocator<D>,
+    {
+        let mut m = Model::new(sc, d);
+        for mat in [&mut m.a, &mut m.b, &mut m.e] {
+            *mat = Mat::<D>::from_fn_generic(d, d, |_, _| value(r));
+        }
+        m
+    }
+
+    /// `advance` gives the bits of the three gemv it stands for, on random
+    /// systems of every padded size, special values included.
+    fn same_bits_as_gemv<D: Dim + Copy>(d: D, seed: u64)
+    where
+        DefaultAllocator: Allocator<D, D> + Allocator<D>,
+    {
+        let mut r = Rng::new(seed);
+        let (sc, _) = paper();
+        for _ in 0..200 {
+            let m = random_model(&sc, d, &mut r);
+            let v = |r: &mut Rng| Vect::<D>::from_fn_generic(d, Const::<1>, |_, _| value(r));
+            let (x, u, f) = (v(&mut r), v(&mut r), v(&mut r));
+            let mut want = m.zeros();
+            want.gemv(1.0, &m.a, &x, 0.0);
+            want.gemv(1.0, &m.b, &u, 1.0);
+            want.gemv(1.0, &m.e, &f, 1.0);
+            let mut got = v(&mut r);
+            m.advance(&mut got, &x, &u, &f);
+            let bits = |w: &Vect<D>| w.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "D = {}", d.value());
+        }
+    }
+
+    #[test]
+    fn advance_is_the_gemv_form_bit_for_bit() {
+        same_bits_as_gemv(Const::<2>, 1);
+        same_bits_as_gemv(U4, 2);
+        same_bits_as_gemv(U8, 3);
+        for (n, seed) in [(2, 4), (9, 5), (13, 6)] {
+            same_bits_as_gemv(Dyn(n), seed);
+        }
+    }
 }

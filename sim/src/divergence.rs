@@ -83,17 +83,23 @@ impl Watch {
         if self.diverged.is_some() {
             return None;
         }
-        let bad = |v: &[f64]| v.iter().any(|x| !x.is_finite() || x.abs() > DIVERGED_ABOVE);
-        let what = [
-            ("the state x", r.x),
-            ("the estimate x_hat", r.x_hat),
-            ("the estimate f_a_hat", r.f_a_hat),
-            ("the estimate f_s_hat", r.f_s_hat),
-        ]
-        .into_iter()
-        .find(|(_, v)| bad(v))
-        .map(|(w, _)| w);
-        if let Some(what) = what {
+        // Within bounds: |x| <= DIVERGED_ABOVE, false for NaN and infinities.
+        // Without a branch per value (this runs on every row of every run).
+        let within = |v: &[f64]| {
+            v.iter()
+                .fold(true, |ok, x| ok & (x.abs() <= DIVERGED_ABOVE))
+        };
+        let all_within = within(r.x) & within(r.x_hat) & within(r.f_a_hat) & within(r.f_s_hat);
+        if !all_within {
+            let what = [
+                ("the state x", r.x),
+                ("the estimate x_hat", r.x_hat),
+                ("the estimate f_a_hat", r.f_a_hat),
+                ("the estimate f_s_hat", r.f_s_hat),
+            ]
+            .into_iter()
+            .find(|(_, v)| !within(v))
+            .map_or("a value", |(w, _)| w);
             self.diverged = Some(r.step);
             return Some(Event::Diverged {
                 step: r.step,
