@@ -129,14 +129,7 @@ impl NodeSetup {
         for (k, v) in &overrides {
             params.insert(k.clone(), v.clone());
         }
-        let RunOptions {
-            mode,
-            period_ms,
-            start_time_ns,
-            use_sim_time,
-            diagnostics_period_ms,
-            start_delay_ms,
-        } = read_run_options(role, &params, &scenario)?;
+        let run = read_run_options(role, &params, &scenario)?;
         Ok(NodeSetup {
             role,
             agent,
@@ -145,14 +138,14 @@ impl NodeSetup {
             remaps: args.remaps.clone(),
             scenario,
             params,
-            mode,
-            period_ms,
-            start_time_ns,
-            use_sim_time,
+            mode: run.mode,
+            period_ms: run.period_ms,
+            start_time_ns: run.start_time_ns,
+            use_sim_time: run.use_sim_time,
             log_level: args.log_level.unwrap_or(log::LevelFilter::Info),
             params_files: args.params_files.clone(),
-            diagnostics_period_ms,
-            start_delay_ms,
+            diagnostics_period_ms: run.diagnostics_period_ms,
+            start_delay_ms: run.start_delay_ms,
         })
     }
 }

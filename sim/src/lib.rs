@@ -427,6 +427,19 @@ pub fn build<'a, R: Recorder + 'a>(sc: &'a Scenario, rec: R) -> Box<dyn Stepper 
     ftc_params::dispatch(sc.dims.max_dim(), V { sc, rec })
 }
 
+/// Runs every step of `sc` at padded dimension `d` into `rec`, past a
+/// divergence too (`ftc sim` stops there: [`run`]); the simulation at the end.
+pub fn run_all<D: Dim + Copy, R: Recorder>(sc: &Scenario, d: D, rec: &mut R) -> Sim<D>
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    let mut sim = Sim::new(sc, d);
+    for _ in 0..sc.steps {
+        sim.step(rec);
+    }
+    sim
+}
+
 /// Runs a whole scenario (`steps` of it) and returns the summary.
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Summary {
     let mut sim = build(sc, rec);

@@ -16,7 +16,6 @@ use ftc_params::view::{Packet, Sequence};
 use ftc_params::{agent_namespace, Model, ParamMap, ParamValue, Scenario};
 use ftc_sim::collect::Cell;
 use ftc_sim::output::{format_row, CsvRecorder};
-use ftc_sim::Sim;
 use nalgebra::{Dim, Dyn};
 use netsim_node::relay::{Config, Input, Output, Relay};
 use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut};
@@ -106,13 +105,9 @@ where
                     match o {
                         AgentOut::Output(r) => {
                             q.push_back(Msg::Observer(i, ObserverIn::Output(r.clone())));
-                            let k = r.step as usize;
-                            cells[k][i].output = Some(r);
+                            once(cell(&mut cells, r.step, i).output.replace(r));
                         }
-                        AgentOut::State(s) => {
-                            let k = s.step as usize;
-                            cells[k][i].state = Some(s)
-                        }
+                        AgentOut::State(s) => once(cell(&mut cells, s.step, i).state.replace(s)),
                         AgentOut::Log(..) => {}
                     }
                 }
@@ -127,19 +122,13 @@ where
                             packet: p,
                         })),
                         ObserverOut::StepDone { step, sent } => {
-                            q.push_back(Msg::Relay(Input::StepDone {
-                                node: node.clone(),
-                                step,
-                                sent,
-                            }))
+                            q.push_back(done(&node, step, sent))
                         }
                         ObserverOut::Estimate(e) => {
-                            let k = e.step as usize;
-                            cells[k][i].estimate = Some(e)
+                            once(cell(&mut cells, e.step, i).estimate.replace(e))
                         }
                         ObserverOut::Trigger(t) => {
-                            let k = t.step as usize;
-                            cells[k][i].trigger = Some(t)
+                            once(cell(&mut cells, t.step, i).trigger.replace(t))
                         }
                         ObserverOut::Log(..) => {}
                     }
@@ -155,11 +144,7 @@ where
                             sequence: s,
                         })),
                         ControllerOut::StepDone { step, sent } => {
-                            q.push_back(Msg::Relay(Input::StepDone {
-                                node: node.clone(),
-                                step,
-                                sent,
-                            }))
+                            q.push_back(done(&node, step, sent))
                         }
                     }
                 }
@@ -190,6 +175,22 @@ where
     (csv, counts)
 }
 
+/// A node's step-done, to the relay.
+fn done(node: &str, step: u64, sent: u32) -> Msg {
+    let node = node.to_string();
+    Msg::Relay(Input::StepDone { node, step, sent })
+}
+
+/// Each row of a cell comes once.
+fn once<T>(before: Option<T>) {
+    assert!(before.is_none(), "a row came twice");
+}
+
+/// The cell of agent `i` at `step`.
+fn cell(cells: &mut [Vec<Cell>], step: u64, i: usize) -> &mut Cell {
+    &mut cells[step as usize][i]
+}
+
 /// `ftc sim`'s run of `sc`: trajectory.csv text and the same counts.
 fn in_memory<D: Dim + Copy>(sc: &Scenario, d: D) -> (String, [u64; 7])
 where
@@ -197,10 +198,7 @@ where
         nalgebra::allocator::Allocator<D, D> + nalgebra::allocator::Allocator<D>,
 {
     let mut rec = CsvRecorder::new(&sc.dims);
-    let mut sim = Sim::new(sc, d);
-    for _ in 0..sc.steps {
-        sim.step(&mut rec);
-    }
+    let sim = ftc_sim::run_all(sc, d, &mut rec);
     let (s, a) = (sim.sensor_arrivals(), sim.actuator_arrivals());
     assert_eq!((s.refused, a.refused), (0, 0));
     let counts = [

@@ -3,7 +3,6 @@
 
 use ftc_params::{ParamMap, Scenario};
 use ftc_sim::output::CsvRecorder;
-use ftc_sim::Sim;
 use nalgebra::{Const, Dim, Dyn};
 
 fn traj<D: Dim + Copy>(sc: &Scenario, d: D) -> String
@@ -12,10 +11,7 @@ where
         nalgebra::allocator::Allocator<D, D> + nalgebra::allocator::Allocator<D>,
 {
     let mut rec = CsvRecorder::new(&sc.dims);
-    let mut sim = Sim::new(sc, d);
-    for _ in 0..sc.steps {
-        sim.step(&mut rec);
-    }
+    ftc_sim::run_all(sc, d, &mut rec);
     rec.trajectory
 }
 
