@@ -7,7 +7,8 @@ pub mod machine;
 #[cfg(feature = "node")]
 pub mod node;
 
-use ftc_params::{Model, Scenario, Vect};
+use ftc_params::model::{mat_vec, mat_vec_add, scaled};
+use ftc_params::{Mat, Model, Scenario, Vect};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 
@@ -132,22 +133,33 @@ pub struct LawOptions {
     pub sender_sequences: bool,
 }
 
+/// The gains of eqs. (13) and (41) with their signs and c, as
+/// [`mat_vec`] takes nalgebra's `gemv(-c, K, ..)` and `gemv(-1.0, B^+ E, ..)`.
+#[derive(Debug, Clone)]
+struct Gains<D: Dim>
+where
+    DefaultAllocator: Allocator<D, D>,
+{
+    neg_c_k: Mat<D>,
+    neg_b_pinv_e: Mat<D>,
+}
+
 /// The controller of one follower.
 #[derive(Debug, Clone)]
 pub struct Controller<D: Dim>
 where
-    DefaultAllocator: Allocator<D>,
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     /// The follower's agent id (1..=N).
     pub me: usize,
-    pub opts: LawOptions,
+    /// Fixed at construction (the gains below are made from them).
+    opts: LawOptions,
     sources: Vec<Source<D>>,
     me_idx: usize,
     leader_idx: Option<usize>,
     fresh: bool,
     seq: Vec<Vect<D>>,
-    xi: Vect<D>,
-    diff: Vect<D>,
+    gains: Gains<D>,
     phi: Vect<D>,
     tmp: Vect<D>,
     /// Sequences computed so far.
@@ -204,8 +216,10 @@ where
             leader_idx,
             fresh: false,
             seq: (0..=model.tau_bar).map(|_| model.zeros()).collect(),
-            xi: model.zeros(),
-            diff: model.zeros(),
+            gains: Gains {
+                neg_c_k: scaled(-sc.coupling, &model.k_gain),
+                neg_b_pinv_e: scaled(-1.0, &model.b_pinv_e),
+            },
             phi: model.zeros(),
             tmp: model.zeros(),
             computed: 0,
@@ -226,6 +240,7 @@ where
     }
 
     /// A packet arrives while the controller is at step `now`.
+    #[inline]
     pub fn receive(&mut self, now: u64, pkt: PacketRef<'_, D>) -> Receive {
         let Some(src) = self.sources.iter_mut().find(|s| s.agent == pkt.agent) else {
             return Receive::UnknownSource;
@@ -321,30 +336,31 @@ where
         let horizon = if pred { self.seq.len() } else { 1 };
         for h in 0..horizon {
             // phi_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0)   (eq. 14)
-            self.xi.copy_from(&self.sources[self.me_idx].x_bar);
-            self.phi.fill(0.0);
+            // (nalgebra's `phi.axpy(a_ij, x_i - x_j, 1.0)` and the gemv below,
+            // written out with the same products and sums: ftc_params::mat_vec)
+            let xi = self.sources[self.me_idx].x_bar.as_slice();
+            let phi = self.phi.as_mut_slice();
+            phi.fill(0.0);
             for (idx, s) in self.sources.iter().enumerate() {
                 if idx == self.me_idx || s.weight == 0.0 {
                     continue;
                 }
-                self.diff.copy_from(&self.xi);
-                self.diff -= &s.x_bar;
-                self.phi.axpy(s.weight, &self.diff, 1.0);
+                for ((p, &a), &b) in phi.iter_mut().zip(xi).zip(s.x_bar.as_slice()) {
+                    *p += s.weight * (a - b);
+                }
             }
             // u_i = -c K phi_i - B^+ E f_a_hat_i (+ B^+ E f_a_hat_0)   (eqs. 13, 41)
-            let u = &mut self.seq[h];
-            u.gemv(-self.opts.coupling, &model.k_gain, &self.phi, 0.0);
+            let g = &self.gains;
+            let u = self.seq[h].as_mut_slice();
+            mat_vec(u, g.neg_c_k.as_slice(), phi);
             if self.opts.ftc {
-                u.gemv(
-                    -1.0,
-                    &model.b_pinv_e,
-                    &self.sources[self.me_idx].f_a_hat,
-                    1.0,
-                );
+                let f = self.sources[self.me_idx].f_a_hat.as_slice();
+                mat_vec_add(u, g.neg_b_pinv_e.as_slice(), f);
             }
             if self.opts.feedforward {
                 if let Some(l) = self.leader_idx {
-                    u.gemv(1.0, &model.b_pinv_e, &self.sources[l].f_a_hat, 1.0);
+                    let f = self.sources[l].f_a_hat.as_slice();
+                    mat_vec_add(u, model.b_pinv_e.as_slice(), f);
                 }
             }
             if pred && h + 1 < horizon {

@@ -97,38 +97,59 @@ where
     }
 
     /// `out = A x + B u + E f_a`: the plant (eq. 3) and the nominal
-    /// predictor (eq. 35) alike.
-    ///
-    /// The same products and sums in the same order as nalgebra's
-    /// `out.gemv(1.0, A, x, 0.0); out.gemv(1.0, B, u, 1.0);
-    /// out.gemv(1.0, E, f_a, 1.0)` (column by column,
-    /// `y_i = alpha m_ij v_j + beta y_i`, the first column without
-    /// `beta y_i` when beta is 0), so the same bits: the multiplications by
-    /// alpha = beta = 1 are exact and left out (tested against the gemv
-    /// form below).
+    /// predictor (eq. 35) alike, as `out.gemv(1.0, A, x, 0.0);
+    /// out.gemv(1.0, B, u, 1.0); out.gemv(1.0, E, f_a, 1.0)` (the same
+    /// bits: [`mat_vec`]).
     #[inline]
     pub fn advance(&self, out: &mut Vect<D>, x: &Vect<D>, u: &Vect<D>, f_a: &Vect<D>) {
-        let n = self.d.value();
         let out = out.as_mut_slice();
-        let (x, a) = (&x.as_slice()[..n], &self.a.as_slice()[..n * n]);
-        let out = &mut out[..n];
-        for (o, &a_i0) in out.iter_mut().zip(&a[..n]) {
-            *o = a_i0 * x[0];
-        }
-        for (col, &x_j) in a.chunks_exact(n).zip(x).skip(1) {
-            for (o, &a_ij) in out.iter_mut().zip(col) {
-                *o += a_ij * x_j;
-            }
-        }
-        for (m, v) in [(&self.b, u), (&self.e, f_a)] {
-            let (m, v) = (&m.as_slice()[..n * n], &v.as_slice()[..n]);
-            for (col, &v_j) in m.chunks_exact(n).zip(v) {
-                for (o, &m_ij) in out.iter_mut().zip(col) {
-                    *o += m_ij * v_j;
-                }
-            }
+        mat_vec(out, self.a.as_slice(), x.as_slice());
+        mat_vec_add(out, self.b.as_slice(), u.as_slice());
+        mat_vec_add(out, self.e.as_slice(), f_a.as_slice());
+    }
+}
+
+/// `out = M v` for a column-major n x n `M` (n = `out.len()`), with the
+/// products and sums of nalgebra's `out.gemv(alpha, M0, v, 0.0)` in its
+/// order when `M` holds `alpha * M0` element by element (column by column,
+/// `y_i = (alpha m_ij) v_j + beta y_i`, the first column without `beta
+/// y_i`): the same bits, since beta = 1 multiplies exactly. For alpha = 1,
+/// M = M0 (the multiplication is exact too). About half the work of the
+/// generic gemv in the step loop (tested against it below).
+#[inline(always)]
+pub fn mat_vec(out: &mut [f64], m: &[f64], v: &[f64]) {
+    let n = out.len();
+    let (m, v) = (&m[..n * n], &v[..n]);
+    for (o, &m_i0) in out.iter_mut().zip(&m[..n]) {
+        *o = m_i0 * v[0];
+    }
+    for (col, &v_j) in m.chunks_exact(n).zip(v).skip(1) {
+        for (o, &m_ij) in out.iter_mut().zip(col) {
+            *o += m_ij * v_j;
         }
     }
+}
+
+/// `out += M v`, as `out.gemv(alpha, M0, v, 1.0)` with `M = alpha * M0`
+/// (see [`mat_vec`]): the same bits.
+#[inline(always)]
+pub fn mat_vec_add(out: &mut [f64], m: &[f64], v: &[f64]) {
+    let n = out.len();
+    let (m, v) = (&m[..n * n], &v[..n]);
+    for (col, &v_j) in m.chunks_exact(n).zip(v) {
+        for (o, &m_ij) in out.iter_mut().zip(col) {
+            *o += m_ij * v_j;
+        }
+    }
+}
+
+/// `alpha * M`, element by element: what [`mat_vec`] takes for nalgebra's
+/// `gemv(alpha, M, ..)`.
+pub fn scaled<D: Dim>(alpha: f64, m: &Mat<D>) -> Mat<D>
+where
+    DefaultAllocator: Allocator<D, D>,
+{
+    m.map(|x| alpha * x)
 }
 
 /// Something to run at the padded dimension chosen for a scenario.
@@ -176,6 +197,23 @@ mod tests {
     use crate::testing::paper;
     use nalgebra::{Dyn, U4, U8};
 
+    /// The bits of each value, every NaN as one (a NaN's sign and payload
+    /// are not kept by the compiler's reordering of a sum, nor printed).
+    fn bits<D: Dim>(w: &Vect<D>) -> Vec<u64>
+    where
+        DefaultAllocator: Allocator<D>,
+    {
+        w.iter()
+            .map(|x| {
+                if x.is_nan() {
+                    f64::NAN.to_bits()
+                } else {
+                    x.to_bits()
+                }
+            })
+            .collect()
+    }
+
     /// A value of every kind the loop can meet: ordinary, tiny, huge,
     /// negative zero, subnormal, and (rarely) infinite or NaN.
     fn value(r: &mut Rng) -> f64 {
@@ -221,8 +259,44 @@ mod tests {
             want.gemv(1.0, &m.e, &f, 1.0);
             let mut got = v(&mut r);
             m.advance(&mut got, &x, &u, &f);
-            let bits = |w: &Vect<D>| w.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&got), bits(&want), "D = {}", d.value());
+        }
+    }
+
+    /// `mat_vec` / `mat_vec_add` on `scaled(alpha, M)` give the bits of
+    /// nalgebra's gemv with alpha, for the alphas the loop uses.
+    fn kernels_as_gemv<D: Dim + Copy>(d: D, seed: u64)
+    where
+        DefaultAllocator: Allocator<D, D> + Allocator<D>,
+    {
+        let mut r = Rng::new(seed);
+        for _ in 0..200 {
+            let m = Mat::<D>::from_fn_generic(d, d, |_, _| value(&mut r));
+            let v = |r: &mut Rng| Vect::<D>::from_fn_generic(d, Const::<1>, |_, _| value(r));
+            let (x, y0) = (v(&mut r), v(&mut r));
+            for alpha in [1.0, -1.0, -0.3 - r.uniform(), value(&mut r)] {
+                let ms = scaled(alpha, &m);
+                let mut want = y0.clone();
+                want.gemv(alpha, &m, &x, 0.0);
+                let mut got = v(&mut r);
+                mat_vec(got.as_mut_slice(), ms.as_slice(), x.as_slice());
+                assert_eq!(bits(&got), bits(&want), "mat_vec, D = {}", d.value());
+                let mut want = y0.clone();
+                want.gemv(alpha, &m, &x, 1.0);
+                let mut got = y0.clone();
+                mat_vec_add(got.as_mut_slice(), ms.as_slice(), x.as_slice());
+                assert_eq!(bits(&got), bits(&want), "mat_vec_add, D = {}", d.value());
+            }
+        }
+    }
+
+    #[test]
+    fn kernels_are_gemv_bit_for_bit() {
+        kernels_as_gemv(Const::<2>, 7);
+        kernels_as_gemv(U4, 8);
+        kernels_as_gemv(U8, 9);
+        for (n, seed) in [(3, 10), (11, 11)] {
+            kernels_as_gemv(Dyn(n), seed);
         }
     }
 
