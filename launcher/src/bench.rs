@@ -186,13 +186,14 @@ pub fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Lockstep steps/s of `--scenario` with `group`, with or without the recorder.
+/// Lockstep steps/s of `--scenario` with `group`, with or without the
+/// recorder, and the largest resident-memory growth after step 1000.
 pub fn launch_rate(
     a: &DdsBenchArgs,
     group: Group,
     record: bool,
     domain: u16,
-) -> Result<f64, String> {
+) -> Result<(f64, Growth), String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let dir = std::env::temp_dir().join(format!(
         "ftc-bench-dds-{}-{}",
@@ -230,9 +231,44 @@ pub fn launch_rate(
     )
     .map_err(|e| e.to_string())?;
     let _ = std::fs::remove_dir_all(&dir);
-    l["steps_per_second"]
+    let rate = l["steps_per_second"]
         .as_f64()
-        .ok_or_else(|| "no steps_per_second".to_string())
+        .ok_or_else(|| "no steps_per_second".to_string())?;
+    Ok((rate, rss_growth(&l)))
+}
+
+/// The largest growth of a node process's resident memory from step 1000
+/// to the end of a run, relative to step 1000, and the process; then the
+/// launcher's (the collector holds every row of the run until it writes
+/// trajectory.csv, so it grows with the steps by design; in a container it
+/// holds every node as well). From `launch.json`'s `resources`; None for
+/// runs of 1000 steps or fewer.
+type Growth = (Option<(f64, String)>, Option<f64>);
+
+fn rss_growth(l: &serde_json::Value) -> Growth {
+    let Some(procs) = l["resources"]["processes"].as_array() else {
+        return (None, None);
+    };
+    let growth = |p: &serde_json::Value| {
+        let (at, end) = (p["rss_kb_step1000"].as_f64()?, p["rss_kb_end"].as_f64()?);
+        Some((end - at) / at.max(1.0))
+    };
+    let launcher = |p: &&serde_json::Value| p["name"] == "launcher";
+    let nodes = procs
+        .iter()
+        .filter(|p| !launcher(p))
+        .filter_map(|p| Some((growth(p)?, p["name"].as_str()?.to_string())))
+        .max_by(|a, b| a.0.total_cmp(&b.0));
+    (nodes, procs.iter().find(launcher).and_then(growth))
+}
+
+/// The larger of two growths, part by part.
+fn larger(a: Growth, b: Growth) -> Growth {
+    let nodes =
+        a.0.into_iter()
+            .chain(b.0)
+            .max_by(|x, y| x.0.total_cmp(&y.0));
+    (nodes, a.1.into_iter().chain(b.1).reduce(f64::max))
 }
 
 pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
@@ -249,7 +285,7 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         &[(false, true), (false, false), (true, true), (true, false)]
     };
     for &(container, record) in configs {
-        let mut rates = Vec::new();
+        let (mut rates, mut growth): (_, Growth) = (Vec::new(), (None, None));
         let group = if container {
             Group::Container
         } else {
@@ -257,7 +293,10 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         };
         for _ in 0..a.repeat() {
             match launch_rate(&a, group, record, domain) {
-                Ok(r) => rates.push(r),
+                Ok((r, g)) => {
+                    rates.push(r);
+                    growth = larger(growth, g);
+                }
                 Err(e) => {
                     eprintln!("error: {e}");
                     return ExitCode::from(1);
@@ -274,6 +313,19 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
             median(rates.clone()),
             rates.iter().map(|r| r.round()).collect::<Vec<_>>()
         );
+        if let Some((g, name)) = &growth.0 {
+            println!(
+                "  resident memory from step 1000 to the end ({label}): node processes at most {:+.1}% ({name})",
+                100.0 * g
+            );
+        }
+        if let Some(g) = growth.1 {
+            println!(
+                "  resident memory from step 1000 to the end ({label}): the launcher {:+.1}% (the collector keeps every row{})",
+                100.0 * g,
+                if container { ", and it holds every node" } else { "" }
+            );
+        }
         report.push(median(rates));
     }
     match relay_latency(&a, domain) {

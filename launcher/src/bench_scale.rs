@@ -467,7 +467,7 @@ fn lockstep_rates(a: &DdsBenchArgs, domain: u16) -> Vec<serde_json::Value> {
             let mut error = None;
             for _ in 0..a.repeat() {
                 match crate::bench::launch_rate(a, g, record, domain) {
-                    Ok(r) => rates.push(r),
+                    Ok((r, _)) => rates.push(r),
                     Err(e) => {
                         error = Some(e);
                         break;

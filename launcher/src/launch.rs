@@ -1091,8 +1091,22 @@ struct Run<'a> {
     network_radius: f64,
     /// When the last expected READY arrived, counted from the launch's start.
     all_ready: Option<Duration>,
-    /// The processes' CPU time and memory at step 0 and after the last step.
-    usage: (Option<Vec<ProcUsage>>, Option<Vec<ProcUsage>>),
+    /// The processes' CPU time and memory at step 0, at step
+    /// [`RSS_SETTLED_STEP`] and after the last step.
+    usage: Usage,
+}
+
+/// The step at which launch.json samples every process's memory a second
+/// time: the suite's histories (keep last 1024 on the relay's deliveries)
+/// are full by then, so the memory after it should not grow with the steps.
+const RSS_SETTLED_STEP: u64 = 1000;
+
+/// [`ProcUsage`] samples of a run.
+#[derive(Debug, Default)]
+struct Usage {
+    step0: Option<Vec<ProcUsage>>,
+    settled: Option<Vec<ProcUsage>>,
+    end: Option<Vec<ProcUsage>>,
 }
 
 /// One process's CPU time and memory, from /proc/<pid>/stat and status.
@@ -1200,7 +1214,7 @@ impl<'a> Run<'a> {
             watch: Watch::new(sc),
             network_radius: sc.radii.network,
             all_ready: None,
-            usage: (None, None),
+            usage: Usage::default(),
         }
     }
 
@@ -1362,13 +1376,18 @@ impl<'a> Run<'a> {
         }
     }
 
-    /// The processes' usage once at step 0 and once after the last step.
+    /// The processes' usage once at step 0, once at step
+    /// [`RSS_SETTLED_STEP`] and once after the last step.
     fn sample_usage(&mut self, nodes: &Nodes) {
-        if self.k.is_some() && self.usage.0.is_none() {
-            self.usage.0 = Some(ProcUsage::sample(nodes));
+        let u = &mut self.usage;
+        if self.k.is_some() && u.step0.is_none() {
+            u.step0 = Some(ProcUsage::sample(nodes));
         }
-        if self.finished_steps && self.usage.1.is_none() {
-            self.usage.1 = Some(ProcUsage::sample(nodes));
+        if self.k.is_some_and(|k| k >= RSS_SETTLED_STEP) && u.settled.is_none() {
+            u.settled = Some(ProcUsage::sample(nodes));
+        }
+        if self.finished_steps && u.end.is_none() {
+            u.end = Some(ProcUsage::sample(nodes));
         }
     }
 
@@ -1617,22 +1636,21 @@ fn outputs(
 /// launch.json's `resources`: CPU time (user + system) of the launcher and
 /// every node process from step 0 to the last step, and each process's
 /// resident memory at step 0, after the last step, and at its peak.
-fn resources_json(
-    usage: &(Option<Vec<ProcUsage>>, Option<Vec<ProcUsage>>),
-    steps: u64,
-) -> serde_json::Value {
-    let (Some(start), Some(end)) = usage else {
+fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
+    let (Some(start), Some(end)) = (&usage.step0, &usage.end) else {
         return serde_json::Value::Null;
     };
     let procs: Vec<serde_json::Value> = end
         .iter()
         .map(|e| {
             let s = start.iter().find(|s| s.pid == e.pid);
+            let settled = usage.settled.iter().flatten().find(|s| s.pid == e.pid);
             serde_json::json!({
                 "name": e.name,
                 "pid": e.pid,
                 "cpu_seconds": s.map(|s| e.cpu_s - s.cpu_s),
                 "rss_kb_step0": s.map(|s| s.rss_kb),
+                "rss_kb_step1000": settled.map(|s| s.rss_kb),
                 "rss_kb_end": e.rss_kb,
                 "hwm_kb": e.hwm_kb,
             })
