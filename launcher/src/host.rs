@@ -92,7 +92,7 @@ pub fn own_topics(setups: &[NodeSetup]) -> Vec<String> {
                     ]
                 })
                 .collect(),
-            Role::Recorder => Vec::new(),
+            Role::Recorder | Role::Live => Vec::new(),
         };
         for n in names {
             out.push(ftc_rosnode::names::resolve(

@@ -106,6 +106,14 @@ pub struct LaunchArgs {
     /// With --out: also draw the run's figures into OUT/figures (see `ftc plot`).
     #[arg(long)]
     pub plot: bool,
+    /// Also run the live view `/foxglove`: a Foxglove WebSocket server of
+    /// every suite topic and the derived channels on ADDR (open it in
+    /// Foxglove or Lichtblick: ws://ADDR, layout docs/foxglove/ftc.json).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live_node::node::DEFAULT_ADDRESS)]
+    pub live: Option<String>,
+    /// With --live: step 0 waits until this many clients read every channel.
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "live")]
+    pub live_wait_clients: u32,
 }
 
 /// `--group`: which nodes share a process.
@@ -134,6 +142,9 @@ pub const COLLECTOR: &str = "/ftc_launch";
 /// The recorder (started with `--out`, unless `--no-record`).
 const RECORDER: &str = "/recorder";
 
+/// The live view (started with `--live`).
+pub const LIVE: &str = "/foxglove";
+
 /// One node of the graph and its command line.
 #[derive(Debug, Clone)]
 pub struct NodeSpec {
@@ -152,6 +163,7 @@ impl NodeSpec {
             Role::Controller => "controller_node",
             Role::Netsim => "netsim_node",
             Role::Recorder => "recorder_node",
+            Role::Live => "live_node",
         }
     }
 }
@@ -221,6 +233,7 @@ pub fn role_of_binary(b: &str) -> Option<Role> {
         "controller_node" => Role::Controller,
         "netsim_node" => Role::Netsim,
         "recorder_node" => Role::Recorder,
+        "live_node" => Role::Live,
         _ => return None,
     })
 }
@@ -232,6 +245,7 @@ pub fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
         Role::Controller => controller_node::node::run,
         Role::Netsim => netsim_node::node::run,
         Role::Recorder => recorder_node::node::run,
+        Role::Live => live_node::node::run,
     }
 }
 
@@ -348,7 +362,7 @@ fn spawn(
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
         cmd.stdout(f).stderr(f2);
     }
-    let nice = match (realtime, spec.has(Role::Recorder)) {
+    let nice = match (realtime, spec.has(Role::Recorder) || spec.has(Role::Live)) {
         (false, _) => None,
         (true, true) => Some(RECORDER_NICE),
         (true, false) => Some(CONTROL_NICE),
@@ -564,6 +578,9 @@ pub fn plan(
     if bag.is_some() {
         waits.push(RECORDER.to_string());
     }
+    if a.live.is_some() {
+        waits.push(LIVE.to_string());
+    }
     // Realtime: step 0 is fixed by the relay once every node is READY,
     // unless the user fixed it (`-p start_time_ns:=T`, in `params`).
     let start_ns = match a
@@ -583,6 +600,9 @@ pub fn plan(
             a.record_regex.as_deref(),
             &params,
         ));
+    }
+    if let Some(addr) = &a.live {
+        specs.push(live_spec(scenario_file, addr, a.live_wait_clients, &params));
     }
     for e in &a.external {
         if !specs.iter().any(|s| &s.fqn == e) {
@@ -610,7 +630,12 @@ pub fn plan(
     expected.extend(waits);
     let reporters = expected
         .iter()
-        .filter(|n| n.as_str() != RECORDER && !a.external.contains(n) && !a.expect_node.contains(n))
+        .filter(|n| {
+            n.as_str() != RECORDER
+                && n.as_str() != LIVE
+                && !a.external.contains(n)
+                && !a.expect_node.contains(n)
+        })
         .cloned()
         .collect();
     Ok(Plan {
@@ -646,6 +671,28 @@ fn recorder_spec(
     NodeSpec {
         role: Role::Recorder,
         fqn: RECORDER.to_string(),
+        agent: None,
+        args,
+    }
+}
+
+/// The live view on `addr`, READY once `wait_clients` clients read every channel.
+fn live_spec(scenario_file: &Path, addr: &str, wait_clients: u32, params: &[String]) -> NodeSpec {
+    let mut args = vec![
+        "--ros-args".to_string(),
+        "--params-file".to_string(),
+        scenario_file.display().to_string(),
+        "-p".to_string(),
+        format!("live_address:={addr}"),
+        "-p".to_string(),
+        format!("live_wait_clients:={wait_clients}"),
+    ];
+    for p in params {
+        args.extend(["-p".to_string(), p.clone()]);
+    }
+    NodeSpec {
+        role: Role::Live,
+        fqn: LIVE.to_string(),
         agent: None,
         args,
     }
@@ -1022,11 +1069,12 @@ impl Nodes {
     }
 
     /// Asks the nodes to stop, waits, then kills what is left. The
-    /// recorder goes last, once every publisher has flushed and left.
+    /// recorder and the live view go last, once every publisher has
+    /// flushed and left.
     async fn shutdown(&mut self) {
         let _ = self.stop_tx.send(true);
         for last in [false, true] {
-            let batch = |p: &Proc| p.spec.has(Role::Recorder) == last;
+            let batch = |p: &Proc| (p.spec.has(Role::Recorder) || p.spec.has(Role::Live)) == last;
             for p in self.procs.iter().filter(|p| batch(p)) {
                 if let Some(c) = &p.child {
                     signal(c, SIGINT);

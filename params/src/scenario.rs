@@ -32,6 +32,9 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "start_time_ns",
     "passthrough",
     "segment_ms",
+    "live_address",
+    "live_queue",
+    "live_wait_clients",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

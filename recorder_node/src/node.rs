@@ -120,7 +120,7 @@ fn wall_ns() -> u64 {
     ftc_rosnode::time::wall_ns()
 }
 
-type RawStream<'a> =
+pub type RawStream<'a> =
     std::pin::Pin<Box<dyn futures::Stream<Item = (String, Option<(Vec<u8>, u64)>)> + 'a>>;
 
 async fn run_recorder(
@@ -407,7 +407,7 @@ pub fn suite_topic(name: &str) -> Option<(String, QosProfileInfo)> {
 
 /// A raw reader of `name` (ROS name) with DDS type `dds_type`, as a stream
 /// of (topic, (bytes, publish time)). The reader lives as long as the process.
-fn raw_stream(
+pub fn raw_stream(
     dp: &rustdds::DomainParticipant,
     subscriber: &rustdds::Subscriber,
     name: &str,
@@ -452,7 +452,7 @@ fn raw_stream(
 
 /// A suite topic from the container's bus, serialized to CDR as DDS would
 /// carry it (the suite's own serializer: same bytes).
-fn bus_stream(name: &str, ros_type: &str) -> Option<RawStream<'static>> {
+pub fn bus_stream(name: &str, ros_type: &str) -> Option<RawStream<'static>> {
     use ftc_msgs::{diagnostic_msgs, ftc_msgs as m, rosgraph_msgs};
     use ftc_rosnode::topics::TOPICS;
     let qos = TOPICS

@@ -14,6 +14,8 @@ pub enum Role {
     Controller,
     Netsim,
     Recorder,
+    /// The live view (`live_node`, a Foxglove WebSocket server).
+    Live,
 }
 
 impl Role {
@@ -24,6 +26,7 @@ impl Role {
             Role::Controller => "controller",
             Role::Netsim => "netsim",
             Role::Recorder => "recorder",
+            Role::Live => "foxglove",
         }
     }
 }
@@ -182,7 +185,7 @@ fn agent_of(
     overrides: &ParamMap,
     args: &RosArgs,
 ) -> Result<Option<usize>, String> {
-    if matches!(role, Role::Netsim | Role::Recorder) {
+    if matches!(role, Role::Netsim | Role::Recorder | Role::Live) {
         return Ok(None);
     }
     let from_param = match file_or_override(file, overrides, args, "agent") {

@@ -1,0 +1,182 @@
+//! The live view (`ftc launch --live`, node `/foxglove`) seen by Foxglove's
+//! own client (tests/node/live_client.mjs: @foxglove/ws-protocol,
+//! @foxglove/rosmsg, @foxglove/rosmsg2-serialization, installed by
+//! scripts/node-deps.sh): one lockstep run with a client that reads and
+//! decodes everything, one that stops reading, three that send garbage and
+//! one that connects mid-run.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use ftc_tests::{assert_launched, assert_same_run, domain, json, launch_cmd, repo, sim, temp_dir};
+
+/// The directory scripts/node-deps.sh installs into, with the client copied in
+/// (its imports resolve from where it is). Fails, not skips, without it.
+fn node_dir() -> PathBuf {
+    let dir = std::env::var("FTC_NODE_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| repo().join("build/node"));
+    assert!(
+        dir.join("node_modules/@foxglove/ws-protocol").exists(),
+        "{} has no @foxglove/ws-protocol: run scripts/node-deps.sh first (scripts/test.sh does)",
+        dir.display()
+    );
+    std::fs::copy(
+        repo().join("tests/node/live_client.mjs"),
+        dir.join("live_client.mjs"),
+    )
+    .expect("copy the client");
+    dir
+}
+
+fn node(dir: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new("node");
+    c.arg(dir.join("live_client.mjs"))
+        .args(args)
+        .current_dir(dir);
+    c
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+const STEPS: u64 = 3000;
+
+#[test]
+fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_changes_it() {
+    let nd = node_dir();
+    let t = temp_dir("live");
+    let d = domain();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let steps = STEPS.to_string();
+    let extra = ["--steps", steps.as_str()];
+    // Step 0 waits for the full and the stalled client (both read every channel).
+    let launch = launch_cmd(&d, "paper_tuned", &["--mode", "lockstep", "-q"])
+        .args(extra)
+        .args(["--live", &addr, "--live-wait-clients", "2", "--out"])
+        .arg(t.join("dds"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = t.join("client.json");
+    let client = node(
+        &nd,
+        &[
+            "run",
+            &format!("ws://{addr}"),
+            out.to_str().unwrap(),
+            "--late-step",
+            "1000",
+        ],
+    )
+    .output()
+    .expect("run node (scripts/node-deps.sh installs it)");
+    let launched = launch.wait_with_output().unwrap();
+    assert_launched(&launched);
+    assert!(
+        client.status.success(),
+        "client: {}",
+        String::from_utf8_lossy(&client.stderr)
+    );
+    let c = json(&out);
+
+    // Every suite topic and the derived ones advertised, CDR ones with their ros2msg schema.
+    let agents = 5;
+    let mut want: Vec<String> = recorder_node::node::suite_topics(agents);
+    want.extend(
+        live_node::derived::Derived::channels(agents)
+            .iter()
+            .map(|d| d.topic.to_string()),
+    );
+    let chans = c["channels"].as_object().unwrap();
+    for topic in &want {
+        let ch = &chans
+            .get(topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised"));
+        let derived = topic.starts_with("/ftc/live/");
+        let (enc, schema) = if derived {
+            ("json", "jsonschema")
+        } else {
+            ("cdr", "ros2msg")
+        };
+        assert_eq!(ch["encoding"], enc, "{topic}");
+        assert_eq!(ch["schemaEncoding"], schema, "{topic}");
+    }
+    assert_eq!(chans.len(), want.len());
+    assert_eq!(
+        c["undecodable"],
+        serde_json::json!([]),
+        "every message decodes"
+    );
+    for i in 0..agents {
+        let ns = ftc_params::agent_namespace(i);
+        for t in ["state", "output", "estimate", "trigger"] {
+            assert_eq!(c["messages"][format!("{ns}/{t}")], STEPS, "{ns}/{t}");
+        }
+    }
+    for t in ["tracking_error", "fault_error", "trigger"] {
+        assert_eq!(c["messages"][format!("/ftc/live/{t}")], STEPS, "{t}");
+    }
+    assert!(c["messages"]["/ftc/live/delays"].as_u64().unwrap() > 0);
+    // The tracking error channel is ||x_i - x_0|| of the decoded states.
+    let te = &c["derived"]["/ftc/live/tracking_error"][100];
+    assert_eq!(te["step"], 100);
+
+    // The decoded states, outputs, estimates and triggers equal trajectory.csv.
+    let cmp = node(
+        &nd,
+        &[
+            "compare",
+            out.to_str().unwrap(),
+            t.join("dds/trajectory.csv").to_str().unwrap(),
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(
+        cmp.status.success(),
+        "decoded messages differ from trajectory.csv: {}",
+        String::from_utf8_lossy(&cmp.stdout)
+    );
+
+    // A client connecting mid-run gets every channel advertised.
+    let late = &c["late"];
+    let late_topics: Vec<&str> = late["topics"]
+        .as_array()
+        .expect("the late client ran")
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    assert_eq!(late_topics.len(), want.len());
+    assert!(want.iter().all(|w| late_topics.contains(&w.as_str())));
+    let at = late["stepWhenAdvertised"].as_u64().unwrap();
+    assert!(
+        (1000..STEPS - 1).contains(&at),
+        "advertised at step {at}: not mid-run"
+    );
+
+    // Garbage: each of the three is disconnected, with a status saying why where it can read one.
+    let g = c["garbage"].as_array().unwrap();
+    assert_eq!(g.len(), 3);
+    for x in &g[..2] {
+        assert_eq!(x["closeCode"], 1002, "{x}");
+        assert_eq!(x["lastStatus"]["level"], 2, "{x}");
+    }
+    assert_eq!(g[2]["upgraded"], true, "{}", g[2]);
+    let l = json(&t.join("dds/launch.json"));
+    let fox = &l["node_counters"]["/foxglove"];
+    assert_eq!(fox["rejected:client_garbage"], 3, "{fox}");
+    // The stalled client lost frames (its queue was full), and nothing else did.
+    assert!(fox["client_frames_dropped"].as_u64().unwrap() > 0, "{fox}");
+    assert_eq!(c["stalled"]["subscribed"], want.len());
+
+    // The run is the in-memory simulation's, byte for byte.
+    sim("paper_tuned", &t.join("sim"), &extra);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+}
