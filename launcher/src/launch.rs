@@ -400,7 +400,7 @@ extern "C" {
     fn libc_setpriority(which: i32, who: u32, prio: i32) -> i32;
 }
 
-/// Realtime: nice values of the recorder (logging must never delay the
+/// Realtime: nice values of the recorder and the live view (logging must never delay the
 /// control loop: an agent that wakes half a period late misses its step)
 /// and of the control nodes (agents, observers, controllers, relay; raised
 /// only where the user may, e.g. as root).
@@ -655,44 +655,41 @@ fn recorder_spec(
     regex: Option<&str>,
     params: &[String],
 ) -> NodeSpec {
-    let mut args = vec![
-        "--ros-args".to_string(),
-        "--params-file".to_string(),
-        scenario_file.display().to_string(),
-        "-p".to_string(),
-        format!("output_dir:={}", dir.display()),
-    ];
+    let mut own = vec![format!("output_dir:={}", dir.display())];
     if let Some(r) = regex {
-        args.extend(["-p".to_string(), format!("record_regex:={r}")]);
+        own.push(format!("record_regex:={r}"));
     }
-    for p in params {
-        args.extend(["-p".to_string(), p.clone()]);
-    }
-    NodeSpec {
-        role: Role::Recorder,
-        fqn: RECORDER.to_string(),
-        agent: None,
-        args,
-    }
+    side_spec(Role::Recorder, RECORDER, scenario_file, &own, params)
 }
 
 /// The live view on `addr`, READY once `wait_clients` clients read every channel.
 fn live_spec(scenario_file: &Path, addr: &str, wait_clients: u32, params: &[String]) -> NodeSpec {
+    let own = [
+        format!("live_address:={addr}"),
+        format!("live_wait_clients:={wait_clients}"),
+    ];
+    side_spec(Role::Live, LIVE, scenario_file, &own, params)
+}
+
+/// A node beside the graph (no agent): the scenario, its own `-p`s, then the common ones.
+fn side_spec(
+    role: Role,
+    fqn: &str,
+    scenario_file: &Path,
+    own: &[String],
+    params: &[String],
+) -> NodeSpec {
     let mut args = vec![
         "--ros-args".to_string(),
         "--params-file".to_string(),
         scenario_file.display().to_string(),
-        "-p".to_string(),
-        format!("live_address:={addr}"),
-        "-p".to_string(),
-        format!("live_wait_clients:={wait_clients}"),
     ];
-    for p in params {
+    for p in own.iter().chain(params) {
         args.extend(["-p".to_string(), p.clone()]);
     }
     NodeSpec {
-        role: Role::Live,
-        fqn: LIVE.to_string(),
+        role,
+        fqn: fqn.to_string(),
         agent: None,
         args,
     }

@@ -11,6 +11,8 @@
 //     three clients that send garbage (bad JSON, a binary frame, a frame
 //     that is not WebSocket), and, once the full client has seen step K of
 //     /leader/state, a late client that records what it is advertised.
+//   node live_client.mjs read URL
+//     one full client alone, printing how many messages it decoded.
 //   node live_client.mjs compare OUT.json trajectory.csv
 //     the decoded states, outputs, estimates and triggers equal the rows
 //     of trajectory.csv (f64 for f64); exit 1 and say where if not.
@@ -272,6 +274,10 @@ const [cmd, a, b, ...rest] = process.argv.slice(2);
 if (cmd === "run") {
   const i = rest.indexOf("--late-step");
   await run(a, b, i >= 0 ? Number(rest[i + 1]) : 50);
+} else if (cmd === "read") {
+  // One client reading and decoding everything (scripts/bench-live.sh).
+  const out = await fullClient(a, Infinity, () => {}, () => {});
+  console.log(JSON.stringify({ messages: Object.values(out.messages).reduce((x, y) => x + y, 0), undecodable: out.undecodable.length }));
 } else if (cmd === "compare") {
   compare(a, b);
 } else {
