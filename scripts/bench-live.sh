@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The live view's cost: lockstep steps/s of a scenario without the live
-# view and with it (`--live`, one Foxglove client reading and decoding
-# every channel: tests/node/live_client.mjs read), alternating, in one run;
-# prints the medians, their ratio and the machine. No recorder in either.
+# view, with it and no client, and with it and one Foxglove client reading
+# and decoding every channel (tests/node/live_client.mjs read),
+# alternating, in one run; prints the medians, their ratios to the first
+# and the machine. No recorder in any.
 #
 #   scripts/bench-live.sh [SCENARIO] [STEPS] [REPEAT]   (params/paper_tuned.yaml 2000 3)
 #
@@ -22,23 +23,27 @@ trap 'rm -rf "$TMP"' EXIT
 PORT="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 rate() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps_per_second"])' "$1/launch.json"; }
 without=()
+alone=()
 with=()
 for i in $(seq "$REPEAT"); do
   "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q --out "$TMP/off"
   without+=("$(rate "$TMP/off")")
+  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q --out "$TMP/alone" \
+    --live "127.0.0.1:$PORT"
+  alone+=("$(rate "$TMP/alone")")
   "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q --out "$TMP/on" \
     --live "127.0.0.1:$PORT" --live-wait-clients 1 &
   launch=$!
   (cd "$NODE_DIR" && node live_client.mjs read "ws://127.0.0.1:$PORT" > "$TMP/client.json")
   wait "$launch"
   with+=("$(rate "$TMP/on")")
-  echo "run $i: without ${without[-1]} steps/s, with the live view and a client ${with[-1]} steps/s (client: $(cat "$TMP/client.json"))"
+  echo "run $i: without ${without[-1]} steps/s, live view alone ${alone[-1]}, live view and a client ${with[-1]} (the client decoded $(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["total"])' "$TMP/client.json") messages)"
 done
-python3 - "${without[*]}" "${with[*]}" <<'PY'
+python3 - "${without[*]}" "${alone[*]}" "${with[*]}" <<'PY'
 import statistics, sys
-off = [float(x) for x in sys.argv[1].split()]
-on = [float(x) for x in sys.argv[2].split()]
-mo, mn = statistics.median(off), statistics.median(on)
-print(f"lockstep steps/s, median of {len(off)}: without the live view {mo:.0f}, with it and one client {mn:.0f}: ratio {mn / mo:.3f} ({(1 - mn / mo) * 100:+.1f}% slower)")
+off, alone, on = ([float(x) for x in a.split()] for a in sys.argv[1:4])
+mo, ma, mn = (statistics.median(v) for v in (off, alone, on))
+print(f"lockstep steps/s, median of {len(off)}: without the live view {mo:.0f}; "
+      f"with it, no client {ma:.0f} (ratio {ma / mo:.3f}); with it and one client {mn:.0f} (ratio {mn / mo:.3f})")
 PY
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')"

@@ -109,7 +109,7 @@ pub struct LaunchArgs {
     /// Also run the live view `/foxglove`: a Foxglove WebSocket server of
     /// every suite topic and the derived channels on ADDR (open it in
     /// Foxglove or Lichtblick: ws://ADDR, layout docs/foxglove/ftc.json).
-    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live_node::node::DEFAULT_ADDRESS)]
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live_node::node::DEFAULT_ADDRESS, value_parser = host_port)]
     pub live: Option<String>,
     /// With --live: step 0 waits until this many clients read every channel.
     #[arg(long, value_name = "N", default_value_t = 0, requires = "live")]
@@ -123,6 +123,16 @@ pub enum Grouping {
     Node,
     /// One process per agent (agent, observer, controller).
     Agent,
+}
+
+/// `--live ADDR`: HOST:PORT (so that a scenario file after a bare `--live` is not taken for one).
+fn host_port(s: &str) -> Result<String, String> {
+    match s.rsplit_once(':') {
+        Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => Ok(s.to_string()),
+        _ => Err(format!(
+            "'{s}' is not HOST:PORT (e.g. 127.0.0.1:8765; a bare --live goes after the scenario)"
+        )),
+    }
 }
 
 /// `--mode`: the names of [`Mode`], parsed into it.
@@ -1641,6 +1651,12 @@ fn outputs(
                 "wrote {}/trajectory.csv, summary.json, launch.json, logs/",
                 d.display()
             );
+            if records(a) {
+                println!("bag: {}/bag (ros2 bag info, Foxglove)", d.display());
+            }
+        }
+        if let Some(addr) = &a.live {
+            println!("live view was on ws://{addr} (Foxglove layout: docs/foxglove/ftc.json)");
         }
     }
     if let (true, Some(dir)) = (a.plot, &a.out) {
@@ -1809,6 +1825,31 @@ mod tests {
         assert_eq!(p.expected.len(), 17);
         assert_eq!(p.reporters.len(), 15);
         assert!(!p.reporters.iter().any(|n| n == RECORDER || n == "/mine"));
+    }
+
+    #[test]
+    fn the_live_view_is_waited_for_but_not_for_a_last_step() {
+        let p = try_plan(&["--live"], None).unwrap();
+        let live = p.specs.iter().find(|s| s.fqn == LIVE).unwrap();
+        assert_eq!(live.binary(), "live_node");
+        assert!(has(live, "live_address:=127.0.0.1:8765"));
+        assert!(has(live, "live_wait_clients:=0"));
+        assert!(has(relay(&p), "expected_nodes:=['/foxglove']"));
+        assert!(p.expected.contains(LIVE));
+        assert!(!p.reporters.iter().any(|n| n == LIVE));
+        let p = try_plan(
+            &["--live", "0.0.0.0:9000", "--live-wait-clients", "2"],
+            None,
+        )
+        .unwrap();
+        let live = p.specs.iter().find(|s| s.fqn == LIVE).unwrap();
+        assert!(has(live, "live_address:=0.0.0.0:9000"));
+        assert!(has(live, "live_wait_clients:=2"));
+        assert_eq!(role_of_binary("live_node"), Some(Role::Live));
+        let e = try_plan(&["--live", "params/paper.yaml"], None)
+            .err()
+            .unwrap();
+        assert!(e.contains("is not HOST:PORT"), "{e}");
     }
 
     #[test]

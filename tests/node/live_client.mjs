@@ -12,7 +12,7 @@
 //     that is not WebSocket), and, once the full client has seen step K of
 //     /leader/state, a late client that records what it is advertised.
 //   node live_client.mjs read URL
-//     one full client alone, printing how many messages it decoded.
+//     one full client alone, printing how many messages it decoded (per topic).
 //   node live_client.mjs compare OUT.json trajectory.csv
 //     the decoded states, outputs, estimates and triggers equal the rows
 //     of trajectory.csv (f64 for f64); exit 1 and say where if not.
@@ -277,7 +277,8 @@ if (cmd === "run") {
 } else if (cmd === "read") {
   // One client reading and decoding everything (scripts/bench-live.sh).
   const out = await fullClient(a, Infinity, () => {}, () => {});
-  console.log(JSON.stringify({ messages: Object.values(out.messages).reduce((x, y) => x + y, 0), undecodable: out.undecodable.length }));
+  const total = Object.values(out.messages).reduce((x, y) => x + y, 0);
+  console.log(JSON.stringify({ total, undecodable: out.undecodable, messages: out.messages }));
 } else if (cmd === "compare") {
   compare(a, b);
 } else {

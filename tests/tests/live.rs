@@ -8,7 +8,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use ftc_tests::{assert_launched, assert_same_run, domain, json, launch_cmd, repo, sim, temp_dir};
+use ftc_tests::{
+    assert_launched, assert_same_run, binary, domain, json, launch_cmd, repo, sim, temp_dir,
+};
 
 /// The directory scripts/node-deps.sh installs into, with the client copied in
 /// (its imports resolve from where it is). Fails, not skips, without it.
@@ -179,4 +181,64 @@ fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_ch
     // The run is the in-memory simulation's, byte for byte.
     sim("paper_tuned", &t.join("sim"), &extra);
     assert_same_run(&t.join("sim"), &t.join("dds"));
+}
+
+#[test]
+fn the_live_view_runs_on_its_own_beside_a_graph() {
+    let nd = node_dir();
+    let d = domain();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let scenario = repo().join("params/paper_tuned.yaml");
+    // `live_node` started by hand, READY once one client reads every channel.
+    let mut live = Command::new(binary("live_node"))
+        .arg("--ros-args")
+        .arg("--params-file")
+        .arg(&scenario)
+        .args(["-p", &format!("live_address:={addr}")])
+        .args(["-p", "live_wait_clients:=1"])
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let client = node(&nd, &["read", &format!("ws://{addr}")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The graph waits for it as for any node of its own (`--expect-node`).
+    let o = launch_cmd(
+        &d,
+        "paper_tuned",
+        &[
+            "--mode",
+            "lockstep",
+            "--steps",
+            "300",
+            "-q",
+            "--expect-node",
+            "/foxglove",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert_launched(&o);
+    assert!(Command::new("kill")
+        .args(["-INT", &live.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let st = live.wait().unwrap();
+    let c = client.wait_with_output().unwrap();
+    assert!(st.success(), "live_node: {st:?}");
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).expect("the client's JSON");
+    assert_eq!(v["undecodable"], serde_json::json!([]));
+    for i in 0..5 {
+        let ns = ftc_params::agent_namespace(i);
+        for t in ["state", "output", "estimate", "trigger"] {
+            assert_eq!(v["messages"][format!("{ns}/{t}")], 300, "{ns}/{t}: {v}");
+        }
+    }
+    assert_eq!(v["messages"]["/ftc/live/tracking_error"], 300, "{v}");
 }
