@@ -12,6 +12,10 @@
 //!          --node observer_node --ros-args --params-file S.yaml -r __ns:=/follower_1 -p agent:=1
 //! ```
 //!
+//! `ftc launch` also runs a single node as `ftc host --node BINARY ...`
+//! when BINARY is not next to it (`ftc` installed alone with `cargo
+//! install --path launcher`).
+//!
 //! Exit codes as a node binary: 0 once every node has finished (or on
 //! SIGINT/SIGTERM), 1 if a node failed (the others are stopped: a launcher
 //! that respawns the process brings all of them back), 2 on a bad argument.
@@ -30,7 +34,7 @@ use crate::launch::{node_fn, role_of_binary};
 pub struct HostArgs {
     /// The nodes, each as `--node BINARY ARGS...`: BINARY one of
     /// agent_node, observer_node, controller_node, netsim_node,
-    /// recorder_node; ARGS its command line (`--ros-args ...`).
+    /// recorder_node, live_node; ARGS its command line (`--ros-args ...`).
     #[arg(
         trailing_var_arg = true,
         allow_hyphen_values = true,
@@ -55,7 +59,7 @@ pub fn split(words: &[String]) -> Result<Vec<(Role, Vec<String>)>, String> {
             .next()
             .ok_or_else(|| format!("{NODE} needs a node binary"))?;
         let role = role_of_binary(b).ok_or_else(|| {
-            format!("{NODE} {b}: not a node binary (agent_node, observer_node, controller_node, netsim_node, recorder_node)")
+            format!("{NODE} {b}: not a node binary (agent_node, observer_node, controller_node, netsim_node, recorder_node, live_node)")
         })?;
         let mut args = Vec::new();
         while let Some(a) = it.next_if(|a| *a != NODE) {

@@ -351,8 +351,18 @@ fn spawn(
     logs: Option<&Path>,
     realtime: bool,
 ) -> Result<Child, String> {
-    let (program, args) = spec.command();
-    let path = bins.join(program);
+    let (program, mut args) = spec.command();
+    let mut path = bins.join(program);
+    if !path.exists() && program != "ftc" {
+        // `ftc` installed alone (`cargo install --path launcher`): it runs
+        // the node itself, as `ftc host --node BINARY ARGS`.
+        path = std::env::current_exe().map_err(|e| format!("cannot find this executable: {e}"))?;
+        args = ["host", crate::host::NODE, program]
+            .into_iter()
+            .map(String::from)
+            .chain(args)
+            .collect();
+    }
     if !path.exists() {
         return Err(format!(
             "node binary {} not found (build it: cargo build --release --workspace)",
