@@ -6,6 +6,7 @@
 # and the machine. No recorder in any.
 #
 #   scripts/bench-live.sh [SCENARIO] [STEPS] [REPEAT]   (params/paper_tuned.yaml 2000 3)
+#   FTC_BENCH_ARGS="--container" scripts/bench-live.sh  (more `ftc launch` arguments for every run)
 #
 # Needs the release build (cargo build --release --workspace) and
 # scripts/node-deps.sh.
@@ -21,17 +22,18 @@ cp "$REPO/tests/node/live_client.mjs" "$NODE_DIR/"
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 PORT="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
+read -r -a EXTRA <<< "${FTC_BENCH_ARGS:-}"
 rate() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps_per_second"])' "$1/launch.json"; }
 without=()
 alone=()
 with=()
 for i in $(seq "$REPEAT"); do
-  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q --out "$TMP/off"
+  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q "${EXTRA[@]}" --out "$TMP/off"
   without+=("$(rate "$TMP/off")")
-  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q --out "$TMP/alone" \
+  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q "${EXTRA[@]}" --out "$TMP/alone" \
     --live "127.0.0.1:$PORT"
   alone+=("$(rate "$TMP/alone")")
-  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q --out "$TMP/on" \
+  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q "${EXTRA[@]}" --out "$TMP/on" \
     --live "127.0.0.1:$PORT" --live-wait-clients 1 &
   launch=$!
   (cd "$NODE_DIR" && node live_client.mjs read "ws://127.0.0.1:$PORT" > "$TMP/client.json")

@@ -41,7 +41,9 @@ use crate::{choose_subprotocol, Frame, Hub, SUBPROTOCOLS};
 /// The address `ftc launch --live` and the node use by default.
 pub const DEFAULT_ADDRESS: &str = "127.0.0.1:8765";
 /// Frames a client may have queued before new ones are dropped.
-pub const DEFAULT_QUEUE: usize = 4096;
+pub const DEFAULT_QUEUE: usize = 16384;
+/// How often (ms) the clients' writers are woken while messages come in.
+const FLUSH_MS: u64 = 5;
 
 pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
     Box::pin(run_live(ctx, setup, stop))
@@ -169,6 +171,11 @@ async fn run_live(
     );
     let mut diag = tokio::time::interval(setup.diagnostics_period());
     let mut check_ready = tokio::time::interval(Duration::from_millis(20));
+    // The clients' writers are woken at most every FLUSH_MS, so each
+    // writes what came meanwhile in one go (fewer syscalls on both sides).
+    let mut flush = tokio::time::interval(Duration::from_millis(FLUSH_MS));
+    flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut queued = false;
     let mut announced_ready = false;
     let mut stopping: Option<tokio::time::Instant> = None;
     let mut last_message = tokio::time::Instant::now();
@@ -190,7 +197,10 @@ async fn run_live(
                         hub.publish(*id, ts, v.to_string().as_bytes());
                     }
                 }
-                drop(hub);
+                queued = true;
+            },
+            _ = flush.tick(), if queued => {
+                queued = false;
                 shared.wake_all();
             },
             accepted = listener.accept() => {
