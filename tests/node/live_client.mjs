@@ -35,11 +35,14 @@ function connect(url, protocols = SUBPROTOCOLS) {
   return { ws, client: new FoxgloveClient({ ws }) };
 }
 
-// Connects, retrying while the server is not up yet.
-async function openWhenUp(url, deadlineMs) {
+// Connects, retrying while the server is not up yet. `setup(c)` adds the
+// handlers before the connection opens: the first messages may come in
+// the same read as the handshake's answer, before 'open' is handled.
+async function openWhenUp(url, deadlineMs, setup = () => {}) {
   const end = Date.now() + deadlineMs;
   for (;;) {
     const c = connect(url);
+    setup(c);
     const ok = await new Promise((resolve) => {
       c.ws.once("open", () => resolve(true));
       c.ws.once("error", () => resolve(false));
@@ -66,9 +69,7 @@ const COLUMNS = {
 };
 
 async function fullClient(url, lateStep, onLate, share) {
-  const { client } = await openWhenUp(url, 60000);
   const out = {
-    subprotocol: null,
     channels: {},
     messages: {},
     undecodable: [],
@@ -79,84 +80,97 @@ async function fullClient(url, lateStep, onLate, share) {
   share(out);
   const readers = new Map(); // subscription id -> {channel, decode}
   let lateFired = false;
-  out.step = -1; // the last step of /leader/state seen
-  client.on("serverInfo", (info) => {
-    out.serverInfo = info;
-  });
-  client.on("status", (s) => out.statuses.push(s));
-  client.on("advertise", (channels) => {
-    for (const ch of channels) {
-      out.channels[ch.topic] = {
-        id: ch.id,
-        encoding: ch.encoding,
-        schemaName: ch.schemaName,
-        schemaEncoding: ch.schemaEncoding,
-      };
-      let decode;
-      if (ch.encoding === "cdr" && ch.schemaEncoding === "ros2msg") {
-        const reader = new MessageReader(parseMsg(ch.schema, { ros2: true }));
-        decode = (data) => reader.readMessage(data);
-      } else if (ch.encoding === "json") {
-        JSON.parse(ch.schema); // a jsonschema, itself JSON
-        const td = new TextDecoder();
-        decode = (data) => JSON.parse(td.decode(data));
-      } else {
-        out.undecodable.push(`${ch.topic}: encoding ${ch.encoding}/${ch.schemaEncoding}`);
-        continue;
+  let closed;
+  const done = new Promise((resolve) => (closed = resolve));
+  const setup = (c) => {
+    const { client } = c;
+    out.step = -1; // the last step of /leader/state seen
+    client.on("serverInfo", (info) => {
+      out.serverInfo = info;
+      if (info.capabilities.includes("parameters")) client.getParameters([], "all");
+    });
+    client.on("parameterValues", (p) => {
+      out.parameters = { id: p.id, values: Object.fromEntries(p.parameters.map((x) => [x.name, x.value])) };
+    });
+    client.on("status", (s) => out.statuses.push(s));
+    client.on("advertise", (channels) => {
+      for (const ch of channels) {
+        out.channels[ch.topic] = {
+          id: ch.id,
+          encoding: ch.encoding,
+          schemaName: ch.schemaName,
+          schemaEncoding: ch.schemaEncoding,
+        };
+        let decode;
+        if (ch.encoding === "cdr" && ch.schemaEncoding === "ros2msg") {
+          const reader = new MessageReader(parseMsg(ch.schema, { ros2: true }));
+          decode = (data) => reader.readMessage(data);
+        } else if (ch.encoding === "json") {
+          JSON.parse(ch.schema); // a jsonschema, itself JSON
+          const td = new TextDecoder();
+          decode = (data) => JSON.parse(td.decode(data));
+        } else {
+          out.undecodable.push(`${ch.topic}: encoding ${ch.encoding}/${ch.schemaEncoding}`);
+          continue;
+        }
+        const sub = client.subscribe(ch.id);
+        readers.set(sub, { topic: ch.topic, decode });
       }
-      const sub = client.subscribe(ch.id);
-      readers.set(sub, { topic: ch.topic, decode });
-    }
-  });
-  client.on("message", ({ subscriptionId, data }) => {
-    const r = readers.get(subscriptionId);
-    if (!r) return;
-    const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
-    let m;
-    try {
-      m = r.decode(bytes);
-    } catch (e) {
-      out.undecodable.push(`${r.topic}: ${e}`);
-      return;
-    }
-    out.messages[r.topic] = (out.messages[r.topic] ?? 0) + 1;
-    if (r.topic.startsWith("/ftc/live/")) {
-      (out.derived[r.topic] ??= []).push(m);
-      return;
-    }
-    const last = r.topic.split("/").pop();
-    const agent = agentOf(r.topic);
-    if (agent === null || !(last in COLUMNS)) return;
-    const key = `${m.step},${agent}`;
-    const row = (out.rows[key] ??= {});
-    for (const [col, field] of COLUMNS[last]) {
-      const v = m[field];
-      if (typeof v === "boolean") row[col] = [v ? 1 : 0];
-      else if (typeof v === "number") row[col] = [v];
-      else row[col] = Array.from(v);
-    }
-    if (last === "state" && agent === 0) out.step = Number(m.step);
-    if (!lateFired && last === "state" && agent === 0 && Number(m.step) >= lateStep) {
-      lateFired = true;
-      onLate(Number(m.step));
-    }
-  });
-  await new Promise((resolve) => client.on("close", resolve));
+    });
+    client.on("message", ({ subscriptionId, data }) => {
+      const r = readers.get(subscriptionId);
+      if (!r) return;
+      const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
+      let m;
+      try {
+        m = r.decode(bytes);
+      } catch (e) {
+        out.undecodable.push(`${r.topic}: ${e}`);
+        return;
+      }
+      out.messages[r.topic] = (out.messages[r.topic] ?? 0) + 1;
+      if (r.topic.startsWith("/ftc/live/")) {
+        (out.derived[r.topic] ??= []).push(m);
+        return;
+      }
+      const last = r.topic.split("/").pop();
+      const agent = agentOf(r.topic);
+      if (agent === null || !(last in COLUMNS)) return;
+      const key = `${m.step},${agent}`;
+      const row = (out.rows[key] ??= {});
+      for (const [col, field] of COLUMNS[last]) {
+        const v = m[field];
+        if (typeof v === "boolean") row[col] = [v ? 1 : 0];
+        else if (typeof v === "number") row[col] = [v];
+        else row[col] = Array.from(v);
+      }
+      if (last === "state" && agent === 0) out.step = Number(m.step);
+      if (!lateFired && last === "state" && agent === 0 && Number(m.step) >= lateStep) {
+        lateFired = true;
+        onLate(Number(m.step));
+      }
+    });
+    // Only the attempt that connected ends the client.
+    c.ws.once("open", () => client.on("close", closed));
+  };
+  await openWhenUp(url, 60000, setup);
+  await done;
   return out;
 }
 
 // Subscribes to every channel, then never reads again (until `done`
 // resolves: a paused socket would not see the server close either).
 async function stalledClient(url, done) {
-  const { ws, client } = await openWhenUp(url, 60000);
   const result = { subscribed: 0 };
-  client.on("advertise", (channels) => {
-    for (const ch of channels) client.subscribe(ch.id);
-    result.subscribed += channels.length;
-    // Let the subscriptions go out, then stop reading the socket.
-    setTimeout(() => ws._socket.pause(), 50);
+  const { ws } = await openWhenUp(url, 60000, ({ ws, client }) => {
+    client.on("advertise", (channels) => {
+      for (const ch of channels) client.subscribe(ch.id);
+      result.subscribed += channels.length;
+      // Let the subscriptions go out, then stop reading the socket.
+      setTimeout(() => ws._socket.pause(), 50);
+    });
+    client.on("error", () => {});
   });
-  client.on("error", () => {});
   await done;
   ws.terminate();
   return result;
@@ -164,16 +178,17 @@ async function stalledClient(url, done) {
 
 // A client that sends `send(ws)` once it is connected; resolves with how it ended.
 async function garbageClient(url, what, send) {
-  const { ws } = await openWhenUp(url, 60000);
-  const t0 = Date.now();
   let lastStatus = null;
-  ws.on("message", (data, isBinary) => {
-    if (!isBinary) {
-      const m = JSON.parse(data.toString());
-      if (m.op === "status") lastStatus = m;
-    }
+  const { ws } = await openWhenUp(url, 60000, ({ ws }) => {
+    ws.on("message", (data, isBinary) => {
+      if (!isBinary) {
+        const m = JSON.parse(data.toString());
+        if (m.op === "status") lastStatus = m;
+      }
+    });
+    ws.on("error", () => {});
   });
-  ws.on("error", () => {});
+  const t0 = Date.now();
   send(ws);
   const code = await new Promise((resolve) => ws.on("close", (c) => resolve(c)));
   return { what, closeCode: code, ms: Date.now() - t0, lastStatus };
@@ -210,8 +225,12 @@ async function rawGarbageClient(url) {
 // Connects mid-run and records the channels it is advertised.
 // (`step()`: the full client's last step when this one was advertised).
 async function lateClient(url, atStep, step) {
-  const { client } = await openWhenUp(url, 10000);
-  const topics = await new Promise((resolve) => client.on("advertise", (chs) => resolve(chs.map((c) => c.topic))));
+  let advertised;
+  const got = new Promise((resolve) => (advertised = resolve));
+  const { client } = await openWhenUp(url, 10000, ({ client }) => {
+    client.on("advertise", (chs) => advertised(chs.map((c) => c.topic)));
+  });
+  const topics = await got;
   const stepWhenAdvertised = step();
   client.close();
   return { atStep, stepWhenAdvertised, topics };

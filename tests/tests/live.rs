@@ -126,9 +126,25 @@ fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_ch
         assert_eq!(c["messages"][format!("/ftc/live/{t}")], STEPS, "{t}");
     }
     assert!(c["messages"]["/ftc/live/delays"].as_u64().unwrap() > 0);
-    // The tracking error channel is ||x_i - x_0|| of the decoded states.
-    let te = &c["derived"]["/ftc/live/tracking_error"][100];
-    assert_eq!(te["step"], 100);
+    // The derived channels: one message per step, in order.
+    for (i, te) in c["derived"]["/ftc/live/tracking_error"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        assert_eq!(te["step"], i as u64);
+        assert!(te["follower_4"].as_f64().unwrap() >= 0.0);
+    }
+    assert_eq!(
+        c["serverInfo"]["capabilities"],
+        serde_json::json!(["parameters"])
+    );
+    // The graph's parameters, through getParameters.
+    let p = &c["parameters"];
+    assert_eq!(p["id"], "all", "{p}");
+    assert_eq!(p["values"]["steps"], STEPS, "{p}");
+    assert_eq!(p["values"]["trigger.law"], "predictive", "{p}");
 
     // The decoded states, outputs, estimates and triggers equal trajectory.csv.
     let cmp = node(
