@@ -357,6 +357,8 @@ async fn serve_client(tcp: TcpStream, shared: Rc<Shared>) {
             if let Err(e) = r {
                 return Some(e.to_string());
             }
+            // What the request queued (parameterValues, a status) goes out now.
+            notify.notify_one();
         }
         None
     };
