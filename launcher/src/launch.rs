@@ -106,6 +106,14 @@ pub struct LaunchArgs {
     /// With --out: also draw the run's figures into OUT/figures (see `ftc plot`).
     #[arg(long)]
     pub plot: bool,
+    /// Also run the live view `/foxglove`: a Foxglove WebSocket server of
+    /// every suite topic and the derived channels on ADDR (open it in
+    /// Foxglove or Lichtblick: ws://ADDR, layout docs/foxglove/ftc.json).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live_node::node::DEFAULT_ADDRESS, value_parser = host_port)]
+    pub live: Option<String>,
+    /// With --live: step 0 waits until this many clients read every channel.
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "live")]
+    pub live_wait_clients: u32,
 }
 
 /// `--group`: which nodes share a process.
@@ -115,6 +123,16 @@ pub enum Grouping {
     Node,
     /// One process per agent (agent, observer, controller).
     Agent,
+}
+
+/// `--live ADDR`: HOST:PORT (so that a scenario file after a bare `--live` is not taken for one).
+fn host_port(s: &str) -> Result<String, String> {
+    match s.rsplit_once(':') {
+        Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => Ok(s.to_string()),
+        _ => Err(format!(
+            "'{s}' is not HOST:PORT (e.g. 127.0.0.1:8765; a bare --live goes after the scenario)"
+        )),
+    }
 }
 
 /// `--mode`: the names of [`Mode`], parsed into it.
@@ -134,6 +152,9 @@ pub const COLLECTOR: &str = "/ftc_launch";
 /// The recorder (started with `--out`, unless `--no-record`).
 const RECORDER: &str = "/recorder";
 
+/// The live view (started with `--live`).
+pub const LIVE: &str = "/foxglove";
+
 /// One node of the graph and its command line.
 #[derive(Debug, Clone)]
 pub struct NodeSpec {
@@ -152,6 +173,7 @@ impl NodeSpec {
             Role::Controller => "controller_node",
             Role::Netsim => "netsim_node",
             Role::Recorder => "recorder_node",
+            Role::Live => "live_node",
         }
     }
 }
@@ -221,6 +243,7 @@ pub fn role_of_binary(b: &str) -> Option<Role> {
         "controller_node" => Role::Controller,
         "netsim_node" => Role::Netsim,
         "recorder_node" => Role::Recorder,
+        "live_node" => Role::Live,
         _ => return None,
     })
 }
@@ -232,6 +255,7 @@ pub fn node_fn(role: Role) -> ftc_rosnode::run::NodeFn {
         Role::Controller => controller_node::node::run,
         Role::Netsim => netsim_node::node::run,
         Role::Recorder => recorder_node::node::run,
+        Role::Live => live_node::node::run,
     }
 }
 
@@ -327,8 +351,18 @@ fn spawn(
     logs: Option<&Path>,
     realtime: bool,
 ) -> Result<Child, String> {
-    let (program, args) = spec.command();
-    let path = bins.join(program);
+    let (program, mut args) = spec.command();
+    let mut path = bins.join(program);
+    if !path.exists() && program != "ftc" {
+        // `ftc` installed alone (`cargo install --path launcher`): it runs
+        // the node itself, as `ftc host --node BINARY ARGS`.
+        path = std::env::current_exe().map_err(|e| format!("cannot find this executable: {e}"))?;
+        args = ["host", crate::host::NODE, program]
+            .into_iter()
+            .map(String::from)
+            .chain(args)
+            .collect();
+    }
     if !path.exists() {
         return Err(format!(
             "node binary {} not found (build it: cargo build --release --workspace)",
@@ -348,7 +382,7 @@ fn spawn(
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
         cmd.stdout(f).stderr(f2);
     }
-    let nice = match (realtime, spec.has(Role::Recorder)) {
+    let nice = match (realtime, spec.has(Role::Recorder) || spec.has(Role::Live)) {
         (false, _) => None,
         (true, true) => Some(RECORDER_NICE),
         (true, false) => Some(CONTROL_NICE),
@@ -386,7 +420,7 @@ extern "C" {
     fn libc_setpriority(which: i32, who: u32, prio: i32) -> i32;
 }
 
-/// Realtime: nice values of the recorder (logging must never delay the
+/// Realtime: nice values of the recorder and the live view (logging must never delay the
 /// control loop: an agent that wakes half a period late misses its step)
 /// and of the control nodes (agents, observers, controllers, relay; raised
 /// only where the user may, e.g. as root).
@@ -564,6 +598,9 @@ pub fn plan(
     if bag.is_some() {
         waits.push(RECORDER.to_string());
     }
+    if a.live.is_some() {
+        waits.push(LIVE.to_string());
+    }
     // Realtime: step 0 is fixed by the relay once every node is READY,
     // unless the user fixed it (`-p start_time_ns:=T`, in `params`).
     let start_ns = match a
@@ -583,6 +620,9 @@ pub fn plan(
             a.record_regex.as_deref(),
             &params,
         ));
+    }
+    if let Some(addr) = &a.live {
+        specs.push(live_spec(scenario_file, addr, a.live_wait_clients, &params));
     }
     for e in &a.external {
         if !specs.iter().any(|s| &s.fqn == e) {
@@ -610,7 +650,12 @@ pub fn plan(
     expected.extend(waits);
     let reporters = expected
         .iter()
-        .filter(|n| n.as_str() != RECORDER && !a.external.contains(n) && !a.expect_node.contains(n))
+        .filter(|n| {
+            n.as_str() != RECORDER
+                && n.as_str() != LIVE
+                && !a.external.contains(n)
+                && !a.expect_node.contains(n)
+        })
         .cloned()
         .collect();
     Ok(Plan {
@@ -630,22 +675,41 @@ fn recorder_spec(
     regex: Option<&str>,
     params: &[String],
 ) -> NodeSpec {
+    let mut own = vec![format!("output_dir:={}", dir.display())];
+    if let Some(r) = regex {
+        own.push(format!("record_regex:={r}"));
+    }
+    side_spec(Role::Recorder, RECORDER, scenario_file, &own, params)
+}
+
+/// The live view on `addr`, READY once `wait_clients` clients read every channel.
+fn live_spec(scenario_file: &Path, addr: &str, wait_clients: u32, params: &[String]) -> NodeSpec {
+    let own = [
+        format!("live_address:={addr}"),
+        format!("live_wait_clients:={wait_clients}"),
+    ];
+    side_spec(Role::Live, LIVE, scenario_file, &own, params)
+}
+
+/// A node beside the graph (no agent): the scenario, its own `-p`s, then the common ones.
+fn side_spec(
+    role: Role,
+    fqn: &str,
+    scenario_file: &Path,
+    own: &[String],
+    params: &[String],
+) -> NodeSpec {
     let mut args = vec![
         "--ros-args".to_string(),
         "--params-file".to_string(),
         scenario_file.display().to_string(),
-        "-p".to_string(),
-        format!("output_dir:={}", dir.display()),
     ];
-    if let Some(r) = regex {
-        args.extend(["-p".to_string(), format!("record_regex:={r}")]);
-    }
-    for p in params {
+    for p in own.iter().chain(params) {
         args.extend(["-p".to_string(), p.clone()]);
     }
     NodeSpec {
-        role: Role::Recorder,
-        fqn: RECORDER.to_string(),
+        role,
+        fqn: fqn.to_string(),
         agent: None,
         args,
     }
@@ -1022,11 +1086,12 @@ impl Nodes {
     }
 
     /// Asks the nodes to stop, waits, then kills what is left. The
-    /// recorder goes last, once every publisher has flushed and left.
+    /// recorder and the live view go last, once every publisher has
+    /// flushed and left.
     async fn shutdown(&mut self) {
         let _ = self.stop_tx.send(true);
         for last in [false, true] {
-            let batch = |p: &Proc| p.spec.has(Role::Recorder) == last;
+            let batch = |p: &Proc| (p.spec.has(Role::Recorder) || p.spec.has(Role::Live)) == last;
             for p in self.procs.iter().filter(|p| batch(p)) {
                 if let Some(c) = &p.child {
                     signal(c, SIGINT);
@@ -1615,6 +1680,12 @@ fn outputs(
                 "wrote {}/trajectory.csv, summary.json, launch.json, logs/",
                 d.display()
             );
+            if records(a) {
+                println!("bag: {}/bag (ros2 bag info, Foxglove)", d.display());
+            }
+        }
+        if let Some(addr) = &a.live {
+            println!("live view was on ws://{addr} (Foxglove layout: docs/foxglove/ftc.json)");
         }
     }
     if let (true, Some(dir)) = (a.plot, &a.out) {
@@ -1782,6 +1853,31 @@ mod tests {
         assert_eq!(p.expected.len(), 17);
         assert_eq!(p.reporters.len(), 15);
         assert!(!p.reporters.iter().any(|n| n == RECORDER || n == "/mine"));
+    }
+
+    #[test]
+    fn the_live_view_is_waited_for_but_not_for_a_last_step() {
+        let p = try_plan(&["--live"], None).unwrap();
+        let live = p.specs.iter().find(|s| s.fqn == LIVE).unwrap();
+        assert_eq!(live.binary(), "live_node");
+        assert!(has(live, "live_address:=127.0.0.1:8765"));
+        assert!(has(live, "live_wait_clients:=0"));
+        assert!(has(relay(&p), "expected_nodes:=['/foxglove']"));
+        assert!(p.expected.contains(LIVE));
+        assert!(!p.reporters.iter().any(|n| n == LIVE));
+        let p = try_plan(
+            &["--live", "0.0.0.0:9000", "--live-wait-clients", "2"],
+            None,
+        )
+        .unwrap();
+        let live = p.specs.iter().find(|s| s.fqn == LIVE).unwrap();
+        assert!(has(live, "live_address:=0.0.0.0:9000"));
+        assert!(has(live, "live_wait_clients:=2"));
+        assert_eq!(role_of_binary("live_node"), Some(Role::Live));
+        let e = try_plan(&["--live", "params/paper.yaml"], None)
+            .err()
+            .unwrap();
+        assert!(e.contains("is not HOST:PORT"), "{e}");
     }
 
     #[test]
