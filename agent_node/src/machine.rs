@@ -79,6 +79,8 @@ pub struct Delivery<S> {
     pub step: u64,
     pub receiver: u32,
     pub sequences: Vec<S>,
+    /// The run token the sender wrote (`ControlDelivery.run_token`; 0: none).
+    pub token: u64,
 }
 
 /// A run-time fault command (ftc_msgs/FaultCommand without its header).
@@ -282,6 +284,9 @@ where
     /// Sequences by the step they are due at.
     pending: BTreeMap<u64, Vec<S>>,
     clock_step: Option<u64>,
+    /// The run token a delivery must carry (`-p run_token`: only the
+    /// launcher's relay has it); None: any sender.
+    run_token: Option<u64>,
 }
 
 impl<D: Dim + Copy, S: SequenceView> AgentMachine<D, S>
@@ -317,11 +322,19 @@ where
             u,
             pending: BTreeMap::new(),
             clock_step: None,
+            run_token: None,
             run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: AgentCounters::default(),
             send_sequence: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
             model,
         }
+    }
+
+    /// Accept deliveries only with this run token (`-p run_token:=T`, the
+    /// relay's): any other is refused as `wrong_sender`. None: any.
+    pub fn with_run_token(mut self, token: Option<u64>) -> Self {
+        self.run_token = token;
+        self
     }
 
     /// The step the agent runs next.
@@ -361,6 +374,10 @@ where
             Err(Reject::Stale)
         } else if let Err(r) = validate::step(d.step, next) {
             Err(r)
+        } else if self.run_token.is_some_and(|t| t != d.token) {
+            // Well-formed, but not from this run's relay (checked last, so
+            // that a malformed message keeps its own reason).
+            Err(Reject::WrongSender)
         } else if realtime && d.step < next {
             // Late in realtime: apply at the next step.
             self.counters.late_deliveries += 1;
@@ -723,6 +740,7 @@ mod tests {
             step,
             receiver,
             sequences,
+            token: 0,
         })
     }
 
@@ -919,6 +937,73 @@ mod tests {
         match a.poll_output() {
             Some(AgentOut::State(s)) => assert_eq!(s.f_a, [2.0]),
             other => panic!("{other:?}"),
+        }
+    }
+
+    /// `d` with the run token `token`.
+    fn signed(d: AgentIn<Sequence>, token: u64) -> AgentIn<Sequence> {
+        match d {
+            AgentIn::Delivery(mut x) => {
+                x.token = token;
+                AgentIn::Delivery(x)
+            }
+            other => other,
+        }
+    }
+
+    /// The u(k) of the output rows sent since the last call.
+    fn u_sent(a: &mut AgentMachine<Const<2>, Sequence>) -> Vec<f64> {
+        let mut v = Vec::new();
+        while let Some(o) = a.poll_output() {
+            if let AgentOut::Output(r) = o {
+                v.extend(r.u);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn with_a_run_token_only_the_relays_deliveries_are_applied() {
+        const T: u64 = 0x5eed_1234;
+        // Without a token (a graph started by hand) a well-formed forgery
+        // is applied: what the token is for.
+        let mut open = agent(1, Clocking::Lockstep, None);
+        open.handle(delivery(0, 1, vec![seq(1, 0, 5.0)]), 0);
+        assert_eq!(u_sent(&mut open), [5.0]);
+        for clocking in [
+            Clocking::Lockstep,
+            Clocking::Schedule {
+                start_ns: 0,
+                period_ns: 10_000_000,
+            },
+        ] {
+            let mut a = agent(1, clocking, None).with_run_token(Some(T));
+            a.handle(AgentIn::Wakeup, 0);
+            // Well-formed forgeries of step 0 (no token, another token)
+            // before the relay's delivery: refused, no step runs on them.
+            a.handle(delivery(0, 1, vec![seq(1, 0, 5.0)]), 0);
+            a.handle(signed(delivery(0, 1, vec![seq(1, 0, 5.0)]), T + 1), 0);
+            assert_eq!(u_sent(&mut a), Vec::<f64>::new(), "{clocking:?}");
+            // A malformed one keeps its own reason.
+            a.handle(delivery(0, 1, vec![seq(1, 0, f64::NAN)]), 0);
+            a.handle(signed(delivery(0, 1, vec![seq(1, 0, 0.25)]), T), 0);
+            assert_eq!(u_sent(&mut a), [0.25], "{clocking:?}");
+            // A late forgery: stale in lockstep; in realtime refused, not
+            // taken for a late delivery.
+            a.handle(delivery(0, 1, vec![seq(1, 0, 5.0)]), 0);
+            let rt = u64::from(clocking.realtime());
+            let c = a.counters();
+            assert_eq!(
+                (
+                    c.rejected.of(Reject::WrongSender),
+                    c.rejected.of(Reject::NotFinite),
+                    c.rejected.total(),
+                    c.arrivals_accepted,
+                    c.late_deliveries
+                ),
+                (2 + rt, 1, 4, 1, 0),
+                "{clocking:?}"
+            );
         }
     }
 

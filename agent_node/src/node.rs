@@ -93,7 +93,8 @@ ftc_rosnode::dim_node! {
             i,
             clocking(&setup, start_ns),
             resume.as_ref(),
-        );
+        )
+        .with_run_token(setup.run_token);
         let sample_ns = host.sample_ns;
         let mut inputs = vec![runner::input(
             &fault_sub,
@@ -121,6 +122,7 @@ ftc_rosnode::dim_node! {
                     step: m.step,
                     receiver: m.receiver,
                     sequences: m.sequences,
+                    token: m.run_token,
                 })
             }));
         }

@@ -44,6 +44,7 @@ fn run(inputs: &str) -> Vec<(u64, f64, i64, i32, Vec<f64>)> {
             step,
             receiver: 1,
             sequences,
+            token: 0,
         })
     };
     a.handle(delivery(0, vec![]), 0);

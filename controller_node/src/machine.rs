@@ -31,6 +31,8 @@ pub struct Delivery<P> {
     pub step: u64,
     pub receiver: u32,
     pub packets: Vec<P>,
+    /// The run token the sender wrote (`PacketDelivery.run_token`; 0: none).
+    pub token: u64,
 }
 
 /// What the controller is given.
@@ -130,6 +132,9 @@ where
     sources: Vec<usize>,
     bufs: (Vect<D>, Vect<D>, Vect<D>),
     pending: BTreeMap<u64, Delivery<P>>,
+    /// The run token a delivery must carry (`-p run_token`: only the
+    /// launcher's relay has it); None: any sender.
+    run_token: Option<u64>,
 }
 
 impl<D: Dim + Copy, P: PacketView> ControllerMachine<D, P>
@@ -154,10 +159,18 @@ where
             i,
             realtime,
             pending: BTreeMap::new(),
+            run_token: None,
             run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: ControllerCounters::default(),
             model,
         }
+    }
+
+    /// Accept deliveries only with this run token (`-p run_token:=T`, the
+    /// relay's): any other is refused as `wrong_sender`. None: any.
+    pub fn with_run_token(mut self, token: Option<u64>) -> Self {
+        self.run_token = token;
+        self
     }
 
     pub fn next_step(&self) -> u64 {
@@ -178,10 +191,15 @@ where
             .packets
             .iter()
             .find_map(|p| packet_fault(p, &self.sources, &self.dims, self.model.tau_bar, d.step));
+        // Not from this run's relay: checked after the shape and the step,
+        // so that a malformed message keeps its own reason.
+        let foreign = self.run_token.is_some_and(|t| t != d.token);
         let refused = if d.receiver as usize != self.i {
             Some(Reject::WrongReceiver)
         } else if let Some(r) = bad_packet {
             Some(r)
+        } else if d.step < next && self.run.resumed && foreign {
+            Some(Reject::WrongSender)
         } else if d.step < next && self.run.resumed {
             // History from before a respawn: rebuild the held packets only.
             self.absorb(&d, d.step);
@@ -193,6 +211,8 @@ where
             Some(Reject::Stale)
         } else if let Err(r) = validate::step(d.step, next) {
             Some(r)
+        } else if foreign {
+            Some(Reject::WrongSender)
         } else if let std::collections::btree_map::Entry::Vacant(e) = self.pending.entry(d.step) {
             e.insert(d);
             None
@@ -399,6 +419,7 @@ mod tests {
             step,
             receiver,
             packets,
+            token: 0,
         })
     }
 
@@ -488,5 +509,58 @@ mod tests {
         assert_eq!(again, first);
         assert!(matches!(&again[0], ControllerOut::Sequence(s) if s.generation_step == 1));
         assert_eq!(c.counters().republished, 1);
+    }
+
+    /// `d` with the run token `token`.
+    fn signed(d: ControllerIn<Packet>, token: u64) -> ControllerIn<Packet> {
+        match d {
+            ControllerIn::Delivery(mut x) => {
+                x.token = token;
+                ControllerIn::Delivery(x)
+            }
+            other => other,
+        }
+    }
+
+    #[test]
+    fn with_a_run_token_only_the_relays_deliveries_are_used() {
+        const T: u64 = 77;
+        let src = sources();
+        // Without a token a well-formed forgery takes the step's slot.
+        let mut open = controller(false, None);
+        open.handle(delivery(0, 1, vec![]), 0);
+        assert_eq!(done_steps(&mut open), [0]);
+        let mut c = controller(false, None).with_run_token(Some(T));
+        c.handle(delivery(0, 1, vec![]), 0);
+        c.handle(signed(delivery(0, 1, vec![]), T + 1), 0);
+        assert_eq!(done_steps(&mut c), Vec::<u64>::new());
+        let mut nan = packet(src[0], 0);
+        nan.x_hat[0] = f64::NAN;
+        c.handle(delivery(0, 1, vec![nan]), 0);
+        c.handle(signed(delivery(0, 1, vec![]), T), 0);
+        assert_eq!(done_steps(&mut c), [0]);
+        let r = c.counters().rejected;
+        assert_eq!(
+            (
+                r.of(Reject::WrongSender),
+                r.of(Reject::NotFinite),
+                r.total()
+            ),
+            (2, 1, 3)
+        );
+        // Resumed: the relay's history rebuilds the held packets, a
+        // forged history does not.
+        let mut c = controller(false, Some(&Resume { step: 4 })).with_run_token(Some(T));
+        c.handle(delivery(3, 1, vec![packet(src[0], 2)]), 0);
+        assert_eq!(c.ctl.held_stamp(src[0] as usize), None);
+        c.handle(signed(delivery(3, 1, vec![packet(src[0], 1)]), T), 0);
+        assert_eq!(c.ctl.held_stamp(src[0] as usize), Some(1));
+        assert_eq!(
+            (
+                c.counters().replayed,
+                c.counters().rejected.of(Reject::WrongSender)
+            ),
+            (1, 1)
+        );
     }
 }

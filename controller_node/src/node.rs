@@ -51,12 +51,14 @@ ftc_rosnode::dim_node! {
             i,
             setup.mode == Mode::Realtime,
             resume.as_ref(),
-        );
+        )
+        .with_run_token(setup.run_token);
         let inputs = runner::input(&sub, |m: PacketDelivery| {
             ControllerIn::Delivery(Delivery {
                 step: m.step,
                 receiver: m.receiver,
                 packets: m.packets,
+                token: m.run_token,
             })
         });
         runner::run(host, machine, topics, inputs, stop).await

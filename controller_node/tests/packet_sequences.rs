@@ -217,6 +217,7 @@ fn the_machine_counts_malformed_sequences_and_uses_good_ones() {
             step,
             receiver: 1,
             packets,
+            token: 0,
         })
     };
     let mut short = packet(2, 0);

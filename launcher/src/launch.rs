@@ -543,8 +543,8 @@ impl Plan {
     }
 }
 
-/// The plan of a launch (pure): `scenario_file` canonical, `bag` the
-/// recorder's directory (None: no recorder).
+/// The plan of a launch (pure, but for the fresh run token): `scenario_file`
+/// canonical, `bag` the recorder's directory (None: no recorder).
 pub fn plan(
     a: &LaunchArgs,
     sc: &Scenario,
@@ -606,6 +606,24 @@ pub fn plan(
             s.args.extend(["-p".to_string(), p.clone()]);
         }
     }
+    // The run's token (README, "Who may drive an actuator"): the relay
+    // writes it in every delivery, agents and controllers refuse any
+    // delivery without it. Fresh for every launch, unless given (`-p
+    // run_token:=T`, for nodes of one's own); not in the dry-run graph
+    // (a graph started by someone else has none).
+    let given = a.scenario.overrides().map_err(|e| e.to_string())?;
+    if !a.dry_run && !given.contains_key(ftc_rosnode::setup::RUN_TOKEN) {
+        let t = fresh_run_token()?;
+        for s in specs
+            .iter_mut()
+            .filter(|s| matches!(s.role, Role::Netsim | Role::Agent | Role::Controller))
+        {
+            s.args.extend([
+                "-p".to_string(),
+                format!("{}:={t}", ftc_rosnode::setup::RUN_TOKEN),
+            ]);
+        }
+    }
     let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
     expected.extend(waits);
     let reporters = expected
@@ -621,6 +639,13 @@ pub fn plan(
         expected,
         reporters,
     })
+}
+
+/// A random run token in 1..=2^63 - 1 (a ROS integer parameter is an
+/// i64), from the operating system's generator.
+fn fresh_run_token() -> Result<u64, String> {
+    let r = getrandom::u64().map_err(|e| format!("cannot draw a run token: {e}"))?;
+    Ok((r >> 1).max(1))
 }
 
 /// The recorder, writing the bag into `dir`.
@@ -1750,6 +1775,39 @@ mod tests {
         assert_eq!(p.start_ns, None);
         let d = try_plan(&["--dry-run"], None).unwrap();
         assert!(!has(relay(&d), "collector:=/ftc_launch"));
+    }
+
+    /// The run token each node is given (None: none).
+    fn token(s: &NodeSpec) -> Option<&str> {
+        s.args.iter().find_map(|x| x.strip_prefix("run_token:="))
+    }
+
+    #[test]
+    fn the_relay_agents_and_controllers_share_a_fresh_run_token() {
+        let p = try_plan(&[], Some(Path::new("/o/bag"))).unwrap();
+        let t = token(relay(&p)).expect("the relay has a token");
+        let n: u64 = t.parse().unwrap();
+        assert!(n > 0 && n <= i64::MAX as u64, "{n}");
+        for s in &p.specs {
+            match s.role {
+                Role::Netsim | Role::Agent | Role::Controller => {
+                    assert_eq!(token(s), Some(t), "{}", s.fqn)
+                }
+                _ => assert_eq!(token(s), None, "{} needs no token", s.fqn),
+            }
+        }
+        let q = try_plan(&[], None).unwrap();
+        assert_ne!(token(relay(&q)), Some(t), "a fresh token per launch");
+        assert_eq!(token(relay(&try_plan(&["--dry-run"], None).unwrap())), None);
+        // Given by hand: every node has that one, and no other.
+        let g = try_plan(&["-p", "run_token:=42"], None).unwrap();
+        assert!(g.specs.iter().all(|s| s
+            .args
+            .iter()
+            .filter(|x| x.starts_with("run_token:="))
+            .count()
+            == 1
+            && token(s) == Some("42")));
     }
 
     #[test]

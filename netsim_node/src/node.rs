@@ -101,6 +101,8 @@ struct Topics {
     /// The last deliveries, sent again if the graph stalls (a sample lost
     /// while a peer restarted); receivers drop the copies.
     last: Vec<(PacketDelivery, ControlDelivery)>,
+    /// The run token written in every delivery (`-p run_token`; 0: none).
+    token: u64,
 }
 
 impl Topics {
@@ -109,6 +111,7 @@ impl Topics {
         followers: usize,
         use_sim_time: bool,
         realtime: bool,
+        token: Option<u64>,
     ) -> Result<Topics, String> {
         let mut packets = Vec::new();
         let mut control = Vec::new();
@@ -133,6 +136,7 @@ impl Topics {
                 false => None,
             },
             last: Vec::new(),
+            token: token.unwrap_or(0),
         })
     }
 
@@ -155,12 +159,14 @@ impl Topics {
                     step: k,
                     receiver,
                     packets: d.packets,
+                    run_token: self.token,
                 };
                 let c = ControlDelivery {
                     header: header.clone(),
                     step: k,
                     receiver,
                     sequences: d.sequences,
+                    run_token: self.token,
                 };
                 (p, c)
             })
@@ -214,6 +220,7 @@ impl Wiring<RelayMachine> for Topics {
                     step: packet.stamp_step,
                     receiver: receiver as u32,
                     packets: vec![packet],
+                    run_token: self.token,
                 };
                 host.publish(&self.packets[receiver - 1], m);
             }
@@ -290,7 +297,13 @@ async fn run_relay(
         .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))
         .transpose()?;
     let realtime = setup.mode == Mode::Realtime;
-    let wiring = Topics::new(&mut host, sc.dims.followers, setup.use_sim_time, realtime)?;
+    let wiring = Topics::new(
+        &mut host,
+        sc.dims.followers,
+        setup.use_sim_time,
+        realtime,
+        setup.run_token,
+    )?;
     let bad = Input::Undecodable;
     let mut inputs = Vec::new();
     for (topic, s) in packets.iter().enumerate() {

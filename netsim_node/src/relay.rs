@@ -185,6 +185,7 @@ pub struct Refused {
     pub duplicate: u64,
     pub wrong_receiver: u64,
     pub bad_field: u64,
+    pub wrong_sender: u64,
     pub undecodable: u64,
 }
 
@@ -199,11 +200,12 @@ impl Refused {
             Reject::Duplicate => &mut self.duplicate,
             Reject::WrongReceiver => &mut self.wrong_receiver,
             Reject::BadField => &mut self.bad_field,
+            Reject::WrongSender => &mut self.wrong_sender,
         } += 1;
     }
 
     /// Every reason with its `rejected:<reason>` key.
-    pub fn by_key(&self) -> [(&'static str, u64); 9] {
+    pub fn by_key(&self) -> [(&'static str, u64); 10] {
         [
             ("rejected:wrong_length", self.wrong_length),
             ("rejected:not_finite", self.not_finite),
@@ -213,6 +215,7 @@ impl Refused {
             ("rejected:duplicate", self.duplicate),
             ("rejected:wrong_receiver", self.wrong_receiver),
             ("rejected:bad_field", self.bad_field),
+            ("rejected:wrong_sender", self.wrong_sender),
             ("rejected:undecodable", self.undecodable),
         ]
     }
@@ -1246,6 +1249,7 @@ mod tests {
             duplicate: 2,
             wrong_receiver: 0,
             bad_field: 0,
+            wrong_sender: 0,
             undecodable: 1,
         };
         assert_eq!(c.refused, want);

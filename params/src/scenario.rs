@@ -32,6 +32,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "start_time_ns",
     "passthrough",
     "segment_ms",
+    "run_token",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -13,11 +13,13 @@ pub enum Reject {
     Duplicate,
     WrongReceiver,
     BadField,
+    /// Not from the relay of this run: a delivery without the run's token.
+    WrongSender,
 }
 
 impl Reject {
     /// Every reason, in the order of [`Rejections`]' counts.
-    pub const ALL: [Reject; 8] = [
+    pub const ALL: [Reject; 9] = [
         Reject::WrongLength,
         Reject::NotFinite,
         Reject::UnknownAgent,
@@ -26,6 +28,7 @@ impl Reject {
         Reject::Duplicate,
         Reject::WrongReceiver,
         Reject::BadField,
+        Reject::WrongSender,
     ];
 
     /// The counter of this reason on `/diagnostics`: `rejected:<reason>`.
@@ -39,6 +42,7 @@ impl Reject {
             Reject::Duplicate => "rejected:duplicate",
             Reject::WrongReceiver => "rejected:wrong_receiver",
             Reject::BadField => "rejected:bad_field",
+            Reject::WrongSender => "rejected:wrong_sender",
         }
     }
 
@@ -52,6 +56,7 @@ impl Reject {
             Reject::Duplicate => "duplicate",
             Reject::WrongReceiver => "wrong_receiver",
             Reject::BadField => "bad_field",
+            Reject::WrongSender => "wrong_sender",
         }
     }
 }

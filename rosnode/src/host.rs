@@ -124,9 +124,12 @@ impl NodeHost {
                 let _ = tx.send((name.to_string(), value.clone()));
                 Ok(())
             }));
+        // Every parameter but the run token, which no parameter service
+        // may give away.
         let mut declared: Vec<(String, ParameterValue)> = setup
             .params
             .iter()
+            .filter(|(k, _)| k.as_str() != crate::setup::RUN_TOKEN)
             .map(|(k, v)| (k.clone(), to_ros(v)))
             .collect();
         let defaults = [

@@ -73,6 +73,11 @@ pub struct NodeSetup {
     pub diagnostics_period_ms: u64,
     /// How long the node waits after start-up before it announces READY.
     pub start_delay_ms: u64,
+    /// The run's token (`-p run_token:=T`, from `ftc launch`): the relay
+    /// writes it in its deliveries, agents and controllers accept only
+    /// deliveries that carry it. Not declared as a ROS parameter (no
+    /// parameter service gives it away). None: no token, any sender.
+    pub run_token: Option<u64>,
 }
 
 impl NodeSetup {
@@ -136,6 +141,7 @@ impl NodeSetup {
             use_sim_time,
             diagnostics_period_ms,
             start_delay_ms,
+            run_token,
         } = read_run_options(role, &params, &scenario)?;
         Ok(NodeSetup {
             role,
@@ -153,6 +159,7 @@ impl NodeSetup {
             params_files: args.params_files.clone(),
             diagnostics_period_ms,
             start_delay_ms,
+            run_token,
         })
     }
 }
@@ -220,6 +227,9 @@ fn check_agent(role: Role, agent: Option<usize>, scenario: &Scenario) -> Result<
     Ok(())
 }
 
+/// The parameter of the run's token ([`NodeSetup::run_token`]).
+pub const RUN_TOKEN: &str = "run_token";
+
 /// How the node runs: the run-time parameters of `NodeSetup`.
 struct RunOptions {
     mode: Mode,
@@ -228,6 +238,7 @@ struct RunOptions {
     use_sim_time: bool,
     diagnostics_period_ms: u64,
     start_delay_ms: u64,
+    run_token: Option<u64>,
 }
 
 /// The run-time parameters that apply to this node (`params`: its file
@@ -303,6 +314,16 @@ fn read_run_options(
             ))
         }
     };
+    let run_token = match params.get(RUN_TOKEN) {
+        None | Some(ParamValue::Integer(0)) => None,
+        Some(ParamValue::Integer(i)) if *i > 0 => Some(*i as u64),
+        Some(_) => {
+            // The value is not echoed: it may be a mistyped token.
+            return Err(format!(
+                "parameter '{RUN_TOKEN}': must be an integer in 1..=2^63-1 (0: no token)"
+            ));
+        }
+    };
     Ok(RunOptions {
         mode,
         period_ms,
@@ -310,6 +331,7 @@ fn read_run_options(
         use_sim_time,
         diagnostics_period_ms,
         start_delay_ms,
+        run_token,
     })
 }
 

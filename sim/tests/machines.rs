@@ -81,6 +81,7 @@ where
                                         step,
                                         receiver: r as u32,
                                         sequences: dl.sequences,
+                                        token: 0,
                                     }),
                                 ));
                                 q.push_back(Msg::Controller(
@@ -89,6 +90,7 @@ where
                                         step,
                                         receiver: r as u32,
                                         packets: dl.packets,
+                                        token: 0,
                                     }),
                                 ));
                             }

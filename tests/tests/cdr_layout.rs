@@ -106,12 +106,14 @@ fn every_message_type_round_trips_through_rclpy() {
             step: 42,
             receiver: 3,
             packets: vec![packet.clone(), packet],
+            run_token: 0x0123_4567_89ab_cdef,
         }),
         case(&ControlDelivery {
             header: header(6),
             step: 100,
             receiver: 2,
             sequences: vec![seq],
+            run_token: u64::MAX - 7,
         }),
         case(&link),
         case(&LinkStatsArray {

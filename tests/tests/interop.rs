@@ -941,3 +941,104 @@ fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
     println!("refusals: {checked} (node, reason) pairs, each counted");
     assert!(l["restarts"].as_object().is_none_or(|m| m.is_empty()));
 }
+
+// ------------------------------------------------------------------ 11. forger
+
+/// Issue 13, without DDS Security: during a realtime run an rclpy node
+/// outside the suite learns the step from /follower_1/state and publishes,
+/// with the topics' QoS, well-formed deliveries as the relay's for two
+/// steps ahead: on /follower_1/control_in one sequence of the right length
+/// with u = 5.0 everywhere, on /follower_1/packets_in one packet from a
+/// source of follower 1. It does not have the run token `ftc launch` gave
+/// the relay, the agents and the controllers: follower 1's agent counts
+/// every forged control delivery as `rejected:wrong_sender`, its
+/// controller the forged packet deliveries, and no step of follower 1
+/// applies u = 5.0 (trajectory.csv).
+#[test]
+fn forged_deliveries_without_the_run_token_are_refused_and_never_applied() {
+    let rig = Rig::new("forger");
+    let run = rig.path("run");
+    let args = [
+        "--period-ms",
+        "10",
+        "--steps",
+        "1000",
+        "--out",
+        run.to_str().unwrap(),
+    ];
+    let mut launch = rig.start("paper", "realtime", &args, 0);
+    let mut forger = rig.python(
+        "forger",
+        "interop_forger.py",
+        &opts(&[
+            ("--scenario", &scenario_path("paper")),
+            ("--agent", "1"),
+            ("--u", "5.0"),
+            ("--ahead", "2"),
+            ("--from-step", "100"),
+            ("--to-step", "600"),
+            ("--result", &rig.s("forger.json")),
+        ]),
+    );
+    let (forged, fout) = rig.wait_probe(&mut forger, Duration::from_secs(120));
+    let (launched, lout) = rig.finish_launch(&mut launch, Duration::from_secs(120));
+    assert!(forged, "the forger failed:\n{}", fails(&fout));
+    assert!(launched, "the run failed:\n{lout}");
+    let f = rig.json("forger.json");
+    let sent = |t: &str| f["sent"][t].as_u64().unwrap();
+    let (control, packets) = (sent("control_in"), sent("packets_in"));
+    assert!(
+        control >= 200 && packets >= 200,
+        "the forger sent only {control} / {packets}: {f}"
+    );
+    let l = rig.json("run/launch.json");
+    let counter = |node: &str, key: &str| l["node_counters"][node][key].as_u64().unwrap_or(0);
+    let agent = "/follower_1/agent";
+    let ctl = "/follower_1/controller";
+    // Every forged control delivery reached the agent (reliable, 400
+    // steps before its end) and was refused as not the relay's.
+    assert_eq!(
+        counter(agent, "rejected:wrong_sender"),
+        control,
+        "agent counters: {}",
+        l["node_counters"][agent]
+    );
+    // The controller refuses one that arrives after its step as stale
+    // (checked before the sender); the forger keeps two steps ahead.
+    let (wrong, stale) = (
+        counter(ctl, "rejected:wrong_sender"),
+        counter(ctl, "rejected:stale"),
+    );
+    assert!(
+        wrong + stale == packets && wrong * 10 >= packets * 9,
+        "controller: {wrong} wrong_sender + {stale} stale of {packets} forged: {}",
+        l["node_counters"][ctl]
+    );
+    assert!(
+        counter(agent, "arrivals_accepted") > 0,
+        "the relay's deliveries were applied"
+    );
+    for n in [
+        "/leader/agent",
+        "/follower_2/agent",
+        "/follower_2/controller",
+    ] {
+        assert_eq!(counter(n, "rejected:wrong_sender"), 0, "{n}");
+    }
+    // No step of follower 1 applied the forger's u (column u_0).
+    let csv = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (agent_col, u_col) = (col("agent"), col("u_0"));
+    let mut rows = 0;
+    for line in lines {
+        let v: Vec<&str> = line.split(',').collect();
+        if v[agent_col] == "1" {
+            rows += 1;
+            let u: f64 = v[u_col].parse().unwrap();
+            assert!(u != 5.0, "follower 1 applied the forged u: {line}");
+        }
+    }
+    assert_eq!(rows, 1000, "follower 1's rows");
+}
