@@ -7,6 +7,7 @@ mod bench_scale;
 mod collect;
 mod export_bag;
 mod host;
+mod keystore;
 mod launch;
 mod plot;
 mod report;
@@ -62,6 +63,9 @@ enum Cmd {
     Stability(stability::StabilityArgs),
     /// Generate a scenario file: a base file's system and gains on a topology family of N followers.
     Scenario(scenario_gen::ScenarioGenArgs),
+    /// Write an SROS2 keystore for the scenario's graph (a CA, an enclave per node, signed
+    /// governance and permissions as tight as the topic table), with the openssl tool.
+    Keystore(keystore::KeystoreArgs),
 }
 
 #[derive(Args)]
@@ -387,6 +391,7 @@ fn main() -> ExitCode {
         Cmd::Report(a) => report::run(a),
         Cmd::Stability(a) => stability::run(a),
         Cmd::Scenario(a) => scenario_gen::run(a),
+        Cmd::Keystore(a) => keystore::run(a),
         Cmd::Export(ExportArgs {
             scenario,
             csv: Some(dir),
