@@ -196,7 +196,7 @@ pub fn dds_topic(ros: &str) -> String {
 
 /// The DDS topics an enclave's permissions grant: its [`endpoints`], and
 /// what every ros2-client node has (rosout, parameter events, the ROS
-/// graph's `ros_discovery_info`, its parameter services).
+/// graph's `ros_discovery_info`, /clock, its parameter services).
 pub fn granted(m: &Member, followers: usize) -> Endpoints {
     let e = endpoints(m, followers);
     let mut publish: Vec<String> = e.publish.iter().map(|t| dds_topic(t)).collect();
@@ -209,7 +209,12 @@ pub fn granted(m: &Member, followers: usize) -> Endpoints {
         "ros_discovery_info".to_string(),
         format!("rr/{node}/*"),
     ]);
-    subscribe.extend(["ros_discovery_info".to_string(), format!("rq/{node}/*")]);
+    // ros2-client's node makes the /clock topic (for use_sim_time) in any case.
+    subscribe.extend([
+        "ros_discovery_info".to_string(),
+        "rt/clock".to_string(),
+        format!("rq/{node}/*"),
+    ]);
     for v in [&mut publish, &mut subscribe] {
         v.sort();
         v.dedup();

@@ -106,6 +106,13 @@ pub struct LaunchArgs {
     /// With --out: also draw the run's figures into OUT/figures (see `ftc plot`).
     #[arg(long)]
     pub plot: bool,
+    /// DDS Security with this SROS2 keystore (`ftc keystore`): every node
+    /// and the launcher authenticated with its own enclave (its full name),
+    /// access-controlled and encrypted as the governance says, strategy
+    /// Enforce (a node without valid credentials does not start). With
+    /// `--group node` only (one participant, one enclave per node).
+    #[arg(long, value_name = "KEYSTORE", conflicts_with = "container")]
+    pub secure: Option<PathBuf>,
 }
 
 /// `--group`: which nodes share a process.
@@ -326,6 +333,7 @@ fn spawn(
     bins: &Path,
     logs: Option<&Path>,
     realtime: bool,
+    keystore: Option<&Path>,
 ) -> Result<Child, String> {
     let (program, args) = spec.command();
     let path = bins.join(program);
@@ -339,6 +347,10 @@ fn spawn(
     cmd.args(&args)
         .stdin(std::process::Stdio::null())
         .kill_on_drop(true);
+    // --secure: the node's own enclave (one node per process).
+    if let (Some(ks), [one]) = (keystore, spec.nodes.as_slice()) {
+        cmd.envs(ftc_rosnode::security::env_for(ks, &one.fqn));
+    }
     if let Some(dir) = logs {
         let f = std::fs::OpenOptions::new()
             .create(true)
@@ -679,6 +691,45 @@ fn recorder_spec(
 // ---------------------------------------------------------------------------
 // Start
 
+/// `--secure KEYSTORE`, absolute; refused where one participant would
+/// carry several nodes (one enclave each).
+fn secure_keystore(a: &LaunchArgs) -> Result<Option<PathBuf>, String> {
+    let Some(ks) = &a.secure else { return Ok(None) };
+    if a.group != Grouping::Node {
+        return Err("--secure needs --group node: a participant has one enclave, and                     --group agent puts three nodes on one"
+            .into());
+    }
+    std::fs::canonicalize(ks)
+        .map(Some)
+        .map_err(|e| format!("--secure {}: {e}", ks.display()))
+}
+
+/// Before anything starts: every enclave the launch needs (each node's
+/// and the launcher's) has its credentials; otherwise the error names
+/// the enclaves and files.
+fn check_credentials(ks: &Path, plan: &Plan, a: &LaunchArgs) -> Result<(), String> {
+    let mut bad = Vec::new();
+    let nodes = plan.specs.iter().filter(|s| !a.external.contains(&s.fqn));
+    for e in nodes.map(|s| s.fqn.as_str()).chain([COLLECTOR]) {
+        let dir = ks.join("enclaves").join(e.trim_start_matches('/'));
+        let missing = ftc_rosnode::security::missing_files(&dir);
+        if !missing.is_empty() {
+            bad.push(format!("{e} ({})", missing.join(", ")));
+        }
+    }
+    if bad.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "--secure {}: no valid credentials for {} enclave(s), nothing started: {}              (make the keystore with `ftc keystore SCENARIO --out {}`)",
+            ks.display(),
+            bad.len(),
+            bad.join("; "),
+            ks.display()
+        ))
+    }
+}
+
 /// Starts the plan: clears the old bag and logs, checks every node's
 /// arguments (so a bad one fails before anything starts), brings up the
 /// launcher's own node, then every node of the graph.
@@ -713,7 +764,19 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
         }
         ftc_rosnode::bus::enable(false);
     }
-    let ctx = ftc_rosnode::context()?;
+    let ctx = match secure_keystore(a)? {
+        Some(ks) => {
+            check_credentials(&ks, plan, a)?;
+            let vars = ftc_rosnode::security::env_for(&ks, COLLECTOR);
+            ftc_rosnode::context_with(&|k| {
+                vars.iter()
+                    .find(|(n, _)| *n == k)
+                    .map(|(_, v)| v.clone())
+                    .or_else(|| std::env::var(k).ok())
+            })?
+        }
+        None => ftc_rosnode::context()?,
+    };
     if a.container {
         ftc_rosnode::bus::set_participant(ctx.domain_participant());
     }
@@ -889,6 +952,8 @@ struct Nodes {
     bins: PathBuf,
     logs: Option<PathBuf>,
     realtime: bool,
+    /// --secure: the keystore (absolute).
+    keystore: Option<PathBuf>,
 }
 
 /// Starts `s` as a task of the container.
@@ -921,6 +986,7 @@ impl Nodes {
             bins: bin_dir()?,
             logs,
             realtime: plan.realtime(),
+            keystore: secure_keystore(a)?,
         };
         if a.container {
             for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
@@ -933,7 +999,13 @@ impl Nodes {
             if a.stagger_ms > 0 && !nodes.procs.is_empty() {
                 tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
             }
-            let child = spawn(&p, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
+            let child = spawn(
+                &p,
+                &nodes.bins,
+                nodes.logs.as_deref(),
+                nodes.realtime,
+                nodes.keystore.as_deref(),
+            )?;
             nodes.procs.push(Proc {
                 spec: p,
                 child: Some(child),
@@ -1002,7 +1074,13 @@ impl Nodes {
                         }
                     }
                 }
-                match spawn(&again, &self.bins, self.logs.as_deref(), self.realtime) {
+                match spawn(
+                    &again,
+                    &self.bins,
+                    self.logs.as_deref(),
+                    self.realtime,
+                    self.keystore.as_deref(),
+                ) {
                     Ok(c) => {
                         p.child = Some(c);
                         p.exit = None;

@@ -17,6 +17,7 @@ pub mod names;
 pub mod resume;
 pub mod run;
 pub mod runner;
+pub mod security;
 pub mod setup;
 pub mod time;
 pub mod topics;
@@ -45,6 +46,12 @@ pub fn domain_id() -> Result<u16, String> {
 /// `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` it uses the loopback interface
 /// only (as ROS 2 does: nothing leaves the host).
 pub fn context() -> Result<ros2_client::Context, String> {
+    context_with(&|k| std::env::var(k).ok())
+}
+
+/// [`context`] with the `ROS_SECURITY_*` variables read through `env`
+/// (the launcher gives its own participant the enclave `/ftc_launch`).
+pub fn context_with(env: &dyn Fn(&str) -> Option<String>) -> Result<ros2_client::Context, String> {
     use ros2_client::dds::rustdds::DomainParticipantBuilder;
     let d = domain_id()?;
     if (102..=214).contains(&d) {
@@ -60,9 +67,23 @@ pub fn context() -> Result<ros2_client::Context, String> {
     if local {
         b = b.with_only_networks([std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)]);
     }
-    let dp = b
-        .build()
-        .map_err(|e| format!("cannot create the DDS participant in domain {d}: {e:?}"))?;
+    // DDS Security (ROS_SECURITY_*): the enclave's files are checked first.
+    let sec = security::configure(security::from_env(env)?)?;
+    #[cfg(feature = "security")]
+    if let Some(s) = &sec {
+        use ros2_client::dds::rustdds::DomainParticipantSecurityConfigFiles;
+        b = b.builtin_security(
+            DomainParticipantSecurityConfigFiles::with_ros_default_names(&s.dir, String::new()),
+        );
+    }
+    let dp = b.build().map_err(|e| match &sec {
+        Some(s) => format!(
+            "cannot create the secure DDS participant of enclave {} ({}) in domain {d}: {e:?}",
+            s.enclave,
+            s.dir.display()
+        ),
+        None => format!("cannot create the DDS participant in domain {d}: {e:?}"),
+    })?;
     ros2_client::Context::from_domain_participant(dp)
         .map_err(|e| format!("cannot create the ROS context in domain {d}: {e:?}"))
 }

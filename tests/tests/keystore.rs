@@ -174,7 +174,7 @@ fn the_keystore_verifies_and_grants_each_node_exactly_its_topics() {
         .chain([format!("rr/{node}/*")])
         .collect::<BTreeSet<_>>()
     };
-    let common_sub = |node: &str| set(&["ros_discovery_info", &format!("rq/{node}/*")]);
+    let common_sub = |node: &str| set(&["ros_discovery_info", "rt/clock", &format!("rq/{node}/*")]);
     let want = |node: &str, p: &[&str], s: &[&str]| {
         let mut pubs = common_pub(node);
         pubs.extend(set(p));

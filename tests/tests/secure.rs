@@ -1,0 +1,114 @@
+//! `ftc launch --secure KEYSTORE` and the nodes' `ROS_SECURITY_*` (issue
+//! 13 item 2): missing credentials stop the launch before anything starts,
+//! and a node of an enforcing enclave without them, before it joins the
+//! graph, each with an error naming the enclave and the files.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use ftc_tests::{binary, domain, repo, temp_dir};
+
+fn keystore(out: &std::path::Path) {
+    let o = Command::new(binary("ftc"))
+        .arg("keystore")
+        .arg(repo().join("params/paper.yaml"))
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn a_launch_without_credentials_for_every_enclave_starts_nothing() {
+    let t = temp_dir("secure-missing");
+    let ks = t.join("ks");
+    keystore(&ks);
+    let ctl = ks.join("enclaves/follower_2/controller");
+    std::fs::remove_file(ctl.join("key.pem")).unwrap();
+    std::fs::write(ctl.join("permissions.p7s"), "").unwrap();
+    std::fs::remove_dir_all(ks.join("enclaves/ftc_launch")).unwrap();
+    let d = domain();
+    let out = t.join("run");
+    let o = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["--steps", "20", "-q", "--no-record", "--secure"])
+        .arg(&ks)
+        .arg("--out")
+        .arg(&out)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    for want in [
+        "no valid credentials for 2 enclave(s), nothing started",
+        "/follower_2/controller (key.pem, permissions.p7s)",
+        "/ftc_launch (identity_ca.cert.pem, cert.pem, key.pem",
+        "ftc keystore",
+    ] {
+        assert!(err.contains(want), "{want}: {err}");
+    }
+    // No node was started: no log has anything in it, no launch.json.
+    let logs: Vec<_> = std::fs::read_dir(out.join("logs"))
+        .map(|r| r.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default();
+    assert!(logs.is_empty(), "{logs:?}");
+    assert!(!out.join("launch.json").exists());
+    // One participant per enclave: not with --group agent.
+    let o = Command::new(binary("ftc"))
+        .arg("launch")
+        .arg(repo().join("params/paper.yaml"))
+        .args(["--group", "agent", "-q", "--secure"])
+        .arg(&ks)
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--secure needs --group node"));
+}
+
+#[test]
+fn a_node_of_an_enforcing_enclave_without_credentials_exits_before_joining() {
+    let t = temp_dir("secure-node");
+    let ks = t.join("ks");
+    keystore(&ks);
+    let d = domain();
+    let run = |enclave: &str, strategy: &str| {
+        let start = Instant::now();
+        let o = Command::new(binary("agent_node"))
+            .args(["--ros-args", "--params-file"])
+            .arg(repo().join("params/paper.yaml"))
+            .args(["-p", "agent:=1"])
+            .env("ROS_DOMAIN_ID", d.id.to_string())
+            .env("ROS_SECURITY_ENABLE", "true")
+            .env("ROS_SECURITY_KEYSTORE", &ks)
+            .env("ROS_SECURITY_ENCLAVE", enclave)
+            .env("ROS_SECURITY_STRATEGY", strategy)
+            .output()
+            .unwrap();
+        (o, start.elapsed())
+    };
+    // An enclave the keystore does not have.
+    let (o, took) = run("/intruder", "Enforce");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("enclave /intruder")
+            && err.contains("missing or empty: identity_ca.cert.pem, cert.pem, key.pem")
+            && err.contains("Enforce"),
+        "{err}"
+    );
+    assert!(took < Duration::from_secs(10), "{took:?}");
+    // An enclave whose certificate is gone.
+    std::fs::remove_file(ks.join("enclaves/follower_1/agent/cert.pem")).unwrap();
+    let (o, _) = run("/follower_1/agent", "Enforce");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("missing or empty: cert.pem"), "{err}");
+    // A strategy that is not one.
+    let (o, _) = run("/follower_1/agent", "Strict");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("ROS_SECURITY_STRATEGY 'Strict'"));
+}
