@@ -114,6 +114,13 @@ pub struct LaunchArgs {
     /// With --live: step 0 waits until this many clients read every channel.
     #[arg(long, value_name = "N", default_value_t = 0, requires = "live")]
     pub live_wait_clients: u32,
+    /// DDS Security with this SROS2 keystore (`ftc keystore`): every node
+    /// and the launcher authenticated with its own enclave (its full name),
+    /// access-controlled and encrypted as the governance says, strategy
+    /// Enforce (a node without valid credentials does not start). With
+    /// `--group node` only (one participant, one enclave per node).
+    #[arg(long, value_name = "KEYSTORE", conflicts_with = "container")]
+    pub secure: Option<PathBuf>,
 }
 
 /// `--group`: which nodes share a process.
@@ -350,6 +357,7 @@ fn spawn(
     bins: &Path,
     logs: Option<&Path>,
     realtime: bool,
+    keystore: Option<&Path>,
 ) -> Result<Child, String> {
     let (program, mut args) = spec.command();
     let mut path = bins.join(program);
@@ -373,6 +381,10 @@ fn spawn(
     cmd.args(&args)
         .stdin(std::process::Stdio::null())
         .kill_on_drop(true);
+    // --secure: the node's own enclave (one node per process).
+    if let (Some(ks), [one]) = (keystore, spec.nodes.as_slice()) {
+        cmd.envs(ftc_rosnode::security::env_for(ks, &one.fqn));
+    }
     if let Some(dir) = logs {
         let f = std::fs::OpenOptions::new()
             .create(true)
@@ -577,8 +589,8 @@ impl Plan {
     }
 }
 
-/// The plan of a launch (pure): `scenario_file` canonical, `bag` the
-/// recorder's directory (None: no recorder).
+/// The plan of a launch (pure, but for the fresh run token): `scenario_file`
+/// canonical, `bag` the recorder's directory (None: no recorder).
 pub fn plan(
     a: &LaunchArgs,
     sc: &Scenario,
@@ -646,6 +658,24 @@ pub fn plan(
             s.args.extend(["-p".to_string(), p.clone()]);
         }
     }
+    // The run's token (README, "Who may drive an actuator"): the relay
+    // writes it in every delivery, agents and controllers refuse any
+    // delivery without it. Fresh for every launch, unless given (`-p
+    // run_token:=T`, for nodes of one's own); not in the dry-run graph
+    // (a graph started by someone else has none).
+    let given = a.scenario.overrides().map_err(|e| e.to_string())?;
+    if !a.dry_run && !given.contains_key(ftc_rosnode::setup::RUN_TOKEN) {
+        let t = fresh_run_token()?;
+        for s in specs
+            .iter_mut()
+            .filter(|s| matches!(s.role, Role::Netsim | Role::Agent | Role::Controller))
+        {
+            s.args.extend([
+                "-p".to_string(),
+                format!("{}:={t}", ftc_rosnode::setup::RUN_TOKEN),
+            ]);
+        }
+    }
     let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
     expected.extend(waits);
     let reporters = expected
@@ -666,6 +696,13 @@ pub fn plan(
         expected,
         reporters,
     })
+}
+
+/// A random run token in 1..=2^63 - 1 (a ROS integer parameter is an
+/// i64), from the operating system's generator.
+fn fresh_run_token() -> Result<u64, String> {
+    let r = getrandom::u64().map_err(|e| format!("cannot draw a run token: {e}"))?;
+    Ok((r >> 1).max(1))
 }
 
 /// The recorder, writing the bag into `dir`.
@@ -718,6 +755,45 @@ fn side_spec(
 // ---------------------------------------------------------------------------
 // Start
 
+/// `--secure KEYSTORE`, absolute; refused where one participant would
+/// carry several nodes (one enclave each).
+fn secure_keystore(a: &LaunchArgs) -> Result<Option<PathBuf>, String> {
+    let Some(ks) = &a.secure else { return Ok(None) };
+    if a.group != Grouping::Node {
+        return Err("--secure needs --group node: a participant has one enclave, and                     --group agent puts three nodes on one"
+            .into());
+    }
+    std::fs::canonicalize(ks)
+        .map(Some)
+        .map_err(|e| format!("--secure {}: {e}", ks.display()))
+}
+
+/// Before anything starts: every enclave the launch needs (each node's
+/// and the launcher's) has its credentials; otherwise the error names
+/// the enclaves and files.
+fn check_credentials(ks: &Path, plan: &Plan, a: &LaunchArgs) -> Result<(), String> {
+    let mut bad = Vec::new();
+    let nodes = plan.specs.iter().filter(|s| !a.external.contains(&s.fqn));
+    for e in nodes.map(|s| s.fqn.as_str()).chain([COLLECTOR]) {
+        let dir = ks.join("enclaves").join(e.trim_start_matches('/'));
+        let missing = ftc_rosnode::security::missing_files(&dir);
+        if !missing.is_empty() {
+            bad.push(format!("{e} ({})", missing.join(", ")));
+        }
+    }
+    if bad.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "--secure {}: no valid credentials for {} enclave(s), nothing started: {}              (make the keystore with `ftc keystore SCENARIO --out {}`)",
+            ks.display(),
+            bad.len(),
+            bad.join("; "),
+            ks.display()
+        ))
+    }
+}
+
 /// Starts the plan: clears the old bag and logs, checks every node's
 /// arguments (so a bad one fails before anything starts), brings up the
 /// launcher's own node, then every node of the graph.
@@ -752,7 +828,19 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
         }
         ftc_rosnode::bus::enable(false);
     }
-    let ctx = ftc_rosnode::context()?;
+    let ctx = match secure_keystore(a)? {
+        Some(ks) => {
+            check_credentials(&ks, plan, a)?;
+            let vars = ftc_rosnode::security::env_for(&ks, COLLECTOR);
+            ftc_rosnode::context_with(&|k| {
+                vars.iter()
+                    .find(|(n, _)| *n == k)
+                    .map(|(_, v)| v.clone())
+                    .or_else(|| std::env::var(k).ok())
+            })?
+        }
+        None => ftc_rosnode::context()?,
+    };
     if a.container {
         ftc_rosnode::bus::set_participant(ctx.domain_participant());
     }
@@ -928,6 +1016,8 @@ struct Nodes {
     bins: PathBuf,
     logs: Option<PathBuf>,
     realtime: bool,
+    /// --secure: the keystore (absolute).
+    keystore: Option<PathBuf>,
 }
 
 /// Starts `s` as a task of the container.
@@ -960,6 +1050,7 @@ impl Nodes {
             bins: bin_dir()?,
             logs,
             realtime: plan.realtime(),
+            keystore: secure_keystore(a)?,
         };
         if a.container {
             for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
@@ -972,7 +1063,13 @@ impl Nodes {
             if a.stagger_ms > 0 && !nodes.procs.is_empty() {
                 tokio::time::sleep(Duration::from_millis(a.stagger_ms)).await;
             }
-            let child = spawn(&p, &nodes.bins, nodes.logs.as_deref(), nodes.realtime)?;
+            let child = spawn(
+                &p,
+                &nodes.bins,
+                nodes.logs.as_deref(),
+                nodes.realtime,
+                nodes.keystore.as_deref(),
+            )?;
             nodes.procs.push(Proc {
                 spec: p,
                 child: Some(child),
@@ -1041,7 +1138,13 @@ impl Nodes {
                         }
                     }
                 }
-                match spawn(&again, &self.bins, self.logs.as_deref(), self.realtime) {
+                match spawn(
+                    &again,
+                    &self.bins,
+                    self.logs.as_deref(),
+                    self.realtime,
+                    self.keystore.as_deref(),
+                ) {
                     Ok(c) => {
                         p.child = Some(c);
                         p.exit = None;
@@ -1839,6 +1942,39 @@ mod tests {
         assert_eq!(p.start_ns, None);
         let d = try_plan(&["--dry-run"], None).unwrap();
         assert!(!has(relay(&d), "collector:=/ftc_launch"));
+    }
+
+    /// The run token each node is given (None: none).
+    fn token(s: &NodeSpec) -> Option<&str> {
+        s.args.iter().find_map(|x| x.strip_prefix("run_token:="))
+    }
+
+    #[test]
+    fn the_relay_agents_and_controllers_share_a_fresh_run_token() {
+        let p = try_plan(&[], Some(Path::new("/o/bag"))).unwrap();
+        let t = token(relay(&p)).expect("the relay has a token");
+        let n: u64 = t.parse().unwrap();
+        assert!(n > 0 && n <= i64::MAX as u64, "{n}");
+        for s in &p.specs {
+            match s.role {
+                Role::Netsim | Role::Agent | Role::Controller => {
+                    assert_eq!(token(s), Some(t), "{}", s.fqn)
+                }
+                _ => assert_eq!(token(s), None, "{} needs no token", s.fqn),
+            }
+        }
+        let q = try_plan(&[], None).unwrap();
+        assert_ne!(token(relay(&q)), Some(t), "a fresh token per launch");
+        assert_eq!(token(relay(&try_plan(&["--dry-run"], None).unwrap())), None);
+        // Given by hand: every node has that one, and no other.
+        let g = try_plan(&["-p", "run_token:=42"], None).unwrap();
+        assert!(g.specs.iter().all(|s| s
+            .args
+            .iter()
+            .filter(|x| x.starts_with("run_token:="))
+            .count()
+            == 1
+            && token(s) == Some("42")));
     }
 
     #[test]

@@ -35,6 +35,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "live_address",
     "live_queue",
     "live_wait_clients",
+    "run_token",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -80,6 +80,7 @@ where
                                         step,
                                         receiver: r as u32,
                                         sequences: dl.sequences,
+                                        token: 0,
                                     }),
                                 ));
                                 q.push_back(Msg::Controller(
@@ -88,6 +89,7 @@ where
                                         step,
                                         receiver: r as u32,
                                         packets: dl.packets,
+                                        token: 0,
                                     }),
                                 ));
                             }
