@@ -744,15 +744,19 @@ mod tests {
         })
     }
 
+    /// The output rows sent since the last call.
+    fn outputs_sent(a: &mut AgentMachine<Const<2>, Sequence>) -> Vec<OutputRow> {
+        std::iter::from_fn(|| a.poll_output())
+            .filter_map(|o| match o {
+                AgentOut::Output(r) => Some(r),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// The steps of the output rows sent since the last call.
     fn steps_sent(a: &mut AgentMachine<Const<2>, Sequence>) -> Vec<u64> {
-        let mut v = Vec::new();
-        while let Some(o) = a.poll_output() {
-            if let AgentOut::Output(r) = o {
-                v.push(r.step);
-            }
-        }
-        v
+        outputs_sent(a).iter().map(|r| r.step).collect()
     }
 
     #[test]
@@ -953,13 +957,7 @@ mod tests {
 
     /// The u(k) of the output rows sent since the last call.
     fn u_sent(a: &mut AgentMachine<Const<2>, Sequence>) -> Vec<f64> {
-        let mut v = Vec::new();
-        while let Some(o) = a.poll_output() {
-            if let AgentOut::Output(r) = o {
-                v.extend(r.u);
-            }
-        }
-        v
+        outputs_sent(a).into_iter().flat_map(|r| r.u).collect()
     }
 
     #[test]

@@ -125,28 +125,15 @@ impl Row {
     }
 }
 
-/// Seconds since the epoch as `YYYY-MM-DD HH:MM UTC`.
+/// Now as `YYYY-MM-DD HH:MM UTC`.
 fn utc_now() -> String {
     let s = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
-        .unwrap_or(0) as i64;
-    let (days, rem) = (s.div_euclid(86400), s.rem_euclid(86400));
-    // Civil from days (Howard Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02} {:02}:{:02} UTC",
-        rem / 3600,
-        rem % 3600 / 60
-    )
+        .unwrap_or(0);
+    // YYYY-MM-DDTHH:MM:SS
+    let t = crate::keystore::iso8601(s);
+    format!("{} {} UTC", &t[..10], &t[11..16])
 }
 
 extern "C" {

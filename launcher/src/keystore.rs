@@ -270,6 +270,16 @@ pub fn run(a: KeystoreArgs) -> ExitCode {
     }
 }
 
+/// A new P-256 key in `dir/file` (what sros2 makes for the CA and for
+/// each enclave).
+fn gen_key(dir: &Path, file: &str) -> Result<(), String> {
+    let args = ["genpkey", "-algorithm", "EC", "-pkeyopt"];
+    openssl(
+        dir,
+        &[&args[..], &["ec_paramgen_curve:P-256", "-out", file]].concat(),
+    )
+}
+
 /// `openssl ARGS` in `dir`; its stderr in the error.
 fn openssl(dir: &Path, args: &[&str]) -> Result<(), String> {
     let o = Command::new("openssl")
@@ -352,18 +362,7 @@ fn write_keystore(ks: &Path, ms: &[Member], followers: usize, days: u32) -> Resu
     let days_s = days.to_string();
     // The CA (sros2: one CA for identities and permissions).
     let private = ks.join("private");
-    openssl(
-        &private,
-        &[
-            "genpkey",
-            "-algorithm",
-            "EC",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-out",
-            "ca.key.pem",
-        ],
-    )?;
+    gen_key(&private, "ca.key.pem")?;
     openssl(
         ks,
         &[
@@ -414,18 +413,7 @@ fn enclave(
     let rel = name.trim_start_matches('/');
     let dir = ks.join("enclaves").join(rel);
     mkdir(&dir)?;
-    openssl(
-        &dir,
-        &[
-            "genpkey",
-            "-algorithm",
-            "EC",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-out",
-            "key.pem",
-        ],
-    )?;
+    gen_key(&dir, "key.pem")?;
     openssl(
         &dir,
         &[
@@ -477,20 +465,32 @@ fn enclave(
 /// sros2's default governance: no unauthenticated participant, join
 /// access control, discovery, liveliness and every topic's data and
 /// metadata encrypted, read and write access controlled.
-pub fn governance_xml() -> String {
+/// The `<domains>` element of both documents: every ROS_DOMAIN_ID in
+/// DOMAINS, indented by `indent` spaces.
+fn domains_xml(indent: usize) -> String {
     let (lo, hi) = DOMAINS;
+    let lines = [
+        "<domains>".to_string(),
+        "  <id_range>".to_string(),
+        format!("    <min>{lo}</min>"),
+        format!("    <max>{hi}</max>"),
+        "  </id_range>".to_string(),
+        "</domains>".to_string(),
+    ];
+    lines
+        .iter()
+        .map(|l| format!("{:indent$}{l}\n", ""))
+        .collect()
+}
+
+pub fn governance_xml() -> String {
+    let domains = domains_xml(6);
     format!(
         r#"<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_governance.xsd">
   <domain_access_rules>
     <domain_rule>
-      <domains>
-        <id_range>
-          <min>{lo}</min>
-          <max>{hi}</max>
-        </id_range>
-      </domains>
-      <allow_unauthenticated_participants>false</allow_unauthenticated_participants>
+{domains}      <allow_unauthenticated_participants>false</allow_unauthenticated_participants>
       <enable_join_access_control>true</enable_join_access_control>
       <discovery_protection_kind>ENCRYPT</discovery_protection_kind>
       <liveliness_protection_kind>ENCRYPT</liveliness_protection_kind>
@@ -517,7 +517,7 @@ pub fn governance_xml() -> String {
 /// writes): one grant for the certificate's subject, the topics it may
 /// publish and subscribe to, default DENY.
 pub fn permissions_xml(enclave: &str, g: &Endpoints, not_before: &str, not_after: &str) -> String {
-    let (lo, hi) = DOMAINS;
+    let domains = domains_xml(8);
     let list = |ts: &[String]| -> String {
         ts.iter()
             .map(|t| format!("            <topic>{t}</topic>\n"))
@@ -534,13 +534,7 @@ pub fn permissions_xml(enclave: &str, g: &Endpoints, not_before: &str, not_after
         <not_after>{not_after}</not_after>
       </validity>
       <allow_rule>
-        <domains>
-          <id_range>
-            <min>{lo}</min>
-            <max>{hi}</max>
-          </id_range>
-        </domains>
-        <publish>
+{domains}        <publish>
           <topics>
 {pubs}          </topics>
         </publish>

@@ -558,6 +558,14 @@ mod tests {
         h
     }
 
+    /// Client `id` subscribes to `channel` as subscription `sub`.
+    fn subscribe(h: &mut Hub, id: u64, sub: u32, channel: u32) {
+        let text = format!(
+            r#"{{"op":"subscribe","subscriptions":[{{"id":{sub},"channelId":{channel}}}]}}"#
+        );
+        h.text(id, &text).unwrap();
+    }
+
     fn texts(h: &mut Hub, id: u64) -> Vec<Value> {
         let mut out = Vec::new();
         while let Some(f) = h.pop(id) {
@@ -611,11 +619,7 @@ mod tests {
         texts(&mut h, id);
         h.publish(1, 5, b"x"); // not subscribed yet: nothing
         assert_eq!(h.pop(id), None);
-        h.text(
-            id,
-            r#"{"op":"subscribe","subscriptions":[{"id":7,"channelId":2}]}"#,
-        )
-        .unwrap();
+        subscribe(&mut h, id, 7, 2);
         h.publish(1, 5, b"x");
         h.publish(2, 0x0102, &[9, 8]);
         let Some(Frame::Binary(b)) = h.pop(id) else {
@@ -636,10 +640,9 @@ mod tests {
         let mut h = hub();
         let slow = h.connect();
         let fast = h.connect();
-        let sub = r#"{"op":"subscribe","subscriptions":[{"id":0,"channelId":1}]}"#;
         for id in [slow, fast] {
             texts(&mut h, id);
-            h.text(id, sub).unwrap();
+            subscribe(&mut h, id, 0, 1);
         }
         for i in 0..10u64 {
             h.publish(1, i, b"m");
@@ -716,17 +719,9 @@ mod tests {
         let a = h.connect();
         let _b = h.connect();
         assert_eq!(h.fully_subscribed(), 0);
-        h.text(
-            a,
-            r#"{"op":"subscribe","subscriptions":[{"id":0,"channelId":1}]}"#,
-        )
-        .unwrap();
+        subscribe(&mut h, a, 0, 1);
         assert_eq!(h.fully_subscribed(), 0);
-        h.text(
-            a,
-            r#"{"op":"subscribe","subscriptions":[{"id":1,"channelId":2}]}"#,
-        )
-        .unwrap();
+        subscribe(&mut h, a, 1, 2);
         assert_eq!(h.fully_subscribed(), 1);
         h.add_channel("/c", "json", "C", "{}", "jsonschema");
         assert_eq!(h.fully_subscribed(), 0);

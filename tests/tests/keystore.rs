@@ -6,6 +6,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::process::Command;
 
+use ftc_params::agent_namespace;
 use ftc_tests::{binary, repo, temp_dir};
 
 fn openssl(dir: &Path, args: &[&str]) -> std::process::Output {
@@ -94,17 +95,12 @@ fn the_keystore_verifies_and_grants_each_node_exactly_its_topics() {
         .into_iter()
         .map(String::from)
         .collect::<Vec<_>>();
-    for a in [
-        "leader",
-        "follower_1",
-        "follower_2",
-        "follower_3",
-        "follower_4",
-    ] {
-        names.push(format!("/{a}/agent"));
-        names.push(format!("/{a}/observer"));
-        if a != "leader" {
-            names.push(format!("/{a}/controller"));
+    for i in 0..5 {
+        let ns = agent_namespace(i);
+        names.push(format!("{ns}/agent"));
+        names.push(format!("{ns}/observer"));
+        if i > 0 {
+            names.push(format!("{ns}/controller"));
         }
     }
     assert_eq!(names.len(), 18);
@@ -218,16 +214,9 @@ fn the_keystore_verifies_and_grants_each_node_exactly_its_topics() {
     );
     // The user's enclave: fault commands, nothing else of the suite's.
     let (op_pub, op_sub) = &grants["/operator"];
-    let faults: BTreeSet<String> = [
-        "leader",
-        "follower_1",
-        "follower_2",
-        "follower_3",
-        "follower_4",
-    ]
-    .iter()
-    .map(|a| format!("rt/{a}/fault_inject"))
-    .collect();
+    let faults: BTreeSet<String> = (0..5)
+        .map(|i| format!("rt{}/fault_inject", agent_namespace(i)))
+        .collect();
     let mut op_want = set(&[
         "rt/rosout",
         "rt/parameter_events",
