@@ -3,7 +3,14 @@
 //! not touched) stand for three hosts. The leader, the relay, the recorder
 //! and `ftc launch` run on the first, followers 1-2 on the second,
 //! followers 3-4 on the third; the lockstep result equals the one-host
-//! result byte for byte. Needs root (ip netns), as CI has.
+//! result byte for byte. Needs root (ip netns), as CI has. The links have
+//! the Ethernet MTU (1500 bytes, set explicitly), so the datagrams RustDDS
+//! sends up to 64 KB (third_party/README.md, patch 1) cross them as IP
+//! fragments (each follower host reassembles hundreds); the second test
+//! also drops 2% of the IP packets arriving at the followers' hosts
+//! (iptables' `statistic` match: one lost fragment loses its whole
+//! datagram, and reliable DDS sends it again) and still gets the one-host
+//! bytes.
 
 use std::process::{Child, Command, Stdio};
 
@@ -70,6 +77,7 @@ fn make_hosts(tag: u16) -> Hosts {
                 "eth0",
             ],
         );
+        in_ns(h, &["ip", "link", "set", "eth0", "mtu", "1500"]);
         in_ns(h, &["ip", "link", "set", "eth0", "up"]);
         in_ns(h, &["ip", "route", "add", "224.0.0.0/4", "dev", "eth0"]);
     }
@@ -91,6 +99,84 @@ fn spawn_in(ns: &str, bin: &str, args: &[String], domain: u16, log: &std::path::
 
 #[test]
 fn three_hosts_give_the_one_host_result() {
+    three_hosts(None);
+}
+
+/// Every IP packet arriving at the followers' hosts is dropped with
+/// probability `p` (a fragment, unless the kernel reassembled first).
+fn lossy(hosts: &Hosts, p: f64) {
+    for h in &hosts.names[2..] {
+        in_ns(
+            h,
+            &[
+                "iptables-legacy",
+                "-t",
+                "raw",
+                "-A",
+                "PREROUTING",
+                "-i",
+                "eth0",
+                "-m",
+                "statistic",
+                "--mode",
+                "random",
+                "--probability",
+                &p.to_string(),
+                "-j",
+                "DROP",
+            ],
+        );
+    }
+}
+
+/// Packets the `lossy` rule of host `h` dropped.
+fn dropped(h: &str) -> u64 {
+    let o = Command::new("ip")
+        .args([
+            "netns",
+            "exec",
+            h,
+            "iptables-legacy",
+            "-t",
+            "raw",
+            "-L",
+            "PREROUTING",
+        ])
+        .args(["-v", "-x", "-n"])
+        .output()
+        .expect("iptables-legacy runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    text.lines()
+        .filter(|l| l.contains("DROP"))
+        .filter_map(|l| l.split_whitespace().next()?.parse::<u64>().ok())
+        .sum()
+}
+
+/// IP datagrams host `h` reassembled from fragments and fragments it made
+/// (`/proc/net/snmp`: ReasmOKs, FragCreates).
+fn fragments(h: &str) -> (u64, u64) {
+    let o = Command::new("ip")
+        .args(["netns", "exec", h, "cat", "/proc/net/snmp"])
+        .output()
+        .expect("cat runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    let ip: Vec<&str> = text.lines().filter(|l| l.starts_with("Ip:")).collect();
+    let (names, values) = (ip[0].split_whitespace(), ip[1].split_whitespace());
+    let m: std::collections::HashMap<&str, u64> = names
+        .zip(values)
+        .filter_map(|(n, v)| Some((n, v.parse().ok()?)))
+        .collect();
+    (m["ReasmOKs"], m["FragCreates"])
+}
+
+#[test]
+fn a_lossy_link_with_the_ethernet_mtu_loses_nothing() {
+    three_hosts(Some(0.02));
+}
+
+/// The paper's graph on three hosts (with `loss`: a lossy link into the
+/// followers' hosts) gives the one-host trajectory byte for byte.
+fn three_hosts(loss: Option<f64>) {
     assert!(
         Command::new("id")
             .arg("-u")
@@ -102,6 +188,9 @@ fn three_hosts_give_the_one_host_result() {
     let d = domain();
     let t = temp_dir("multihost");
     let hosts = make_hosts(d.id);
+    if let Some(p) = loss {
+        lossy(&hosts, p);
+    }
     let scenario = repo().join("params/paper.yaml");
     // One host, for reference.
     sim("paper", &t.join("sim"), &[]);
@@ -168,5 +257,20 @@ fn three_hosts_give_the_one_host_result() {
     let a = std::fs::read_to_string(t.join("sim/trajectory.csv")).unwrap();
     let b = std::fs::read_to_string(t.join("dds/trajectory.csv")).unwrap();
     assert!(a == b, "three hosts differ from one host");
+    for h in &hosts.names[1..] {
+        let (reassembled, made) = fragments(h);
+        eprintln!(
+            "{h}: {reassembled} datagrams reassembled, {made} fragments made, {} packets dropped",
+            dropped(h)
+        );
+    }
+    if loss.is_some() {
+        let lost: u64 = hosts.names[2..].iter().map(|h| dropped(h)).sum();
+        assert!(lost > 0, "the lossy link dropped nothing");
+        // Datagrams above the MTU did cross the lossy link.
+        for h in &hosts.names[2..] {
+            assert!(fragments(h).0 > 0, "{h} reassembled no datagram");
+        }
+    }
     drop(hosts);
 }
