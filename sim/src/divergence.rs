@@ -80,17 +80,21 @@ impl Watch {
 
     /// One row and its tracking error ||x_i - x_0|| (0 for the leader).
     pub fn observe(&mut self, r: &Row<'_>, track: f64) -> Option<Event> {
+        let within = row_within(r);
+        self.observe_checked(r, track, within)
+    }
+
+    /// [`Watch::observe`] with the bounds already checked by the caller on
+    /// a superset of the row's values (e.g. the padded vectors the row is
+    /// sliced from, whose length the compiler knows): `within` true means
+    /// every value of the row is within bounds; false is checked again on
+    /// the row itself, which decides.
+    #[inline]
+    pub fn observe_checked(&mut self, r: &Row<'_>, track: f64, within: bool) -> Option<Event> {
         if self.diverged.is_some() {
             return None;
         }
-        // Within bounds: |x| <= DIVERGED_ABOVE, false for NaN and infinities.
-        // Without a branch per value (this runs on every row of every run).
-        let within = |v: &[f64]| {
-            v.iter()
-                .fold(true, |ok, x| ok & (x.abs() <= DIVERGED_ABOVE))
-        };
-        let all_within = within(r.x) & within(r.x_hat) & within(r.f_a_hat) & within(r.f_s_hat);
-        if !all_within {
+        if !within && !row_within(r) {
             let what = [
                 ("the state x", r.x),
                 ("the estimate x_hat", r.x_hat),
@@ -98,7 +102,7 @@ impl Watch {
                 ("the estimate f_s_hat", r.f_s_hat),
             ]
             .into_iter()
-            .find(|(_, v)| !within(v))
+            .find(|(_, v)| !all_within(v))
             .map_or("a value", |(w, _)| w);
             self.diverged = Some(r.step);
             return Some(Event::Diverged {
@@ -118,4 +122,18 @@ impl Watch {
         }
         None
     }
+}
+
+/// Every value within bounds: |x| <= DIVERGED_ABOVE, false for NaN and
+/// infinities. Without a branch per value (this runs on every row of every
+/// run).
+#[inline]
+pub fn all_within(v: &[f64]) -> bool {
+    v.iter()
+        .fold(true, |ok, x| ok & (x.abs() <= DIVERGED_ABOVE))
+}
+
+/// The values the watch bounds: x, x_hat, f_a_hat and f_s_hat.
+fn row_within(r: &Row<'_>) -> bool {
+    all_within(r.x) & all_within(r.x_hat) & all_within(r.f_a_hat) & all_within(r.f_s_hat)
 }
