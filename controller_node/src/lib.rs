@@ -178,13 +178,7 @@ where
             .into_iter()
             .map(|j| Source {
                 agent: j,
-                weight: if j == 0 {
-                    sc.pinning[me - 1]
-                } else if j == me {
-                    0.0
-                } else {
-                    sc.adjacency[(me - 1, j - 1)]
-                },
+                weight: sc.source_weight(me, j),
                 stamp: None,
                 x_hat: model.zeros(),
                 f_a_hat: model.zeros(),

@@ -36,13 +36,14 @@ use ftc_params::{agent_namespace, Scenario};
 use crate::{Channel, Fate, Handed, Handover, Link, Network};
 
 /// Lockstep: how many steps the collector may be behind the step handed over
-/// (every per-step writer keeps 64 samples: what it missed is still there).
+/// (every per-step writer keeps the last `STEP_HISTORY_DEPTH` samples: what
+/// it missed is still there).
 pub const COLLECTOR_WINDOW: u64 = 32;
 
 /// Realtime: step 0 starts this long after the relay has seen every node
 /// READY (time for `/ftc/start_time` to reach every agent).
 pub const START_MARGIN_MS: u64 = 500;
-const _: () = assert!(COLLECTOR_WINDOW < 64);
+const _: () = assert!(COLLECTOR_WINDOW < validate::STEP_HISTORY_DEPTH as u64);
 
 /// Duplicate guards this many steps before the first step not closed are
 /// forgotten.

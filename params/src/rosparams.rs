@@ -146,47 +146,36 @@ fn from_yaml(name: &str, v: &serde_yaml::Value) -> Result<ParamValue, ParamError
                     "empty arrays have no type and are not allowed".to_string(),
                 ));
             }
-            let all_int = vals.iter().all(|x| matches!(x, ParamValue::Integer(_)));
-            let all_num = vals
-                .iter()
-                .all(|x| matches!(x, ParamValue::Integer(_) | ParamValue::Double(_)));
-            let all_bool = vals.iter().all(|x| matches!(x, ParamValue::Bool(_)));
-            let all_str = vals.iter().all(|x| matches!(x, ParamValue::String(_)));
-            if all_int {
-                Ok(ParamValue::IntegerArray(
-                    vals.iter()
-                        .map(|x| match x {
-                            ParamValue::Integer(i) => *i,
-                            _ => unreachable!(),
-                        })
-                        .collect(),
-                ))
-            } else if all_num {
+            // Each value as one type, or None at the first that is not.
+            fn all_as<T>(
+                vals: &[ParamValue],
+                f: impl Fn(&ParamValue) -> Option<T>,
+            ) -> Option<Vec<T>> {
+                vals.iter().map(f).collect()
+            }
+            use ParamValue as P;
+            if let Some(v) = all_as(&vals, |x| match x {
+                P::Integer(i) => Some(*i),
+                _ => None,
+            }) {
+                Ok(P::IntegerArray(v))
+            } else if let Some(v) = all_as(&vals, |x| match x {
                 // Documented leniency: integers among doubles are read as doubles.
-                Ok(ParamValue::DoubleArray(
-                    vals.iter()
-                        .map(|x| match x {
-                            ParamValue::Integer(i) => *i as f64,
-                            ParamValue::Double(d) => *d,
-                            _ => unreachable!(),
-                        })
-                        .collect(),
-                ))
-            } else if all_bool {
-                Ok(ParamValue::BoolArray(
-                    vals.iter()
-                        .map(|x| matches!(x, ParamValue::Bool(true)))
-                        .collect(),
-                ))
-            } else if all_str {
-                Ok(ParamValue::StringArray(
-                    vals.into_iter()
-                        .map(|x| match x {
-                            ParamValue::String(s) => s,
-                            _ => unreachable!(),
-                        })
-                        .collect(),
-                ))
+                P::Integer(i) => Some(*i as f64),
+                P::Double(d) => Some(*d),
+                _ => None,
+            }) {
+                Ok(P::DoubleArray(v))
+            } else if let Some(v) = all_as(&vals, |x| match x {
+                P::Bool(b) => Some(*b),
+                _ => None,
+            }) {
+                Ok(P::BoolArray(v))
+            } else if let Some(v) = all_as(&vals, |x| match x {
+                P::String(s) => Some(s.clone()),
+                _ => None,
+            }) {
+                Ok(P::StringArray(v))
             } else {
                 let shown: Vec<String> = vals.iter().map(|x| x.to_string()).collect();
                 Err(ParamError::new(

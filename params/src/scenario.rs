@@ -374,6 +374,17 @@ pub(crate) fn mat(
     Ok(DMatrix::from_row_slice(rows, cols, &v))
 }
 
+/// `mat` of a matrix whose dimensions have names ("n x m = 2 x 1, row-major").
+fn row_major(
+    r: &Reader,
+    name: &str,
+    (rn, rows): (&str, usize),
+    (cn, cols): (&str, usize),
+) -> Result<DMatrix<f64>, ParamError> {
+    let why = format!("{rn} x {cn} = {rows} x {cols}, row-major");
+    mat(r, name, rows, cols, &why)
+}
+
 fn err(name: &str, msg: String) -> ParamError {
     ParamError::new(name, msg)
 }
@@ -645,39 +656,25 @@ fn read_trigger(r: &Reader, base: Option<&TriggerParams>) -> Result<TriggerParam
         base.map_or("paper", |b| b.law.name()),
         &TriggerLaw::NAMES,
     )?;
-    let positive = |name: &str, v: f64| -> Result<f64, ParamError> {
-        if v <= 0.0 {
-            Err(err(name, format!("value {v} must be > 0")))
-        } else {
+    // trigger.NAME (default: the base's or `def`) if `ok`, else "value v must be WHAT".
+    let num = |name: &str, def: f64, ok: fn(f64) -> bool, what: &str| -> Result<f64, ParamError> {
+        let key = format!("trigger.{name}");
+        let v = r.f64(&key, def)?;
+        if ok(v) {
             Ok(v)
+        } else {
+            Err(err(&key, format!("value {v} must be {what}")))
         }
     };
-    let nonneg = |name: &str, v: f64| -> Result<f64, ParamError> {
-        if v < 0.0 {
-            Err(err(name, format!("value {v} must be >= 0")))
-        } else {
-            Ok(v)
-        }
-    };
+    let positive = |v: f64| v > 0.0;
+    let nonneg = |v: f64| v >= 0.0;
     Ok(TriggerParams {
         law: TriggerLaw::parse(law_s).expect("checked"),
-        lambda: positive(
-            "trigger.lambda",
-            r.f64("trigger.lambda", base.map_or(1.0, |b| b.lambda))?,
-        )?,
-        mu: positive(
-            "trigger.mu",
-            r.f64("trigger.mu", base.map_or(1.0, |b| b.mu))?,
-        )?,
-        h: positive("trigger.h", r.f64("trigger.h", base.map_or(1.0, |b| b.h))?)?,
-        sigma0: nonneg(
-            "trigger.sigma0",
-            r.f64("trigger.sigma0", base.map_or(0.5, |b| b.sigma0))?,
-        )?,
-        eps: nonneg(
-            "trigger.eps",
-            r.f64("trigger.eps", base.map_or(0.0, |b| b.eps))?,
-        )?,
+        lambda: num("lambda", base.map_or(1.0, |b| b.lambda), positive, "> 0")?,
+        mu: num("mu", base.map_or(1.0, |b| b.mu), positive, "> 0")?,
+        h: num("h", base.map_or(1.0, |b| b.h), positive, "> 0")?,
+        sigma0: num("sigma0", base.map_or(0.5, |b| b.sigma0), nonneg, ">= 0")?,
+        eps: num("eps", base.map_or(0.0, |b| b.eps), nonneg, ">= 0")?,
         stall_steps: r.usize_min(
             "trigger.stall_steps",
             Some(base.map_or(50, |b| b.stall_steps as usize)),
@@ -849,41 +846,11 @@ fn read_system(r: &Reader) -> Result<System, ParamError> {
     let p = r.usize_min("system.p", None, 1)?;
     let qa = r.usize_min("system.qa", None, 1)?;
     let qs = r.usize_min("system.qs", None, 1)?;
-    let a = mat(
-        r,
-        "system.A",
-        n,
-        n,
-        &format!("n x n = {n} x {n}, row-major"),
-    )?;
-    let b = mat(
-        r,
-        "system.B",
-        n,
-        m,
-        &format!("n x m = {n} x {m}, row-major"),
-    )?;
-    let c_mat = mat(
-        r,
-        "system.C",
-        p,
-        n,
-        &format!("p x n = {p} x {n}, row-major"),
-    )?;
-    let e = mat(
-        r,
-        "system.E",
-        n,
-        qa,
-        &format!("n x qa = {n} x {qa}, row-major"),
-    )?;
-    let f = mat(
-        r,
-        "system.F",
-        p,
-        qs,
-        &format!("p x qs = {p} x {qs}, row-major"),
-    )?;
+    let a = row_major(r, "system.A", ("n", n), ("n", n))?;
+    let b = row_major(r, "system.B", ("n", n), ("m", m))?;
+    let c_mat = row_major(r, "system.C", ("p", p), ("n", n))?;
+    let e = row_major(r, "system.E", ("n", n), ("qa", qa))?;
+    let f = row_major(r, "system.F", ("p", p), ("qs", qs))?;
     Ok(System {
         n,
         m,
@@ -1074,7 +1041,7 @@ struct Gains {
 /// `gains.K` and either `gains.Lbar` or `gains.L`, `gains.H`, `gains.M2`.
 fn read_gains(r: &Reader, sys: &System) -> Result<Gains, ParamError> {
     let (n, m, p, qa, qs) = (sys.n, sys.m, sys.p, sys.qa, sys.qs);
-    let k_gain = mat(r, "gains.K", m, n, &format!("m x n = {m} x {n}, row-major"))?;
+    let k_gain = row_major(r, "gains.K", ("m", m), ("n", n))?;
     let (l_obs, h_gain, m2) = if r.has("gains.Lbar") {
         for k in ["gains.L", "gains.H", "gains.M2"] {
             if r.has(k) {
@@ -1473,6 +1440,18 @@ impl Scenario {
             }
         }
         s
+    }
+
+    /// The weight of source `j` (see `sources`) in follower i's consensus
+    /// term: the pinning gain for the leader, 0 for itself, a_ij otherwise.
+    pub fn source_weight(&self, i: usize, j: usize) -> f64 {
+        if j == 0 {
+            self.pinning[i - 1]
+        } else if j == i {
+            0.0
+        } else {
+            self.adjacency[(i - 1, j - 1)]
+        }
     }
 
     /// The controllers (follower ids) that receive agent j's packets.

@@ -142,6 +142,10 @@ pub fn vector(v: &[f64], len: usize) -> Result<(), Reject> {
 /// Steps further ahead than this are "from the future".
 pub const FUTURE_WINDOW: u64 = 64;
 
+/// The keep-last depth of every per-step topic (ftc_rosnode's
+/// `QosClass::Step`): what a late reader can still get of the past.
+pub const STEP_HISTORY_DEPTH: usize = 64;
+
 /// A message for step `step` while the node waits for `next`: refuse the
 /// far future, and (if `stale_before` is set) what is already done.
 pub fn step(step: u64, next: u64) -> Result<(), Reject> {

@@ -363,20 +363,14 @@ impl BagWriter {
 
     /// Writes metadata.yaml (atomically: a temporary file, then a rename).
     fn write_metadata(&self) -> Result<(), String> {
-        let start = self
+        // The earliest start and latest end of the segments with messages.
+        let (start, end) = self
             .closed
             .iter()
             .filter(|f| f.count > 0)
-            .map(|f| f.start_ns)
-            .min()
-            .unwrap_or(0);
-        let end = self
-            .closed
-            .iter()
-            .filter(|f| f.count > 0)
-            .map(|f| f.end_ns)
-            .max()
-            .unwrap_or(start);
+            .map(|f| (f.start_ns, f.end_ns))
+            .reduce(|(s0, e0), (s1, e1)| (s0.min(s1), e0.max(e1)))
+            .unwrap_or((0, 0));
         let total: u64 = self.closed.iter().map(|f| f.count).sum();
         // Per-topic counts of the closed segments only (what the files hold).
         let mut s = String::new();

@@ -230,28 +230,17 @@ mod tests {
 
     #[test]
     fn errors_say_what_is_wrong() {
-        assert!(p("--ros-args -p x").unwrap_err().0.contains("name:=value"));
-        assert!(p("--ros-args -p").unwrap_err().0.contains("needs a value"));
-        assert!(p("--ros-args --frob")
-            .unwrap_err()
-            .0
-            .contains("unknown ROS argument"));
-        assert!(p("--ros-args -r __ns:=/a//b")
-            .unwrap_err()
-            .0
-            .contains("namespace"));
-        assert!(p("--ros-args -r __node:=9x")
-            .unwrap_err()
-            .0
-            .contains("node name"));
-        assert!(p("--ros-args --log-level loud")
-            .unwrap_err()
-            .0
-            .contains("level"));
-        assert!(p("--ros-args -r nothing")
-            .unwrap_err()
-            .0
-            .contains("from:=to"));
+        for (args, says) in [
+            ("--ros-args -p x", "name:=value"),
+            ("--ros-args -p", "needs a value"),
+            ("--ros-args --frob", "unknown ROS argument"),
+            ("--ros-args -r __ns:=/a//b", "namespace"),
+            ("--ros-args -r __node:=9x", "node name"),
+            ("--ros-args --log-level loud", "level"),
+            ("--ros-args -r nothing", "from:=to"),
+        ] {
+            assert!(p(args).unwrap_err().0.contains(says), "{args}");
+        }
     }
 
     #[test]

@@ -23,33 +23,35 @@ use crate::names;
 use crate::setup::NodeSetup;
 use crate::topics::{QosClass, DIAGNOSTICS, READY, STEP_DONE};
 
-/// ROS 2 parameter value of a scenario value.
-pub fn to_ros(v: &ParamValue) -> ParameterValue {
-    match v {
-        ParamValue::Bool(b) => ParameterValue::Boolean(*b),
-        ParamValue::Integer(i) => ParameterValue::Integer(*i),
-        ParamValue::Double(d) => ParameterValue::Double(*d),
-        ParamValue::String(s) => ParameterValue::String(s.clone()),
-        ParamValue::BoolArray(v) => ParameterValue::BooleanArray(v.clone()),
-        ParamValue::IntegerArray(v) => ParameterValue::IntegerArray(v.clone()),
-        ParamValue::DoubleArray(v) => ParameterValue::DoubleArray(v.clone()),
-        ParamValue::StringArray(v) => ParameterValue::StringArray(v.clone()),
-    }
+/// `to_ros` and `from_ros` from one table of the variants that match.
+macro_rules! param_conversions {
+    ($($ours:ident <=> $ros:ident),* $(,)?) => {
+        /// ROS 2 parameter value of a scenario value.
+        pub fn to_ros(v: &ParamValue) -> ParameterValue {
+            match v {
+                $(ParamValue::$ours(x) => ParameterValue::$ros(x.clone()),)*
+            }
+        }
+
+        /// A scenario value of a ROS 2 parameter value (a run-time change).
+        pub fn from_ros(v: &ParameterValue) -> ParamValue {
+            match v {
+                $(ParameterValue::$ros(x) => ParamValue::$ours(x.clone()),)*
+                other => ParamValue::String(format!("{other:?}")),
+            }
+        }
+    };
 }
 
-/// A scenario value of a ROS 2 parameter value (a run-time change).
-pub fn from_ros(v: &ParameterValue) -> ParamValue {
-    match v {
-        ParameterValue::Boolean(b) => ParamValue::Bool(*b),
-        ParameterValue::Integer(i) => ParamValue::Integer(*i),
-        ParameterValue::Double(d) => ParamValue::Double(*d),
-        ParameterValue::String(s) => ParamValue::String(s.clone()),
-        ParameterValue::BooleanArray(v) => ParamValue::BoolArray(v.clone()),
-        ParameterValue::IntegerArray(v) => ParamValue::IntegerArray(v.clone()),
-        ParameterValue::DoubleArray(v) => ParamValue::DoubleArray(v.clone()),
-        ParameterValue::StringArray(v) => ParamValue::StringArray(v.clone()),
-        other => ParamValue::String(format!("{other:?}")),
-    }
+param_conversions! {
+    Bool <=> Boolean,
+    Integer <=> Integer,
+    Double <=> Double,
+    String <=> String,
+    BoolArray <=> BooleanArray,
+    IntegerArray <=> IntegerArray,
+    DoubleArray <=> DoubleArray,
+    StringArray <=> StringArray,
 }
 
 /// A number from a ROS 2 parameter value (integers accepted).
@@ -340,10 +342,7 @@ pub fn create_publisher<M: RosMsg>(
     full: &str,
     qos: QosClass,
 ) -> Result<Publisher<M>, String> {
-    let name = Name::parse(full).map_err(|e| format!("bad topic name {full}: {e}"))?;
-    let topic = node
-        .create_topic(&name, M::type_name(), &qos.profile())
-        .map_err(|e| format!("cannot create topic {full}: {e:?}"))?;
+    let topic = create_topic::<M>(node, full, qos)?;
     node.create_publisher::<M>(&topic, None)
         .map_err(|e| format!("cannot publish {full}: {e:?}"))
 }
@@ -353,12 +352,20 @@ pub fn create_subscription<M: RosMsg>(
     full: &str,
     qos: QosClass,
 ) -> Result<Subscription<M>, String> {
-    let name = Name::parse(full).map_err(|e| format!("bad topic name {full}: {e}"))?;
-    let topic = node
-        .create_topic(&name, M::type_name(), &qos.profile())
-        .map_err(|e| format!("cannot create topic {full}: {e:?}"))?;
+    let topic = create_topic::<M>(node, full, qos)?;
     node.create_subscription::<M>(&topic, None)
         .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
+}
+
+/// The DDS topic of `full`, of `M`'s type, with `qos`'s profile.
+fn create_topic<M: RosMsg>(
+    node: &mut Node,
+    full: &str,
+    qos: QosClass,
+) -> Result<ros2_client::dds::rustdds::Topic, String> {
+    let name = Name::parse(full).map_err(|e| format!("bad topic name {full}: {e}"))?;
+    node.create_topic(&name, M::type_name(), &qos.profile())
+        .map_err(|e| format!("cannot create topic {full}: {e:?}"))
 }
 
 /// A publisher on a suite topic: DDS, and the bus in a container.

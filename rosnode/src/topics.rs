@@ -27,36 +27,38 @@ pub enum QosClass {
 }
 
 impl QosClass {
-    pub fn profile(&self) -> QosProfile {
-        let reliable = QosProfile::publisher_default()
-            .reliability_reliable(WhenFull::Wait(Duration::from_millis(500)));
+    /// Every class is reliable; this is (transient local?, keep-last depth),
+    /// the one source of `profile` and `describe`.
+    pub const fn spec(&self) -> (bool, usize) {
         match self {
-            QosClass::Step => reliable
-                .durability(Durability::TransientLocal)
-                .history(History::KeepLast { depth: 64 }),
-            QosClass::Deliveries => reliable
-                .durability(Durability::TransientLocal)
-                .history(History::KeepLast { depth: 1024 }),
-            QosClass::Clock => reliable
-                .durability(Durability::TransientLocal)
-                .history(History::KeepLast { depth: 1 }),
-            QosClass::Command => reliable
-                .durability(Durability::Volatile)
-                .history(History::KeepLast { depth: 16 }),
-            QosClass::Diagnostics => reliable
-                .durability(Durability::Volatile)
-                .history(History::KeepLast { depth: 64 }),
+            QosClass::Step => (true, ftc_params::validate::STEP_HISTORY_DEPTH),
+            QosClass::Deliveries => (true, 1024),
+            QosClass::Clock => (true, 1),
+            QosClass::Command => (false, 16),
+            QosClass::Diagnostics => (false, 64),
         }
     }
 
-    pub fn describe(&self) -> &'static str {
-        match self {
-            QosClass::Step => "reliable, transient local, keep last 64",
-            QosClass::Deliveries => "reliable, transient local, keep last 1024",
-            QosClass::Clock => "reliable, transient local, keep last 1",
-            QosClass::Command => "reliable, volatile, keep last 16",
-            QosClass::Diagnostics => "reliable, volatile, keep last 64",
-        }
+    pub fn profile(&self) -> QosProfile {
+        let (transient, depth) = self.spec();
+        QosProfile::publisher_default()
+            .reliability_reliable(WhenFull::Wait(Duration::from_millis(500)))
+            .durability(if transient {
+                Durability::TransientLocal
+            } else {
+                Durability::Volatile
+            })
+            .history(History::KeepLast { depth })
+    }
+
+    pub fn describe(&self) -> String {
+        let (transient, depth) = self.spec();
+        let durability = if transient {
+            "transient local"
+        } else {
+            "volatile"
+        };
+        format!("reliable, {durability}, keep last {depth}")
     }
 }
 

@@ -124,13 +124,7 @@ impl<'a> RandomLoop<'a> {
                     .into_iter()
                     .map(|j| Source {
                         agent: j,
-                        weight: if j == 0 {
-                            sc.pinning[i - 1]
-                        } else if j == i {
-                            0.0
-                        } else {
-                            sc.adjacency[(i - 1, j - 1)]
-                        },
+                        weight: sc.source_weight(i, j),
                         held: None,
                     })
                     .collect(),
@@ -166,14 +160,7 @@ impl<'a> RandomLoop<'a> {
         let ring = self.ring;
         let tb = self.sc.network.tau_bar as u64;
         // 1. Deliveries due at k.
-        let mut i = 0;
-        while i < self.sensor_flight.len() {
-            let (due, li, stamp) = self.sensor_flight[i];
-            if due != k {
-                i += 1;
-                continue;
-            }
-            self.sensor_flight.swap_remove(i);
+        for (li, stamp) in take_due(&mut self.sensor_flight, k) {
             let (from, to) = (self.sensor_links[li].from, self.sensor_links[li].to);
             let (hx, hu) = &self.hist[from][(stamp % ring) as usize];
             let hseq = &self.hist_seq[from][(stamp % ring) as usize];
@@ -193,14 +180,7 @@ impl<'a> RandomLoop<'a> {
                 ctl.fresh = true;
             }
         }
-        let mut i = 0;
-        while i < self.actuator_flight.len() {
-            let (due, f, stamp) = self.actuator_flight[i];
-            if due != k {
-                i += 1;
-                continue;
-            }
-            self.actuator_flight.swap_remove(i);
+        for (f, stamp) in take_due(&mut self.actuator_flight, k) {
             let agent = f + 1;
             if self.comp[agent].as_ref().is_none_or(|(s, _)| *s < stamp) {
                 let seq = self.seq_ring[f][(stamp % ring) as usize].clone();
@@ -407,6 +387,24 @@ pub fn fixed_pair_growth(
     s.network.sensor = fixed(pair.sensor);
     s.network.actuator = fixed(pair.actuator);
     growth(&s, inputs, 2000)
+}
+
+/// Takes the entries of `flight` (due, link or follower, stamp) due at `k`
+/// out of it, in the order the loop has always visited them (a swap_remove
+/// scan from the front), as (link or follower, stamp).
+fn take_due(flight: &mut Vec<(u64, usize, u64)>, k: u64) -> Vec<(usize, u64)> {
+    let mut due = Vec::new();
+    let mut i = 0;
+    while i < flight.len() {
+        let (at, what, stamp) = flight[i];
+        if at == k {
+            flight.swap_remove(i);
+            due.push((what, stamp));
+        } else {
+            i += 1;
+        }
+    }
+    due
 }
 
 #[cfg(test)]

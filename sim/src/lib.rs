@@ -95,6 +95,26 @@ pub struct ArrivalCounts {
     pub refused: u64,
 }
 
+/// A machine's arrival counters (accepted, stale, duplicate, refused).
+macro_rules! arrivals {
+    ($c:expr) => {{
+        let c = $c;
+        [
+            c.arrivals_accepted,
+            c.arrivals_stale,
+            c.arrivals_duplicate,
+            c.arrivals_refused,
+        ]
+    }};
+}
+
+/// `n` rings of `ring` slots, each made by `slot`.
+fn rings<T>(n: usize, ring: u64, slot: impl Fn() -> T) -> Vec<Vec<T>> {
+    (0..n)
+        .map(|_| (0..ring).map(|_| slot()).collect())
+        .collect()
+}
+
 /// A packet in flight, as the observer machine made it (padded to D).
 struct PacketSlot<D: Dim>
 where
@@ -161,29 +181,17 @@ where
         let controllers = (1..na)
             .map(|i| ControllerMachine::new(sc, model.clone(), i, false, None))
             .collect();
-        let packet_ring = (0..na)
-            .map(|_| {
-                (0..ring)
-                    .map(|_| PacketSlot {
-                        stamp: u64::MAX,
-                        x_hat: model.zeros(),
-                        f_a_hat: model.zeros(),
-                        u: model.zeros(),
-                        seq: None,
-                    })
-                    .collect()
-            })
-            .collect();
-        let control_ring = (1..na)
-            .map(|_| {
-                (0..ring)
-                    .map(|_| ControlSlot {
-                        stamp: u64::MAX,
-                        seq: (0..ring).map(|_| model.zeros()).collect(),
-                    })
-                    .collect()
-            })
-            .collect();
+        let packet_ring = rings(na, ring, || PacketSlot {
+            stamp: u64::MAX,
+            x_hat: model.zeros(),
+            f_a_hat: model.zeros(),
+            u: model.zeros(),
+            seq: None,
+        });
+        let control_ring = rings(na.saturating_sub(1), ring, || ControlSlot {
+            stamp: u64::MAX,
+            seq: (0..ring).map(|_| model.zeros()).collect(),
+        });
         Sim {
             x_leader: model.zeros(),
             model,
@@ -338,7 +346,13 @@ where
                     } else {
                         a.x.metric_distance(x_leader)
                     };
-                    if let Some(e) = watch.observe(&row, track) {
+                    // The bounds on the padded vectors (a superset of the
+                    // row's values, of a length the compiler knows).
+                    let within = divergence::all_within(a.x.as_slice())
+                        & divergence::all_within(e.x_hat.as_slice())
+                        & divergence::all_within(e.f_a_hat.as_slice())
+                        & divergence::all_within(e.f_s_hat.as_slice());
+                    if let Some(e) = watch.observe_checked(&row, track, within) {
                         rec.divergence(&e);
                     }
                     metrics.observe(k, i, track, row.f_a, row.f_s, row.f_a_hat, row.f_s_hat);
@@ -485,37 +499,24 @@ where
     }
     /// What the controllers did with the packets that arrived.
     pub fn sensor_arrivals(&self) -> ArrivalCounts {
-        let mut a = ArrivalCounts::default();
-        for c in self.controllers.iter().map(|c| c.counters()) {
-            a.add(
-                c.arrivals_accepted,
-                c.arrivals_stale,
-                c.arrivals_duplicate,
-                c.arrivals_refused,
-            );
-        }
-        a
+        ArrivalCounts::total(self.controllers.iter().map(|c| arrivals!(c.counters())))
     }
     /// What the agents did with the sequences that arrived.
     pub fn actuator_arrivals(&self) -> ArrivalCounts {
-        let mut a = ArrivalCounts::default();
-        for c in self.agents.iter().map(|a| a.counters()) {
-            a.add(
-                c.arrivals_accepted,
-                c.arrivals_stale,
-                c.arrivals_duplicate,
-                c.arrivals_refused,
-            );
-        }
-        a
+        ArrivalCounts::total(self.agents.iter().map(|a| arrivals!(a.counters())))
     }
 }
 
 impl ArrivalCounts {
-    fn add(&mut self, accepted: u64, stale: u64, duplicate: u64, refused: u64) {
-        self.accepted += accepted;
-        self.stale += stale;
-        self.duplicate += duplicate;
-        self.refused += refused;
+    /// The sum of machines' arrival counters.
+    fn total(counts: impl Iterator<Item = [u64; 4]>) -> ArrivalCounts {
+        counts.fold(ArrivalCounts::default(), |a, [acc, st, dup, re]| {
+            ArrivalCounts {
+                accepted: a.accepted + acc,
+                stale: a.stale + st,
+                duplicate: a.duplicate + dup,
+                refused: a.refused + re,
+            }
+        })
     }
 }
