@@ -288,6 +288,8 @@ where
 
     /// At step k: if a packet arrived since the last computation and every
     /// source is known, computes U stamped k (length tau_bar + 1).
+    /// Inlined: most steps bring nothing new and return at the check.
+    #[inline]
     pub fn step(&mut self, model: &Model<D>, k: u64) -> Option<&[Vect<D>]> {
         if !self.fresh || !self.ready() {
             return None;
@@ -303,6 +305,7 @@ where
         &self.seq
     }
 
+    #[inline(never)]
     fn compute(&mut self, model: &Model<D>, k: u64) {
         let pred = self.opts.prediction;
         // Bring every source from its stamp to step k (eqs. 35-36: f_a held,

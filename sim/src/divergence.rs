@@ -81,46 +81,64 @@ impl Watch {
     /// One row and its tracking error ||x_i - x_0|| (0 for the leader).
     pub fn observe(&mut self, r: &Row<'_>, track: f64) -> Option<Event> {
         let within = row_within(r);
-        self.observe_checked(r, track, within)
+        self.observe_at(r.step, r.agent, track, within, || *r)
     }
 
-    /// [`Watch::observe`] with the bounds already checked by the caller on
-    /// a superset of the row's values (e.g. the padded vectors the row is
-    /// sliced from, whose length the compiler knows): `within` true means
-    /// every value of the row is within bounds; false is checked again on
-    /// the row itself, which decides.
-    #[inline]
-    pub fn observe_checked(&mut self, r: &Row<'_>, track: f64, within: bool) -> Option<Event> {
+    /// [`Watch::observe`] of agent `agent`'s row at `step`, with the bounds
+    /// already checked by the caller on a superset of the row's values
+    /// (e.g. the padded vectors the row is sliced from, whose length the
+    /// compiler knows): `within` true means every value of the row is
+    /// within bounds; otherwise `row()` is built and checked, and decides.
+    #[inline(always)]
+    pub fn observe_at<'a>(
+        &mut self,
+        step: u64,
+        agent: usize,
+        track: f64,
+        within: bool,
+        row: impl FnOnce() -> Row<'a>,
+    ) -> Option<Event> {
         if self.diverged.is_some() {
             return None;
         }
-        if !within && !row_within(r) {
-            let what = [
-                ("the state x", r.x),
-                ("the estimate x_hat", r.x_hat),
-                ("the estimate f_a_hat", r.f_a_hat),
-                ("the estimate f_s_hat", r.f_s_hat),
-            ]
-            .into_iter()
-            .find(|(_, v)| !all_within(v))
-            .map_or("a value", |(w, _)| w);
-            self.diverged = Some(r.step);
-            return Some(Event::Diverged {
-                step: r.step,
-                agent: r.agent,
-                what,
-            });
+        if !within {
+            if let Some(e) = self.bounds(&row()) {
+                return Some(e);
+            }
         }
-        if !self.warned && r.agent > 0 && track > self.threshold {
+        if !self.warned && agent > 0 && track > self.threshold {
             self.warned = true;
             return Some(Event::Warn {
-                step: r.step,
-                agent: r.agent,
+                step,
+                agent,
                 err: track,
                 threshold: self.threshold,
             });
         }
         None
+    }
+
+    /// The end of the run if a value of `r` is out of bounds.
+    #[cold]
+    fn bounds(&mut self, r: &Row<'_>) -> Option<Event> {
+        if row_within(r) {
+            return None;
+        }
+        let what = [
+            ("the state x", r.x),
+            ("the estimate x_hat", r.x_hat),
+            ("the estimate f_a_hat", r.f_a_hat),
+            ("the estimate f_s_hat", r.f_s_hat),
+        ]
+        .into_iter()
+        .find(|(_, v)| !all_within(v))
+        .map_or("a value", |(w, _)| w);
+        self.diverged = Some(r.step);
+        Some(Event::Diverged {
+            step: r.step,
+            agent: r.agent,
+            what,
+        })
     }
 }
 
@@ -136,4 +154,74 @@ pub fn all_within(v: &[f64]) -> bool {
 /// The values the watch bounds: x, x_hat, f_a_hat and f_s_hat.
 fn row_within(r: &Row<'_>) -> bool {
     all_within(r.x) & all_within(r.x_hat) & all_within(r.f_a_hat) & all_within(r.f_s_hat)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row<'a>(x: &'a [f64], est: &'a [f64]) -> Row<'a> {
+        Row {
+            step: 7,
+            agent: 2,
+            x,
+            y: &[0.0],
+            u: &[0.0],
+            x_hat: est,
+            f_a: &[0.0],
+            f_a_hat: &[0.0],
+            f_s: &[0.0],
+            f_s_hat: &[0.0],
+            triggered: false,
+            sigma: 0.0,
+            err_norm: 0.0,
+        }
+    }
+
+    fn watch() -> Watch {
+        Watch::new(&ftc_params::testing::shipped("paper.yaml"))
+    }
+
+    /// The pre-checked path gives what the row path gives: for rows within
+    /// bounds and out of them, and when only the padding (outside the row)
+    /// is out of bounds, the row decides.
+    #[test]
+    fn the_prechecked_path_is_the_row_path() {
+        let big = DIVERGED_ABOVE * 2.0;
+        for (x, est) in [
+            (vec![1.0, -2.0], vec![0.5, 0.0]),
+            (vec![big, 0.0], vec![0.5, 0.0]),
+            (vec![1.0, f64::NAN], vec![0.5, 0.0]),
+            (vec![1.0, 0.0], vec![f64::NEG_INFINITY, 0.0]),
+            (vec![DIVERGED_ABOVE, -DIVERGED_ABOVE], vec![0.0, 0.0]),
+        ] {
+            let r = row(&x, &est);
+            let by_row = watch().observe(&r, 1.0);
+            // The padded vectors: the row's values and zeros.
+            let padded = [x.clone(), vec![0.0; 3], est.clone()].concat();
+            let mut w = watch();
+            assert_eq!(w.observe_at(7, 2, 1.0, all_within(&padded), || r), by_row);
+            // Garbage in the padding only: the row decides.
+            let mut w = watch();
+            assert_eq!(w.observe_at(7, 2, 1.0, false, || r), by_row, "{x:?}");
+        }
+        let x = [big];
+        let r = row(&x, &[0.0]);
+        assert!(matches!(
+            watch().observe(&r, 0.0),
+            Some(Event::Diverged {
+                step: 7,
+                agent: 2,
+                what: "the state x"
+            })
+        ));
+        // Within bounds, a tracking error past the threshold warns once.
+        let mut w = watch();
+        let r = row(&[1.0], &[0.0]);
+        assert!(matches!(
+            w.observe_at(7, 2, 1e9, true, || r),
+            Some(Event::Warn { .. })
+        ));
+        assert_eq!(w.observe_at(8, 2, 1e9, true, || r), None);
+    }
 }

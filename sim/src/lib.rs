@@ -75,6 +75,10 @@ pub struct PacketEvent {
 /// Receives what a run produces, as it goes.
 pub trait Recorder {
     fn row(&mut self, _row: &Row<'_>) {}
+    /// False: `row` does nothing, and the step loop need not build rows.
+    fn wants_rows(&self) -> bool {
+        true
+    }
     fn packet(&mut self, _p: &PacketEvent) {}
     /// An agent has been silent for `trigger.stall_steps` with ||e|| > eps.
     fn stall(&mut self, _step: u64, _agent: usize, _silent_steps: u64, _err_norm: f64) {}
@@ -84,7 +88,11 @@ pub trait Recorder {
 
 /// Records nothing (benchmarks).
 pub struct NoRecorder;
-impl Recorder for NoRecorder {}
+impl Recorder for NoRecorder {
+    fn wants_rows(&self) -> bool {
+        false
+    }
+}
 
 /// Counts of what receivers did with arrivals.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -325,7 +333,7 @@ where
                     }
                     // 5. ... the step is recorded, then the agent applies x(k+1).
                     let e = o.est;
-                    let row = Row {
+                    let row = || Row {
                         step: k,
                         agent: i,
                         x: &a.x.as_slice()[..dm.n],
@@ -340,22 +348,35 @@ where
                         sigma: st.sigma,
                         err_norm: st.err_norm,
                     };
-                    rec.row(&row);
+                    // Built only for a recorder that keeps rows.
+                    if rec.wants_rows() {
+                        rec.row(&row());
+                    }
                     let track = if i == 0 {
                         0.0
                     } else {
                         a.x.metric_distance(x_leader)
                     };
                     // The bounds on the padded vectors (a superset of the
-                    // row's values, of a length the compiler knows).
+                    // row's values, of a length the compiler knows); the row
+                    // is built and decides only if that check fails.
                     let within = divergence::all_within(a.x.as_slice())
                         & divergence::all_within(e.x_hat.as_slice())
                         & divergence::all_within(e.f_a_hat.as_slice())
                         & divergence::all_within(e.f_s_hat.as_slice());
-                    if let Some(e) = watch.observe_checked(&row, track, within) {
+                    if let Some(e) = watch.observe_at(k, i, track, within, row) {
                         rec.divergence(&e);
                     }
-                    metrics.observe(k, i, track, row.f_a, row.f_s, row.f_a_hat, row.f_s_hat);
+                    // The padded vectors: the faults' components are < qa, qs.
+                    metrics.observe(
+                        k,
+                        i,
+                        track,
+                        a.f_a.as_slice(),
+                        a.f_s.as_slice(),
+                        e.f_a_hat.as_slice(),
+                        e.f_s_hat.as_slice(),
+                    );
                 })
             });
         }
@@ -464,6 +485,9 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Summary {
 impl<R: Recorder + ?Sized> Recorder for &mut R {
     fn row(&mut self, row: &Row<'_>) {
         (**self).row(row)
+    }
+    fn wants_rows(&self) -> bool {
+        (**self).wants_rows()
     }
     fn packet(&mut self, p: &PacketEvent) {
         (**self).packet(p)
