@@ -26,7 +26,7 @@ use ftc_msgs::ftc_msgs::{
 };
 use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_msgs::RosMsg;
-use ftc_params::{agent_namespace, ParamValue, Scenario};
+use ftc_params::{agent_namespace, ParamValue, Scenario, CERTIFIED_COUPLING};
 use ftc_rosnode::bus::{Pub, Sub};
 use ftc_rosnode::host::{make_pub, make_sub};
 use ftc_rosnode::setup::{Mode, NodeSetup, Role};
@@ -674,6 +674,20 @@ pub fn plan(
                 "-p".to_string(),
                 format!("{}:={t}", ftc_rosnode::setup::RUN_TOKEN),
             ]);
+        }
+    }
+    // The c this launcher chose and certified (`sc`, loaded once): the
+    // nodes it starts take it and do not certify the loop again, each
+    // (3N + 3 loads of the same file; minutes at a hundred followers with
+    // `auto`). Passed only if it reads back exactly; not in the dry-run
+    // graph (nodes started by someone else certify for themselves).
+    let c = format!("{:?}", sc.coupling);
+    let exact = ParamValue::parse_cli(CERTIFIED_COUPLING, &c)
+        .is_ok_and(|v| matches!(v, ParamValue::Double(x) if x.to_bits() == sc.coupling.to_bits()));
+    if !a.dry_run && exact {
+        for s in &mut specs {
+            s.args
+                .extend(["-p".to_string(), format!("{CERTIFIED_COUPLING}:={c}")]);
         }
     }
     let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
@@ -1942,6 +1956,42 @@ mod tests {
         assert_eq!(p.start_ns, None);
         let d = try_plan(&["--dry-run"], None).unwrap();
         assert!(!has(relay(&d), "collector:=/ftc_launch"));
+    }
+
+    /// Every node the launcher starts gets the c it certified, exactly,
+    /// and loads to the launcher's scenario but for the network radii; a
+    /// dry-run graph has none (its nodes certify for themselves).
+    #[test]
+    fn nodes_get_the_certified_coupling_and_skip_the_certificate() {
+        let p = try_plan(&[], Some(Path::new("/o/bag"))).unwrap();
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+        let sc = Scenario::from_file(
+            &ftc_params::ParamFile::load(&repo.join("params/paper.yaml")).unwrap(),
+            &ftc_params::ParamMap::new(),
+        )
+        .unwrap();
+        assert!(sc.radii.network.is_finite());
+        for s in &p.specs {
+            let given: Vec<&str> = s
+                .args
+                .iter()
+                .filter_map(|x| x.strip_prefix("certified_coupling:="))
+                .collect();
+            assert_eq!(given.len(), 1, "{}", s.fqn);
+            let setup = ftc_rosnode::setup::NodeSetup::from_args(s.role, s.args.clone())
+                .unwrap_or_else(|e| panic!("{}: {e}", s.fqn));
+            let n = &setup.scenario;
+            assert_eq!(n.coupling.to_bits(), sc.coupling.to_bits(), "{}", s.fqn);
+            assert_eq!(n.coupling_mode, sc.coupling_mode, "the file's mode");
+            assert!(n.radii.network.is_nan(), "not certified again");
+            assert_eq!(n.radii.consensus.to_bits(), sc.radii.consensus.to_bits());
+            assert_eq!(n.k_gain, sc.k_gain);
+        }
+        let d = try_plan(&["--dry-run"], None).unwrap();
+        assert!(d
+            .specs
+            .iter()
+            .all(|s| !s.args.iter().any(|x| x.starts_with("certified_coupling:="))));
     }
 
     /// The run token each node is given (None: none).

@@ -36,7 +36,15 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "live_queue",
     "live_wait_clients",
     "run_token",
+    CERTIFIED_COUPLING,
 ];
+
+/// `-p certified_coupling:=c`, given by `ftc launch` to the nodes it
+/// starts: the c it chose and certified for this scenario. The node takes
+/// it as its coupling and does not certify the loop again (its radii for
+/// the network are left unknown: nodes never read them); its parameters
+/// stay the file's (`gains.coupling: auto` stays `auto`).
+pub const CERTIFIED_COUPLING: &str = "certified_coupling";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Dims {
@@ -793,6 +801,8 @@ struct RunParams {
     sample_time: f64,
     allow_unstable: bool,
     network_certificate: bool,
+    /// [`CERTIFIED_COUPLING`].
+    certified_coupling: Option<f64>,
 }
 
 /// Accepts the run-time parameters and reads the run-wide ones.
@@ -816,12 +826,20 @@ fn read_run(r: &Reader, map: &ParamMap) -> Result<RunParams, ParamError> {
     }
     let allow_unstable = r.bool("allow_unstable", false)?;
     let network_certificate = r.bool("network_certificate", true)?;
+    let certified_coupling = r.f64_opt(CERTIFIED_COUPLING)?;
+    if let Some(c) = certified_coupling.filter(|c| *c <= 0.0) {
+        return Err(err(
+            CERTIFIED_COUPLING,
+            format!("value {c} must be > 0 (the c ftc launch certified)"),
+        ));
+    }
     Ok(RunParams {
         name,
         steps,
         sample_time,
         allow_unstable,
         network_certificate,
+        certified_coupling,
     })
 }
 
@@ -1349,15 +1367,13 @@ impl Scenario {
         let network = read_network(&r)?;
         let control = read_control(&r)?;
         let coupling_mode = read_coupling_mode(&r)?;
+        // Certified by the launcher: its c, and no certificate again.
+        let (mode, certify) = match run.certified_coupling {
+            Some(c) => (CouplingMode::Fixed(c), false),
+            None => (coupling_mode, run.network_certificate),
+        };
         let (coupling, radii, net_loop, pairs) = loop_model(
-            &sys,
-            &gains,
-            &topo,
-            &network,
-            &control,
-            coupling_mode,
-            rho_obs,
-            run.network_certificate,
+            &sys, &gains, &topo, &network, &control, mode, rho_obs, certify,
         );
         if !run.allow_unstable {
             check_radii(&radii, coupling, gains.lbar_name, &net_loop, &pairs)?;

@@ -41,3 +41,27 @@ fn only_the_network_check_is_skipped() {
     let e = load(&["network_certificate:=maybe"]).unwrap_err();
     assert!(e.contains("network_certificate"), "{e}");
 }
+
+/// `certified_coupling` (what `ftc launch` gives the nodes it starts): that
+/// c, no certificate again, the file's coupling mode; the other checks stay,
+/// and it must be a number > 0.
+#[test]
+fn a_certified_coupling_is_taken_without_certifying_again() {
+    let with = load(&[]).unwrap();
+    let c = format!("certified_coupling:={:?}", with.coupling);
+    let sc = load(&[&c]).unwrap();
+    assert_eq!(sc.coupling.to_bits(), with.coupling.to_bits());
+    assert_eq!(sc.coupling_mode, with.coupling_mode);
+    assert!(sc.radii.network.is_nan() && sc.radii.network_loop.is_nan());
+    assert_eq!(sc.radii.observer.to_bits(), with.radii.observer.to_bits());
+    assert_eq!(sc.radii.consensus.to_bits(), with.radii.consensus.to_bits());
+    // Still checked: c = 1 breaks the undelayed consensus.
+    let e = load(&["certified_coupling:=1.0"]).unwrap_err();
+    assert!(e.contains("consensus spectral radius"), "{e}");
+    for bad in ["certified_coupling:=0.0", "certified_coupling:=-0.2"] {
+        let e = load(&[bad]).unwrap_err();
+        assert!(e.contains("certified_coupling") && e.contains("> 0"), "{e}");
+    }
+    let e = load(&["certified_coupling:=auto"]).unwrap_err();
+    assert!(e.contains("certified_coupling"), "{e}");
+}
