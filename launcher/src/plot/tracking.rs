@@ -58,24 +58,17 @@ pub fn fig11_tracking(run: &RunData) -> Figure {
         caption: "Tracking error ||x_i - x_0|| of every follower, linear (top) and log10 (bottom)."
             .into(),
         file,
-        panels: vec![
-            Panel {
-                title: "||x_i(k) - x_0(k)||".into(),
+        panels: [("", lin), ("log10 ", log)]
+            .into_iter()
+            .map(|(scale, series)| Panel {
+                title: format!("{scale}||x_i(k) - x_0(k)||"),
                 x_label: "step k".into(),
-                y_label: "||x_i - x_0||".into(),
-                series: lin,
+                y_label: format!("{scale}||x_i - x_0||"),
+                series,
                 x_range: Some(x_span(run)),
                 ..Panel::default()
-            },
-            Panel {
-                title: "log10 ||x_i(k) - x_0(k)||".into(),
-                x_label: "step k".into(),
-                y_label: "log10 ||x_i - x_0||".into(),
-                series: log,
-                x_range: Some(x_span(run)),
-                ..Panel::default()
-            },
-        ],
+            })
+            .collect(),
         grid: (2, 1),
         shared_legend: true,
     }
