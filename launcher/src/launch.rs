@@ -322,6 +322,13 @@ fn log_name(fqn: &str) -> String {
 pub fn processes(specs: &[NodeSpec], group: Grouping, external: &[String]) -> Vec<ProcSpec> {
     let mut out: Vec<(Option<usize>, ProcSpec)> = Vec::new();
     for s in specs.iter().filter(|s| !external.contains(&s.fqn)) {
+        // The live view fed by the recorder: in the recorder's process.
+        if hosted_by_recorder(s) {
+            if let Some(p) = out.iter_mut().find(|(_, p)| p.has(Role::Recorder)) {
+                p.1.nodes.push(s.clone());
+                continue;
+            }
+        }
         let key = match group {
             Grouping::Agent => s.agent,
             Grouping::Node => None,
@@ -634,7 +641,20 @@ pub fn plan(
         ));
     }
     if let Some(addr) = &a.live {
-        specs.push(live_spec(scenario_file, addr, a.live_wait_clients, &params));
+        // Beside a recorder of every suite topic, the live view is hosted
+        // in the recorder's process and reads what it reads (no DDS reader
+        // of its own); not with --secure (one enclave per participant).
+        let beside_recorder = bag.is_some()
+            && a.record_regex.is_none()
+            && a.secure.is_none()
+            && !a.external.iter().any(|e| e == RECORDER || e == LIVE);
+        specs.push(live_spec(
+            scenario_file,
+            addr,
+            a.live_wait_clients,
+            beside_recorder,
+            &params,
+        ));
     }
     for e in &a.external {
         if !specs.iter().any(|s| &s.fqn == e) {
@@ -719,13 +739,31 @@ fn recorder_spec(
     side_spec(Role::Recorder, RECORDER, scenario_file, &own, params)
 }
 
-/// The live view on `addr`, READY once `wait_clients` clients read every channel.
-fn live_spec(scenario_file: &Path, addr: &str, wait_clients: u32, params: &[String]) -> NodeSpec {
-    let own = [
+/// The live view on `addr`, READY once `wait_clients` clients read every
+/// channel; `beside_recorder`: fed by the recorder of its process.
+fn live_spec(
+    scenario_file: &Path,
+    addr: &str,
+    wait_clients: u32,
+    beside_recorder: bool,
+    params: &[String],
+) -> NodeSpec {
+    let mut own = vec![
         format!("live_address:={addr}"),
         format!("live_wait_clients:={wait_clients}"),
     ];
+    if beside_recorder {
+        own.push(LIVE_FROM_RECORDER.to_string());
+    }
     side_spec(Role::Live, LIVE, scenario_file, &own, params)
+}
+
+/// The live view's parameter that makes it read the recorder of its process.
+const LIVE_FROM_RECORDER: &str = "live_source:=recorder";
+
+/// Whether `s` is the live view fed by the recorder (so in its process).
+fn hosted_by_recorder(s: &NodeSpec) -> bool {
+    s.role == Role::Live && s.args.iter().any(|a| a == LIVE_FROM_RECORDER)
 }
 
 /// A node beside the graph (no agent): the scenario, its own `-p`s, then the common ones.
@@ -2076,6 +2114,37 @@ mod tests {
             assert_eq!((*role, a), (n.role, &n.args));
         }
         assert_eq!(ps[0].command(), ("netsim_node", p.specs[0].args.clone()));
+    }
+
+    #[test]
+    fn the_live_view_beside_the_recorder_is_hosted_in_its_process() {
+        let bag = Some(Path::new("/o/bag"));
+        for group in [Grouping::Node, Grouping::Agent] {
+            let p = try_plan(&["--live"], bag).unwrap();
+            let ps = processes(&p.specs, group, &[]);
+            let rec = ps.iter().find(|x| x.has(Role::Recorder)).unwrap();
+            assert_eq!(rec.fqns(), ["/recorder", "/foxglove"]);
+            assert_eq!(rec.name, "recorder");
+            let (program, args) = rec.command();
+            assert_eq!(program, "ftc");
+            let hosted = crate::host::split(&args[1..]).unwrap();
+            assert_eq!(hosted[1].0, Role::Live);
+            assert!(hosted[1].1.iter().any(|a| a == "live_source:=recorder"));
+            assert!(!ps
+                .iter()
+                .any(|x| x.has(Role::Live) && !x.has(Role::Recorder)));
+        }
+        // No recorder, or one of some topics only: the live view reads for itself, alone.
+        for (args, bag) in [
+            (&["--live"][..], None),
+            (&["--live", "--record-regex", "/leader/.*"][..], bag),
+        ] {
+            let p = try_plan(args, bag).unwrap();
+            let live = p.specs.iter().find(|s| s.fqn == LIVE).unwrap();
+            assert!(!hosted_by_recorder(live), "{args:?}");
+            let ps = processes(&p.specs, Grouping::Node, &[]);
+            assert!(ps.iter().any(|x| x.fqns() == ["/foxglove"]), "{args:?}");
+        }
     }
 
     #[test]

@@ -531,6 +531,21 @@ impl Hub {
         self.clients.len()
     }
 
+    /// Whether a client reads `channel`.
+    pub fn is_subscribed(&self, channel: u32) -> bool {
+        self.clients
+            .values()
+            .any(|c| c.subscription(channel).is_some())
+    }
+
+    /// The channels some client reads (what the node needs readers for).
+    pub fn subscribed_channels(&self) -> std::collections::BTreeSet<u32> {
+        self.clients
+            .values()
+            .flat_map(|c| c.by_channel.keys().copied())
+            .collect()
+    }
+
     /// Clients that read every channel.
     pub fn fully_subscribed(&self) -> usize {
         self.clients
@@ -725,6 +740,32 @@ mod tests {
         assert_eq!(h.fully_subscribed(), 1);
         h.add_channel("/c", "json", "C", "{}", "jsonschema");
         assert_eq!(h.fully_subscribed(), 0);
+    }
+
+    #[test]
+    fn the_subscribed_channels_follow_subscribes_unsubscribes_and_departures() {
+        let mut h = hub();
+        assert!(h.subscribed_channels().is_empty());
+        let a = h.connect();
+        let b = h.connect();
+        assert!(
+            h.subscribed_channels().is_empty(),
+            "connected, nothing read"
+        );
+        subscribe(&mut h, a, 0, 1);
+        subscribe(&mut h, b, 5, 1);
+        subscribe(&mut h, b, 6, 2);
+        assert_eq!(h.subscribed_channels(), [1, 2].into());
+        assert!(h.is_subscribed(2));
+        h.text(b, r#"{"op":"unsubscribe","subscriptionIds":[6]}"#)
+            .unwrap();
+        assert_eq!(h.subscribed_channels(), [1].into());
+        assert!(!h.is_subscribed(2));
+        h.disconnect(a);
+        assert_eq!(h.subscribed_channels(), [1].into(), "b still reads 1");
+        h.disconnect(b);
+        assert!(h.subscribed_channels().is_empty());
+        assert!(!h.is_subscribed(1));
     }
 
     #[test]

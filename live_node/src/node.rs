@@ -11,7 +11,7 @@
 //! `client_frames_dropped`) and a client that sends garbage is
 //! disconnected (`rejected:client_garbage`).
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use std::rc::Rc;
 use std::time::Duration;
@@ -20,10 +20,10 @@ use ftc_params::ParamValue;
 use ftc_rosnode::run::{stopped, NodeFuture};
 use ftc_rosnode::setup::NodeSetup;
 use ftc_rosnode::NodeHost;
-use futures::stream::{SelectAll, StreamExt};
+use futures::stream::StreamExt;
 use futures::SinkExt;
 use recorder_node::node::{
-    bus_stream, dds_type_of_ros, raw_stream, suite_topic, suite_topics, RawStream,
+    bus_stream, dds_type_of_ros, raw_items, raw_reader, suite_topic, suite_topics, RawStream,
 };
 use ros2_client::Context;
 use serde_json::{json, Value};
@@ -98,17 +98,167 @@ fn params_json(setup: &NodeSetup) -> Vec<(String, Value)> {
         .collect()
 }
 
-/// The hub and each connected client's wake-up.
+/// Where the suite's messages come from: readers of this node's own
+/// (created as clients subscribe), or the recorder beside it in this
+/// process (`live_source:=recorder`, [`recorder_node::tap`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Source {
+    Own,
+    Recorder,
+}
+
+fn read_source(setup: &NodeSetup) -> Result<Source, String> {
+    match setup.params.get("live_source") {
+        None => Ok(Source::Own),
+        Some(ParamValue::String(s)) if s == "dds" => Ok(Source::Own),
+        Some(ParamValue::String(s)) if s == "recorder" => Ok(Source::Recorder),
+        Some(v) => Err(format!(
+            "parameter 'live_source': {v} is neither 'dds' nor 'recorder'"
+        )),
+    }
+}
+
+/// The hub, each connected client's wake-up, and what the messages go through.
 struct Shared {
     hub: RefCell<Hub>,
     wake: RefCell<HashMap<u64, Rc<Notify>>>,
     handshakes_refused: RefCell<u64>,
+    derived: RefCell<Derived>,
+    /// Suite topic or derived topic -> channel id.
+    channel_of: HashMap<String, u32>,
+    derived_ids: Vec<u32>,
+    /// Frames were queued since the writers were last woken.
+    queued: Cell<bool>,
+    last_message: Cell<tokio::time::Instant>,
+    undecodable: Cell<u64>,
+    /// A client subscribed, unsubscribed or left: the readers are reconciled.
+    changed: Notify,
 }
 
 impl Shared {
     fn wake_all(&self) {
         for n in self.wake.borrow().values() {
             n.notify_one();
+        }
+    }
+
+    /// A suite message: to the clients subscribed to its channel, and
+    /// into the derived channels if a client reads one of them.
+    fn on_message(&self, topic: &str, bytes: &[u8], publish_ns: u64) {
+        self.last_message.set(tokio::time::Instant::now());
+        let ts = if publish_ns > 0 {
+            publish_ns
+        } else {
+            ftc_rosnode::time::wall_ns()
+        };
+        let mut hub = self.hub.borrow_mut();
+        if let Some(id) = self.channel_of.get(topic) {
+            hub.publish(*id, ts, bytes);
+        }
+        if self.derived_ids.iter().any(|d| hub.is_subscribed(*d)) {
+            for (t, v) in derive(&mut self.derived.borrow_mut(), topic, bytes) {
+                if let Some(id) = self.channel_of.get(t) {
+                    hub.publish(*id, ts, v.to_string().as_bytes());
+                }
+            }
+        }
+        self.queued.set(true);
+    }
+}
+
+/// One suite topic this node may read itself.
+struct TopicReader {
+    name: String,
+    ros_type: String,
+    qos: recorder_node::QosProfileInfo,
+    channel: u32,
+    /// Feeds a derived channel.
+    derived_input: bool,
+    /// The task owning the reader (aborted: the reader is dropped).
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+/// This node's own readers, created for the topics a client reads and
+/// dropped when none does (as foxglove_bridge).
+struct Readers {
+    list: Vec<TopicReader>,
+    dp: rustdds::DomainParticipant,
+    subscriber: rustdds::Subscriber,
+    opened: u64,
+    max: u64,
+}
+
+impl Readers {
+    fn active(&self) -> u64 {
+        self.list.iter().filter(|r| r.task.is_some()).count() as u64
+    }
+
+    /// A reader for every topic a client reads (every topic while
+    /// `pinned`), none for the others.
+    fn reconcile(&mut self, shared: &Rc<Shared>, pinned: bool) -> Result<(), String> {
+        let (subs, derived_on) = {
+            let hub = shared.hub.borrow();
+            let subs = hub.subscribed_channels();
+            let on = shared.derived_ids.iter().any(|d| subs.contains(d));
+            (subs, on)
+        };
+        for r in &mut self.list {
+            let want = pinned || subs.contains(&r.channel) || (derived_on && r.derived_input);
+            match (&r.task, want) {
+                (None, true) => {
+                    let via_bus = if ftc_rosnode::bus::enabled_for(&r.name) {
+                        bus_stream(&r.name, &r.ros_type)
+                    } else {
+                        None
+                    };
+                    let sh = shared.clone();
+                    let task = match via_bus {
+                        Some(st) => tokio::task::spawn_local(forward(st, sh)),
+                        None => {
+                            let reader = raw_reader(
+                                &self.dp,
+                                &self.subscriber,
+                                &r.name,
+                                &dds_type_of_ros(&r.ros_type),
+                                r.qos,
+                            )?;
+                            let name = r.name.clone();
+                            tokio::task::spawn_local(async move {
+                                let items = raw_items(&reader, &name);
+                                forward(items, sh).await;
+                            })
+                        }
+                    };
+                    r.task = Some(task);
+                    self.opened += 1;
+                }
+                (Some(_), false) => {
+                    if let Some(t) = r.task.take() {
+                        t.abort();
+                    }
+                }
+                _ => {}
+            }
+        }
+        self.max = self.max.max(self.active());
+        Ok(())
+    }
+
+    fn close(&mut self) {
+        for r in &mut self.list {
+            if let Some(t) = r.task.take() {
+                t.abort();
+            }
+        }
+    }
+}
+
+/// A reader's messages into the hub.
+async fn forward(mut items: RawStream<'_>, shared: Rc<Shared>) {
+    while let Some((topic, item)) = items.next().await {
+        match item {
+            Some((bytes, publish_ns)) => shared.on_message(&topic, &bytes, publish_ns),
+            None => shared.undecodable.set(shared.undecodable.get() + 1),
         }
     }
 }
@@ -119,6 +269,7 @@ async fn run_live(
     mut stop: watch::Receiver<bool>,
 ) -> Result<(), String> {
     let opts = read_options(&setup)?;
+    let source = read_source(&setup)?;
     let listener = TcpListener::bind(&opts.address)
         .await
         .map_err(|e| format!("live view: cannot listen on {}: {e}", opts.address))?;
@@ -127,46 +278,89 @@ async fn run_live(
     let mut hub = Hub::new("ftc-mas /foxglove", &session, opts.queue);
     hub.set_params(params_json(&setup));
     let dims = setup.scenario.dims;
-    let mut derived = Derived::new(dims.agents());
     let dp = ctx.domain_participant();
     let subscriber = dp
         .create_subscriber(&rustdds::QosPolicyBuilder::new().build())
         .map_err(|e| format!("cannot create a DDS subscriber: {e:?}"))?;
-    let mut streams: SelectAll<RawStream<'static>> = SelectAll::new();
+    // Every channel is advertised from the topic table; no reader yet.
+    let mut list = Vec::new();
     let mut channel_of: HashMap<String, u32> = HashMap::new();
     for name in suite_topics(dims.agents()) {
         let Some((ros_type, qos)) = suite_topic(&name) else {
             continue;
         };
-        let via_bus = if ftc_rosnode::bus::enabled_for(&name) {
-            bus_stream(&name, &ros_type)
-        } else {
-            None
-        };
-        streams.push(match via_bus {
-            Some(s) => s,
-            None => raw_stream(&dp, &subscriber, &name, &dds_type_of_ros(&ros_type), qos)?,
-        });
         let schema = recorder_node::schema_of(&ros_type).unwrap_or_default();
         let id = hub.add_channel(&name, "cdr", &ros_type, &schema, "ros2msg");
-        channel_of.insert(name, id);
+        channel_of.insert(name.clone(), id);
+        let last = name.rsplit_once('/').map_or("", |(_, l)| l);
+        let derived_input = ftc_rosnode::setup::agent_from_namespace(
+            name.rsplit_once('/').map_or("", |(ns, _)| ns),
+        )
+        .is_some()
+            && [
+                ftc_rosnode::topics::STATE,
+                ftc_rosnode::topics::ESTIMATE,
+                ftc_rosnode::topics::TRIGGER,
+                ftc_rosnode::topics::PACKETS_IN,
+            ]
+            .contains(&last);
+        list.push(TopicReader {
+            name,
+            ros_type,
+            qos,
+            channel: id,
+            derived_input,
+            task: None,
+        });
     }
+    let mut derived_ids = Vec::new();
     for d in Derived::channels(dims.agents()) {
         let id = hub.add_channel(d.topic, "json", d.schema_name, &d.schema, "jsonschema");
         channel_of.insert(d.topic.to_string(), id);
+        derived_ids.push(id);
     }
+    let channels = channel_of.len();
     let shared = Rc::new(Shared {
         hub: RefCell::new(hub),
         wake: RefCell::new(HashMap::new()),
         handshakes_refused: RefCell::new(0),
+        derived: RefCell::new(Derived::new(dims.agents())),
+        channel_of,
+        derived_ids,
+        queued: Cell::new(false),
+        last_message: Cell::new(tokio::time::Instant::now()),
+        undecodable: Cell::new(0),
+        changed: Notify::new(),
     });
+    let mut readers = Readers {
+        list,
+        dp,
+        subscriber,
+        opened: 0,
+        max: 0,
+    };
+    if source == Source::Recorder {
+        // The recorder of this process reads every suite topic: its
+        // messages come in through the tap, and this node reads nothing.
+        let sh = shared.clone();
+        recorder_node::tap::install(Rc::new(move |t, b, ts| sh.on_message(t, b, ts)));
+    }
+    // Step 0 waits for clients: their topics are read from the start,
+    // so nothing published after READY can be missed.
+    let pin = |announced: bool| source == Source::Own && opts.wait_clients > 0 && !announced;
+    if pin(false) {
+        readers.reconcile(&shared, true)?;
+    }
     host.log(
         log::Level::Info,
         &format!(
-            "live view on ws://{} ({} channels; subprotocols {})",
+            "live view on ws://{} ({channels} channels; subprotocols {}; messages from {})",
             opts.address,
-            channel_of.len(),
-            SUBPROTOCOLS.join(", ")
+            SUBPROTOCOLS.join(", "),
+            match source {
+                Source::Own => "its own readers, of the channels clients read",
+                Source::Recorder => "the recorder of this process",
+            }
         ),
     );
     let mut diag = tokio::time::interval(setup.diagnostics_period());
@@ -175,33 +369,21 @@ async fn run_live(
     // writes what came meanwhile in one go (fewer syscalls on both sides).
     let mut flush = tokio::time::interval(Duration::from_millis(FLUSH_MS));
     flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut queued = false;
     let mut announced_ready = false;
     let mut stopping: Option<tokio::time::Instant> = None;
-    let mut last_message = tokio::time::Instant::now();
-    loop {
+    let result = loop {
         tokio::select! {
-            Some((topic, item)) = streams.next(), if !streams.is_empty() => {
-                let Some((bytes, publish_ns)) = item else {
-                    host.counters.reject("undecodable");
-                    continue;
-                };
-                last_message = tokio::time::Instant::now();
-                let ts = if publish_ns > 0 { publish_ns } else { ftc_rosnode::time::wall_ns() };
-                let mut hub = shared.hub.borrow_mut();
-                if let Some(id) = channel_of.get(&topic) {
-                    hub.publish(*id, ts, &bytes);
+            _ = flush.tick() => {
+                if shared.queued.replace(false) {
+                    shared.wake_all();
                 }
-                for (t, v) in derive(&mut derived, &topic, &bytes) {
-                    if let Some(id) = channel_of.get(t) {
-                        hub.publish(*id, ts, v.to_string().as_bytes());
+            },
+            _ = shared.changed.notified() => {
+                if source == Source::Own {
+                    if let Err(e) = readers.reconcile(&shared, pin(announced_ready)) {
+                        break Err(e);
                     }
                 }
-                queued = true;
-            },
-            _ = flush.tick(), if queued => {
-                queued = false;
-                shared.wake_all();
             },
             accepted = listener.accept() => {
                 if let Ok((tcp, _)) = accepted {
@@ -212,23 +394,28 @@ async fn run_live(
             _ = check_ready.tick(), if !announced_ready => {
                 if shared.hub.borrow().fully_subscribed() >= opts.wait_clients {
                     announced_ready = true;
+                    if source == Source::Own {
+                        if let Err(e) = readers.reconcile(&shared, false) {
+                            break Err(e);
+                        }
+                    }
                     host.ready();
                 }
             },
             _ = diag.tick() => {
-                publish_counts(&mut host, &shared);
+                publish_counts(&mut host, &shared, &readers);
                 if announced_ready { host.tick() } else { host.publish_diagnostics() }
                 if let Some(t) = stopping {
                     if tokio::time::Instant::now() >= t {
-                        break;
+                        break Ok(());
                     }
                 }
             },
             _ = tokio::time::sleep(Duration::from_millis(100)), if stopping.is_some() => {
                 if stopping.is_some_and(|t| tokio::time::Instant::now() >= t)
-                    || last_message.elapsed() > Duration::from_millis(500)
+                    || shared.last_message.get().elapsed() > Duration::from_millis(500)
                 {
-                    break;
+                    break Ok(());
                 }
             },
             _ = stopped(&mut stop), if stopping.is_none() => {
@@ -236,22 +423,29 @@ async fn run_live(
                 stopping = Some(tokio::time::Instant::now() + Duration::from_secs(3));
             },
         }
+    };
+    if source == Source::Recorder {
+        recorder_node::tap::clear();
     }
-    publish_counts(&mut host, &shared);
+    readers.close();
+    result?;
+    // What the last messages queued goes out before the node closes.
+    shared.wake_all();
+    publish_counts(&mut host, &shared, &readers);
     host.publish_diagnostics();
     let c = shared.hub.borrow().counters();
     host.log(
         log::Level::Info,
         &format!(
-            "live view closed: {} clients served, {} frames queued, {} dropped",
-            c.clients_total, c.frames_queued, c.frames_dropped
+            "live view closed: {} clients served, {} frames queued, {} dropped, {} topic readers opened",
+            c.clients_total, c.frames_queued, c.frames_dropped, readers.opened
         ),
     );
     Ok(())
 }
 
 /// The hub's counts as this node's /diagnostics keys.
-fn publish_counts(host: &mut NodeHost, shared: &Shared) {
+fn publish_counts(host: &mut NodeHost, shared: &Shared, readers: &Readers) {
     let c = shared.hub.borrow().counters();
     let clients = shared.hub.borrow().clients() as u64;
     let max = clients.max(host.counters.get("clients_max"));
@@ -261,6 +455,8 @@ fn publish_counts(host: &mut NodeHost, shared: &Shared) {
         ("client_frames_queued", c.frames_queued),
         ("client_frames_dropped", c.frames_dropped),
         ("clients_max", max),
+        ("topic_readers_opened", readers.opened),
+        ("topic_readers_max", readers.max),
     ] {
         let now = host.counters.get(key);
         host.counters.add(key, v.saturating_sub(now));
@@ -269,6 +465,7 @@ fn publish_counts(host: &mut NodeHost, shared: &Shared) {
     for (reason, total) in [
         ("client_garbage", c.clients_garbage),
         ("handshake", refused),
+        ("undecodable", shared.undecodable.get()),
     ] {
         let seen = host.counters.get(&format!("rejected:{reason}"));
         for _ in seen..total {
@@ -357,6 +554,8 @@ async fn serve_client(tcp: TcpStream, shared: Rc<Shared>) {
             if let Err(e) = r {
                 return Some(e.to_string());
             }
+            // Its subscriptions may have changed: the readers follow them.
+            shared.changed.notify_one();
             // What the request queued (parameterValues, a status) goes out now.
             notify.notify_one();
         }
@@ -368,6 +567,7 @@ async fn serve_client(tcp: TcpStream, shared: Rc<Shared>) {
     };
     shared.hub.borrow_mut().disconnect(id);
     shared.wake.borrow_mut().remove(&id);
+    shared.changed.notify_one();
     if let Some(why) = garbage {
         log::warn!("live view: a client sent {why}: disconnected");
         let bye = async {

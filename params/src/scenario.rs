@@ -35,6 +35,7 @@ pub const RUNTIME_PARAMS: &[&str] = &[
     "live_address",
     "live_queue",
     "live_wait_clients",
+    "live_source",
     "run_token",
 ];
 

@@ -12,6 +12,7 @@
 //! segment (at most `segment_ns` of data, one chunk) is lost.
 
 pub mod node;
+pub mod tap;
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;

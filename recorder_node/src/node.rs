@@ -165,6 +165,8 @@ async fn run_recorder(
         tokio::select! {
             Some((topic, item)) = streams.next(), if !streams.is_empty() => {
                 if let Some((bytes, publish_ns)) = item {
+                    // The live view hosted beside the recorder reads it here.
+                    crate::tap::offer(&topic, &bytes, publish_ns);
                     let now = wall_ns();
                     if publish_ns > 0 && resumed_until.is_some_and(|t| publish_ns <= t) {
                         host.counters.inc("already_recorded");
@@ -405,6 +407,9 @@ pub fn suite_topic(name: &str) -> Option<(String, QosProfileInfo)> {
     ))
 }
 
+/// A raw DDS reader (what [`raw_reader`] creates).
+pub type RawReader = rustdds::no_key::SimpleDataReader<Raw, RawAdapter>;
+
 /// A raw reader of `name` (ROS name) with DDS type `dds_type`, as a stream
 /// of (topic, (bytes, publish time)). The reader lives as long as the process.
 pub fn raw_stream(
@@ -414,6 +419,20 @@ pub fn raw_stream(
     dds_type: &str,
     qos: QosProfileInfo,
 ) -> Result<RawStream<'static>, String> {
+    let reader: &'static RawReader =
+        Box::leak(Box::new(raw_reader(dp, subscriber, name, dds_type, qos)?));
+    Ok(raw_items(reader, name))
+}
+
+/// A raw reader of `name` (ROS name) with DDS type `dds_type` (dropped, it
+/// leaves the topic).
+pub fn raw_reader(
+    dp: &rustdds::DomainParticipant,
+    subscriber: &rustdds::Subscriber,
+    name: &str,
+    dds_type: &str,
+    qos: QosProfileInfo,
+) -> Result<RawReader, String> {
     let mut qb = QosPolicyBuilder::new().history(History::KeepLast { depth: 1024 });
     qb = if qos.reliable {
         qb.reliability(Reliability::Reliable {
@@ -432,10 +451,13 @@ pub fn raw_stream(
     let topic = dp
         .create_topic(dds_name, dds_type.to_string(), &q, TopicKind::NoKey)
         .map_err(|e| format!("cannot record {name}: {e:?}"))?;
-    let reader = subscriber
+    subscriber
         .create_simple_datareader_no_key::<Raw, RawAdapter>(&topic, Some(q))
-        .map_err(|e| format!("cannot record {name}: {e:?}"))?;
-    let reader: &'static _ = Box::leak(Box::new(reader));
+        .map_err(|e| format!("cannot record {name}: {e:?}"))
+}
+
+/// The samples of `reader` as (topic `name`, (bytes, publish time)).
+pub fn raw_items<'a>(reader: &'a RawReader, name: &str) -> RawStream<'a> {
     let tname = name.to_string();
     let s = reader.as_async_stream().map(move |r| {
         let item = r.ok().map(|dcc| {
@@ -447,11 +469,12 @@ pub fn raw_stream(
         });
         (tname.clone(), item)
     });
-    Ok(Box::pin(s))
+    Box::pin(s)
 }
 
 /// A suite topic from the container's bus, serialized to CDR as DDS would
-/// carry it (the suite's own serializer: same bytes).
+/// carry it (the suite's own serializer: same bytes). The stream owns its
+/// subscription: dropped, it leaves the bus.
 pub fn bus_stream(name: &str, ros_type: &str) -> Option<RawStream<'static>> {
     use ftc_msgs::{diagnostic_msgs, ftc_msgs as m, rosgraph_msgs};
     use ftc_rosnode::topics::TOPICS;
@@ -489,17 +512,18 @@ fn typed<M: ftc_msgs::RosMsg>(
     name: &str,
     qos: ftc_rosnode::topics::QosClass,
 ) -> RawStream<'static> {
-    let sub: &'static ftc_rosnode::bus::Sub<M> = Box::leak(Box::new(
-        ftc_rosnode::bus::Sub::<M>::new(|| Err("not on DDS".to_string()), name, qos)
-            .expect("bus subscription"),
-    ));
+    let sub = ftc_rosnode::bus::Sub::<M>::new(|| Err("not on DDS".to_string()), name, qos)
+        .expect("bus subscription");
     let tname = name.to_string();
-    Box::pin(sub.stream().map(move |r| {
-        let item = r.ok().and_then(|(m, _)| {
-            let mut v = vec![0x00, 0x01, 0x00, 0x00];
-            v.extend(rustdds::cdr_encoding::to_vec::<M, byteorder::LittleEndian>(&m).ok()?);
-            Some((v, 0))
-        });
+    let items = sub.into_local_stream().expect("a bus topic").map(move |m| {
+        let mut v = vec![0x00, 0x01, 0x00, 0x00];
+        let item = rustdds::cdr_encoding::to_vec::<M, byteorder::LittleEndian>(&m)
+            .ok()
+            .map(|b| {
+                v.extend(b);
+                (v, 0)
+            });
         (tname.clone(), item)
-    }))
+    });
+    Box::pin(items)
 }

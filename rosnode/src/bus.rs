@@ -253,6 +253,15 @@ impl<M: RosMsg> Sub<M> {
         }
     }
 
+    /// The bus's messages, owning the subscription (dropped, it leaves the
+    /// bus); None if the topic goes over DDS.
+    pub fn into_local_stream(self) -> Option<impl Stream<Item = M> + 'static> {
+        let rx = self.local.into_inner().expect("sub lock")?;
+        Some(futures::stream::unfold(rx, |mut rx| async move {
+            rx.recv().await.map(|m| (m, rx))
+        }))
+    }
+
     /// The messages, as the DDS stream gives them: `Ok((message, ()))`.
     /// Call once.
     pub fn stream(&self) -> impl Stream<Item = Result<(M, ()), String>> + '_ {
