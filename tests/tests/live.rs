@@ -258,3 +258,70 @@ fn the_live_view_runs_on_its_own_beside_a_graph() {
     }
     assert_eq!(v["messages"]["/ftc/live/tracking_error"], 300, "{v}");
 }
+
+/// The live view's counter `key` in a run's launch.json (0 if never counted).
+fn fox_counter(run: &Path, key: &str) -> u64 {
+    json(&run.join("launch.json"))["node_counters"]["/foxglove"][key]
+        .as_u64()
+        .unwrap_or(0)
+}
+
+#[test]
+fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_channel() {
+    let nd = node_dir();
+    let t = temp_dir("live-lazy");
+    let d = domain();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let args = [
+        "--mode",
+        "lockstep",
+        "-q",
+        "--no-record",
+        "--live",
+        addr.as_str(),
+    ];
+    // No client: every channel advertised, no reader of any topic.
+    let o = launch_cmd(&d, "paper_tuned", &args)
+        .args(["--steps", "300", "--out"])
+        .arg(t.join("alone"))
+        .output()
+        .unwrap();
+    assert_launched(&o);
+    assert_eq!(fox_counter(&t.join("alone"), "topic_readers_opened"), 0);
+    assert_eq!(fox_counter(&t.join("alone"), "messages_in"), 0);
+
+    // A client (connecting as soon as the server is up, step 0 not waiting
+    // for it) subscribes to every channel: a reader per suite topic, and
+    // the messages flow.
+    let client = node(&nd, &["read", &format!("ws://{addr}")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = launch_cmd(&d, "paper_tuned", &args)
+        .args(["--steps", "3000", "--out"])
+        .arg(t.join("client"))
+        .output()
+        .unwrap();
+    assert_launched(&o);
+    let c = client.wait_with_output().unwrap();
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).expect("the client's JSON");
+    assert_eq!(v["undecodable"], serde_json::json!([]));
+    assert!(
+        v["messages"]["/leader/state"].as_u64().unwrap_or(0) > 0,
+        "{v}"
+    );
+    assert!(
+        v["messages"]["/ftc/live/tracking_error"]
+            .as_u64()
+            .unwrap_or(0)
+            > 0,
+        "{v}"
+    );
+    let topics = recorder_node::node::suite_topics(5).len() as u64;
+    let run = t.join("client");
+    assert_eq!(fox_counter(&run, "topic_readers_opened"), topics);
+    assert_eq!(fox_counter(&run, "topic_readers_max"), topics);
+    assert!(fox_counter(&run, "messages_in") > 0);
+}
