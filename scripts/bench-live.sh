@@ -1,12 +1,20 @@
 #!/usr/bin/env bash
-# The live view's cost: lockstep steps/s of a scenario without the live
-# view, with it and no client, and with it and one Foxglove client reading
-# and decoding every channel (tests/node/live_client.mjs read),
-# alternating, in one run; prints the medians, their ratios to the first
-# and the machine. No recorder in any.
+# The live view's cost: lockstep steps/s of a scenario with and without
+# the live view, alternating, in one run; prints the medians, their ratios
+# and the machine. Two pairs of configurations:
+#
+#   with the recorder (what `ftc launch --out DIR` runs by default; the
+#   live view is then hosted in the recorder's process and forwards what
+#   the recorder reads): without the live view; with it and one Foxglove
+#   client reading and decoding every channel (tests/node/live_client.mjs
+#   read).
+#   --no-record (the live view reads for itself, a reader per topic a
+#   client reads): without the live view; with it and no client; with it
+#   and one client reading every channel.
 #
 #   scripts/bench-live.sh [SCENARIO] [STEPS] [REPEAT]   (params/paper_tuned.yaml 2000 3)
 #   FTC_BENCH_ARGS="--container" scripts/bench-live.sh  (more `ftc launch` arguments for every run)
+#   FTC_BENCH_PAIRS="record" (or "no-record") scripts/bench-live.sh  (one pair only)
 #
 # Needs the release build (cargo build --release --workspace) and
 # scripts/node-deps.sh.
@@ -15,6 +23,7 @@ REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SCENARIO="${1:-$REPO/params/paper_tuned.yaml}"
 STEPS="${2:-2000}"
 REPEAT="${3:-3}"
+PAIRS="${FTC_BENCH_PAIRS:-record no-record}"
 FTC="$REPO/target/release/ftc"
 NODE_DIR="${FTC_NODE_DIR:-$REPO/build/node}"
 bash "$REPO/scripts/node-deps.sh" -q
@@ -24,28 +33,61 @@ trap 'rm -rf "$TMP"' EXIT
 PORT="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 read -r -a EXTRA <<< "${FTC_BENCH_ARGS:-}"
 rate() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps_per_second"])' "$1/launch.json"; }
-without=()
-alone=()
-with=()
+decoded() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["total"])' "$TMP/client.json"; }
+
+# One run: NAME RECORD(yes|no) LIVE(off|alone|client); appends its rate to $TMP/NAME.
+run() {
+  local name="$1" record="$2" live="$3" out="$TMP/run"
+  rm -rf "$out"
+  local args=("$SCENARIO" --mode lockstep --steps "$STEPS" -q "${EXTRA[@]}" --out "$out")
+  [ "$record" = no ] && args+=(--no-record)
+  case "$live" in
+    off) "$FTC" launch "${args[@]}" ;;
+    alone) "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
+    client)
+      "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
+      local launch=$!
+      (cd "$NODE_DIR" && node live_client.mjs read "ws://127.0.0.1:$PORT" > "$TMP/client.json")
+      wait "$launch"
+      ;;
+  esac
+  local r
+  r="$(rate "$out")"
+  echo "$r" >> "$TMP/$name"
+  printf '  %-22s %8.1f steps/s%s\n' "$name" "$r" "$([ "$live" = client ] && echo " (the client decoded $(decoded) messages)")"
+}
+
 for i in $(seq "$REPEAT"); do
-  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q "${EXTRA[@]}" --out "$TMP/off"
-  without+=("$(rate "$TMP/off")")
-  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q "${EXTRA[@]}" --out "$TMP/alone" \
-    --live "127.0.0.1:$PORT"
-  alone+=("$(rate "$TMP/alone")")
-  "$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q "${EXTRA[@]}" --out "$TMP/on" \
-    --live "127.0.0.1:$PORT" --live-wait-clients 1 &
-  launch=$!
-  (cd "$NODE_DIR" && node live_client.mjs read "ws://127.0.0.1:$PORT" > "$TMP/client.json")
-  wait "$launch"
-  with+=("$(rate "$TMP/on")")
-  echo "run $i: without ${without[-1]} steps/s, live view alone ${alone[-1]}, live view and a client ${with[-1]} (the client decoded $(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["total"])' "$TMP/client.json") messages)"
+  echo "round $i"
+  for p in $PAIRS; do
+    case "$p" in
+      record)
+        run record_off yes off
+        run record_client yes client
+        ;;
+      no-record)
+        run norecord_off no off
+        run norecord_alone no alone
+        run norecord_client no client
+        ;;
+      *) echo "FTC_BENCH_PAIRS: '$p' is neither record nor no-record" >&2; exit 2 ;;
+    esac
+  done
 done
-python3 - "${without[*]}" "${alone[*]}" "${with[*]}" <<'PY'
-import statistics, sys
-off, alone, on = ([float(x) for x in a.split()] for a in sys.argv[1:4])
-mo, ma, mn = (statistics.median(v) for v in (off, alone, on))
-print(f"lockstep steps/s, median of {len(off)}: without the live view {mo:.0f}; "
-      f"with it, no client {ma:.0f} (ratio {ma / mo:.3f}); with it and one client {mn:.0f} (ratio {mn / mo:.3f})")
+python3 - "$TMP" "$PAIRS" <<'PY'
+import os, statistics, sys
+tmp, pairs = sys.argv[1], sys.argv[2].split()
+def med(name):
+    v = [float(x) for x in open(os.path.join(tmp, name)).read().split()]
+    return statistics.median(v), len(v)
+if "record" in pairs:
+    (off, n), (on, _) = med("record_off"), med("record_client")
+    print(f"with the recorder, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
+          f"with it and one client {on:.0f} (ratio {on / off:.3f})")
+if "no-record" in pairs:
+    (off, n), (alone, _), (on, _) = med("norecord_off"), med("norecord_alone"), med("norecord_client")
+    print(f"--no-record, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
+          f"with it, no client {alone:.0f} (ratio {alone / off:.3f}); "
+          f"with it and one client {on:.0f} (ratio {on / off:.3f})")
 PY
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')"
