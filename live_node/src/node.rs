@@ -43,7 +43,7 @@ pub const DEFAULT_ADDRESS: &str = "127.0.0.1:8765";
 /// Frames a client may have queued before new ones are dropped.
 pub const DEFAULT_QUEUE: usize = 16384;
 /// How often (ms) the clients' writers are woken while messages come in.
-const FLUSH_MS: u64 = 5;
+const FLUSH_MS: u64 = 20;
 
 pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeFuture {
     Box::pin(run_live(ctx, setup, stop))
