@@ -7,7 +7,9 @@
 #   live view is then hosted in the recorder's process and forwards what
 #   the recorder reads): without the live view; with it and one Foxglove
 #   client reading and decoding every channel (tests/node/live_client.mjs
-#   read).
+#   read); and, to tell the server's cost from the client's, with one
+#   client that subscribes to every channel and only counts the frames
+#   (live_client.mjs count).
 #   --no-record (the live view reads for itself, a reader per topic a
 #   client reads): without the live view; with it and no client; with it
 #   and one client reading every channel.
@@ -44,17 +46,22 @@ run() {
   case "$live" in
     off) "$FTC" launch "${args[@]}" ;;
     alone) "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
-    client)
+    client | counter)
       "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
       local launch=$!
-      (cd "$NODE_DIR" && node live_client.mjs read "ws://127.0.0.1:$PORT" > "$TMP/client.json")
+      local mode=read
+      [ "$live" = counter ] && mode=count
+      (cd "$NODE_DIR" && node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" > "$TMP/client.json")
       wait "$launch"
       ;;
   esac
   local r
   r="$(rate "$out")"
   echo "$r" >> "$TMP/$name"
-  printf '  %-22s %8.1f steps/s%s\n' "$name" "$r" "$([ "$live" = client ] && echo " (the client decoded $(decoded) messages)")"
+  local note=""
+  [ "$live" = client ] && note=" (the client decoded $(decoded) messages)"
+  [ "$live" = counter ] && note=" (the client counted $(decoded) messages)"
+  printf '  %-22s %8.1f steps/s%s\n' "$name" "$r" "$note"
 }
 
 for i in $(seq "$REPEAT"); do
@@ -64,6 +71,7 @@ for i in $(seq "$REPEAT"); do
       record)
         run record_off yes off
         run record_client yes client
+        run record_counter yes counter
         ;;
       no-record)
         run norecord_off no off
@@ -81,9 +89,10 @@ def med(name):
     v = [float(x) for x in open(os.path.join(tmp, name)).read().split()]
     return statistics.median(v), len(v)
 if "record" in pairs:
-    (off, n), (on, _) = med("record_off"), med("record_client")
+    (off, n), (on, _), (cnt, _) = med("record_off"), med("record_client"), med("record_counter")
     print(f"with the recorder, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
-          f"with it and one client {on:.0f} (ratio {on / off:.3f})")
+          f"with it and one client {on:.0f} (ratio {on / off:.3f}); "
+          f"with it and one client only counting frames {cnt:.0f} (ratio {cnt / off:.3f})")
 if "no-record" in pairs:
     (off, n), (alone, _), (on, _) = med("norecord_off"), med("norecord_alone"), med("norecord_client")
     print(f"--no-record, lockstep steps/s, median of {n}: without the live view {off:.0f}; "

@@ -13,6 +13,10 @@
 //     /leader/state, a late client that records what it is advertised.
 //   node live_client.mjs read URL
 //     one full client alone, printing how many messages it decoded (per topic).
+//   node live_client.mjs count URL
+//     one client subscribing to every channel and only counting what it
+//     gets (no decoding), printing the count: the server's side of a
+//     client's cost (scripts/bench-live.sh).
 //   node live_client.mjs compare OUT.json trajectory.csv
 //     the decoded states, outputs, estimates and triggers equal the rows
 //     of trajectory.csv (f64 for f64); exit 1 and say where if not.
@@ -298,9 +302,22 @@ if (cmd === "run") {
   const out = await fullClient(a, Infinity, () => {}, () => {});
   const total = Object.values(out.messages).reduce((x, y) => x + y, 0);
   console.log(JSON.stringify({ total, undecodable: out.undecodable, messages: out.messages }));
+} else if (cmd === "count") {
+  let total = 0;
+  let closed;
+  const done = new Promise((resolve) => (closed = resolve));
+  await openWhenUp(a, 60000, (c) => {
+    c.client.on("advertise", (channels) => {
+      for (const ch of channels) c.client.subscribe(ch.id);
+    });
+    c.client.on("message", () => (total += 1));
+    c.ws.once("open", () => c.client.on("close", closed));
+  });
+  await done;
+  console.log(JSON.stringify({ total }));
 } else if (cmd === "compare") {
   compare(a, b);
 } else {
-  console.error("usage: live_client.mjs run URL OUT.json [--late-step K] | compare OUT.json trajectory.csv");
+  console.error("usage: live_client.mjs run URL OUT.json [--late-step K] | read URL | count URL | compare OUT.json trajectory.csv");
   process.exit(2);
 }
