@@ -325,3 +325,86 @@ fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_
     assert_eq!(fox_counter(&run, "topic_readers_max"), topics);
     assert!(fox_counter(&run, "messages_in") > 0);
 }
+
+/// With the recorder, `/foxglove` runs in the recorder's process, fed by
+/// its readers: still its own ROS node, as `ros2 node list` (rclpy's graph
+/// API) shows it beside `/recorder` and every node of the graph.
+#[test]
+fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() {
+    let t = temp_dir("live-hosted");
+    let d = domain();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let o = launch_cmd(&d, "paper", &["--mode", "realtime", "--dry-run", "--live"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let mut expect: Vec<String> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n["fqn"].as_str().unwrap().to_string())
+        .collect();
+    assert!(expect.iter().any(|n| n == "/foxglove"));
+    expect.extend(["/recorder".to_string(), "/ftc_launch".to_string()]);
+    expect.sort();
+    let status = t.join("status.json");
+    let run_dir = t.join("run");
+    let mut run = launch_cmd(
+        &d,
+        "paper",
+        // Long enough not to end before rclpy looks (stopped below).
+        &[
+            "--mode", "realtime", "--steps", "30000", "-q", "--live", &addr,
+        ],
+    )
+    .arg("--out")
+    .arg(&run_dir)
+    .arg("--status-file")
+    .arg(&status)
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+    loop {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the graph did not come up"
+        );
+        let st = std::fs::read_to_string(&status)
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
+        if st.is_some_and(|s| s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let o = Command::new(ftc_tests::ros_python())
+        .arg(repo().join("tests/python/node_names.py"))
+        .args(["--expect", &expect.join(","), "--timeout", "40"])
+        .envs(ftc_tests::ros_env())
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap();
+    let _ = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status();
+    let _ = run.wait();
+    assert!(
+        o.status.success(),
+        "rclpy did not see every node: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let names: Vec<String> = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(names, expect);
+    // One process for both, whose log says where the live view reads from.
+    let logs = run_dir.join("logs");
+    assert!(!logs.join("foxglove.log").exists());
+    let log = std::fs::read_to_string(logs.join("recorder.log")).unwrap();
+    assert!(
+        log.contains("messages from the recorder of this process"),
+        "{log}"
+    );
+}
