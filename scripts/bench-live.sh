@@ -18,8 +18,13 @@
 #   FTC_BENCH_ARGS="--container" scripts/bench-live.sh  (more `ftc launch` arguments for every run)
 #   FTC_BENCH_PAIRS="record" (or "no-record") scripts/bench-live.sh  (one pair only)
 #
-# Needs the release build (cargo build --release --workspace) and
-# scripts/node-deps.sh.
+# Beside steps/s (wall clock, noisy on a shared host), each run's CPU
+# time per step: the launch's (every node process it started) plus the
+# client's, user + sys (GNU time), so the cost is also seen where other
+# work on the host moves the wall-clock rates.
+#
+# Needs the release build (cargo build --release --workspace),
+# scripts/node-deps.sh and /usr/bin/time.
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SCENARIO="${1:-$REPO/params/paper_tuned.yaml}"
@@ -35,33 +40,40 @@ trap 'rm -rf "$TMP"' EXIT
 PORT="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 read -r -a EXTRA <<< "${FTC_BENCH_ARGS:-}"
 rate() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps_per_second"])' "$1/launch.json"; }
+cpu() { awk '{ s += $1 + $2 } END { printf "%.3f", s }' "$@"; }
 decoded() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["total"])' "$TMP/client.json"; }
 
 # One run: NAME RECORD(yes|no) LIVE(off|alone|client); appends its rate to $TMP/NAME.
 run() {
   local name="$1" record="$2" live="$3" out="$TMP/run"
-  rm -rf "$out"
+  rm -rf "$out" "$TMP/cpu.launch" "$TMP/cpu.client"
+  : > "$TMP/cpu.client"
+  local T=(/usr/bin/time -f "%U %S")
   local args=("$SCENARIO" --mode lockstep --steps "$STEPS" -q "${EXTRA[@]}" --out "$out")
   [ "$record" = no ] && args+=(--no-record)
   case "$live" in
-    off) "$FTC" launch "${args[@]}" ;;
-    alone) "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
+    off) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" ;;
+    alone) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
     client | counter)
-      "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
+      "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
       local launch=$!
       local mode=read
       [ "$live" = counter ] && mode=count
-      (cd "$NODE_DIR" && node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" > "$TMP/client.json")
+      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" > "$TMP/client.json")
       wait "$launch"
       ;;
   esac
   local r
   r="$(rate "$out")"
   echo "$r" >> "$TMP/$name"
+  local c
+  c="$(cpu "$TMP/cpu.launch" "$TMP/cpu.client")"
+  python3 -c 'import sys; print(1000 * float(sys.argv[1]) / int(sys.argv[2]))' "$c" "$STEPS" >> "$TMP/$name.cpu"
   local note=""
   [ "$live" = client ] && note=" (the client decoded $(decoded) messages)"
   [ "$live" = counter ] && note=" (the client counted $(decoded) messages)"
-  printf '  %-22s %8.1f steps/s%s\n' "$name" "$r" "$note"
+  printf '  %-22s %8.1f steps/s, CPU %6.2f s (launch %s s, client %s s)%s\n' "$name" "$r" "$c" \
+    "$(cpu "$TMP/cpu.launch")" "$(cpu "$TMP/cpu.client")" "$note"
 }
 
 for i in $(seq "$REPEAT"); do
@@ -93,6 +105,14 @@ if "record" in pairs:
     print(f"with the recorder, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
           f"with it and one client {on:.0f} (ratio {on / off:.3f}); "
           f"with it and one client only counting frames {cnt:.0f} (ratio {cnt / off:.3f})")
+def cpu(name):
+    return statistics.median(float(x) for x in open(os.path.join(tmp, name + ".cpu")).read().split())
+names = [n for n in ("record_off", "record_client", "record_counter") if "record" in pairs] + \
+    [n for n in ("norecord_off", "norecord_alone", "norecord_client") if "no-record" in pairs]
+base = {"record": cpu("record_off") if "record" in pairs else None,
+        "norecord": cpu("norecord_off") if "no-record" in pairs else None}
+print("CPU ms per step (launch + client, user + sys), median: " + "; ".join(
+    f"{n} {cpu(n):.2f} (ratio {cpu(n) / base[n.split('_')[0]]:.3f})" for n in names))
 if "no-record" in pairs:
     (off, n), (alone, _), (on, _) = med("norecord_off"), med("norecord_alone"), med("norecord_client")
     print(f"--no-record, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
