@@ -461,6 +461,20 @@ pub fn run(a: LaunchArgs) -> ExitCode {
         eprintln!("error: --plot needs --out DIR");
         return ExitCode::from(2);
     }
+    if a.mode == Mode::Realtime {
+        // The launcher's own participant (the collector; in a container,
+        // every node) at the control nodes' priority: at nice 0 beside 99
+        // node processes at nice -5 it got a fraction of a percent of a
+        // saturated machine, started the processes slowly and matched
+        // their writers late or not at all (README "Scale"). Set here,
+        // before the runtime and the DDS threads exist: on Linux the nice
+        // value is per thread, and new threads inherit it. A refusal
+        // (EPERM without privilege) leaves the normal priority.
+        // SAFETY: setpriority(2) on the calling thread; no memory touched.
+        unsafe {
+            libc_setpriority(0, 0, CONTROL_NICE);
+        }
+    }
     let rt = match ftc_rosnode::run::runtime() {
         Ok(rt) => rt,
         Err(code) => return code,
