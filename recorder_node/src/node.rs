@@ -289,13 +289,11 @@ fn subscribe_suite_topics(
             };
             match via_bus {
                 Some(st) => streams.push(st),
-                None => streams.push(raw_stream(
-                    dp,
-                    subscriber,
-                    &name,
-                    &dds_type_of_ros(&ros_type),
-                    qos,
-                )?),
+                None => {
+                    let dds_type = dds_type_of_ros(&ros_type);
+                    let reader = raw_reader(dp, subscriber, &name, &dds_type, qos)?;
+                    streams.push(raw_stream(reader, &name));
+                }
             }
             bag.add_topic(TopicInfo {
                 name: name.clone(),
@@ -344,8 +342,8 @@ fn subscribe_discovered(
             transient_local: tl,
             depth: 64,
         };
-        match raw_stream(dp, subscriber, &name, &data.type_name, qos) {
-            Ok(s) => streams.push(s),
+        match raw_reader(dp, subscriber, &name, &data.type_name, qos) {
+            Ok(r) => streams.push(raw_stream(r, &name)),
             Err(e) => {
                 log::warn!("{e}");
                 continue;
@@ -410,18 +408,11 @@ pub fn suite_topic(name: &str) -> Option<(String, QosProfileInfo)> {
 /// A raw DDS reader (what [`raw_reader`] creates).
 pub type RawReader = rustdds::no_key::SimpleDataReader<Raw, RawAdapter>;
 
-/// A raw reader of `name` (ROS name) with DDS type `dds_type`, as a stream
-/// of (topic, (bytes, publish time)). The reader lives as long as the process.
-pub fn raw_stream(
-    dp: &rustdds::DomainParticipant,
-    subscriber: &rustdds::Subscriber,
-    name: &str,
-    dds_type: &str,
-    qos: QosProfileInfo,
-) -> Result<RawStream<'static>, String> {
-    let reader: &'static RawReader =
-        Box::leak(Box::new(raw_reader(dp, subscriber, name, dds_type, qos)?));
-    Ok(raw_items(reader, name))
+/// `reader` (from [`raw_reader`]) as a stream of (topic, (bytes, publish
+/// time)) of topic `name`. The reader lives as long as the process.
+pub fn raw_stream(reader: RawReader, name: &str) -> RawStream<'static> {
+    let reader: &'static RawReader = Box::leak(Box::new(reader));
+    raw_items(reader, name)
 }
 
 /// A raw reader of `name` (ROS name) with DDS type `dds_type` (dropped, it

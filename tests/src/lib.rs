@@ -249,22 +249,45 @@ pub fn bag_fields(bag: &Path, topic: &str, fields: &str) -> Vec<Vec<i64>> {
 /// What `ftc launch --status-file` last wrote once the relay has closed
 /// `step` (the run's pids are in it); panics after 90 s.
 pub fn status_when_closed(status: &Path, step: u64) -> serde_json::Value {
+    status_until(
+        status,
+        &format!("the run did not reach step {step}"),
+        5,
+        |v| v["closed"].as_u64().is_some_and(|c| c >= step),
+    )
+}
+
+/// What a launcher's `--status-file` says once it satisfies `ok`, read
+/// every `poll_ms`; panics with `what` after 90 s.
+pub fn status_until(
+    status: &Path,
+    what: &str,
+    poll_ms: u64,
+    ok: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
     loop {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the run did not reach step {step}"
-        );
+        assert!(std::time::Instant::now() < deadline, "{what}");
         let v = std::fs::read_to_string(status)
             .ok()
             .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
-        if let Some(v) = v {
-            if v["closed"].as_u64().is_some_and(|c| c >= step) {
-                return v;
-            }
+        if let Some(v) = v.filter(&ok) {
+            return v;
         }
-        std::thread::sleep(std::time::Duration::from_millis(5));
+        std::thread::sleep(std::time::Duration::from_millis(poll_ms));
     }
+}
+
+/// The node names rclpy's graph API (`ros2 node list`) sees in domain `d`
+/// (tests/python/node_names.py, waiting up to 40 s for `expect`).
+pub fn rclpy_node_names(d: &Domain, expect: &[String]) -> std::process::Output {
+    std::process::Command::new(ros_python())
+        .arg(repo().join("tests/python/node_names.py"))
+        .args(["--expect", &expect.join(","), "--timeout", "40"])
+        .envs(ros_env())
+        .env("ROS_DOMAIN_ID", d.id.to_string())
+        .output()
+        .unwrap()
 }
 
 /// Stops process `pid` (SIGSTOP) for `d`, then continues it (SIGCONT).
@@ -289,6 +312,34 @@ pub fn launch_cmd(d: &Domain, scenario: &str, args: &[&str]) -> std::process::Co
         .args(args)
         .env("ROS_DOMAIN_ID", d.id.to_string());
     c
+}
+
+/// The full names of the nodes `ftc launch SCENARIO --dry-run ARGS` lists.
+pub fn dry_run_fqns(d: &Domain, scenario: &str, args: &[&str]) -> Vec<String> {
+    let mut all = vec!["--dry-run"];
+    all.extend_from_slice(args);
+    let o = launch_cmd(d, scenario, &all).output().unwrap();
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n["fqn"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// Waits, 90 s at most, until a launcher's `--status-file` satisfies `up`
+/// ("the graph did not come up" otherwise).
+pub fn wait_until_up(status: &Path, up: impl Fn(&serde_json::Value) -> bool) {
+    status_until(status, "the graph did not come up", 50, up);
+}
+
+/// Stops a launch with SIGINT (as Ctrl-C does) and waits for it.
+pub fn interrupt(run: &mut std::process::Child) {
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status();
+    let _ = run.wait();
 }
 
 /// Asserts that a command exited with 0, showing its standard error if not.

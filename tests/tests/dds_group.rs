@@ -47,17 +47,7 @@ fn lockstep_is_sim_byte_for_byte_in_every_grouping() {
 /// launcher's own.
 fn graph_fqns() -> Vec<String> {
     let d = domain();
-    let o = launch_cmd(&d, "paper", &["--mode", "realtime", "--dry-run"])
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let mut names: Vec<String> = v
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|n| n["fqn"].as_str().unwrap().to_string())
-        .collect();
+    let mut names = ftc_tests::dry_run_fqns(&d, "paper", &["--mode", "realtime"]);
     names.push("/ftc_launch".into());
     names.sort();
     names
@@ -97,17 +87,8 @@ fn ros2_sees_the_same_nodes_in_every_grouping() {
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        let o = std::process::Command::new(ftc_tests::ros_python())
-            .arg(ftc_tests::repo().join("tests/python/node_names.py"))
-            .args(["--expect", &expect.join(","), "--timeout", "40"])
-            .envs(ftc_tests::ros_env())
-            .env("ROS_DOMAIN_ID", d.id.to_string())
-            .output()
-            .unwrap();
-        let _ = std::process::Command::new("kill")
-            .args(["-INT", &run.id().to_string()])
-            .status();
-        let _ = run.wait();
+        let o = ftc_tests::rclpy_node_names(&d, &expect);
+        ftc_tests::interrupt(&mut run);
         assert!(
             o.status.success(),
             "{name}: rclpy did not see every node: {}{}",

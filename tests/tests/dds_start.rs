@@ -140,20 +140,9 @@ fn an_external_node_started_late_gets_the_same_step_0() {
     all.extend(["--external", fqn, "-q"]);
     let run = ftc_tests::spawn_launch(&d, "paper", &all, &out, &status);
     // Every other node is up before the agent starts.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
-    loop {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the graph did not come up"
-        );
-        let st = std::fs::read_to_string(&status)
-            .ok()
-            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
-        if st.is_some_and(|s| s["nodes"].as_u64().is_some_and(|n| s["ready"] == n - 1)) {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    ftc_tests::wait_until_up(&status, |s| {
+        s["nodes"].as_u64().is_some_and(|n| s["ready"] == n - 1)
+    });
     std::thread::sleep(std::time::Duration::from_secs(2));
     let log = t.join("agent.log");
     let agent = std::process::Command::new(ftc_tests::binary("agent_node"))

@@ -47,14 +47,21 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// A live test's set-up: the clients' directory, a domain and a free
+/// address for the server.
+fn live_setup() -> (PathBuf, ftc_tests::Domain, String) {
+    let nd = node_dir();
+    let d = domain();
+    let addr = format!("127.0.0.1:{}", free_port());
+    (nd, d, addr)
+}
+
 const STEPS: u64 = 3000;
 
 #[test]
 fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_changes_it() {
-    let nd = node_dir();
     let t = temp_dir("live");
-    let d = domain();
-    let addr = format!("127.0.0.1:{}", free_port());
+    let (nd, d, addr) = live_setup();
     let steps = STEPS.to_string();
     let extra = ["--steps", steps.as_str()];
     // Step 0 waits for the full and the stalled client (both read every channel).
@@ -201,9 +208,7 @@ fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_ch
 
 #[test]
 fn the_live_view_runs_on_its_own_beside_a_graph() {
-    let nd = node_dir();
-    let d = domain();
-    let addr = format!("127.0.0.1:{}", free_port());
+    let (nd, d, addr) = live_setup();
     let scenario = repo().join("params/paper_tuned.yaml");
     // `live_node` started by hand, READY once one client reads every channel.
     let mut live = Command::new(binary("live_node"))
@@ -268,10 +273,8 @@ fn fox_counter(run: &Path, key: &str) -> u64 {
 
 #[test]
 fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_channel() {
-    let nd = node_dir();
     let t = temp_dir("live-lazy");
-    let d = domain();
-    let addr = format!("127.0.0.1:{}", free_port());
+    let (nd, d, addr) = live_setup();
     let args = [
         "--mode",
         "lockstep",
@@ -280,13 +283,16 @@ fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_
         "--live",
         addr.as_str(),
     ];
+    let launch = |steps: &str, out: &str| {
+        let o = launch_cmd(&d, "paper_tuned", &args)
+            .args(["--steps", steps, "--out"])
+            .arg(t.join(out))
+            .output()
+            .unwrap();
+        assert_launched(&o);
+    };
     // No client: every channel advertised, no reader of any topic.
-    let o = launch_cmd(&d, "paper_tuned", &args)
-        .args(["--steps", "300", "--out"])
-        .arg(t.join("alone"))
-        .output()
-        .unwrap();
-    assert_launched(&o);
+    launch("300", "alone");
     assert_eq!(fox_counter(&t.join("alone"), "topic_readers_opened"), 0);
     assert_eq!(fox_counter(&t.join("alone"), "messages_in"), 0);
 
@@ -298,12 +304,7 @@ fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let o = launch_cmd(&d, "paper_tuned", &args)
-        .args(["--steps", "3000", "--out"])
-        .arg(t.join("client"))
-        .output()
-        .unwrap();
-    assert_launched(&o);
+    launch("3000", "client");
     let c = client.wait_with_output().unwrap();
     assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
     let v: serde_json::Value = serde_json::from_slice(&c.stdout).expect("the client's JSON");
@@ -334,17 +335,7 @@ fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() 
     let t = temp_dir("live-hosted");
     let d = domain();
     let addr = format!("127.0.0.1:{}", free_port());
-    let o = launch_cmd(&d, "paper", &["--mode", "realtime", "--dry-run", "--live"])
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let mut expect: Vec<String> = v
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|n| n["fqn"].as_str().unwrap().to_string())
-        .collect();
+    let mut expect = ftc_tests::dry_run_fqns(&d, "paper", &["--mode", "realtime", "--live"]);
     assert!(expect.iter().any(|n| n == "/foxglove"));
     expect.extend(["/recorder".to_string(), "/ftc_launch".to_string()]);
     expect.sort();
@@ -366,31 +357,11 @@ fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() 
     .stderr(Stdio::null())
     .spawn()
     .unwrap();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
-    loop {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the graph did not come up"
-        );
-        let st = std::fs::read_to_string(&status)
-            .ok()
-            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
-        if st.is_some_and(|s| s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)) {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    let o = Command::new(ftc_tests::ros_python())
-        .arg(repo().join("tests/python/node_names.py"))
-        .args(["--expect", &expect.join(","), "--timeout", "40"])
-        .envs(ftc_tests::ros_env())
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap();
-    let _ = Command::new("kill")
-        .args(["-INT", &run.id().to_string()])
-        .status();
-    let _ = run.wait();
+    ftc_tests::wait_until_up(&status, |s| {
+        s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)
+    });
+    let o = ftc_tests::rclpy_node_names(&d, &expect);
+    ftc_tests::interrupt(&mut run);
     assert!(
         o.status.success(),
         "rclpy did not see every node: {}{}",
