@@ -1,23 +1,14 @@
 //! `ftc scenario`: the generated file passes `ftc check` and runs with
 //! `ftc sim`; bad arguments exit 2 with a message, not a panic.
 
+mod common;
+
+use common::{ftc, repo};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn ftc() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ftc"))
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ftc-scengen-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = common::tmp("scengen", name);
     std::fs::create_dir_all(&d).unwrap();
     d
 }

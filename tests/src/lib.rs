@@ -75,14 +75,46 @@ pub fn domain() -> Domain {
     panic!("no free ROS domain id in 1..=101");
 }
 
-/// A fresh temporary directory for one test.
+/// A fresh temporary directory for one test, `ftc-test-PID-N-NAME`. A test
+/// run keeps its directories (a failed test's files stay to look at) and
+/// the next run's first call removes them: see [`remove_stale_dirs`].
 pub fn temp_dir(name: &str) -> PathBuf {
     static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    static SWEEP: std::sync::Once = std::sync::Once::new();
+    SWEEP.call_once(|| remove_stale_dirs("ftc-test-"));
     let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-    let d = std::env::temp_dir().join(format!("ftc-test-{name}-{}-{n}", std::process::id()));
+    let d = std::env::temp_dir().join(format!("ftc-test-{}-{n}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("temp dir");
     d
+}
+
+/// Removes the directories `PREFIX<pid>-...` in the temporary directory
+/// whose process has exited: the directories of earlier test runs. Those of
+/// a test binary still running (here or in another checkout) stay.
+pub fn remove_stale_dirs(prefix: &str) {
+    // Whether a process runs is read from /proc: elsewhere, keep all.
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix(prefix))
+            .and_then(|rest| rest.split('-').next())
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let alive = pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists();
+        if !alive && e.file_type().is_ok_and(|t| t.is_dir()) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
 }
 
 /// The release-or-debug directory the binaries of this build are in.
@@ -462,3 +494,27 @@ pub fn lockstep_equals_sim(scenario: &str, t: &Path, extra: &[&str]) {
 }
 
 pub mod rate;
+
+#[cfg(test)]
+mod stale_dirs {
+    #[test]
+    fn a_dead_process_directories_go_and_a_running_one_stays() {
+        let mut child = std::process::Command::new("true").spawn().expect("true");
+        let dead = child.id();
+        child.wait().expect("wait");
+        let tmp = std::env::temp_dir();
+        let gone = tmp.join(format!("ftc-stalecheck-{dead}-0-a"));
+        let kept = tmp.join(format!("ftc-stalecheck-{}-0-b", std::process::id()));
+        let other = tmp.join(format!("ftc-stalechecks-{dead}-0-c"));
+        for d in [&gone, &kept, &other] {
+            std::fs::create_dir_all(d).unwrap();
+        }
+        super::remove_stale_dirs("ftc-stalecheck-");
+        assert!(!gone.exists(), "{} should be removed", gone.display());
+        assert!(kept.exists(), "this process's directory was removed");
+        assert!(other.exists(), "another prefix's directory was removed");
+        for d in [&kept, &other] {
+            std::fs::remove_dir_all(d).unwrap();
+        }
+    }
+}

@@ -18,7 +18,10 @@ pub fn repo() -> PathBuf {
 }
 
 /// `ftc-SUITE-PID-NAME` in the temporary directory, removed if it exists.
+/// Earlier runs' directories of the suite go on the first call.
 pub fn tmp(suite: &str, name: &str) -> PathBuf {
+    static SWEEP: std::sync::Once = std::sync::Once::new();
+    SWEEP.call_once(|| ftc_tests::remove_stale_dirs(&format!("ftc-{suite}-")));
     let d = std::env::temp_dir().join(format!("ftc-{suite}-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
