@@ -6,7 +6,10 @@
 //! - `/ftc/live/fault_error`: per agent ||f_a_hat - f_a|| and ||f_s_hat - f_s||,
 //! - `/ftc/live/trigger`: per agent whether it fired at k (0/1) and its sigma,
 //! - `/ftc/live/delays`: per sensor link j -> i the delay (steps) of each
-//!   packet delivered at k.
+//!   packet delivered at k (`link_j_i`, from `packets_in`), and per
+//!   actuator link the delay of the newest control sequence delivered to
+//!   follower i at k (`actuator_i`: k minus its generation step, from
+//!   `control_in`): one message per delivery that has any.
 //!
 //! No I/O: the node decodes the messages and hands their fields in.
 
@@ -56,6 +59,13 @@ pub enum Input<'a> {
         receiver: usize,
         step: u64,
         packets: Vec<(usize, u64)>,
+    },
+    /// Control sequences (their generation steps) handed to follower
+    /// `receiver` at `step`.
+    Control {
+        receiver: usize,
+        step: u64,
+        generated: Vec<u64>,
     },
 }
 
@@ -127,6 +137,7 @@ impl Derived {
             for j in 0..agents {
                 links.push((format!("link_{j}_{i}"), json!({"type": "integer"})));
             }
+            links.push((format!("actuator_{i}"), json!({"type": "integer"})));
         }
         vec![
             DerivedChannel {
@@ -157,7 +168,8 @@ impl Derived {
                 topic: DELAYS,
                 schema_name: "ftc_live/Delays",
                 schema: schema(
-                    "delay (steps) of each packet delivered, per link j -> i",
+                    "delay (steps) of each packet delivered, per sensor link j -> i, \
+                     and of the newest control sequence, per actuator link i",
                     &links,
                 ),
             },
@@ -175,6 +187,15 @@ impl Derived {
                 step,
                 packets,
             } => return delays(*receiver, *step, packets).into_iter().collect(),
+            Input::Control {
+                receiver,
+                step,
+                generated,
+            } => {
+                return actuator_delay(*receiver, *step, generated)
+                    .into_iter()
+                    .collect()
+            }
         };
         if agent >= self.agents
             || self
@@ -200,7 +221,7 @@ impl Derived {
             Input::Trigger { fired, sigma, .. } => {
                 b.trigger.insert(agent, (fired, sigma));
             }
-            Input::Delivery { .. } => {}
+            Input::Delivery { .. } | Input::Control { .. } => {}
         }
         let out = complete(step, self.agents, b);
         if b.sent.iter().all(|s| *s) {
@@ -280,6 +301,20 @@ fn delays(receiver: usize, step: u64, packets: &[(usize, u64)]) -> Option<(&'sta
         );
     }
     Some((DELAYS, Value::Object(m)))
+}
+
+/// The delay of the newest control sequence of one delivery to follower
+/// `receiver` (None if it has none).
+fn actuator_delay(receiver: usize, step: u64, generated: &[u64]) -> Option<(&'static str, Value)> {
+    let newest = generated.iter().max()?;
+    Some((
+        DELAYS,
+        json!({
+            "step": step,
+            "receiver": agent_name(receiver),
+            format!("actuator_{receiver}"): step.saturating_sub(*newest),
+        }),
+    ))
 }
 
 #[cfg(test)]
@@ -392,6 +427,36 @@ mod tests {
                 packets: vec![]
             })
             .is_empty());
+    }
+
+    #[test]
+    fn actuator_delays_are_the_newest_sequence_age() {
+        let mut d = Derived::new(3);
+        let out = d.input(Input::Control {
+            receiver: 2,
+            step: 12,
+            generated: vec![8, 10, 9],
+        });
+        assert_eq!(
+            out,
+            vec![(
+                DELAYS,
+                json!({"step": 12, "receiver": "follower_2", "actuator_2": 2})
+            )]
+        );
+        let none = d.input(Input::Control {
+            receiver: 2,
+            step: 13,
+            generated: vec![],
+        });
+        assert!(none.is_empty(), "an empty delivery has no delay: {none:?}");
+        let s: Value = serde_json::from_str(&Derived::channels(3)[3].schema).unwrap();
+        assert!(s["properties"]["actuator_1"].is_object());
+        assert!(s["properties"]["actuator_2"].is_object());
+        assert!(
+            s["properties"]["actuator_0"].is_null(),
+            "the leader has no actuator link"
+        );
     }
 
     #[test]

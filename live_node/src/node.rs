@@ -302,6 +302,7 @@ async fn run_live(
                 ftc_rosnode::topics::ESTIMATE,
                 ftc_rosnode::topics::TRIGGER,
                 ftc_rosnode::topics::PACKETS_IN,
+                ftc_rosnode::topics::CONTROL_IN,
             ]
             .contains(&last);
         list.push(TopicReader {
@@ -604,7 +605,7 @@ fn cdr<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Option<T> {
 }
 
 /// The derived messages a suite message completes (`/leader/state`,
-/// `/follower_i/estimate`, `.../trigger`, `.../packets_in`).
+/// `/follower_i/estimate`, `.../trigger`, `.../packets_in`, `.../control_in`).
 fn derive(d: &mut Derived, topic: &str, bytes: &[u8]) -> Vec<(&'static str, Value)> {
     use ftc_msgs::ftc_msgs as m;
     use ftc_rosnode::topics;
@@ -649,6 +650,13 @@ fn derive(d: &mut Derived, topic: &str, bytes: &[u8]) -> Vec<(&'static str, Valu
                     .iter()
                     .map(|q| (q.agent as usize, q.stamp_step))
                     .collect(),
+            })
+        }),
+        topics::CONTROL_IN => cdr::<m::ControlDelivery>(bytes).map(|c| {
+            d.input(Input::Control {
+                receiver: agent,
+                step: c.step,
+                generated: c.sequences.iter().map(|q| q.generation_step).collect(),
             })
         }),
         _ => None,

@@ -133,6 +133,13 @@ fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_ch
         assert_eq!(c["messages"][format!("/ftc/live/{t}")], STEPS, "{t}");
     }
     assert!(c["messages"]["/ftc/live/delays"].as_u64().unwrap() > 0);
+    // Both kinds of link: a sensor packet's delay and a control sequence's age.
+    let delays = c["derived"]["/ftc/live/delays"].as_array().unwrap();
+    for key in ["link_0_1", "actuator_1"] {
+        let seen: Vec<u64> = delays.iter().filter_map(|d| d[key].as_u64()).collect();
+        assert!(!seen.is_empty(), "no {key} in /ftc/live/delays");
+        assert!(seen.iter().all(|&d| d <= 8), "{key}: {seen:?}");
+    }
     // The derived channels: one message per step, in order.
     for (i, te) in c["derived"]["/ftc/live/tracking_error"]
         .as_array()
