@@ -159,6 +159,30 @@ impl NodeSetup {
     }
 }
 
+/// A parameter file, parsed once per process for each text it has had: the
+/// nodes of one process (`--container`, `ftc host`) share their scenario
+/// file, and parsing it (hundreds of nodes, a scenario of tens of KB) was
+/// the largest part of their set-up. The file is read every time, so a file
+/// changed between two nodes is parsed again; errors are not kept.
+fn parse_once(path: &std::path::Path) -> Result<ParamFile, String> {
+    type Parsed = std::collections::HashMap<(PathBuf, String), ParamFile>;
+    static PARSED: std::sync::Mutex<Option<Parsed>> = std::sync::Mutex::new(None);
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        ftc_params::ParamError::new(&shown, format!("cannot be read: {e}")).to_string()
+    })?;
+    let key = (path.to_path_buf(), text);
+    let mut parsed = PARSED.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(f) = parsed.as_ref().and_then(|m| m.get(&key)) {
+        return Ok(f.clone());
+    }
+    let f = ParamFile::parse(&key.1, &shown).map_err(|e| e.to_string())?;
+    parsed
+        .get_or_insert_with(Default::default)
+        .insert(key, f.clone());
+    Ok(f)
+}
+
 /// The parameter files (their sections in order) and the `-p` overrides.
 fn load_params(args: &RosArgs) -> Result<(ParamFile, ParamMap), String> {
     if args.params_files.is_empty() {
@@ -166,7 +190,7 @@ fn load_params(args: &RosArgs) -> Result<(ParamFile, ParamMap), String> {
     }
     let mut file = ParamFile::default();
     for p in &args.params_files {
-        let f = ParamFile::load(p).map_err(|e| e.to_string())?;
+        let f = parse_once(p)?;
         file.sections.extend(f.sections);
     }
     let mut overrides = ParamMap::new();
@@ -370,6 +394,26 @@ impl NodeSetup {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_parameter_file_is_parsed_once_per_text_and_read_every_time() {
+        let dir = std::env::temp_dir().join(format!("ftc-parse-once-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("s.yaml");
+        std::fs::write(&f, "/**:\n  ros__parameters:\n    steps: 10\n").unwrap();
+        let a = parse_once(&f).unwrap();
+        assert_eq!(parse_once(&f).unwrap(), a);
+        assert_eq!(a, ParamFile::load(&f).unwrap());
+        std::fs::write(&f, "/**:\n  ros__parameters:\n    steps: 20\n").unwrap();
+        let b = parse_once(&f).unwrap();
+        assert_ne!(a, b, "a changed file was not parsed again");
+        assert_eq!(b, ParamFile::load(&f).unwrap());
+        std::fs::write(&f, "/**: [unclosed").unwrap();
+        assert!(parse_once(&f).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+        let e = parse_once(&f).unwrap_err();
+        assert!(e.contains("cannot be read"), "{e}");
+    }
     use super::*;
 
     fn paper() -> String {
