@@ -95,9 +95,14 @@ fn dist(a: &[f64], b: &[f64]) -> f64 {
         .sqrt()
 }
 
-/// A JSON number, or null for what JSON cannot carry (NaN, infinities).
-fn num(v: f64) -> Value {
-    serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
+/// Inserts `k: v` unless `v` is what JSON cannot carry (NaN, infinities):
+/// such a value is left out, so that every field is a plain JSON number as
+/// the schema says (Foxglove and Lichtblick read a JSON schema's `type`
+/// only as one string: `["number", "null"]` makes them refuse the channel).
+fn put(m: &mut Map<String, Value>, k: String, v: f64) {
+    if let Some(n) = serde_json::Number::from_f64(v) {
+        m.insert(k, Value::Number(n));
+    }
 }
 
 fn schema(title: &str, fields: &[(String, Value)]) -> String {
@@ -119,7 +124,7 @@ impl Derived {
 
     /// The derived channels of a graph of `agents` agents.
     pub fn channels(agents: usize) -> Vec<DerivedChannel> {
-        let number = json!({"type": ["number", "null"]});
+        let number = json!({"type": "number"});
         let per = |from: usize, v: &Value| -> Value {
             let p: Map<String, Value> =
                 (from..agents).map(|i| (agent_name(i), v.clone())).collect();
@@ -247,7 +252,7 @@ fn complete(step: u64, agents: usize, b: &mut StepBuf) -> Vec<(&'static str, Val
         m.insert("step".into(), json!(step));
         let x0 = &b.state[&0].0;
         for i in 1..agents {
-            m.insert(agent_name(i), num(dist(&b.state[&i].0, x0)));
+            put(&mut m, agent_name(i), dist(&b.state[&i].0, x0));
         }
         out.push((TRACKING, Value::Object(m)));
         b.sent[0] = true;
@@ -258,10 +263,10 @@ fn complete(step: u64, agents: usize, b: &mut StepBuf) -> Vec<(&'static str, Val
         for i in 0..agents {
             let (_, f_a, f_s) = &b.state[&i];
             let (fa_hat, fs_hat) = &b.estimate[&i];
-            m.insert(
-                agent_name(i),
-                json!({"f_a": num(dist(fa_hat, f_a)), "f_s": num(dist(fs_hat, f_s))}),
-            );
+            let mut pair = Map::new();
+            put(&mut pair, "f_a".into(), dist(fa_hat, f_a));
+            put(&mut pair, "f_s".into(), dist(fs_hat, f_s));
+            m.insert(agent_name(i), Value::Object(pair));
         }
         out.push((FAULTS, Value::Object(m)));
         b.sent[1] = true;
@@ -272,11 +277,10 @@ fn complete(step: u64, agents: usize, b: &mut StepBuf) -> Vec<(&'static str, Val
             .iter()
             .map(|(i, (f, _))| (agent_name(*i), json!(u8::from(*f))))
             .collect();
-        let sigma: Map<String, Value> = b
-            .trigger
-            .iter()
-            .map(|(i, (_, s))| (agent_name(*i), num(*s)))
-            .collect();
+        let mut sigma = Map::new();
+        for (i, (_, s)) in &b.trigger {
+            put(&mut sigma, agent_name(*i), *s);
+        }
         out.push((
             TRIGGER,
             json!({"step": step, "fired": fired, "sigma": sigma}),
@@ -378,7 +382,7 @@ mod tests {
             out,
             vec![(
                 FAULTS,
-                json!({"step": 0, "leader": {"f_a": 0.0, "f_s": 0.0}, "follower_1": {"f_a": 3.0, "f_s": null}})
+                json!({"step": 0, "leader": {"f_a": 0.0, "f_s": 0.0}, "follower_1": {"f_a": 3.0}})
             )]
         );
         assert_eq!(d.pending(), 0, "a step with everything published is freed");
@@ -471,5 +475,25 @@ mod tests {
         let s: Value = serde_json::from_str(&Derived::channels(3)[3].schema).unwrap();
         assert!(s["properties"]["link_0_2"].is_object());
         assert!(s["properties"]["link_2_1"].is_object());
+    }
+
+    /// Every `type` in the derived channels' schemas is one string: Foxglove's
+    /// and Lichtblick's JSON-schema reader (parseJsonSchema) refuses a channel
+    /// with `"type": ["number", "null"]` ("Failed to parse channel schema").
+    #[test]
+    fn schema_types_are_single_strings() {
+        fn walk(v: &Value, at: &str) {
+            if let Some(o) = v.as_object() {
+                if let Some(t) = o.get("type") {
+                    assert!(t.is_string(), "{at}: type {t}");
+                }
+                for (k, v) in o {
+                    walk(v, &format!("{at}.{k}"));
+                }
+            }
+        }
+        for c in Derived::channels(5) {
+            walk(&serde_json::from_str(&c.schema).unwrap(), c.topic);
+        }
     }
 }
