@@ -33,7 +33,9 @@
 # `resolutions` (@lichtblick/tsconfig 1.0.0, @lichtblick/rosbag2(-web) 1.0.0,
 # flatbuffers_reflection 0.0.7, @lichtblick/eslint-plugin 1.0.4): none of
 # them is used by the WebSocket connection or the Plot and Raw Messages
-# panels. LB_PINS=0 installs Lichtblick's lock file as it is.
+# panels; and, for that older tsconfig, "ignoreDeprecations": "6.0" (with it
+# webpack compiles with no error). LB_PINS=0 installs Lichtblick's lock file
+# as it is.
 set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -89,11 +91,21 @@ if [ ! -f web/.webpack/index.html ]; then
     tail -30 "$WORK/yarn-install.log" >&2
     exit 1
   }
+  if [ "${LB_PINS:-1}" = 1 ]; then
+    # @lichtblick/tsconfig 1.0.0 has "moduleResolution": "node", which
+    # TypeScript 6 reports on every file (TS5107) unless told, as it says:
+    sed -i 's/"moduleResolution": "node",/"moduleResolution": "node", "ignoreDeprecations": "6.0",/' \
+      node_modules/@lichtblick/tsconfig/base.json
+  fi
   say "yarn web:build:dev (webpack)"
-  nice -n 19 yarn web:build:dev > "$WORK/webpack.log" 2>&1 || {
-    tail -40 "$WORK/webpack.log" >&2
-    exit 1
-  }
+  if ! nice -n 19 yarn web:build:dev > "$WORK/webpack.log" 2>&1; then
+    # A development build emits its bundle despite type errors (the type
+    # check runs beside the transpiler): go on if it did, and say so.
+    grep -v 'webpack.Progress' "$WORK/webpack.log" | grep -E 'compiled with|TS[0-9]+:' | sort | uniq -c |
+      sort -rn | head -10 >&2
+    [ -f web/.webpack/index.html ] || exit 1
+    say "webpack reported errors (in $WORK/webpack.log); the bundle was emitted"
+  fi
   say "installed and built in $(($(date +%s) - t0)) s"
 fi
 
