@@ -1,8 +1,10 @@
 //! What `ftc launch` receives over DDS, assembled into the same
 //! `trajectory.csv` and `summary.json` the reference simulation writes:
 //! the messages as rows for [`ftc_sim::collect::Rows`] (which owns the
-//! rules: order, copies, refusals, the divergence watch, the end), the
-//! relay's last statistics, each node's last diagnostics.
+//! rules: order, copies, refusals, the divergence watch, the end, the
+//! window of steps that bounds its memory), the relay's last statistics,
+//! each node's last diagnostics. Complete steps are streamed to the csv
+//! sink as the divergence watch passes them.
 
 use std::collections::BTreeMap;
 
@@ -10,7 +12,7 @@ use ftc_msgs::diagnostic_msgs::DiagnosticStatus;
 use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, Estimate, LinkStatsArray, TriggerStatus};
 use ftc_params::Scenario;
 use ftc_rosnode::diag::value_of;
-use ftc_sim::collect::{Rows, RunReport};
+use ftc_sim::collect::{Csv, Rows, RunReport, LAUNCH_AHEAD};
 use ftc_sim::divergence::{Event, Watch};
 use ftc_sim::summary::LinkSummary;
 use ftc_sim::{ArrivalCounts, Summary};
@@ -23,9 +25,11 @@ pub struct Collector {
 }
 
 impl Collector {
-    pub fn new(sc: &Scenario) -> Collector {
+    /// Rows taken up to [`LAUNCH_AHEAD`] steps past the first step not
+    /// written; trajectory.csv's text to `csv` as steps are written.
+    pub fn new(sc: &Scenario, csv: Csv) -> Collector {
         Collector {
-            rows: Rows::new(sc),
+            rows: Rows::streaming(sc, LAUNCH_AHEAD, csv),
             links: None,
             diagnostics: BTreeMap::new(),
         }
@@ -61,6 +65,16 @@ impl Collector {
     /// message for a filled cell that differs from the first.
     pub fn rejected(&self) -> u64 {
         self.rows.rejected()
+    }
+
+    /// Rows refused because their step was outside the window.
+    pub fn outside(&self) -> u64 {
+        self.rows.outside()
+    }
+
+    /// The most steps the window has held.
+    pub fn window_steps(&self) -> usize {
+        self.rows.window_steps().1
     }
 
     /// The step that diverged (the outputs end with it).
@@ -116,8 +130,8 @@ impl Collector {
         self.rows.first_missing()
     }
 
-    /// The trajectory.csv text and the summary, from complete rows.
-    pub fn finish(&self, sc: &Scenario) -> (String, Summary) {
+    /// Writes what is left of trajectory.csv and flushes it; the summary.
+    pub fn finish(&mut self, sc: &Scenario) -> Result<Summary, String> {
         let links: Vec<LinkSummary> = self
             .links
             .as_ref()
@@ -154,6 +168,10 @@ impl Collector {
             sensor_arrivals: arrivals("/controller"),
             actuator_arrivals: arrivals("/agent"),
         };
-        self.rows.finish(sc, report)
+        let (_, summary) = self.rows.finish(sc, report);
+        match self.rows.csv_error() {
+            Some(e) => Err(format!("cannot write trajectory.csv: {e}")),
+            None => Ok(summary),
+        }
     }
 }

@@ -39,6 +39,7 @@ use tokio::sync::watch;
 
 use crate::collect::Collector;
 use crate::ScenarioArgs;
+use ftc_sim::collect::Csv;
 
 #[derive(Args)]
 pub struct LaunchArgs {
@@ -530,9 +531,38 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     if !a.quiet {
         eprintln!("{}", sc.coupling_note());
     }
-    let (launcher, mut nodes) = start(&a, &sc, &plan).await?;
-    let mut run = Run::new(&a, &plan, &sc, t_start);
-    run.run(launcher, &mut nodes).await?;
+    // trajectory.csv is streamed as steps complete: into a partial file,
+    // renamed when the run has succeeded, removed otherwise.
+    let partial = a.out.as_ref().map(|d| d.join(TRAJECTORY_PARTIAL));
+    let csv = match &partial {
+        Some(p) => {
+            if let Some(dir) = p.parent() {
+                std::fs::create_dir_all(dir)
+                    .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+            }
+            let f = std::fs::File::create(p)
+                .map_err(|e| format!("cannot create {}: {e}", p.display()))?;
+            Csv::Stream(Box::new(std::io::BufWriter::new(f)))
+        }
+        None => Csv::Discard,
+    };
+    let remove_partial = || {
+        if let Some(p) = &partial {
+            let _ = std::fs::remove_file(p);
+        }
+    };
+    let (launcher, mut nodes) = match start(&a, &sc, &plan).await {
+        Ok(x) => x,
+        Err(e) => {
+            remove_partial();
+            return Err(e);
+        }
+    };
+    let mut run = Run::new(&a, &plan, &sc, t_start, csv);
+    if let Err(e) = run.run(launcher, &mut nodes).await {
+        remove_partial();
+        return Err(e);
+    }
     // The run ends with its last step (shutting the nodes down is not part of it).
     let run_time = run.started.map(|t| t.elapsed()).unwrap_or_default();
     if let Some(b) = &run.bar {
@@ -540,14 +570,23 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     }
     nodes.shutdown().await;
     if run.interrupted {
+        remove_partial();
         eprintln!("interrupted: nodes stopped");
         return Ok(ExitCode::from(130));
     }
-    if let Some(f) = run.failure {
+    if let Some(f) = run.failure.take() {
+        remove_partial();
         return Err(f);
     }
-    outputs(&a, &sc, &plan, &run, run_time, &nodes)
+    let out = outputs(&a, &sc, &plan, &mut run, run_time, &nodes);
+    if out.is_err() {
+        remove_partial();
+    }
+    out
 }
+
+/// trajectory.csv while the run streams it (in --out).
+const TRAJECTORY_PARTIAL: &str = "trajectory.csv.partial";
 
 // ---------------------------------------------------------------------------
 // Plan
@@ -1426,7 +1465,13 @@ fn per_agent<M: RosMsg>(
 }
 
 impl<'a> Run<'a> {
-    fn new(a: &'a LaunchArgs, plan: &'a Plan, sc: &Scenario, t_start: Instant) -> Run<'a> {
+    fn new(
+        a: &'a LaunchArgs,
+        plan: &'a Plan,
+        sc: &Scenario,
+        t_start: Instant,
+        csv: Csv,
+    ) -> Run<'a> {
         Run {
             a,
             plan,
@@ -1434,7 +1479,7 @@ impl<'a> Run<'a> {
             t_start,
             ready: BTreeSet::new(),
             closed: None,
-            collector: Collector::new(sc),
+            collector: Collector::new(sc, csv),
             k: None,
             finished_steps: false,
             failure: None,
@@ -1794,12 +1839,12 @@ fn outputs(
     a: &LaunchArgs,
     sc: &Scenario,
     plan: &Plan,
-    run: &Run,
+    run: &mut Run,
     run_time: Duration,
     nodes: &Nodes,
 ) -> Result<ExitCode, String> {
+    let summary = run.collector.finish(sc)?;
     let (collector, start_ns) = (&run.collector, run.start_ns);
-    let (csv, summary) = collector.finish(sc);
     let restarts: BTreeMap<&String, u32> = nodes
         .procs
         .iter()
@@ -1825,7 +1870,8 @@ fn outputs(
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-        std::fs::write(dir.join("trajectory.csv"), &csv).map_err(|e| e.to_string())?;
+        std::fs::rename(dir.join(TRAJECTORY_PARTIAL), dir.join("trajectory.csv"))
+            .map_err(|e| format!("trajectory.csv: {e}"))?;
         ftc_sim::output::write_summary(dir, &summary).map_err(|e| e.to_string())?;
         std::fs::write(
             dir.join("launch.json"),
@@ -1958,6 +2004,8 @@ fn launch_json(
         "deadline_misses": total("deadline_misses"),
         "rejected_messages": total("rejected"),
         "collector_rejected": collector.rejected(),
+        "collector_outside_window": collector.outside(),
+        "collector_window_steps": collector.window_steps(),
         "restarts": restarts,
         "node_counters": counters,
     })

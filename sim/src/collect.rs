@@ -5,6 +5,18 @@
 //! the divergence watch; the end gives the same `trajectory.csv` and
 //! `summary.json` as [`crate::run`]. The launcher turns the messages into
 //! these rows (`launcher/src/collect.rs`).
+//!
+//! Memory is bounded in the number of steps: the cells live in a window of
+//! steps. A step the divergence watch has seen is streamed out at once
+//! (its trajectory.csv lines to the [`Csv`] sink, its rows into the
+//! metrics and trigger counts) and kept [`KEEP_WRITTEN`] steps more (a copy
+//! of one of its rows is still known for a copy), then dropped; what a
+//! respawned node resumes from is carried past the drop. A row for a step
+//! already dropped, or `ahead` steps or more past the first step not
+//! written, has no cell: it is refused and counted ([`Rows::outside`]).
+
+use std::collections::VecDeque;
+use std::io::{self, Write};
 
 use agent_node::machine::{OutputRow, StateRow};
 use observer_node::machine::{EstimateRow, TriggerRow};
@@ -13,6 +25,17 @@ use crate::divergence::{Event, Watch};
 use crate::summary::{LinkSummary, Metrics, RunCounts};
 use crate::{ArrivalCounts, Row, Summary};
 use ftc_params::{Dims, Scenario};
+
+/// How many written steps the window keeps: the per-step writers' keep-last
+/// depth (the most a reader matching late can be sent again).
+pub const KEEP_WRITTEN: u64 = ftc_params::validate::STEP_HISTORY_DEPTH as u64;
+
+/// How far past the first step not written `ftc launch`'s window takes
+/// rows: the writers' history plus the relay's lockstep flow control (the
+/// collector at most [`netsim_node::relay::COLLECTOR_WINDOW`] complete steps
+/// behind the step handed over).
+pub const LAUNCH_AHEAD: u64 =
+    ftc_params::validate::STEP_HISTORY_DEPTH as u64 + netsim_node::relay::COLLECTOR_WINDOW;
 
 /// Every number finite (the nodes refuse NaN and inf, so a row with one is
 /// not theirs).
@@ -60,6 +83,14 @@ impl Cell {
             && self.estimate.is_some()
             && self.trigger.is_some()
     }
+
+    fn fired(&self) -> bool {
+        self.trigger.as_ref().is_some_and(|t| t.fired)
+    }
+
+    fn stall(&self) -> bool {
+        self.trigger.as_ref().is_some_and(|t| t.stall)
+    }
 }
 
 /// What the relay and the receivers said at the end of a run (from its
@@ -73,47 +104,157 @@ pub struct RunReport {
     pub actuator_arrivals: ArrivalCounts,
 }
 
-/// Rows by step and agent.
+/// Where the trajectory.csv text goes as steps are written.
+pub enum Csv {
+    /// Kept in memory (returned by [`Rows::finish`]): grows with the run.
+    Memory(String),
+    /// Streamed (e.g. a file); [`Rows::finish`] flushes it.
+    Stream(Box<dyn Write>),
+    /// Not kept (metrics and the summary only).
+    Discard,
+}
+
+/// One step of the window: every agent's cell, how many are complete.
+#[derive(Debug, Clone)]
+struct Step {
+    cells: Vec<Cell>,
+    complete: usize,
+}
+
+/// Per agent, what the dropped steps leave for a resume: the cell of the
+/// last dropped step, of the last dropped step that fired, and whether a
+/// dropped step after that one stalled.
+#[derive(Debug, Clone, Default)]
+struct Carry {
+    last: Option<(u64, Cell)>,
+    fired: Option<(u64, Cell)>,
+    stall_since_fire: bool,
+}
+
+/// Rows by step and agent, in a window of steps.
 pub struct Rows {
     agents: usize,
     steps: u64,
     dims: Dims,
-    cells: Vec<Cell>,
+    /// Rows are taken for steps below `written + ahead`; written steps
+    /// are dropped `keep` steps later.
+    ahead: u64,
+    keep: u64,
+    /// The window: steps lo..lo + win.len().
+    lo: u64,
+    win: VecDeque<Step>,
+    /// The most steps the window has held.
+    most: usize,
+    /// Complete cells, dropped ones included.
     complete: usize,
-    /// Complete rows per step, and how many leading steps are complete.
-    per_step: Vec<u32>,
+    /// How many leading steps are complete.
     prefix: u64,
     /// Rows refused: wrong lengths, not finite, steps outside the run, a
-    /// second row for a filled cell that differs from the first.
+    /// second row for a filled cell that differs from the first, steps
+    /// outside the window.
     rejected: u64,
+    /// Of those, rows for a step outside the window.
+    outside: u64,
+    any_row: bool,
     /// Steps already seen by the divergence watch, and the step that
     /// diverged (the outputs end with it).
     watched: u64,
     diverged: Option<u64>,
+    /// Steps 0..written are in the csv, the metrics and the counts.
+    written: u64,
+    csv: Csv,
+    csv_error: Option<io::Error>,
+    line: String,
+    metrics: Metrics,
+    /// Per agent: transmissions, stalls.
+    triggers: Vec<(u64, u64)>,
+    carry: Vec<Carry>,
+    /// The first step not complete has been written as far as it goes.
+    finished: bool,
 }
 
 impl Rows {
+    /// A window as long as the run that drops nothing, the csv in memory
+    /// (every row of a run, in any order).
     pub fn new(sc: &Scenario) -> Rows {
+        let mut csv = crate::output::trajectory_header(&sc.dims);
+        csv.push('\n');
+        let mut rows = Rows::streaming(sc, sc.steps, Csv::Memory(csv));
+        rows.keep = sc.steps;
+        rows
+    }
+
+    /// Rows taken up to `ahead` steps past the first step not written; the
+    /// trajectory.csv text (header first) to `csv` as steps are written.
+    pub fn streaming(sc: &Scenario, ahead: u64, csv: Csv) -> Rows {
         let agents = sc.dims.agents();
-        Rows {
+        let mut rows = Rows {
             agents,
             steps: sc.steps,
             dims: sc.dims,
-            cells: vec![Cell::default(); agents * sc.steps as usize],
+            ahead: ahead.max(1),
+            keep: KEEP_WRITTEN,
+            lo: 0,
+            win: VecDeque::new(),
+            most: 0,
             complete: 0,
-            per_step: vec![0; sc.steps as usize],
             prefix: 0,
             rejected: 0,
+            outside: 0,
+            any_row: false,
             watched: 0,
             diverged: None,
+            written: 0,
+            csv,
+            csv_error: None,
+            line: String::new(),
+            metrics: Metrics::new(sc),
+            triggers: vec![(0, 0); agents],
+            carry: vec![Carry::default(); agents],
+            finished: false,
+        };
+        if let Csv::Stream(_) = rows.csv {
+            let mut header = crate::output::trajectory_header(&sc.dims);
+            header.push('\n');
+            rows.put(&header);
         }
+        rows
     }
 
-    fn cell_mut(&mut self, step: u64, agent: usize) -> Option<&mut Cell> {
+    /// Appends text to the csv sink (the first write error is kept).
+    fn put(&mut self, text: &str) {
+        put(&mut self.csv, &mut self.csv_error, text);
+    }
+
+    fn step(&self, k: u64) -> Option<&Step> {
+        k.checked_sub(self.lo)
+            .and_then(|j| self.win.get(usize::try_from(j).ok()?))
+    }
+
+    /// Agent `agent`'s rows of step `k`, if step k is in the window.
+    pub fn cell(&self, k: u64, agent: usize) -> Option<&Cell> {
+        self.step(k)?.cells.get(agent)
+    }
+
+    /// The cell of (step, agent), the window extended to it; `None` for
+    /// steps outside the run or the window (counted), unknown agents.
+    fn cell_mut(&mut self, step: u64, agent: usize) -> Option<&mut Step> {
         if step >= self.steps || agent >= self.agents {
             return None;
         }
-        self.cells.get_mut(step as usize * self.agents + agent)
+        if step < self.lo || step >= self.written.saturating_add(self.ahead) {
+            self.outside += 1;
+            return None;
+        }
+        let j = (step - self.lo) as usize;
+        while self.win.len() <= j {
+            self.win.push_back(Step {
+                cells: vec![Cell::default(); self.agents],
+                complete: 0,
+            });
+        }
+        self.most = self.most.max(self.win.len());
+        self.win.get_mut(j)
     }
 
     /// Files one row into its cell (see the module's rules).
@@ -125,26 +266,35 @@ impl Rows {
         m: T,
         slot: impl FnOnce(&mut Cell) -> &mut Option<T>,
     ) {
-        let Some(c) = (if ok { self.cell_mut(step, agent) } else { None }) else {
+        let Some(st) = (if ok { self.cell_mut(step, agent) } else { None }) else {
             self.rejected += 1;
             return;
         };
+        let c = &mut st.cells[agent];
         let was = c.complete();
         let s = slot(c);
-        match s {
-            Some(old) => {
-                if *old != m {
-                    self.rejected += 1;
-                }
-                return;
+        let differs = match s {
+            Some(old) => Some(*old != m),
+            None => {
+                *s = Some(m);
+                None
             }
-            None => *s = Some(m),
+        };
+        let became = differs.is_none() && !was && c.complete();
+        if became {
+            st.complete += 1;
         }
-        if !was && c.complete() {
+        match differs {
+            Some(true) => self.rejected += 1,
+            Some(false) => {}
+            None => self.any_row = true,
+        }
+        if became {
             self.complete += 1;
-            self.per_step[step as usize] += 1;
             while self.prefix < self.steps
-                && self.per_step[self.prefix as usize] as usize == self.agents
+                && self
+                    .step(self.prefix)
+                    .is_some_and(|s| s.complete == self.agents)
             {
                 self.prefix += 1;
             }
@@ -190,6 +340,17 @@ impl Rows {
         self.rejected
     }
 
+    /// Rows refused because their step was outside the window (already
+    /// dropped, or too far ahead); counted in [`Rows::rejected`] too.
+    pub fn outside(&self) -> u64 {
+        self.outside
+    }
+
+    /// Steps the window holds now, and the most it has held.
+    pub fn window_steps(&self) -> (usize, usize) {
+        (self.win.len(), self.most)
+    }
+
     pub fn diverged(&self) -> Option<u64> {
         self.diverged
     }
@@ -199,30 +360,32 @@ impl Rows {
         self.prefix
     }
 
+    /// Steps 0..n are in the csv and the metrics: n.
+    pub fn written_steps(&self) -> u64 {
+        self.written
+    }
+
     /// Whether any row has come in (an agent or observer has run a step).
     pub fn any_row(&self) -> bool {
-        self.cells.iter().any(|c| {
-            c.state.is_some() || c.output.is_some() || c.estimate.is_some() || c.trigger.is_some()
-        })
+        self.any_row
     }
 
     /// Rows still missing.
     pub fn missing(&self) -> usize {
-        self.cells.len() - self.complete
-    }
-
-    /// Agent `agent`'s rows of step `k`.
-    pub fn at(&self, k: u64, agent: usize) -> &Cell {
-        &self.cells[k as usize * self.agents + agent]
+        self.agents * self.steps as usize - self.complete
     }
 
     /// Applies the divergence watch (the rule of `ftc sim`, in its order:
-    /// step by step, leader first) to the complete steps it has not seen.
+    /// step by step, leader first) to the complete steps it has not seen,
+    /// and writes each step it has seen.
     pub fn watch(&mut self, w: &mut Watch) -> Vec<Event> {
         let mut events = Vec::new();
         while self.watched < self.prefix && self.diverged.is_none() {
             let k = self.watched;
-            let leader = self.at(k, 0).state.as_ref().map(|s| s.x.clone());
+            let leader = self
+                .cell(k, 0)
+                .and_then(|c| c.state.as_ref())
+                .map(|s| s.x.clone());
             for i in 0..self.agents {
                 let (Some(row), Some(x0)) = (self.row(k, i), &leader) else {
                     break;
@@ -234,22 +397,114 @@ impl Rows {
             }
             self.diverged = w.diverged;
             self.watched += 1;
+            self.write_complete();
         }
         events
     }
 
     /// The row of agent i at step k, if complete.
     fn row(&self, k: u64, i: usize) -> Option<Row<'_>> {
-        self.at(k, i).row(k, i)
+        self.cell(k, i)?.row(k, i)
+    }
+
+    /// The step the outputs end before (a diverged run ends with the step
+    /// that diverged).
+    fn last(&self) -> u64 {
+        self.diverged
+            .map_or(self.steps, |d| (d + 1).min(self.steps))
+    }
+
+    /// Writes step `written` if it is complete and within the outputs, then
+    /// drops the steps more than `keep` ([`KEEP_WRITTEN`]) behind.
+    fn write_complete(&mut self) {
+        let k = self.written;
+        if k >= self.prefix || k >= self.last() {
+            return;
+        }
+        self.write_rows(k);
+        self.written = k + 1;
+        while self.lo + self.keep < self.written {
+            let Some(st) = self.win.pop_front() else {
+                break;
+            };
+            for (c, cell) in self.carry.iter_mut().zip(st.cells) {
+                if cell.fired() {
+                    c.fired = Some((self.lo, cell.clone()));
+                    c.stall_since_fire = false;
+                } else if cell.stall() {
+                    c.stall_since_fire = true;
+                }
+                c.last = Some((self.lo, cell));
+            }
+            self.lo += 1;
+        }
+    }
+
+    /// Writes the rows of step k from the leader on, up to the first one
+    /// not complete (all of them for a complete step): csv, metrics,
+    /// trigger counts.
+    fn write_rows(&mut self, k: u64) {
+        let Rows {
+            lo,
+            win,
+            csv,
+            csv_error,
+            line,
+            metrics,
+            triggers,
+            ..
+        } = self;
+        let Some(st) = k.checked_sub(*lo).and_then(|j| win.get(j as usize)) else {
+            return;
+        };
+        let Some(leader) = st.cells[0].state.as_ref() else {
+            return;
+        };
+        for (i, (c, tr)) in st.cells.iter().zip(triggers.iter_mut()).enumerate() {
+            let Some(row) = c.row(k, i) else {
+                break;
+            };
+            line.clear();
+            crate::output::format_row(line, &row);
+            line.push('\n');
+            put(csv, csv_error, line);
+            let track = if i == 0 {
+                0.0
+            } else {
+                distance(row.x, &leader.x)
+            };
+            metrics.observe(k, i, track, row.f_a, row.f_s, row.f_a_hat, row.f_s_hat);
+            if row.triggered {
+                tr.0 += 1;
+            }
+            if c.stall() {
+                tr.1 += 1;
+            }
+        }
+    }
+
+    /// Agent i's cells from step `to` down to the oldest in the window,
+    /// newest first.
+    fn back(&self, i: usize, to: u64) -> impl Iterator<Item = (u64, &Cell)> {
+        let n = self.win.len() as u64;
+        let top = if to < self.lo {
+            0
+        } else {
+            (to - self.lo).saturating_add(1).min(n)
+        };
+        (0..top)
+            .rev()
+            .map(move |j| (self.lo + j, &self.win[j as usize].cells[i]))
     }
 
     /// Agent i's state, input and fault of its last step with both rows:
     /// what a respawned agent continues from.
     pub fn agent_resume(&self, i: usize) -> Option<agent_node::machine::Resume> {
-        let s = (0..self.steps)
-            .rev()
-            .find(|&k| self.at(k, i).state.is_some() && self.at(k, i).output.is_some())?;
-        let c = self.at(s, i);
+        let carried = self.carry.get(i)?.last.as_ref().map(|(k, c)| (*k, c));
+        let (s, c) = self
+            .back(i, u64::MAX)
+            .chain(carried)
+            .find(|(_, c)| c.state.is_some() && c.output.is_some())?;
         let (st, out) = (c.state.as_ref()?, c.output.as_ref()?);
         Some(agent_node::machine::Resume {
             step: s,
@@ -262,23 +517,27 @@ impl Rows {
     /// Observer i's last estimate and trigger, and its last packet: what a
     /// respawned observer continues from.
     pub fn observer_resume(&self, i: usize) -> Option<observer_node::machine::Resume> {
-        let s = (0..self.steps).rev().find(|&k| {
-            let c = self.at(k, i);
-            c.estimate.is_some() && c.trigger.is_some() && c.output.is_some()
-        })?;
-        let kt = (0..=s)
-            .rev()
-            .find(|&k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.fired))?;
-        let c = self.at(s, i);
+        let carry = self.carry.get(i)?;
+        let carried = carry.last.as_ref().map(|(k, c)| (*k, c));
+        let (s, c) = self
+            .back(i, u64::MAX)
+            .chain(carried)
+            .find(|(_, c)| c.estimate.is_some() && c.trigger.is_some() && c.output.is_some())?;
+        let fired = carry.fired.as_ref().map(|(k, c)| (*k, c));
+        let (kt, ct) = self.back(i, s).chain(fired).find(|(_, c)| c.fired())?;
         let (e, t, o) = (
             c.estimate.as_ref()?,
             c.trigger.as_ref()?,
             c.output.as_ref()?,
         );
-        let ct = self.at(kt, i);
         let (et, ot) = (ct.estimate.as_ref()?, ct.output.as_ref()?);
-        let in_stall =
-            (kt + 1..=s).any(|k| self.at(k, i).trigger.as_ref().is_some_and(|t| t.stall));
+        // A stall after the fire: in the window, or in the dropped steps
+        // after a dropped fire.
+        let in_stall = self
+            .back(i, s)
+            .take_while(|(k, _)| *k > kt)
+            .any(|(_, c)| c.stall())
+            || (kt < self.lo && carry.stall_since_fire);
         Some(observer_node::machine::Resume {
             step: s,
             x_hat: e.x_hat.clone(),
@@ -299,15 +558,19 @@ impl Rows {
     /// Which agents' nodes have not delivered their rows of step k.
     pub fn late_nodes(&self, k: u64) -> Vec<String> {
         let mut out = Vec::new();
+        // A step not in the window yet has nothing; one dropped, everything.
+        let empty = Cell::default();
+        let ahead = k < self.steps && k >= self.lo + self.win.len() as u64;
         for i in 0..self.agents {
-            if let Some(c) = self.cells.get(k as usize * self.agents + i) {
-                let ns = ftc_params::agent_namespace(i);
-                if c.state.is_none() || c.output.is_none() {
-                    out.push(format!("{ns}/agent"));
-                }
-                if c.estimate.is_none() || c.trigger.is_none() {
-                    out.push(format!("{ns}/observer"));
-                }
+            let Some(c) = self.cell(k, i).or(ahead.then_some(&empty)) else {
+                continue;
+            };
+            let ns = ftc_params::agent_namespace(i);
+            if c.state.is_none() || c.output.is_none() {
+                out.push(format!("{ns}/agent"));
+            }
+            if c.estimate.is_none() || c.trigger.is_none() {
+                out.push(format!("{ns}/observer"));
             }
         }
         if out.is_empty() {
@@ -318,66 +581,39 @@ impl Rows {
 
     /// The first missing (step, agent, what).
     pub fn first_missing(&self) -> Option<(u64, usize, &'static str)> {
-        self.cells
-            .iter()
-            .enumerate()
-            .find(|(_, c)| !c.complete())
-            .map(|(i, c)| {
-                let what = if c.state.is_none() {
-                    "state"
-                } else if c.output.is_none() {
-                    "output"
-                } else if c.estimate.is_none() {
-                    "estimate"
-                } else {
-                    "trigger"
-                };
-                ((i / self.agents) as u64, i % self.agents, what)
-            })
+        let in_window = self.win.iter().enumerate().find_map(|(j, st)| {
+            let (i, c) = st.cells.iter().enumerate().find(|(_, c)| !c.complete())?;
+            let what = if c.state.is_none() {
+                "state"
+            } else if c.output.is_none() {
+                "output"
+            } else if c.estimate.is_none() {
+                "estimate"
+            } else {
+                "trigger"
+            };
+            Some((self.lo + j as u64, i, what))
+        });
+        // Steps before the window are complete, steps after it empty.
+        let after = self.lo + self.win.len() as u64;
+        in_window.or((after < self.steps).then_some((after, 0, "state")))
     }
 
-    /// The trajectory.csv text and the summary, from complete rows.
-    pub fn finish(&self, sc: &Scenario, report: RunReport) -> (String, Summary) {
-        let d = sc.dims;
-        let mut csv = crate::output::trajectory_header(&d);
-        csv.push('\n');
-        let mut metrics = Metrics::new(sc);
-        let mut triggers = vec![(0u64, 0u64); self.agents];
-        let mut steps_seen = 0;
-        // A diverged run ends with the step that diverged.
-        let last = self
-            .diverged
-            .map_or(self.steps, |d| (d + 1).min(self.steps));
-        for k in 0..last {
-            let Some(leader) = self.at(k, 0).state.as_ref() else {
-                break;
-            };
-            let leader_x = leader.x.clone();
-            let mut all = true;
-            for (i, tr) in triggers.iter_mut().enumerate() {
-                let Some(row) = self.row(k, i) else {
-                    all = false;
-                    break;
-                };
-                crate::output::format_row(&mut csv, &row);
-                csv.push('\n');
-                let track = if i == 0 {
-                    0.0
-                } else {
-                    distance(row.x, &leader_x)
-                };
-                metrics.observe(k, i, track, row.f_a, row.f_s, row.f_a_hat, row.f_s_hat);
-                if row.triggered {
-                    tr.0 += 1;
-                }
-                if self.at(k, i).trigger.as_ref().is_some_and(|t| t.stall) {
-                    tr.1 += 1;
-                }
+    /// Writes what is left (the complete steps not written yet, then the
+    /// first step not complete as far as it goes), flushes the csv; the
+    /// csv text if kept in memory, and the summary.
+    pub fn finish(&mut self, sc: &Scenario, report: RunReport) -> (String, Summary) {
+        while self.written < self.prefix.min(self.last()) {
+            self.write_complete();
+        }
+        if !self.finished && self.written < self.last() {
+            self.write_rows(self.written);
+        }
+        self.finished = true;
+        if let Csv::Stream(w) = &mut self.csv {
+            if let Err(e) = w.flush() {
+                self.csv_error.get_or_insert(e);
             }
-            if !all {
-                break;
-            }
-            steps_seen = k + 1;
         }
         let control_packets = report
             .links
@@ -386,15 +622,37 @@ impl Rows {
             .map(|l| l.sent)
             .sum();
         let counts = RunCounts {
-            steps: steps_seen,
-            triggers,
+            steps: self.written,
+            triggers: self.triggers.clone(),
             links: report.links,
             control_packets,
             sensor_arrivals: report.sensor_arrivals,
             actuator_arrivals: report.actuator_arrivals,
             diverged: self.diverged,
         };
-        (csv, Summary::from_parts(sc, &metrics, &counts))
+        let csv = match &mut self.csv {
+            Csv::Memory(s) => std::mem::take(s),
+            _ => String::new(),
+        };
+        (csv, Summary::from_parts(sc, &self.metrics, &counts))
+    }
+
+    /// The first error writing the csv, if any.
+    pub fn csv_error(&self) -> Option<&io::Error> {
+        self.csv_error.as_ref()
+    }
+}
+
+/// Appends text to a csv sink, keeping the first write error.
+fn put(csv: &mut Csv, error: &mut Option<io::Error>, text: &str) {
+    match csv {
+        Csv::Memory(s) => s.push_str(text),
+        Csv::Stream(w) if error.is_none() => {
+            if let Err(e) = w.write_all(text.as_bytes()) {
+                *error = Some(e);
+            }
+        }
+        _ => {}
     }
 }
 
@@ -627,5 +885,249 @@ mod tests {
         assert!(!late.contains(&"/follower_1/agent".to_string()), "{late:?}");
         assert!(late.contains(&"/leader/agent".to_string()), "{late:?}");
         assert_eq!(rows.complete_steps(), 0);
+    }
+    /// A csv sink the test can read back.
+    #[derive(Clone, Default)]
+    struct Shared(std::rc::Rc<std::cell::RefCell<Vec<u8>>>);
+
+    impl Write for Shared {
+        fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+            self.0.borrow_mut().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// Each of the four rows of a cell on its own.
+    fn split(rows: &[(usize, Cell)]) -> Vec<(usize, Cell)> {
+        let mut msgs = Vec::new();
+        for (i, c) in rows {
+            let mut one = |f: &dyn Fn(&mut Cell)| {
+                let mut d = Cell::default();
+                f(&mut d);
+                msgs.push((*i, d));
+            };
+            one(&|d| d.state = c.state.clone());
+            one(&|d| d.output = c.output.clone());
+            one(&|d| d.estimate = c.estimate.clone());
+            one(&|d| d.trigger = c.trigger);
+        }
+        msgs
+    }
+
+    fn file(rows: &mut Rows, (i, c): (usize, Cell)) {
+        if let Some(m) = c.state {
+            rows.state(i, m);
+        }
+        if let Some(m) = c.output {
+            rows.output(i, m);
+        }
+        if let Some(m) = c.estimate {
+            rows.estimate(i, m);
+        }
+        if let Some(m) = c.trigger {
+            rows.trigger(i, m);
+        }
+    }
+
+    fn step_of(c: &Cell) -> u64 {
+        c.state
+            .as_ref()
+            .map(|m| m.step)
+            .or(c.output.as_ref().map(|m| m.step))
+            .or(c.estimate.as_ref().map(|m| m.step))
+            .or(c.trigger.as_ref().map(|m| m.step))
+            .unwrap()
+    }
+
+    /// The launcher's window over a long run: rows out of order over 40
+    /// steps, one agent's estimates 30 steps late (within the window's 96
+    /// steps ahead), copies;
+    /// the divergence watch every 50 rows as the launcher's loop does. The
+    /// streamed csv and the summary are the run's byte for byte, the window
+    /// never holds more than its bound, a row of a dropped step or too far
+    /// ahead is refused and counted, the resumes are those of a window as
+    /// long as the run (the carry past the drop).
+    #[test]
+    fn the_window_streams_the_run_in_bounded_memory() {
+        let mut sc = ftc_params::testing::shipped("paper_tuned.yaml");
+        sc.steps = 3000;
+        let mut rec = Published {
+            csv: CsvRecorder::new(&sc.dims),
+            rows: Vec::new(),
+            p: sc.dims.p,
+        };
+        let summary = crate::run(&sc, &mut rec);
+        // Agent 1 silent from step 1000 to 2400, with a stall at 1500: its
+        // last fire and the stall after it are dropped long before the end.
+        // (The run's rows otherwise: the csv is the run's, the summary that
+        // of the whole run in memory.)
+        for (i, c) in rec.rows.iter_mut() {
+            let k = step_of(c);
+            let t = c.trigger.as_mut().unwrap();
+            if *i == 1 && (1000..2400).contains(&k) {
+                t.fired = false;
+                t.stall = k == 1500;
+            }
+        }
+        let mut rec_csv = CsvRecorder::new(&sc.dims);
+        for (i, c) in &rec.rows {
+            rec_csv.row(&c.row(step_of(c), *i).unwrap());
+        }
+        let mut msgs = split(&rec.rows);
+        let mut rng = Rng::new(7);
+        // Shuffled over two blocks of 20 steps; agent 2's estimates 30 steps late.
+        msgs.sort_by_key(|(i, c)| {
+            let k = step_of(c);
+            let late = if *i == 2 && c.estimate.is_some() {
+                30
+            } else {
+                0
+            };
+            (k + late) / 20
+        });
+        let mut start = 0;
+        while start < msgs.len() {
+            let block = step_of(&msgs[start].1) / 20;
+            let end = msgs[start..]
+                .iter()
+                .position(|(_, c)| step_of(c) / 20 > block + 1)
+                .map_or(msgs.len(), |p| start + p);
+            shuffle(&mut msgs[start..end], &mut rng);
+            start = end;
+        }
+        let copies: Vec<_> = msgs.iter().step_by(10).cloned().collect();
+        let sink = Shared::default();
+        let mut rows = Rows::streaming(&sc, LAUNCH_AHEAD, Csv::Stream(Box::new(sink.clone())));
+        let mut whole = Rows::new(&sc);
+        let mut watch = crate::divergence::Watch::new(&sc);
+        let mut whole_watch = crate::divergence::Watch::new(&sc);
+        let bound = (KEEP_WRITTEN + LAUNCH_AHEAD) as usize;
+        let mut resumes = 0;
+        for (n, m) in msgs.into_iter().enumerate() {
+            file(&mut whole, m.clone());
+            file(&mut rows, m);
+            if n % 10 == 5 {
+                // A copy of a row some steps back (mostly still in the window).
+                file(&mut rows, copies[(n / 10).saturating_sub(3)].clone());
+            }
+            if n % 50 == 0 {
+                rows.watch(&mut watch);
+                whole.watch(&mut whole_watch);
+                assert!(rows.window_steps().0 <= bound, "{:?}", rows.window_steps());
+            }
+            if n % 997 == 0 {
+                for i in 0..sc.dims.agents() {
+                    assert_eq!(rows.agent_resume(i), whole.agent_resume(i), "{n} {i}");
+                    assert_eq!(rows.observer_resume(i), whole.observer_resume(i), "{n} {i}");
+                }
+                resumes += 1;
+            }
+        }
+        assert_eq!(
+            (rows.rejected(), rows.outside()),
+            (0, 0),
+            "copies are not refused"
+        );
+        assert_eq!(rows.missing(), 0);
+        rows.watch(&mut watch);
+        // The resume of agent 1 comes from the carry: its last fire (before
+        // step 1000) and the stall at 1500 are long dropped.
+        let r = rows.observer_resume(1).unwrap();
+        assert!(
+            r.last_fire < 1000 && r.in_stall,
+            "{} {}",
+            r.last_fire,
+            r.in_stall
+        );
+        assert_eq!(Some(r), whole.observer_resume(1));
+        assert!(resumes > 10);
+        let (lo, most) = (rows.lo, rows.window_steps().1);
+        assert!(most <= bound, "{most} steps held");
+        assert!(lo >= sc.steps - KEEP_WRITTEN, "{lo}");
+        // Outside the window: a row of step 0 (dropped), a row too far ahead.
+        let (a0, c0) = &rec.rows[0];
+        let row0 = c0.state.clone().unwrap();
+        assert_eq!(row0.step, 0);
+        rows.state(*a0, row0.clone());
+        whole.state(*a0, row0);
+        assert_eq!((rows.rejected(), rows.outside()), (1, 1));
+        assert_eq!(whole.rejected(), 0, "a copy for the whole run's window");
+        let mut far = Rows::streaming(&sc, LAUNCH_AHEAD, Csv::Discard);
+        let mut st = rec.rows[0].1.state.clone().unwrap();
+        st.step = LAUNCH_AHEAD;
+        far.state(0, st.clone());
+        st.step = LAUNCH_AHEAD - 1;
+        far.state(0, st);
+        assert_eq!((far.rejected(), far.outside()), (1, 1));
+        let report = RunReport {
+            links: summary.links.clone(),
+            sensor_arrivals: summary.overall.sensor_arrivals.clone(),
+            actuator_arrivals: summary.overall.actuator_arrivals.clone(),
+        };
+        let (text, got) = rows.finish(&sc, report.clone());
+        assert!(text.is_empty(), "streamed, not kept");
+        assert!(rows.csv_error().is_none());
+        let streamed = String::from_utf8(sink.0.borrow().clone()).unwrap();
+        assert!(streamed == rec_csv.trajectory, "the streamed csv differs");
+        let (csv, want) = whole.finish(&sc, report);
+        assert!(csv == rec_csv.trajectory);
+        assert_eq!(
+            serde_json::to_string(&got).unwrap(),
+            serde_json::to_string(&want).unwrap()
+        );
+        assert_eq!(got.overall.stalls, summary.overall.stalls + 1);
+    }
+
+    /// A run that stops short: the csv ends with the first step not
+    /// complete as far as its rows go (as with the whole run in memory),
+    /// and the window still takes the rows it can.
+    #[test]
+    fn a_run_cut_short_writes_what_a_whole_window_would() {
+        let mut sc = ftc_params::testing::shipped("paper.yaml");
+        sc.steps = 400;
+        let mut rec = Published {
+            csv: CsvRecorder::new(&sc.dims),
+            rows: Vec::new(),
+            p: sc.dims.p,
+        };
+        let summary = crate::run(&sc, &mut rec);
+        let report = RunReport {
+            links: summary.links.clone(),
+            ..RunReport::default()
+        };
+        // Agent 3's estimate of step 250 never comes.
+        let msgs: Vec<_> = split(&rec.rows)
+            .into_iter()
+            .filter(|(i, c)| !(*i == 3 && c.estimate.is_some() && step_of(c) == 250))
+            .collect();
+        let mut rows = Rows::streaming(&sc, LAUNCH_AHEAD, Csv::Memory(String::new()));
+        let mut whole = Rows::new(&sc);
+        let mut watch = crate::divergence::Watch::new(&sc);
+        for m in msgs {
+            file(&mut whole, m.clone());
+            file(&mut rows, m);
+            rows.watch(&mut watch);
+        }
+        assert_eq!(rows.complete_steps(), 250);
+        assert_eq!(rows.first_missing(), Some((250, 3, "estimate")));
+        assert_eq!(rows.first_missing(), whole.first_missing());
+        assert_eq!(rows.late_nodes(250), whole.late_nodes(250));
+        assert_eq!(rows.late_nodes(10), whole.late_nodes(10));
+        // Rows past step 250 + LAUNCH_AHEAD were refused.
+        let past = (sc.steps - 250 - LAUNCH_AHEAD) as usize * sc.dims.agents() * 4;
+        assert_eq!(rows.outside() as usize, past);
+        assert_eq!(rows.missing(), whole.missing() + past / 4);
+        let (csv, got) = rows.finish(&sc, report.clone());
+        let (whole_csv, want) = whole.finish(&sc, report);
+        let header = crate::output::trajectory_header(&sc.dims) + "\n";
+        assert!(header + &csv == whole_csv);
+        assert!(whole_csv.lines().count() == 1 + 250 * sc.dims.agents() + 3);
+        assert_eq!(
+            serde_json::to_string(&got).unwrap(),
+            serde_json::to_string(&want).unwrap()
+        );
     }
 }
