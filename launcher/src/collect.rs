@@ -22,6 +22,66 @@ pub struct Collector {
     pub rows: Rows,
     pub links: Option<LinkStatsArray>,
     pub diagnostics: BTreeMap<String, DiagnosticStatus>,
+    /// What came in, per topic (state, output, estimate, trigger).
+    pub intake: [Intake; 4],
+    /// Realtime: the wall-clock time of step 0 and the period, ns.
+    clock: Option<(u64, u64)>,
+}
+
+/// One topic's rows as the collector files them: how many, how many
+/// times a writer's steps jumped (a sample it never got), how far behind
+/// the wall clock (realtime), in steps: the largest, and a histogram of
+/// powers of two (0, 1, 2-3, 4-7, ... 1024 and more).
+#[derive(Debug, Clone, Default)]
+pub struct Intake {
+    pub rows: u64,
+    pub gaps: u64,
+    pub skipped: u64,
+    pub max_lag: u64,
+    pub lag_histogram: [u64; 12],
+    /// Writers whose first row filed was not step 0, and the latest such
+    /// first step (a reader that matched its writer late).
+    pub late_first: u64,
+    pub max_first: u64,
+    /// Per agent, the last step filed.
+    last: BTreeMap<usize, u64>,
+}
+
+impl Intake {
+    fn file(&mut self, agent: usize, step: u64, now_step: Option<u64>) {
+        self.rows += 1;
+        let last = self.last.entry(agent).or_insert(u64::MAX);
+        if *last == u64::MAX && step > 0 {
+            self.late_first += 1;
+            self.max_first = self.max_first.max(step);
+        }
+        let next = last.wrapping_add(1);
+        if step > next {
+            self.gaps += 1;
+            self.skipped += step - next;
+        }
+        if *last == u64::MAX || step > *last {
+            *last = step;
+        }
+        if let Some(now) = now_step {
+            let lag = now.saturating_sub(step);
+            self.max_lag = self.max_lag.max(lag);
+            let b = (u64::BITS - lag.leading_zeros()) as usize;
+            self.lag_histogram[b.min(11)] += 1;
+        }
+    }
+
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "rows": self.rows,
+            "gaps": self.gaps,
+            "skipped_steps": self.skipped,
+            "max_lag_steps": self.max_lag,
+            "late_first_rows": self.late_first,
+            "max_first_step": self.max_first,
+            "lag_histogram": self.lag_histogram,
+        })
+    }
 }
 
 impl Collector {
@@ -32,7 +92,44 @@ impl Collector {
             rows: Rows::streaming(sc, LAUNCH_AHEAD, csv),
             links: None,
             diagnostics: BTreeMap::new(),
+            intake: Default::default(),
+            clock: None,
         }
+    }
+
+    /// What came in, in one line: per topic the rows, the samples never
+    /// received (steps skipped), the largest lag; the rows refused for a
+    /// step outside the window.
+    pub fn intake_note(&self) -> String {
+        let per: Vec<String> = ["state", "output", "estimate", "trigger"]
+            .iter()
+            .zip(&self.intake)
+            .map(|(t, i)| {
+                format!(
+                    "{t} {} rows, {} steps skipped in {} gaps ({} writers first \
+                     seen after step 0, the latest at {}), lag <= {} steps",
+                    i.rows, i.skipped, i.gaps, i.late_first, i.max_first, i.max_lag
+                )
+            })
+            .collect();
+        format!(
+            "{}; {} rows outside the window",
+            per.join(", "),
+            self.rows.outside()
+        )
+    }
+
+    /// Realtime: step 0's wall-clock time and the period, for the lag.
+    pub fn set_clock(&mut self, t0_ns: u64, period_ns: u64) {
+        self.clock = Some((t0_ns, period_ns.max(1)));
+    }
+
+    fn file(&mut self, topic: usize, agent: usize, step: u64) {
+        let now = self.clock.and_then(|(t0, p)| {
+            let t = ftc_rosnode::time::wall_ns();
+            (t >= t0).then(|| (t - t0) / p)
+        });
+        self.intake[topic].file(agent, step, now);
     }
 
     /// Steps 0..n are complete (every agent's row): n.
@@ -41,19 +138,27 @@ impl Collector {
     }
 
     pub fn state(&mut self, agent: usize, m: AgentState) {
-        self.rows.state(agent, m.into_row());
+        let r = m.into_row();
+        self.file(0, agent, r.step);
+        self.rows.state(agent, r);
     }
 
     pub fn output(&mut self, agent: usize, m: AgentOutput) {
-        self.rows.output(agent, m.into_row());
+        let r = m.into_row();
+        self.file(1, agent, r.step);
+        self.rows.output(agent, r);
     }
 
     pub fn estimate(&mut self, agent: usize, m: Estimate) {
-        self.rows.estimate(agent, m.into_row());
+        let r = m.into_row();
+        self.file(2, agent, r.step);
+        self.rows.estimate(agent, r);
     }
 
     pub fn trigger(&mut self, agent: usize, m: TriggerStatus) {
-        self.rows.trigger(agent, m.into_row());
+        let r = m.into_row();
+        self.file(3, agent, r.step);
+        self.rows.trigger(agent, r);
     }
 
     /// A message refused before it became a row.

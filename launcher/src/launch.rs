@@ -613,6 +613,8 @@ pub struct Plan {
     /// launcher starts, but the recorder (it finishes after the nodes are
     /// told to stop); nodes run by someone else need only READY.
     pub reporters: Vec<String>,
+    /// Realtime: the relay waits for the collector's READY too.
+    pub collector_ready: bool,
 }
 
 impl Plan {
@@ -715,8 +717,19 @@ pub fn plan(
         }
     }
     let mut relay_args = Vec::new();
-    if !waits.is_empty() {
-        let list: Vec<String> = waits.iter().map(|w| format!("'{w}'")).collect();
+    // Realtime: step 0 also waits for this launcher's collector, which says
+    // READY only once each of its row readers has matched its writer and
+    // it has seen every node READY: a reader matched after the writers'
+    // 64 samples of history had moved past step 0 lost those rows for good
+    // (README, "Scale"). Not in the dry-run graph (no collector), nor with
+    // a start time fixed by hand (no READY awaited).
+    let mut relay_waits = waits.clone();
+    let collector_ready = realtime && !a.dry_run && start_ns.is_none() && !a.use_sim_time;
+    if collector_ready {
+        relay_waits.push(COLLECTOR.to_string());
+    }
+    if !relay_waits.is_empty() {
+        let list: Vec<String> = relay_waits.iter().map(|w| format!("'{w}'")).collect();
         relay_args.push(format!("expected_nodes:=[{}]", list.join(", ")));
     }
     // Lockstep: the relay lets this launcher's collector fall at most a
@@ -782,6 +795,7 @@ pub fn plan(
         specs,
         expected,
         reporters,
+        collector_ready,
     })
 }
 
@@ -988,6 +1002,8 @@ struct Launcher {
     estimates: Vec<Sub<Estimate>>,
     triggers: Vec<Sub<TriggerStatus>>,
     flow: Option<FlowControl>,
+    /// Realtime: the collector's own READY (step 0 waits for it).
+    ready_pub: Option<Pub<StepDone>>,
 }
 
 impl Launcher {
@@ -1012,6 +1028,14 @@ impl Launcher {
         let flow = match mode {
             Mode::Realtime => None,
             Mode::Lockstep => Some(FlowControl::new(&mut node, sc.sample_time)?),
+        };
+        let ready_pub = match mode {
+            Mode::Realtime => Some(make_pub::<StepDone>(
+                &mut node,
+                topics::READY,
+                QosClass::Step,
+            )?),
+            Mode::Lockstep => None,
         };
         let closed = make_sub::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
         let stats = make_sub::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
@@ -1051,7 +1075,47 @@ impl Launcher {
             estimates,
             triggers,
             flow,
+            ready_pub,
         })
+    }
+
+    /// The row readers without a matched writer yet (a reader on the
+    /// container's bus has its writers).
+    fn unmatched(&self) -> usize {
+        let n = &self.node;
+        let none = |c: Option<usize>| c == Some(0);
+        self.states
+            .iter()
+            .filter(|s| none(s.publisher_count(n)))
+            .count()
+            + self
+                .outputs
+                .iter()
+                .filter(|s| none(s.publisher_count(n)))
+                .count()
+            + self
+                .estimates
+                .iter()
+                .filter(|s| none(s.publisher_count(n)))
+                .count()
+            + self
+                .triggers
+                .iter()
+                .filter(|s| none(s.publisher_count(n)))
+                .count()
+    }
+
+    /// Realtime: READY on /ftc/ready for the relay (step 0 waits for it).
+    fn say_ready(&self, counters: &mut ftc_rosnode::diag::Counters) {
+        if let Some(p) = &self.ready_pub {
+            let m = StepDone {
+                header: ftc_msgs::std_msgs::Header::of_step(0, 0, ""),
+                node: COLLECTOR.to_string(),
+                step: StepDone::READY,
+                sent: 0,
+            };
+            p.publish(&self.node, counters, m);
+        }
     }
 }
 
@@ -1367,6 +1431,14 @@ struct Run<'a> {
     /// The processes' CPU time and memory at step 0, at step
     /// [`RSS_SETTLED_STEP`] and after the last step.
     usage: Usage,
+    /// Realtime: the collector's READY (when it last said it, when first),
+    /// and how many of its row readers had no writer yet when it had seen
+    /// every node READY.
+    said_ready: Option<Instant>,
+    collector_ready_at: Option<Duration>,
+    unmatched_at_all_ready: Option<usize>,
+    unmatched_now: Option<usize>,
+    ready_counters: ftc_rosnode::diag::Counters,
 }
 
 /// The step at which launch.json samples every process's memory a second
@@ -1479,7 +1551,13 @@ impl<'a> Run<'a> {
             t_start,
             ready: BTreeSet::new(),
             closed: None,
-            collector: Collector::new(sc, csv),
+            collector: {
+                let mut c = Collector::new(sc, csv);
+                if let (true, Some(t0)) = (plan.realtime(), plan.start_ns) {
+                    c.set_clock(t0, (plan.period_ms * 1e6) as u64);
+                }
+                c
+            },
             k: None,
             finished_steps: false,
             failure: None,
@@ -1494,6 +1572,11 @@ impl<'a> Run<'a> {
             network_radius: sc.radii.network,
             all_ready: None,
             usage: Usage::default(),
+            said_ready: None,
+            collector_ready_at: None,
+            unmatched_at_all_ready: None,
+            unmatched_now: None,
+            ready_counters: Default::default(),
         }
     }
 
@@ -1518,6 +1601,7 @@ impl<'a> Run<'a> {
         let ctrl_c = ftc_rosnode::run::wait_for_signal();
         futures::pin_mut!(ctrl_c);
         loop {
+            self.collector_ready(&launcher);
             self.advance();
             self.sample_usage(nodes);
             if let Some(f) = &mut flow {
@@ -1540,6 +1624,32 @@ impl<'a> Run<'a> {
                 _ = tick.tick() => self.on_tick(nodes)?,
                 _ = &mut ctrl_c => self.interrupted = true,
             }
+        }
+    }
+
+    /// Realtime, before step 0 is fixed: once every node is READY and each
+    /// row reader has matched its writer, the collector says READY (every
+    /// 200 ms until the relay fixes step 0).
+    fn collector_ready(&mut self, launcher: &Launcher) {
+        if !self.plan.collector_ready
+            || self.start_ns.is_some()
+            || !self.ready.is_superset(&self.plan.expected)
+            || self
+                .said_ready
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(200))
+        {
+            return;
+        }
+        let unmatched = launcher.unmatched();
+        self.unmatched_at_all_ready.get_or_insert(unmatched);
+        self.unmatched_now = Some(unmatched);
+        if unmatched > 0 {
+            return;
+        }
+        launcher.say_ready(&mut self.ready_counters);
+        self.said_ready = Some(Instant::now());
+        if self.collector_ready_at.is_none() {
+            self.collector_ready_at = Some(self.t_start.elapsed());
         }
     }
 
@@ -1643,6 +1753,8 @@ impl<'a> Run<'a> {
         let t = c.clock.as_nanos();
         if self.start_ns.is_none() && t > 0 {
             self.start_ns = Some(t);
+            self.collector
+                .set_clock(t, (self.plan.period_ms * 1e6) as u64);
         }
     }
 
@@ -1749,8 +1861,14 @@ impl<'a> Run<'a> {
     fn not_up(&self, nodes: &Nodes) -> String {
         let missing: Vec<&String> = self.plan.expected.difference(&self.ready).collect();
         let mut msg = if missing.is_empty() {
+            let why = match self.unmatched_now {
+                Some(n) if n > 0 => format!(
+                    " (the collector waits: {n} of its row readers have not matched their writer)"
+                ),
+                _ => String::new(),
+            };
             format!(
-                "every node is up, but the relay has not fixed step 0 on {} after {} s",
+                "every node is up, but the relay has not fixed step 0 on {} after {} s{why}",
                 topics::START_TIME,
                 self.a.discovery_timeout
             )
@@ -1819,8 +1937,9 @@ impl<'a> Run<'a> {
                 .map(|(s, i, w)| format!("{w} of {} at step {s}", ftc_params::agent_name(i)))
                 .unwrap_or_else(|| "final statistics".into());
             self.failure = Some(format!(
-                "run finished but {} rows are missing (first: {what})",
-                self.collector.missing()
+                "run finished but {} rows are missing (first: {what}; {})",
+                self.collector.missing(),
+                self.collector.intake_note()
             ));
         }
         if realtime && self.finished_steps && !self.final_wait {
@@ -1866,6 +1985,8 @@ fn outputs(
         &restarts,
     );
     launch["ready_seconds"] = run.all_ready.map(|d| d.as_secs_f64()).into();
+    launch["collector_ready_seconds"] = run.collector_ready_at.map(|d| d.as_secs_f64()).into();
+    launch["collector_unmatched_at_all_ready"] = run.unmatched_at_all_ready.into();
     launch["resources"] = resources_json(&run.usage, sc.steps);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
@@ -1990,6 +2111,12 @@ fn launch_json(
             .sum()
     };
     let secs = run_time.as_secs_f64();
+    let intake: serde_json::Map<String, serde_json::Value> =
+        ["state", "output", "estimate", "trigger"]
+            .iter()
+            .zip(&collector.intake)
+            .map(|(t, i)| (t.to_string(), i.json()))
+            .collect();
     serde_json::json!({
         "mode": plan.mode.name(),
         "container": group == "container",
@@ -2006,6 +2133,7 @@ fn launch_json(
         "collector_rejected": collector.rejected(),
         "collector_outside_window": collector.outside(),
         "collector_window_steps": collector.window_steps(),
+        "collector_intake": intake,
         "restarts": restarts,
         "node_counters": counters,
     })

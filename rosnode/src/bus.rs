@@ -262,6 +262,12 @@ impl<M: RosMsg> Sub<M> {
         }))
     }
 
+    /// How many writers the DDS reader has matched (`node` must be the one
+    /// that created it); None on the bus.
+    pub fn publisher_count(&self, node: &Node) -> Option<usize> {
+        self.dds.as_ref().map(|d| d.get_publisher_count(node))
+    }
+
     /// The messages, as the DDS stream gives them: `Ok((message, ()))`.
     /// Call once.
     pub fn stream(&self) -> impl Stream<Item = Result<(M, ()), String>> + '_ {
