@@ -12,7 +12,7 @@ use ftc_msgs::diagnostic_msgs::DiagnosticStatus;
 use ftc_msgs::ftc_msgs::{AgentOutput, AgentState, Estimate, LinkStatsArray, TriggerStatus};
 use ftc_params::Scenario;
 use ftc_rosnode::diag::value_of;
-use ftc_sim::collect::{Csv, Rows, RunReport, LAUNCH_AHEAD};
+use ftc_sim::collect::{Csv, Rows, RunReport};
 use ftc_sim::divergence::{Event, Watch};
 use ftc_sim::summary::LinkSummary;
 use ftc_sim::{ArrivalCounts, Summary};
@@ -85,11 +85,12 @@ impl Intake {
 }
 
 impl Collector {
-    /// Rows taken up to [`LAUNCH_AHEAD`] steps past the first step not
-    /// written; trajectory.csv's text to `csv` as steps are written.
-    pub fn new(sc: &Scenario, csv: Csv) -> Collector {
+    /// Rows taken up to `ahead` steps past the first step not written
+    /// (lockstep [`ftc_sim::collect::LAUNCH_AHEAD`]); trajectory.csv's text to `csv` as steps
+    /// are written.
+    pub fn new(sc: &Scenario, csv: Csv, ahead: u64) -> Collector {
         Collector {
-            rows: Rows::streaming(sc, LAUNCH_AHEAD, csv),
+            rows: Rows::streaming(sc, ahead, csv),
             links: None,
             diagnostics: BTreeMap::new(),
             intake: Default::default(),

@@ -28,7 +28,7 @@ use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_msgs::RosMsg;
 use ftc_params::{agent_namespace, ParamValue, Scenario, CERTIFIED_COUPLING};
 use ftc_rosnode::bus::{Pub, Sub};
-use ftc_rosnode::host::{make_pub, make_sub};
+use ftc_rosnode::host::{make_pub, make_sub, make_sub_keeping};
 use ftc_rosnode::setup::{Mode, NodeSetup, Role};
 use ftc_rosnode::topics::{self, QosClass};
 use futures::stream::select_all;
@@ -585,6 +585,21 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     out
 }
 
+/// Realtime: how many samples each of the collector's row readers keeps
+/// (10 s at 10 ms): how far it may fall behind the writers' timers without
+/// losing a row; its window takes rows as far ahead ([`collector_ahead`]).
+pub const REALTIME_ROW_DEPTH: usize = 1024;
+
+/// How far past the first step not written the collector takes rows:
+/// lockstep, the writers' history and the relay's flow control; realtime,
+/// its readers' depth more (one topic may be that far behind another).
+pub fn collector_ahead(mode: Mode) -> u64 {
+    match mode {
+        Mode::Lockstep => ftc_sim::collect::LAUNCH_AHEAD,
+        Mode::Realtime => ftc_sim::collect::LAUNCH_AHEAD + REALTIME_ROW_DEPTH as u64,
+    }
+}
+
 /// trajectory.csv while the run streams it (in --out).
 const TRAJECTORY_PARTIAL: &str = "trajectory.csv.partial";
 
@@ -1043,20 +1058,40 @@ impl Launcher {
             make_sub::<DiagnosticArray>(&mut node, topics::DIAGNOSTICS, QosClass::Diagnostics)?;
         let (mut states, mut outputs, mut estimates, mut triggers) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // The row readers keep REALTIME_ROW_DEPTH samples in realtime (the
+        // writers run on their own timers: a collector behind by more than
+        // the writers' 64 samples lost the oldest from its reader's cache).
+        let depth = match mode {
+            Mode::Realtime => REALTIME_ROW_DEPTH,
+            Mode::Lockstep => ftc_params::validate::STEP_HISTORY_DEPTH,
+        };
         for i in 0..sc.dims.agents() {
             let ns = agent_namespace(i);
             let topic = |t: &str| format!("{ns}/{t}");
-            states.push(make_sub(&mut node, &topic(topics::STATE), QosClass::Step)?);
-            outputs.push(make_sub(&mut node, &topic(topics::OUTPUT), QosClass::Step)?);
-            estimates.push(make_sub(
+            let step = QosClass::Step;
+            states.push(make_sub_keeping(
+                &mut node,
+                &topic(topics::STATE),
+                step,
+                depth,
+            )?);
+            outputs.push(make_sub_keeping(
+                &mut node,
+                &topic(topics::OUTPUT),
+                step,
+                depth,
+            )?);
+            estimates.push(make_sub_keeping(
                 &mut node,
                 &topic(topics::ESTIMATE),
-                QosClass::Step,
+                step,
+                depth,
             )?);
-            triggers.push(make_sub(
+            triggers.push(make_sub_keeping(
                 &mut node,
                 &topic(topics::TRIGGER),
-                QosClass::Step,
+                step,
+                depth,
             )?);
         }
         let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
@@ -1552,7 +1587,7 @@ impl<'a> Run<'a> {
             ready: BTreeSet::new(),
             closed: None,
             collector: {
-                let mut c = Collector::new(sc, csv);
+                let mut c = Collector::new(sc, csv, collector_ahead(plan.mode));
                 if let (true, Some(t0)) = (plan.realtime(), plan.start_ns) {
                     c.set_clock(t0, (plan.period_ms * 1e6) as u64);
                 }

@@ -357,6 +357,29 @@ pub fn create_subscription<M: RosMsg>(
         .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
 }
 
+/// A subscription whose DDS reader keeps the last `depth` samples instead
+/// of `qos`'s (a reader that may fall behind its writers for a while, e.g.
+/// the launcher's collector in realtime); on the bus as [`make_sub`].
+pub fn make_sub_keeping<M: RosMsg>(
+    node: &mut Node,
+    full: &str,
+    qos: QosClass,
+    depth: usize,
+) -> Result<Sub<M>, String> {
+    Sub::new(
+        || {
+            let topic = create_topic::<M>(node, full, qos)?;
+            let profile = qos
+                .profile()
+                .history(ros2_client::qos::History::KeepLast { depth });
+            node.create_subscription::<M>(&topic, Some(profile))
+                .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
+        },
+        full,
+        qos,
+    )
+}
+
 /// The DDS topic of `full`, of `M`'s type, with `qos`'s profile.
 fn create_topic<M: RosMsg>(
     node: &mut Node,
