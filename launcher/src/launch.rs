@@ -1794,7 +1794,8 @@ impl<'a> Run<'a> {
     }
 
     fn on_ready(&mut self, d: StepDone) {
-        if d.step == StepDone::READY {
+        // Not this collector's own READY (for the relay).
+        if d.step == StepDone::READY && d.node != COLLECTOR {
             self.ready.insert(d.node);
             if self.all_ready.is_none() && self.ready.is_superset(&self.plan.expected) {
                 self.all_ready = Some(self.t_start.elapsed());
