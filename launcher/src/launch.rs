@@ -2222,6 +2222,32 @@ mod tests {
         assert!(!has(relay(&d), "collector:=/ftc_launch"));
     }
 
+    /// Realtime: the relay's step 0 waits for the collector's READY too,
+    /// but not in a dry run (no collector), with a start time given by hand
+    /// (no READY awaited) or in lockstep (flow control instead).
+    #[test]
+    fn realtime_step_0_waits_for_the_collector_except_without_one() {
+        let waits = |p: &Plan| {
+            relay(p)
+                .args
+                .iter()
+                .any(|x| x.starts_with("expected_nodes:=") && x.contains("'/ftc_launch'"))
+        };
+        let rt = ["--mode", "realtime"];
+        let p = try_plan(&rt, None).unwrap();
+        assert!(p.collector_ready && waits(&p));
+        assert!(
+            !p.expected.contains(COLLECTOR),
+            "the launcher waits for the nodes only"
+        );
+        let d = try_plan(&["--mode", "realtime", "--dry-run"], None).unwrap();
+        assert!(!d.collector_ready && !waits(&d));
+        let t = try_plan(&["--mode", "realtime", "-p", "start_time_ns:=1"], None).unwrap();
+        assert!(!t.collector_ready && !waits(&t));
+        let l = try_plan(&[], None).unwrap();
+        assert!(!l.collector_ready && !waits(&l));
+    }
+
     /// Every node the launcher starts gets the c it certified, exactly,
     /// and loads to the launcher's scenario but for the network radii; a
     /// dry-run graph has none (its nodes certify for themselves).
