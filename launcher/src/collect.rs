@@ -26,6 +26,7 @@ pub struct Collector {
     pub intake: [Intake; 4],
     /// Realtime: the wall-clock time of step 0 and the period, ns.
     clock: Option<(u64, u64)>,
+    agents: usize,
 }
 
 /// One topic's rows as the collector files them: how many, how many
@@ -95,6 +96,7 @@ impl Collector {
             diagnostics: BTreeMap::new(),
             intake: Default::default(),
             clock: None,
+            agents: sc.dims.agents(),
         }
     }
 
@@ -113,8 +115,25 @@ impl Collector {
                 )
             })
             .collect();
+        // The agents from whose writers a topic got nothing at all.
+        let silent: Vec<String> = ["state", "output", "estimate", "trigger"]
+            .iter()
+            .zip(&self.intake)
+            .filter_map(|(t, i)| {
+                let none: Vec<String> = (0..self.agents)
+                    .filter(|a| !i.last.contains_key(a))
+                    .map(|a| a.to_string())
+                    .collect();
+                (!none.is_empty()).then(|| format!("{t} from agents [{}]", none.join(",")))
+            })
+            .collect();
+        let silent = if silent.is_empty() {
+            String::new()
+        } else {
+            format!("; nothing received: {}", silent.join(", "))
+        };
         format!(
-            "{}; {} rows outside the window",
+            "{}; {} rows outside the window{silent}",
             per.join(", "),
             self.rows.outside()
         )
