@@ -28,7 +28,7 @@ use ftc_msgs::rosgraph_msgs::Clock;
 use ftc_msgs::RosMsg;
 use ftc_params::{agent_namespace, ParamValue, Scenario, CERTIFIED_COUPLING};
 use ftc_rosnode::bus::{Pub, Sub};
-use ftc_rosnode::host::{make_pub, make_sub};
+use ftc_rosnode::host::{make_pub, make_sub, make_sub_keeping};
 use ftc_rosnode::setup::{Mode, NodeSetup, Role};
 use ftc_rosnode::topics::{self, QosClass};
 use futures::stream::select_all;
@@ -39,6 +39,7 @@ use tokio::sync::watch;
 
 use crate::collect::Collector;
 use crate::ScenarioArgs;
+use ftc_sim::collect::Csv;
 
 #[derive(Args)]
 pub struct LaunchArgs {
@@ -530,9 +531,38 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     if !a.quiet {
         eprintln!("{}", sc.coupling_note());
     }
-    let (launcher, mut nodes) = start(&a, &sc, &plan).await?;
-    let mut run = Run::new(&a, &plan, &sc, t_start);
-    run.run(launcher, &mut nodes).await?;
+    // trajectory.csv is streamed as steps complete: into a partial file,
+    // renamed when the run has succeeded, removed otherwise.
+    let partial = a.out.as_ref().map(|d| d.join(TRAJECTORY_PARTIAL));
+    let csv = match &partial {
+        Some(p) => {
+            if let Some(dir) = p.parent() {
+                std::fs::create_dir_all(dir)
+                    .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+            }
+            let f = std::fs::File::create(p)
+                .map_err(|e| format!("cannot create {}: {e}", p.display()))?;
+            Csv::Stream(Box::new(std::io::BufWriter::new(f)))
+        }
+        None => Csv::Discard,
+    };
+    let remove_partial = || {
+        if let Some(p) = &partial {
+            let _ = std::fs::remove_file(p);
+        }
+    };
+    let (launcher, mut nodes) = match start(&a, &sc, &plan).await {
+        Ok(x) => x,
+        Err(e) => {
+            remove_partial();
+            return Err(e);
+        }
+    };
+    let mut run = Run::new(&a, &plan, &sc, t_start, csv);
+    if let Err(e) = run.run(launcher, &mut nodes).await {
+        remove_partial();
+        return Err(e);
+    }
     // The run ends with its last step (shutting the nodes down is not part of it).
     let run_time = run.started.map(|t| t.elapsed()).unwrap_or_default();
     if let Some(b) = &run.bar {
@@ -540,14 +570,38 @@ async fn launch(a: LaunchArgs, sc: Scenario) -> Result<ExitCode, String> {
     }
     nodes.shutdown().await;
     if run.interrupted {
+        remove_partial();
         eprintln!("interrupted: nodes stopped");
         return Ok(ExitCode::from(130));
     }
-    if let Some(f) = run.failure {
+    if let Some(f) = run.failure.take() {
+        remove_partial();
         return Err(f);
     }
-    outputs(&a, &sc, &plan, &run, run_time, &nodes)
+    let out = outputs(&a, &sc, &plan, &mut run, run_time, &nodes);
+    if out.is_err() {
+        remove_partial();
+    }
+    out
 }
+
+/// Realtime: how many samples each of the collector's row readers keeps
+/// (10 s at 10 ms): how far it may fall behind the writers' timers without
+/// losing a row; its window takes rows as far ahead ([`collector_ahead`]).
+pub const REALTIME_ROW_DEPTH: usize = 1024;
+
+/// How far past the first step not written the collector takes rows:
+/// lockstep, the writers' history and the relay's flow control; realtime,
+/// its readers' depth more (one topic may be that far behind another).
+pub fn collector_ahead(mode: Mode) -> u64 {
+    match mode {
+        Mode::Lockstep => ftc_sim::collect::LAUNCH_AHEAD,
+        Mode::Realtime => ftc_sim::collect::LAUNCH_AHEAD + REALTIME_ROW_DEPTH as u64,
+    }
+}
+
+/// trajectory.csv while the run streams it (in --out).
+const TRAJECTORY_PARTIAL: &str = "trajectory.csv.partial";
 
 // ---------------------------------------------------------------------------
 // Plan
@@ -574,6 +628,8 @@ pub struct Plan {
     /// launcher starts, but the recorder (it finishes after the nodes are
     /// told to stop); nodes run by someone else need only READY.
     pub reporters: Vec<String>,
+    /// Realtime: the relay waits for the collector's READY too.
+    pub collector_ready: bool,
 }
 
 impl Plan {
@@ -676,8 +732,19 @@ pub fn plan(
         }
     }
     let mut relay_args = Vec::new();
-    if !waits.is_empty() {
-        let list: Vec<String> = waits.iter().map(|w| format!("'{w}'")).collect();
+    // Realtime: step 0 also waits for this launcher's collector, which says
+    // READY only once each of its row readers has matched its writer and
+    // it has seen every node READY: a reader matched after the writers'
+    // 64 samples of history had moved past step 0 lost those rows for good
+    // (README, "Scale"). Not in the dry-run graph (no collector), nor with
+    // a start time fixed by hand (no READY awaited).
+    let mut relay_waits = waits.clone();
+    let collector_ready = realtime && !a.dry_run && start_ns.is_none() && !a.use_sim_time;
+    if collector_ready {
+        relay_waits.push(COLLECTOR.to_string());
+    }
+    if !relay_waits.is_empty() {
+        let list: Vec<String> = relay_waits.iter().map(|w| format!("'{w}'")).collect();
         relay_args.push(format!("expected_nodes:=[{}]", list.join(", ")));
     }
     // Lockstep: the relay lets this launcher's collector fall at most a
@@ -743,6 +810,7 @@ pub fn plan(
         specs,
         expected,
         reporters,
+        collector_ready,
     })
 }
 
@@ -949,6 +1017,8 @@ struct Launcher {
     estimates: Vec<Sub<Estimate>>,
     triggers: Vec<Sub<TriggerStatus>>,
     flow: Option<FlowControl>,
+    /// Realtime: the collector's own READY (step 0 waits for it).
+    ready_pub: Option<Pub<StepDone>>,
 }
 
 impl Launcher {
@@ -974,26 +1044,54 @@ impl Launcher {
             Mode::Realtime => None,
             Mode::Lockstep => Some(FlowControl::new(&mut node, sc.sample_time)?),
         };
+        let ready_pub = match mode {
+            Mode::Realtime => Some(make_pub::<StepDone>(
+                &mut node,
+                topics::READY,
+                QosClass::Step,
+            )?),
+            Mode::Lockstep => None,
+        };
         let closed = make_sub::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
         let stats = make_sub::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
         let diag =
             make_sub::<DiagnosticArray>(&mut node, topics::DIAGNOSTICS, QosClass::Diagnostics)?;
         let (mut states, mut outputs, mut estimates, mut triggers) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // The row readers keep REALTIME_ROW_DEPTH samples in realtime (the
+        // writers run on their own timers: a collector behind by more than
+        // the writers' 64 samples lost the oldest from its reader's cache).
+        let depth = match mode {
+            Mode::Realtime => REALTIME_ROW_DEPTH,
+            Mode::Lockstep => ftc_params::validate::STEP_HISTORY_DEPTH,
+        };
         for i in 0..sc.dims.agents() {
             let ns = agent_namespace(i);
             let topic = |t: &str| format!("{ns}/{t}");
-            states.push(make_sub(&mut node, &topic(topics::STATE), QosClass::Step)?);
-            outputs.push(make_sub(&mut node, &topic(topics::OUTPUT), QosClass::Step)?);
-            estimates.push(make_sub(
+            let step = QosClass::Step;
+            states.push(make_sub_keeping(
+                &mut node,
+                &topic(topics::STATE),
+                step,
+                depth,
+            )?);
+            outputs.push(make_sub_keeping(
+                &mut node,
+                &topic(topics::OUTPUT),
+                step,
+                depth,
+            )?);
+            estimates.push(make_sub_keeping(
                 &mut node,
                 &topic(topics::ESTIMATE),
-                QosClass::Step,
+                step,
+                depth,
             )?);
-            triggers.push(make_sub(
+            triggers.push(make_sub_keeping(
                 &mut node,
                 &topic(topics::TRIGGER),
-                QosClass::Step,
+                step,
+                depth,
             )?);
         }
         let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
@@ -1012,7 +1110,47 @@ impl Launcher {
             estimates,
             triggers,
             flow,
+            ready_pub,
         })
+    }
+
+    /// The row readers without a matched writer yet (a reader on the
+    /// container's bus has its writers).
+    fn unmatched(&self) -> usize {
+        let n = &self.node;
+        let none = |c: Option<usize>| c == Some(0);
+        self.states
+            .iter()
+            .filter(|s| none(s.publisher_count(n)))
+            .count()
+            + self
+                .outputs
+                .iter()
+                .filter(|s| none(s.publisher_count(n)))
+                .count()
+            + self
+                .estimates
+                .iter()
+                .filter(|s| none(s.publisher_count(n)))
+                .count()
+            + self
+                .triggers
+                .iter()
+                .filter(|s| none(s.publisher_count(n)))
+                .count()
+    }
+
+    /// Realtime: READY on /ftc/ready for the relay (step 0 waits for it).
+    fn say_ready(&self, counters: &mut ftc_rosnode::diag::Counters) {
+        if let Some(p) = &self.ready_pub {
+            let m = StepDone {
+                header: ftc_msgs::std_msgs::Header::of_step(0, 0, ""),
+                node: COLLECTOR.to_string(),
+                step: StepDone::READY,
+                sent: 0,
+            };
+            p.publish(&self.node, counters, m);
+        }
     }
 }
 
@@ -1328,6 +1466,14 @@ struct Run<'a> {
     /// The processes' CPU time and memory at step 0, at step
     /// [`RSS_SETTLED_STEP`] and after the last step.
     usage: Usage,
+    /// Realtime: the collector's READY (when it last said it, when first),
+    /// and how many of its row readers had no writer yet when it had seen
+    /// every node READY.
+    said_ready: Option<Instant>,
+    collector_ready_at: Option<Duration>,
+    unmatched_at_all_ready: Option<usize>,
+    unmatched_now: Option<usize>,
+    ready_counters: ftc_rosnode::diag::Counters,
 }
 
 /// The step at which launch.json samples every process's memory a second
@@ -1426,7 +1572,13 @@ fn per_agent<M: RosMsg>(
 }
 
 impl<'a> Run<'a> {
-    fn new(a: &'a LaunchArgs, plan: &'a Plan, sc: &Scenario, t_start: Instant) -> Run<'a> {
+    fn new(
+        a: &'a LaunchArgs,
+        plan: &'a Plan,
+        sc: &Scenario,
+        t_start: Instant,
+        csv: Csv,
+    ) -> Run<'a> {
         Run {
             a,
             plan,
@@ -1434,7 +1586,13 @@ impl<'a> Run<'a> {
             t_start,
             ready: BTreeSet::new(),
             closed: None,
-            collector: Collector::new(sc),
+            collector: {
+                let mut c = Collector::new(sc, csv, collector_ahead(plan.mode));
+                if let (true, Some(t0)) = (plan.realtime(), plan.start_ns) {
+                    c.set_clock(t0, (plan.period_ms * 1e6) as u64);
+                }
+                c
+            },
             k: None,
             finished_steps: false,
             failure: None,
@@ -1449,6 +1607,11 @@ impl<'a> Run<'a> {
             network_radius: sc.radii.network,
             all_ready: None,
             usage: Usage::default(),
+            said_ready: None,
+            collector_ready_at: None,
+            unmatched_at_all_ready: None,
+            unmatched_now: None,
+            ready_counters: Default::default(),
         }
     }
 
@@ -1473,6 +1636,7 @@ impl<'a> Run<'a> {
         let ctrl_c = ftc_rosnode::run::wait_for_signal();
         futures::pin_mut!(ctrl_c);
         loop {
+            self.collector_ready(&launcher);
             self.advance();
             self.sample_usage(nodes);
             if let Some(f) = &mut flow {
@@ -1495,6 +1659,32 @@ impl<'a> Run<'a> {
                 _ = tick.tick() => self.on_tick(nodes)?,
                 _ = &mut ctrl_c => self.interrupted = true,
             }
+        }
+    }
+
+    /// Realtime, before step 0 is fixed: once every node is READY and each
+    /// row reader has matched its writer, the collector says READY (every
+    /// 200 ms until the relay fixes step 0).
+    fn collector_ready(&mut self, launcher: &Launcher) {
+        if !self.plan.collector_ready
+            || self.start_ns.is_some()
+            || !self.ready.is_superset(&self.plan.expected)
+            || self
+                .said_ready
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(200))
+        {
+            return;
+        }
+        let unmatched = launcher.unmatched();
+        self.unmatched_at_all_ready.get_or_insert(unmatched);
+        self.unmatched_now = Some(unmatched);
+        if unmatched > 0 {
+            return;
+        }
+        launcher.say_ready(&mut self.ready_counters);
+        self.said_ready = Some(Instant::now());
+        if self.collector_ready_at.is_none() {
+            self.collector_ready_at = Some(self.t_start.elapsed());
         }
     }
 
@@ -1598,11 +1788,14 @@ impl<'a> Run<'a> {
         let t = c.clock.as_nanos();
         if self.start_ns.is_none() && t > 0 {
             self.start_ns = Some(t);
+            self.collector
+                .set_clock(t, (self.plan.period_ms * 1e6) as u64);
         }
     }
 
     fn on_ready(&mut self, d: StepDone) {
-        if d.step == StepDone::READY {
+        // Not this collector's own READY (for the relay).
+        if d.step == StepDone::READY && d.node != COLLECTOR {
             self.ready.insert(d.node);
             if self.all_ready.is_none() && self.ready.is_superset(&self.plan.expected) {
                 self.all_ready = Some(self.t_start.elapsed());
@@ -1704,8 +1897,14 @@ impl<'a> Run<'a> {
     fn not_up(&self, nodes: &Nodes) -> String {
         let missing: Vec<&String> = self.plan.expected.difference(&self.ready).collect();
         let mut msg = if missing.is_empty() {
+            let why = match self.unmatched_now {
+                Some(n) if n > 0 => format!(
+                    " (the collector waits: {n} of its row readers have not matched their writer)"
+                ),
+                _ => String::new(),
+            };
             format!(
-                "every node is up, but the relay has not fixed step 0 on {} after {} s",
+                "every node is up, but the relay has not fixed step 0 on {} after {} s{why}",
                 topics::START_TIME,
                 self.a.discovery_timeout
             )
@@ -1774,8 +1973,9 @@ impl<'a> Run<'a> {
                 .map(|(s, i, w)| format!("{w} of {} at step {s}", ftc_params::agent_name(i)))
                 .unwrap_or_else(|| "final statistics".into());
             self.failure = Some(format!(
-                "run finished but {} rows are missing (first: {what})",
-                self.collector.missing()
+                "run finished but {} rows are missing (first: {what}; {})",
+                self.collector.missing(),
+                self.collector.intake_note()
             ));
         }
         if realtime && self.finished_steps && !self.final_wait {
@@ -1794,12 +1994,12 @@ fn outputs(
     a: &LaunchArgs,
     sc: &Scenario,
     plan: &Plan,
-    run: &Run,
+    run: &mut Run,
     run_time: Duration,
     nodes: &Nodes,
 ) -> Result<ExitCode, String> {
+    let summary = run.collector.finish(sc)?;
     let (collector, start_ns) = (&run.collector, run.start_ns);
-    let (csv, summary) = collector.finish(sc);
     let restarts: BTreeMap<&String, u32> = nodes
         .procs
         .iter()
@@ -1821,11 +2021,14 @@ fn outputs(
         &restarts,
     );
     launch["ready_seconds"] = run.all_ready.map(|d| d.as_secs_f64()).into();
+    launch["collector_ready_seconds"] = run.collector_ready_at.map(|d| d.as_secs_f64()).into();
+    launch["collector_unmatched_at_all_ready"] = run.unmatched_at_all_ready.into();
     launch["resources"] = resources_json(&run.usage, sc.steps);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-        std::fs::write(dir.join("trajectory.csv"), &csv).map_err(|e| e.to_string())?;
+        std::fs::rename(dir.join(TRAJECTORY_PARTIAL), dir.join("trajectory.csv"))
+            .map_err(|e| format!("trajectory.csv: {e}"))?;
         ftc_sim::output::write_summary(dir, &summary).map_err(|e| e.to_string())?;
         std::fs::write(
             dir.join("launch.json"),
@@ -1944,6 +2147,12 @@ fn launch_json(
             .sum()
     };
     let secs = run_time.as_secs_f64();
+    let intake: serde_json::Map<String, serde_json::Value> =
+        ["state", "output", "estimate", "trigger"]
+            .iter()
+            .zip(&collector.intake)
+            .map(|(t, i)| (t.to_string(), i.json()))
+            .collect();
     serde_json::json!({
         "mode": plan.mode.name(),
         "container": group == "container",
@@ -1958,6 +2167,9 @@ fn launch_json(
         "deadline_misses": total("deadline_misses"),
         "rejected_messages": total("rejected"),
         "collector_rejected": collector.rejected(),
+        "collector_outside_window": collector.outside(),
+        "collector_window_steps": collector.window_steps(),
+        "collector_intake": intake,
         "restarts": restarts,
         "node_counters": counters,
     })
@@ -2008,6 +2220,32 @@ mod tests {
         assert_eq!(p.start_ns, None);
         let d = try_plan(&["--dry-run"], None).unwrap();
         assert!(!has(relay(&d), "collector:=/ftc_launch"));
+    }
+
+    /// Realtime: the relay's step 0 waits for the collector's READY too,
+    /// but not in a dry run (no collector), with a start time given by hand
+    /// (no READY awaited) or in lockstep (flow control instead).
+    #[test]
+    fn realtime_step_0_waits_for_the_collector_except_without_one() {
+        let waits = |p: &Plan| {
+            relay(p)
+                .args
+                .iter()
+                .any(|x| x.starts_with("expected_nodes:=") && x.contains("'/ftc_launch'"))
+        };
+        let rt = ["--mode", "realtime"];
+        let p = try_plan(&rt, None).unwrap();
+        assert!(p.collector_ready && waits(&p));
+        assert!(
+            !p.expected.contains(COLLECTOR),
+            "the launcher waits for the nodes only"
+        );
+        let d = try_plan(&["--mode", "realtime", "--dry-run"], None).unwrap();
+        assert!(!d.collector_ready && !waits(&d));
+        let t = try_plan(&["--mode", "realtime", "-p", "start_time_ns:=1"], None).unwrap();
+        assert!(!t.collector_ready && !waits(&t));
+        let l = try_plan(&[], None).unwrap();
+        assert!(!l.collector_ready && !waits(&l));
     }
 
     /// Every node the launcher starts gets the c it certified, exactly,
