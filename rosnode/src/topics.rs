@@ -198,9 +198,9 @@ pub const TOPICS: &[TopicSpec] = &[
         name: READY,
         ros_type: "ftc_msgs/msg/StepDone",
         qos: QosClass::Step,
-        publishers: "every node",
+        publishers: "every node; launcher (realtime)",
         subscribers: "launcher, netsim",
-        what: "a node is up (step = READY)",
+        what: "a node is up (step = READY); realtime: the launcher's collector too, once its row readers are matched (the relay waits for it)",
     },
     TopicSpec {
         name: START_TIME,
