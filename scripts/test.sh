@@ -15,9 +15,10 @@ bash scripts/check-patches.sh
 # the crates' dev-dependencies and lock files, ros2-client's against the
 # patched rustdds. Debug builds, as upstream runs them: they share most
 # dependencies (about 4 minutes from scratch on 2 cores, release 6).
+# rustdds's with its `security` feature (DDS Security's unit tests too).
 echo "== cargo test: rustdds's unit tests (third_party/rustdds)"
 cargo test --manifest-path third_party/rustdds/Cargo.toml --target-dir target/third_party \
-  --locked --lib
+  --locked --lib --features security
 echo "== cargo test: ros2-client's unit tests (third_party/ros2-client)"
 cargo test --manifest-path third_party/ros2-client/Cargo.toml --target-dir target/third_party \
   --config 'patch.crates-io.rustdds.path="third_party/rustdds"' --locked --lib
