@@ -1,12 +1,15 @@
 //! `ftc launch --secure KEYSTORE` and the nodes' `ROS_SECURITY_*` (issue
 //! 13 item 2): missing credentials stop the launch before anything starts,
 //! and a node of an enforcing enclave without them, before it joins the
-//! graph, each with an error naming the enclave and the files.
+//! graph, each with an error naming the enclave and the files; with
+//! complete credentials the secure lockstep run is `ftc sim`'s byte for
+//! byte. That one needs the node binaries built with DDS Security
+//! (`--features ftc_rosnode/security`, as `scripts/test.sh` builds them).
 
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use ftc_tests::{binary, domain, repo, temp_dir};
+use ftc_tests::{assert_launched, assert_same_run, binary, domain, launch, repo, sim, temp_dir};
 
 fn keystore(out: &std::path::Path) {
     let o = Command::new(binary("ftc"))
@@ -111,4 +114,30 @@ fn a_node_of_an_enforcing_enclave_without_credentials_exits_before_joining() {
     let (o, _) = run("/follower_1/agent", "Strict");
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("ROS_SECURITY_STRATEGY 'Strict'"));
+}
+
+/// The whole graph of `params/paper.yaml` authenticated, access-controlled
+/// and encrypted (every participant with its own enclave of one keystore):
+/// the lockstep run gives the reference simulation's trajectory.csv and
+/// summary.json, byte for byte.
+#[test]
+fn a_secure_lockstep_run_equals_the_simulation() {
+    let t = temp_dir("secure-run");
+    let ks = t.join("ks");
+    keystore(&ks);
+    let steps = ["--steps", "300"];
+    sim("paper", &t.join("sim"), &steps);
+    let ks = ks.to_str().unwrap();
+    let mut args = vec!["--mode", "lockstep", "--no-record", "--secure", ks];
+    args.extend(steps);
+    let o = launch("paper", &t.join("dds"), &args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !err.contains("this build has none"),
+        "the node binaries have no DDS Security: build them with \
+         `cargo build --release --workspace --features ftc_rosnode/security` \
+         (scripts/test.sh does): {err}"
+    );
+    assert_launched(&o);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
 }
