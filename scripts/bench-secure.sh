@@ -24,7 +24,12 @@ for i in $(seq "$PAIRS"); do
     extra=()
     [ "$which" = secure ] && extra=(--secure "$TMP/ks")
     out="$("$FTC" launch "$SCENARIO" --mode lockstep --steps "$STEPS" --no-record -q \
-      --out "$TMP/$which-$i" "${extra[@]}" 2>&1)" || { echo "$which: $out" >&2; exit 1; }
+      --out "$TMP/$which-$i" "${extra[@]}" 2>&1)" || {
+      kept="$(mktemp -d /tmp/bench-secure-failed.XXXXXX)"
+      cp -r "$TMP/$which-$i" "$kept/"
+      echo "$which: $out (its run directory, logs included: $kept)" >&2
+      exit 1
+    }
     echo "$which $(rate "$TMP/$which-$i/launch.json") steps/s"
   done
 done
