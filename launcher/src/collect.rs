@@ -85,6 +85,20 @@ impl Intake {
     }
 }
 
+/// One method per row topic: the message as its row, its intake counted
+/// under the topic's index, then filed in the window.
+macro_rules! filed_as_rows {
+    ($($name:ident: $msg:ty => $topic:expr),* $(,)?) => {
+        $(
+            pub fn $name(&mut self, agent: usize, m: $msg) {
+                let r = m.into_row();
+                self.file($topic, agent, r.step);
+                self.rows.$name(agent, r);
+            }
+        )*
+    };
+}
+
 impl Collector {
     /// Rows taken up to `ahead` steps past the first step not written
     /// (lockstep [`ftc_sim::collect::LAUNCH_AHEAD`]); trajectory.csv's text to `csv` as steps
@@ -157,28 +171,11 @@ impl Collector {
         self.rows.complete_steps()
     }
 
-    pub fn state(&mut self, agent: usize, m: AgentState) {
-        let r = m.into_row();
-        self.file(0, agent, r.step);
-        self.rows.state(agent, r);
-    }
-
-    pub fn output(&mut self, agent: usize, m: AgentOutput) {
-        let r = m.into_row();
-        self.file(1, agent, r.step);
-        self.rows.output(agent, r);
-    }
-
-    pub fn estimate(&mut self, agent: usize, m: Estimate) {
-        let r = m.into_row();
-        self.file(2, agent, r.step);
-        self.rows.estimate(agent, r);
-    }
-
-    pub fn trigger(&mut self, agent: usize, m: TriggerStatus) {
-        let r = m.into_row();
-        self.file(3, agent, r.step);
-        self.rows.trigger(agent, r);
+    filed_as_rows! {
+        state: AgentState => 0,
+        output: AgentOutput => 1,
+        estimate: Estimate => 2,
+        trigger: TriggerStatus => 3,
     }
 
     /// A message refused before it became a row.

@@ -1032,26 +1032,18 @@ impl Launcher {
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
         let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
-        let start = match mode {
-            Mode::Realtime => Some(make_sub::<Clock>(
-                &mut node,
-                topics::START_TIME,
-                QosClass::Clock,
-            )?),
-            Mode::Lockstep => None,
-        };
+        // Realtime: the start time, and the collector's own READY.
+        let realtime = mode == Mode::Realtime;
+        let start = realtime
+            .then(|| make_sub::<Clock>(&mut node, topics::START_TIME, QosClass::Clock))
+            .transpose()?;
         let flow = match mode {
             Mode::Realtime => None,
             Mode::Lockstep => Some(FlowControl::new(&mut node, sc.sample_time)?),
         };
-        let ready_pub = match mode {
-            Mode::Realtime => Some(make_pub::<StepDone>(
-                &mut node,
-                topics::READY,
-                QosClass::Step,
-            )?),
-            Mode::Lockstep => None,
-        };
+        let ready_pub = realtime
+            .then(|| make_pub::<StepDone>(&mut node, topics::READY, QosClass::Step))
+            .transpose()?;
         let closed = make_sub::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
         let stats = make_sub::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
         let diag =

@@ -352,8 +352,23 @@ pub fn create_subscription<M: RosMsg>(
     full: &str,
     qos: QosClass,
 ) -> Result<Subscription<M>, String> {
+    subscription_keeping(node, full, qos, None)
+}
+
+/// A subscription with `qos`'s profile, or one keeping the last `depth`
+/// samples instead.
+fn subscription_keeping<M: RosMsg>(
+    node: &mut Node,
+    full: &str,
+    qos: QosClass,
+    depth: Option<usize>,
+) -> Result<Subscription<M>, String> {
     let topic = create_topic::<M>(node, full, qos)?;
-    node.create_subscription::<M>(&topic, None)
+    let profile = depth.map(|depth| {
+        qos.profile()
+            .history(ros2_client::qos::History::KeepLast { depth })
+    });
+    node.create_subscription::<M>(&topic, profile)
         .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
 }
 
@@ -367,14 +382,7 @@ pub fn make_sub_keeping<M: RosMsg>(
     depth: usize,
 ) -> Result<Sub<M>, String> {
     Sub::new(
-        || {
-            let topic = create_topic::<M>(node, full, qos)?;
-            let profile = qos
-                .profile()
-                .history(ros2_client::qos::History::KeepLast { depth });
-            node.create_subscription::<M>(&topic, Some(profile))
-                .map_err(|e| format!("cannot subscribe to {full}: {e:?}"))
-        },
+        || subscription_keeping(node, full, qos, Some(depth)),
         full,
         qos,
     )

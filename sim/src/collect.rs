@@ -721,6 +721,19 @@ mod tests {
         }
     }
 
+    /// A shipped scenario run for `steps` steps, with its rows as published.
+    fn published_run(file: &str, steps: u64) -> (ftc_params::Scenario, Published, crate::Summary) {
+        let mut sc = ftc_params::testing::shipped(file);
+        sc.steps = steps;
+        let mut rec = Published {
+            csv: CsvRecorder::new(&sc.dims),
+            rows: Vec::new(),
+            p: sc.dims.p,
+        };
+        let summary = crate::run(&sc, &mut rec);
+        (sc, rec, summary)
+    }
+
     fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
         for i in (1..v.len()).rev() {
             let j = (rng.next_u64() % (i as u64 + 1)) as usize;
@@ -789,24 +802,10 @@ mod tests {
                 f_a: vec![0.0; d.qa],
                 f_s: vec![0.0; d.qs],
             };
-            let fill = |rows: &mut Rows, (i, c): (usize, Cell)| {
-                if let Some(m) = c.state {
-                    rows.state(i, m);
-                }
-                if let Some(m) = c.output {
-                    rows.output(i, m);
-                }
-                if let Some(m) = c.estimate {
-                    rows.estimate(i, m);
-                }
-                if let Some(m) = c.trigger {
-                    rows.trigger(i, m);
-                }
-            };
             let half = msgs.len() / 2;
             let mut it = msgs.into_iter();
             for m in it.by_ref().take(half) {
-                fill(&mut rows, m);
+                file_cell(&mut rows, m);
             }
             assert!(rows.missing() > 0);
             let mut bad = forged(0);
@@ -818,7 +817,7 @@ mod tests {
             rows.state(1, forged(sc.steps));
             rows.state(d.agents(), forged(0));
             for m in it {
-                fill(&mut rows, m);
+                file_cell(&mut rows, m);
             }
             rows.state(1, forged(3));
             assert_eq!(rows.rejected(), 5, "{file}");
@@ -917,7 +916,7 @@ mod tests {
         msgs
     }
 
-    fn file(rows: &mut Rows, (i, c): (usize, Cell)) {
+    fn file_cell(rows: &mut Rows, (i, c): (usize, Cell)) {
         if let Some(m) = c.state {
             rows.state(i, m);
         }
@@ -952,14 +951,7 @@ mod tests {
     /// long as the run (the carry past the drop).
     #[test]
     fn the_window_streams_the_run_in_bounded_memory() {
-        let mut sc = ftc_params::testing::shipped("paper_tuned.yaml");
-        sc.steps = 3000;
-        let mut rec = Published {
-            csv: CsvRecorder::new(&sc.dims),
-            rows: Vec::new(),
-            p: sc.dims.p,
-        };
-        let summary = crate::run(&sc, &mut rec);
+        let (sc, mut rec, summary) = published_run("paper_tuned.yaml", 3000);
         // Agent 1 silent from step 1000 to 2400, with a stall at 1500: its
         // last fire and the stall after it are dropped long before the end.
         // (The run's rows otherwise: the csv is the run's, the summary that
@@ -1007,11 +999,11 @@ mod tests {
         let bound = (KEEP_WRITTEN + LAUNCH_AHEAD) as usize;
         let mut resumes = 0;
         for (n, m) in msgs.into_iter().enumerate() {
-            file(&mut whole, m.clone());
-            file(&mut rows, m);
+            file_cell(&mut whole, m.clone());
+            file_cell(&mut rows, m);
             if n % 10 == 5 {
                 // A copy of a row some steps back (mostly still in the window).
-                file(&mut rows, copies[(n / 10).saturating_sub(3)].clone());
+                file_cell(&mut rows, copies[(n / 10).saturating_sub(3)].clone());
             }
             if n % 50 == 0 {
                 rows.watch(&mut watch);
@@ -1086,14 +1078,7 @@ mod tests {
     /// and the window still takes the rows it can.
     #[test]
     fn a_run_cut_short_writes_what_a_whole_window_would() {
-        let mut sc = ftc_params::testing::shipped("paper.yaml");
-        sc.steps = 400;
-        let mut rec = Published {
-            csv: CsvRecorder::new(&sc.dims),
-            rows: Vec::new(),
-            p: sc.dims.p,
-        };
-        let summary = crate::run(&sc, &mut rec);
+        let (sc, rec, summary) = published_run("paper.yaml", 400);
         let report = RunReport {
             links: summary.links.clone(),
             ..RunReport::default()
@@ -1107,8 +1092,8 @@ mod tests {
         let mut whole = Rows::new(&sc);
         let mut watch = crate::divergence::Watch::new(&sc);
         for m in msgs {
-            file(&mut whole, m.clone());
-            file(&mut rows, m);
+            file_cell(&mut whole, m.clone());
+            file_cell(&mut rows, m);
             rows.watch(&mut watch);
         }
         assert_eq!(rows.complete_steps(), 250);
