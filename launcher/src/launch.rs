@@ -1110,26 +1110,10 @@ impl Launcher {
     /// container's bus has its writers).
     fn unmatched(&self) -> usize {
         let n = &self.node;
-        let none = |c: Option<usize>| c == Some(0);
-        self.states
-            .iter()
-            .filter(|s| none(s.publisher_count(n)))
-            .count()
-            + self
-                .outputs
-                .iter()
-                .filter(|s| none(s.publisher_count(n)))
-                .count()
-            + self
-                .estimates
-                .iter()
-                .filter(|s| none(s.publisher_count(n)))
-                .count()
-            + self
-                .triggers
-                .iter()
-                .filter(|s| none(s.publisher_count(n)))
-                .count()
+        unmatched(&self.states, n)
+            + unmatched(&self.outputs, n)
+            + unmatched(&self.estimates, n)
+            + unmatched(&self.triggers, n)
     }
 
     /// Realtime: READY on /ftc/ready for the relay (step 0 waits for it).
@@ -2165,6 +2149,13 @@ fn launch_json(
         "restarts": restarts,
         "node_counters": counters,
     })
+}
+
+/// How many of `subs` have a DDS reader with no writer matched yet.
+fn unmatched<M: ftc_msgs::RosMsg>(subs: &[ftc_rosnode::bus::Sub<M>], node: &Node) -> usize {
+    subs.iter()
+        .filter(|s| s.publisher_count(node) == Some(0))
+        .count()
 }
 
 #[cfg(test)]
