@@ -19,6 +19,8 @@
 //! Exit codes as a node binary: 0 once every node has finished (or on
 //! SIGINT/SIGTERM), 1 if a node failed (the others are stopped: a launcher
 //! that respawns the process brings all of them back), 2 on a bad argument.
+//! The live view is the exception: its failure is logged and printed, and
+//! the other nodes go on (it must not stop the recorder it is hosted by).
 
 use std::process::ExitCode;
 
@@ -156,8 +158,29 @@ pub fn run(a: HostArgs) -> ExitCode {
     }
 }
 
+/// What a node's failure does to the other nodes of its process.
+#[derive(Debug, PartialEq, Eq)]
+enum Failure {
+    /// They are stopped, and the process fails (a launcher that respawns
+    /// it brings all of them back, resumed).
+    StopAll,
+    /// They go on: the live view only watches, and its failure must not
+    /// stop the recorder it is hosted beside (or the loop).
+    GoOn,
+}
+
+fn on_failure(role: Role) -> Failure {
+    match role {
+        Role::Live => Failure::GoOn,
+        Role::Agent | Role::Observer | Role::Controller | Role::Netsim | Role::Recorder => {
+            Failure::StopAll
+        }
+    }
+}
+
 /// The nodes on one participant until every one has finished, one has
-/// failed (the others are then stopped) or a signal.
+/// failed (the others are then stopped, unless it was the live view) or a
+/// signal.
 async fn host(setups: Vec<NodeSetup>) -> Result<(), String> {
     ftc_rosnode::bus::enable_only(own_topics(&setups));
     let ctx = ftc_rosnode::context()?;
@@ -171,27 +194,35 @@ async fn host(setups: Vec<NodeSetup>) -> Result<(), String> {
     });
     let mut tasks = Vec::new();
     for s in setups {
-        let fqn = s.fqn();
+        let (fqn, role) = (s.fqn(), s.role);
         let fut = node_fn(s.role)(ctx.clone(), s, rx.clone());
         let h =
             tokio::task::spawn_local(ftc_rosnode::run::flushed(fut, ftc_rosnode::run::FLUSH_WAIT));
-        tasks.push((fqn, h));
+        tasks.push((fqn, role, h));
     }
     let mut failure = None;
     let mut pending: futures::stream::FuturesUnordered<_> = tasks
         .into_iter()
-        .map(|(fqn, h)| async move { (fqn, h.await) })
+        .map(|(fqn, role, h)| async move { (fqn, role, h.await) })
         .collect();
     use futures::StreamExt;
-    while let Some((fqn, r)) = pending.next().await {
+    while let Some((fqn, role, r)) = pending.next().await {
         let err = match r {
             Ok(Ok(())) => continue,
             Ok(Err(e)) => format!("{fqn} failed: {e}"),
             Err(e) => format!("{fqn} panicked: {e}"),
         };
-        log::error!("{err}; stopping the other nodes of this process");
-        let _ = tx.send(true);
-        failure.get_or_insert(err);
+        match on_failure(role) {
+            Failure::GoOn => {
+                log::error!("{err}; the other nodes of this process go on without it");
+                eprintln!("warning: {err}; the other nodes of this process go on without it");
+            }
+            Failure::StopAll => {
+                log::error!("{err}; stopping the other nodes of this process");
+                let _ = tx.send(true);
+                failure.get_or_insert(err);
+            }
+        }
     }
     // `ctx` lives until here: the nodes' flushes need the participant.
     drop(ctx);
@@ -207,6 +238,20 @@ mod tests {
 
     fn words(s: &str) -> Vec<String> {
         s.split_whitespace().map(String::from).collect()
+    }
+
+    #[test]
+    fn only_the_live_views_failure_leaves_the_other_nodes_running() {
+        assert_eq!(on_failure(Role::Live), Failure::GoOn);
+        for r in [
+            Role::Agent,
+            Role::Observer,
+            Role::Controller,
+            Role::Netsim,
+            Role::Recorder,
+        ] {
+            assert_eq!(on_failure(r), Failure::StopAll, "{r:?}");
+        }
     }
 
     #[test]

@@ -928,10 +928,23 @@ fn check_credentials(ks: &Path, plan: &Plan, a: &LaunchArgs) -> Result<(), Strin
     }
 }
 
+/// `--live ADDR` can be listened on: a port in use fails the launch
+/// before anything starts (not the live view, later, in the recorder's
+/// process).
+fn check_live_address(a: &LaunchArgs) -> Result<(), String> {
+    match &a.live {
+        Some(addr) if !a.external.iter().any(|e| e == LIVE) => std::net::TcpListener::bind(addr)
+            .map(drop)
+            .map_err(|e| format!("--live {addr}: cannot listen: {e}; nothing started")),
+        _ => Ok(()),
+    }
+}
+
 /// Starts the plan: clears the old bag and logs, checks every node's
 /// arguments (so a bad one fails before anything starts), brings up the
 /// launcher's own node, then every node of the graph.
 async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, Nodes), String> {
+    check_live_address(a)?;
     if let (true, Some(out)) = (records(a), &a.out) {
         let dir = out.join("bag");
         if dir.exists() {
@@ -1332,7 +1345,13 @@ impl Nodes {
                     Err(e) => failure = Some(e),
                 }
             } else if early && !status.success() {
-                failure = Some(format!("{} failed ({status})", p.spec.fqns().join(", ")));
+                let msg = format!("{} failed ({status})", p.spec.fqns().join(", "));
+                if p.spec.nodes.iter().all(|n| n.role == Role::Live) {
+                    // The live view only watches: the run goes on.
+                    eprintln!("warning: {msg}; the run goes on without the live view");
+                } else {
+                    failure = Some(msg);
+                }
             }
         }
         failure
@@ -1346,7 +1365,8 @@ impl Nodes {
         finished_steps: bool,
     ) -> Result<Option<String>, String> {
         let mut failure = None;
-        for (spec, h) in &mut self.tasks {
+        let mut watcher_gone = None;
+        for (idx, (spec, h)) in self.tasks.iter_mut().enumerate() {
             if !h.is_finished() || finished_steps {
                 continue;
             }
@@ -1356,7 +1376,12 @@ impl Nodes {
                 Some(Err(e)) => format!("{} panicked: {e}", spec.fqn),
                 None => continue,
             };
-            if a.respawn {
+            if spec.role == Role::Live && !a.respawn {
+                // The live view only watches: the run goes on (its task,
+                // finished, is not polled again).
+                eprintln!("warning: {msg}; the run goes on without the live view");
+                watcher_gone = Some(idx);
+            } else if a.respawn {
                 if !a.quiet {
                     eprintln!("{msg}; restarting it");
                 }
@@ -1364,6 +1389,9 @@ impl Nodes {
             } else {
                 failure = Some(msg);
             }
+        }
+        if let Some(idx) = watcher_gone {
+            self.tasks.remove(idx);
         }
         Ok(failure)
     }

@@ -386,3 +386,32 @@ fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() 
         "{log}"
     );
 }
+
+#[test]
+fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
+    let t = temp_dir("live-in-use");
+    let d = domain();
+    // Another server holds the port (a foxglove_bridge, a second launch).
+    let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = held.local_addr().unwrap().to_string();
+    let run_dir = t.join("run");
+    let o = launch_cmd(&d, "paper", &["--steps", "50", "-q", "--live", &addr])
+        .arg("--out")
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!("--live {addr}: cannot listen")) && err.contains("nothing started"),
+        "{err}"
+    );
+    // Nothing ran: no node log, no bag, no launch.json.
+    let logs: Vec<_> = std::fs::read_dir(run_dir.join("logs"))
+        .map(|r| r.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default();
+    assert!(logs.is_empty(), "{logs:?}");
+    assert!(!run_dir.join("bag").exists());
+    assert!(!run_dir.join("launch.json").exists());
+    drop(held);
+}
