@@ -1933,7 +1933,14 @@ impl<'a> Run<'a> {
         let Some(dir) = nodes.logs.as_deref() else {
             return msg;
         };
-        for fqn in &missing {
+        // Every node up but no step 0: the relay's log says whom it waits for.
+        let relay = topics::NETSIM.to_string();
+        let tails = if missing.is_empty() {
+            vec![&relay]
+        } else {
+            missing
+        };
+        for fqn in &tails {
             // The log of the process the node runs in.
             let name = nodes
                 .procs

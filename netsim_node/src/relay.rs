@@ -421,8 +421,17 @@ impl<P: Clone, C: Clone> Relay<P, C> {
             .map(|(link, handed)| LinkReport { link, handed })
     }
 
-    /// Lockstep: what the first step not closed waits for (for a log).
+    /// What the relay waits for (for a log): realtime before step 0 is
+    /// fixed, the nodes not READY yet; lockstep, what the first step not
+    /// closed waits for.
     pub fn waiting_for(&self) -> Vec<String> {
+        if let Pace::RealtimeOnReady { .. } = self.config.pace {
+            return self
+                .waiting
+                .iter()
+                .map(|n| format!("{n}: no READY"))
+                .collect();
+        }
         if self.realtime || self.closed >= self.network.next_step() {
             return Vec::new();
         }
@@ -779,7 +788,22 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Machine for Relay<P, C> {
         self.out.extend(out);
         let waiting = if tick { self.waiting_for() } else { Vec::new() };
         if !waiting.is_empty() {
-            log::debug!("step {} waits for {waiting:?}", self.closed);
+            if let Pace::RealtimeOnReady { .. } = self.config.pace {
+                // Once per diagnostics period while the graph comes up: whom
+                // step 0 waits for (the first few, and how many).
+                let shown = &waiting[..waiting.len().min(8)];
+                log::info!(
+                    "step 0 is not fixed yet: {} node(s) not READY: {shown:?}{}",
+                    waiting.len(),
+                    if waiting.len() > shown.len() {
+                        " ..."
+                    } else {
+                        ""
+                    }
+                );
+            } else {
+                log::debug!("step {} waits for {waiting:?}", self.closed);
+            }
         }
     }
 
@@ -1431,6 +1455,7 @@ mod tests {
         // However long the graph takes to come up.
         r.now = 60_000_000_000;
         assert!(r.up().is_empty(), "the recorder is not up yet");
+        assert_eq!(r.relay.waiting_for(), vec!["/recorder: no READY"]);
         assert!(r.send(Input::Tick).is_empty());
         r.now += 7;
         let t0 = r.now + margin;
@@ -1438,6 +1463,7 @@ mod tests {
             node: "/recorder".into(),
         });
         assert_eq!(out, vec![Output::StartTime(t0)]);
+        assert!(r.relay.waiting_for().is_empty());
         assert_eq!(r.relay.next_wakeup(), Some(t0));
         // Fixed once: a late READY changes nothing.
         assert!(r
