@@ -80,7 +80,8 @@ impl Watch {
 
     /// One row and its tracking error ||x_i - x_0|| (0 for the leader).
     pub fn observe(&mut self, r: &Row<'_>, track: f64) -> Option<Event> {
-        let within = row_within(r);
+        // Exact: if the sum is out of bounds, `bounds` checks each value.
+        let within = sum_within(&[r.x, r.x_hat, r.f_a_hat, r.f_s_hat]);
         self.observe_at(r.step, r.agent, track, within, || *r)
     }
 
@@ -149,6 +150,22 @@ impl Watch {
 pub fn all_within(v: &[f64]) -> bool {
     v.iter()
         .fold(true, |ok, x| ok & (x.abs() <= DIVERGED_ABOVE))
+}
+
+/// A sufficient condition for [`all_within`] of every slice: the sum of
+/// the absolute values is within bounds (every term is at most the sum;
+/// a NaN makes the sum NaN, an infinity or a value above the bound makes
+/// it larger). False does not mean out of bounds: the caller then checks
+/// exactly.
+#[inline(always)]
+pub fn sum_within(vs: &[&[f64]]) -> bool {
+    let mut t = 0.0;
+    for v in vs {
+        for x in *v {
+            t += x.abs();
+        }
+    }
+    t <= DIVERGED_ABOVE
 }
 
 /// The values the watch bounds: x, x_hat, f_a_hat and f_s_hat.
@@ -223,5 +240,59 @@ mod tests {
             Some(Event::Warn { .. })
         ));
         assert_eq!(w.observe_at(8, 2, 1e9, true, || r), None);
+    }
+
+    /// The sum pre-check never calls a row within bounds that is not, and
+    /// the watch decides as the exact check does: random rows of ordinary,
+    /// large (near and past the bound), infinite and NaN values.
+    #[test]
+    fn the_sum_precheck_is_exact_where_it_decides() {
+        let mut rng = ftc_params::rng::Rng::new(2026);
+        let mut pick = || {
+            let u = rng.uniform();
+            let v = match (rng.next_u64() % 16) as u8 {
+                0 => f64::NAN,
+                1 => f64::INFINITY,
+                2 => f64::NEG_INFINITY,
+                3..=5 => DIVERGED_ABOVE * (0.2 + 1.6 * u),
+                6 => f64::MAX * u,
+                _ => (u - 0.5) * 1e3,
+            };
+            if rng.next_u64().is_multiple_of(2) {
+                v
+            } else {
+                -v
+            }
+        };
+        let (mut fallbacks, mut out) = (0, 0);
+        let base = watch();
+        for _ in 0..20_000 {
+            let mut v: Vec<Vec<f64>> = (0..4).map(|_| vec![0.0; 3]).collect();
+            for x in v.iter_mut().flatten() {
+                if pick().to_bits().is_multiple_of(3) {
+                    *x = pick();
+                }
+            }
+            let r = Row {
+                x: &v[0],
+                x_hat: &v[1],
+                f_a_hat: &v[2],
+                f_s_hat: &v[3],
+                ..row(&[], &[])
+            };
+            let exact = row_within(&r);
+            let quick = sum_within(&[r.x, r.x_hat, r.f_a_hat, r.f_s_hat]);
+            assert!(!quick || exact, "{v:?}");
+            fallbacks += usize::from(!quick && exact);
+            out += usize::from(!exact);
+            let mut w = base.clone();
+            assert_eq!(
+                base.clone().observe(&r, 1.0),
+                w.observe_at(7, 2, 1.0, exact, || r),
+                "{v:?}"
+            );
+        }
+        // Both kinds of case happen: within bounds but past the sum, and out.
+        assert!(fallbacks > 100 && out > 100, "{fallbacks} {out}");
     }
 }

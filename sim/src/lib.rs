@@ -360,10 +360,12 @@ where
                     // The bounds on the padded vectors (a superset of the
                     // row's values, of a length the compiler knows); the row
                     // is built and decides only if that check fails.
-                    let within = divergence::all_within(a.x.as_slice())
-                        & divergence::all_within(e.x_hat.as_slice())
-                        & divergence::all_within(e.f_a_hat.as_slice())
-                        & divergence::all_within(e.f_s_hat.as_slice());
+                    let within = divergence::sum_within(&[
+                        a.x.as_slice(),
+                        e.x_hat.as_slice(),
+                        e.f_a_hat.as_slice(),
+                        e.f_s_hat.as_slice(),
+                    ]);
                     if let Some(e) = watch.observe_at(k, i, track, within, row) {
                         rec.divergence(&e);
                     }
