@@ -903,8 +903,10 @@ fn secure_keystore(a: &LaunchArgs) -> Result<Option<PathBuf>, String> {
 }
 
 /// Before anything starts: every enclave the launch needs (each node's
-/// and the launcher's) has its credentials; otherwise the error names
-/// the enclaves and files.
+/// and the launcher's) has its credentials, and (with DDS Security built
+/// in) they are valid now: dates and signatures
+/// (`ftc_rosnode::security::invalid_credentials`); otherwise the error
+/// names the enclaves, files and what is wrong.
 fn check_credentials(ks: &Path, plan: &Plan, a: &LaunchArgs) -> Result<(), String> {
     let mut bad = Vec::new();
     let nodes = plan.specs.iter().filter(|s| !a.external.contains(&s.fqn));
@@ -913,6 +915,11 @@ fn check_credentials(ks: &Path, plan: &Plan, a: &LaunchArgs) -> Result<(), Strin
         let missing = ftc_rosnode::security::missing_files(&dir);
         if !missing.is_empty() {
             bad.push(format!("{e} ({})", missing.join(", ")));
+            continue;
+        }
+        let invalid = ftc_rosnode::security::invalid_credentials(&dir);
+        if !invalid.is_empty() {
+            bad.push(format!("{e} ({})", invalid.join("; ")));
         }
     }
     if bad.is_empty() {

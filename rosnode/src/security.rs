@@ -5,8 +5,13 @@
 //! node whose enclave is missing runs without security, as in rcl). The
 //! enclave's files are checked before the participant is made, so that a
 //! node without valid credentials stops with an error naming what is
-//! missing, before it joins the graph. RustDDS's built-in plugins
-//! (authentication PKI-DH, access control, AES-GCM) do the rest.
+//! missing, before it joins the graph. With the `security` feature they
+//! are also verified ([`invalid_credentials`], the `openssl` crate, which
+//! RustDDS's security uses too): the certificate's dates and its signature
+//! by the identity CA, the key against the certificate, the governance and
+//! permissions signed by the permissions CA, and the permissions'
+//! `<validity>`; RustDDS checks none of the dates. RustDDS's built-in
+//! plugins (authentication PKI-DH, access control, AES-GCM) do the rest.
 
 use std::path::{Path, PathBuf};
 
@@ -99,13 +104,231 @@ pub fn missing_files(dir: &Path) -> Vec<String> {
         .collect()
 }
 
+/// What is wrong with an enclave whose files are all there (empty: its
+/// credentials are valid now), each naming the file: its certificate
+/// (`cert.pem`) expired or not valid yet, not signed by the identity CA
+/// (`identity_ca.cert.pem`), or not matching `key.pem`; a CA certificate
+/// out of its dates; `governance.p7s` or `permissions.p7s` not signed by
+/// the permissions CA (`permissions_ca.cert.pem`); the permissions'
+/// `<validity>` over or not begun. Without the `security` feature nothing
+/// is checked here (the files' presence only, [`missing_files`]): such a
+/// build cannot join a secure graph anyway ([`configure`]).
+pub fn invalid_credentials(dir: &Path) -> Vec<String> {
+    #[cfg(feature = "security")]
+    {
+        verify::enclave(dir)
+    }
+    #[cfg(not(feature = "security"))]
+    {
+        let _ = dir;
+        Vec::new()
+    }
+}
+
+#[cfg(feature = "security")]
+mod verify {
+    use std::path::Path;
+
+    use openssl::asn1::{Asn1Time, Asn1TimeRef};
+    use openssl::pkcs7::{Pkcs7, Pkcs7Flags};
+    use openssl::pkey::PKey;
+    use openssl::stack::Stack;
+    use openssl::x509::store::X509StoreBuilder;
+    use openssl::x509::X509;
+
+    /// OpenSSL's first error, as a short reason.
+    fn reason(e: openssl::error::ErrorStack) -> String {
+        e.errors()
+            .first()
+            .and_then(|e| e.reason().map(str::to_string))
+            .unwrap_or_else(|| e.to_string())
+    }
+
+    fn read(dir: &Path, f: &str) -> Result<Vec<u8>, String> {
+        std::fs::read(dir.join(f)).map_err(|e| format!("{f}: {e}"))
+    }
+
+    fn cert(dir: &Path, f: &str) -> Result<X509, String> {
+        let b = read(dir, f)?;
+        X509::from_pem(&b).map_err(|e| format!("{f} is not a PEM certificate ({})", reason(e)))
+    }
+
+    /// `what` (a file, or a file's `<validity>`) valid at `now`.
+    fn dates(
+        what: &str,
+        not_before: &Asn1TimeRef,
+        not_after: &Asn1TimeRef,
+        now: &Asn1TimeRef,
+        bad: &mut Vec<String>,
+    ) {
+        if now < not_before {
+            bad.push(format!("{what} not valid before {not_before} (now {now})"));
+        }
+        if now > not_after {
+            bad.push(format!("{what} expired at {not_after} (now {now})"));
+        }
+    }
+
+    /// An xs:dateTime of the permissions (`2026-12-15T19:56:15`, UTC, as
+    /// sros2 and `ftc keystore` write it, optionally with a `Z`) as an
+    /// ASN.1 time.
+    pub(super) fn xml_time(s: &str) -> Result<Asn1Time, String> {
+        let t = s.trim();
+        let t = t.strip_suffix('Z').unwrap_or(t);
+        let digits: String = t
+            .chars()
+            .filter(|c| !matches!(c, '-' | ':' | 'T'))
+            .collect();
+        let shape = t.len() == 19
+            && t.char_indices().all(|(i, c)| match i {
+                4 | 7 => c == '-',
+                10 => c == 'T',
+                13 | 16 => c == ':',
+                _ => c.is_ascii_digit(),
+            });
+        if !shape {
+            return Err(format!(
+                "'{s}' is not a date-time such as 2026-12-15T19:56:15"
+            ));
+        }
+        Asn1Time::from_str(&format!("{digits}Z")).map_err(|e| format!("'{s}': {}", reason(e)))
+    }
+
+    /// Every `<tag>...</tag>` of `xml`.
+    fn elements<'a>(xml: &'a str, tag: &str) -> Vec<&'a str> {
+        let (open, close) = (format!("<{tag}>"), format!("</{tag}>"));
+        let mut out = Vec::new();
+        let mut rest = xml;
+        while let Some(i) = rest.find(&open) {
+            let after = &rest[i + open.len()..];
+            let Some(j) = after.find(&close) else { break };
+            out.push(&after[..j]);
+            rest = &after[j + close.len()..];
+        }
+        out
+    }
+
+    /// The permissions' `<validity>` (every grant's) at `now`.
+    pub(super) fn validity(xml: &str, now: &Asn1TimeRef, bad: &mut Vec<String>) {
+        let (before, after) = (elements(xml, "not_before"), elements(xml, "not_after"));
+        if before.is_empty() || before.len() != after.len() {
+            bad.push("permissions.p7s has no <validity> with not_before and not_after".into());
+            return;
+        }
+        for (b, a) in before.iter().zip(&after) {
+            match (xml_time(b), xml_time(a)) {
+                (Ok(b), Ok(a)) => dates("permissions.p7s <validity>", &b, &a, now, bad),
+                (Err(e), _) | (_, Err(e)) => bad.push(format!("permissions.p7s <validity>: {e}")),
+            }
+        }
+    }
+
+    /// A clear-signed S/MIME document (`openssl smime -sign -text`, as
+    /// sros2) verified against `ca`: its content.
+    fn smime(dir: &Path, f: &str, ca: &X509) -> Result<Vec<u8>, String> {
+        let b = read(dir, f)?;
+        let (p7, content) =
+            Pkcs7::from_smime(&b).map_err(|e| format!("{f} is not S/MIME ({})", reason(e)))?;
+        let mut store = X509StoreBuilder::new().map_err(reason)?;
+        store.add_cert(ca.clone()).map_err(reason)?;
+        let store = store.build();
+        let certs = Stack::new().map_err(reason)?;
+        let mut out = Vec::new();
+        p7.verify(
+            &certs,
+            &store,
+            content.as_deref(),
+            Some(&mut out),
+            Pkcs7Flags::TEXT,
+        )
+        .map_err(|e| {
+            format!(
+                "{f} does not verify against permissions_ca.cert.pem ({})",
+                reason(e)
+            )
+        })?;
+        Ok(out)
+    }
+
+    pub(super) fn at(dir: &Path, now: &Asn1TimeRef) -> Vec<String> {
+        let mut bad = Vec::new();
+        match (cert(dir, "identity_ca.cert.pem"), cert(dir, "cert.pem")) {
+            (Ok(ca), Ok(c)) => {
+                dates("cert.pem", c.not_before(), c.not_after(), now, &mut bad);
+                dates(
+                    "identity_ca.cert.pem",
+                    ca.not_before(),
+                    ca.not_after(),
+                    now,
+                    &mut bad,
+                );
+                match ca.public_key().and_then(|k| c.verify(&k)) {
+                    Ok(true) => {}
+                    Ok(false) => bad.push(
+                        "cert.pem is not signed by identity_ca.cert.pem (its signature does not \
+                         verify with the CA's key)"
+                            .into(),
+                    ),
+                    Err(e) => bad.push(format!(
+                        "cert.pem: cannot check its signature by identity_ca.cert.pem ({})",
+                        reason(e)
+                    )),
+                }
+                let key = read(dir, "key.pem").and_then(|k| {
+                    PKey::private_key_from_pem(&k)
+                        .map_err(|e| format!("key.pem is not a PEM private key ({})", reason(e)))
+                });
+                match (key, c.public_key()) {
+                    (Ok(k), Ok(p)) if k.public_eq(&p) => {}
+                    (Ok(_), Ok(_)) => bad.push("key.pem is not the key of cert.pem".into()),
+                    (Err(e), _) => bad.push(e),
+                    (_, Err(e)) => bad.push(format!("cert.pem: {}", reason(e))),
+                }
+            }
+            (a, b) => bad.extend(a.err().into_iter().chain(b.err())),
+        }
+        match cert(dir, "permissions_ca.cert.pem") {
+            Ok(ca) => {
+                dates(
+                    "permissions_ca.cert.pem",
+                    ca.not_before(),
+                    ca.not_after(),
+                    now,
+                    &mut bad,
+                );
+                if let Err(e) = smime(dir, "governance.p7s", &ca) {
+                    bad.push(e);
+                }
+                match smime(dir, "permissions.p7s", &ca) {
+                    Ok(xml) => validity(&String::from_utf8_lossy(&xml), now, &mut bad),
+                    Err(e) => bad.push(e),
+                }
+            }
+            Err(e) => bad.push(e),
+        }
+        bad
+    }
+
+    pub(super) fn enclave(dir: &Path) -> Vec<String> {
+        match Asn1Time::days_from_now(0) {
+            Ok(now) => at(dir, &now),
+            Err(e) => vec![format!("cannot read the time ({})", reason(e))],
+        }
+    }
+}
+
 /// What to give the participant builder: the enclave's directory, or
 /// None (no security; a warning is logged when a Permissive setting has no
 /// credentials).
 pub fn configure(s: Option<Security>) -> Result<Option<Security>, String> {
     let Some(s) = s else { return Ok(None) };
     let missing = missing_files(&s.dir);
-    if missing.is_empty() {
+    let invalid = if missing.is_empty() {
+        invalid_credentials(&s.dir)
+    } else {
+        Vec::new()
+    };
+    if missing.is_empty() && invalid.is_empty() {
         if !cfg!(feature = "security") {
             let e = format!(
                 "DDS Security asked for (ROS_SECURITY_ENABLE=true, enclave {}) but this build \
@@ -121,11 +344,15 @@ pub fn configure(s: Option<Security>) -> Result<Option<Security>, String> {
         }
         return Ok(Some(s));
     }
+    let what = if missing.is_empty() {
+        invalid.join("; ")
+    } else {
+        format!("missing or empty: {}", missing.join(", "))
+    };
     let e = format!(
-        "DDS Security: enclave {} ({}) has no valid credentials: missing or empty: {}",
+        "DDS Security: enclave {} ({}) has no valid credentials: {what}",
         s.enclave,
         s.dir.display(),
-        missing.join(", ")
     );
     if s.enforce {
         Err(format!("{e} (ROS_SECURITY_STRATEGY=Enforce)"))
@@ -210,5 +437,307 @@ mod tests {
         };
         assert_eq!(configure(Some(permissive)).unwrap(), None);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+/// The checks of [`invalid_credentials`] on enclaves made here with the
+/// `openssl` tool (as `ftc keystore` makes them), at chosen times.
+#[cfg(all(test, feature = "security"))]
+mod verify_tests {
+    use super::verify::{at, validity, xml_time};
+    use openssl::asn1::Asn1Time;
+    use std::path::{Path, PathBuf};
+    use std::process::Command;
+
+    fn ossl(dir: &Path, args: &[&str]) {
+        let o = Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+
+    /// A CA (`ca.pem`, `ca.key`, 100 days) in `dir`.
+    fn ca(dir: &Path) {
+        std::fs::create_dir_all(dir).unwrap();
+        ossl(
+            dir,
+            &[
+                "ecparam",
+                "-name",
+                "prime256v1",
+                "-genkey",
+                "-noout",
+                "-out",
+                "ca.key",
+            ],
+        );
+        ossl(
+            dir,
+            &[
+                "req", "-x509", "-new", "-key", "ca.key", "-subj", "/CN=ca", "-days", "100",
+                "-out", "ca.pem",
+            ],
+        );
+    }
+
+    fn sign(dir: &Path, ca_dir: &Path, xml: &str, p7s: &str) {
+        let (c, k) = (ca_dir.join("ca.pem"), ca_dir.join("ca.key"));
+        ossl(
+            dir,
+            &[
+                "smime",
+                "-sign",
+                "-text",
+                "-in",
+                xml,
+                "-out",
+                p7s,
+                "-signer",
+                c.to_str().unwrap(),
+                "-inkey",
+                k.to_str().unwrap(),
+            ],
+        );
+    }
+
+    /// An enclave in `dir/e` of the CA in `dir/ca`: certificate valid 10
+    /// days, permissions' validity 20 days from `from` (an xs:dateTime).
+    fn enclave(dir: &Path, from: &str, to: &str) -> PathBuf {
+        let (c, e) = (dir.join("ca"), dir.join("e"));
+        ca(&c);
+        std::fs::create_dir_all(&e).unwrap();
+        ossl(
+            &e,
+            &[
+                "ecparam",
+                "-name",
+                "prime256v1",
+                "-genkey",
+                "-noout",
+                "-out",
+                "key.pem",
+            ],
+        );
+        ossl(
+            &e,
+            &[
+                "req",
+                "-new",
+                "-key",
+                "key.pem",
+                "-subj",
+                "/CN=\\/f\\/agent",
+                "-out",
+                "r.csr",
+            ],
+        );
+        let (cc, ck) = (c.join("ca.pem"), c.join("ca.key"));
+        ossl(
+            &e,
+            &[
+                "x509",
+                "-req",
+                "-in",
+                "r.csr",
+                "-CA",
+                cc.to_str().unwrap(),
+                "-CAkey",
+                ck.to_str().unwrap(),
+                "-set_serial",
+                "7",
+                "-days",
+                "10",
+                "-out",
+                "cert.pem",
+            ],
+        );
+        for f in ["identity_ca.cert.pem", "permissions_ca.cert.pem"] {
+            std::fs::copy(&cc, e.join(f)).unwrap();
+        }
+        std::fs::write(e.join("governance.xml"), "<dds/>").unwrap();
+        sign(&e, &c, "governance.xml", "governance.p7s");
+        let xml = format!(
+            "<permissions><grant name=\"/f/agent\"><validity><not_before>{from}</not_before>\
+             <not_after>{to}</not_after></validity></grant></permissions>"
+        );
+        std::fs::write(e.join("permissions.xml"), xml).unwrap();
+        sign(&e, &c, "permissions.xml", "permissions.p7s");
+        e
+    }
+
+    fn temp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("ftc-verify-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    fn days(n: i64) -> Asn1Time {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs() as i64;
+        Asn1Time::from_unix(now + n * 86_400).unwrap()
+    }
+
+    /// The permissions' dates: from a minute ago to 20 days from now.
+    fn window() -> (String, String) {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs();
+        (iso(now - 60), iso(now + 20 * 86_400))
+    }
+
+    fn iso(secs: u64) -> String {
+        let o = Command::new("date")
+            .args(["-u", "-d", &format!("@{secs}"), "+%Y-%m-%dT%H:%M:%S"])
+            .output()
+            .unwrap();
+        String::from_utf8(o.stdout).unwrap().trim().to_string()
+    }
+
+    fn has(bad: &[String], want: &str) -> bool {
+        bad.iter().any(|b| b.contains(want))
+    }
+
+    #[test]
+    fn a_valid_enclave_passes_and_dates_are_checked() {
+        let d = temp("dates");
+        let (from, to) = window();
+        let e = enclave(&d, &from, &to);
+        assert_eq!(at(&e, &days(0)), Vec::<String>::new());
+        // The certificate (10 days) expired, the permissions (20) not yet.
+        let bad = at(&e, &days(15));
+        assert!(has(&bad, "cert.pem expired at"), "{bad:?}");
+        assert!(!has(&bad, "<validity>"), "{bad:?}");
+        // Both, then the CA too (100 days).
+        let bad = at(&e, &days(30));
+        assert!(
+            has(&bad, "permissions.p7s <validity> expired at"),
+            "{bad:?}"
+        );
+        assert!(!has(&bad, "identity_ca.cert.pem expired"), "{bad:?}");
+        let bad = at(&e, &days(200));
+        assert!(has(&bad, "identity_ca.cert.pem expired at"), "{bad:?}");
+        assert!(has(&bad, "permissions_ca.cert.pem expired at"), "{bad:?}");
+        // Before any of them.
+        let bad = at(&e, &days(-1));
+        assert!(has(&bad, "cert.pem not valid before"), "{bad:?}");
+        assert!(
+            has(&bad, "permissions.p7s <validity> not valid before"),
+            "{bad:?}"
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn signatures_of_another_ca_and_altered_documents_are_refused() {
+        let d = temp("sig");
+        let (from, to) = window();
+        let e = enclave(&d, &from, &to);
+        let other = d.join("other");
+        ca(&other);
+        let now = days(0);
+        // A certificate of another CA, for the same key.
+        let (oc, ok) = (other.join("ca.pem"), other.join("ca.key"));
+        ossl(
+            &e,
+            &[
+                "x509",
+                "-req",
+                "-in",
+                "r.csr",
+                "-CA",
+                oc.to_str().unwrap(),
+                "-CAkey",
+                ok.to_str().unwrap(),
+                "-set_serial",
+                "8",
+                "-days",
+                "10",
+                "-out",
+                "other.pem",
+            ],
+        );
+        std::fs::copy(e.join("cert.pem"), e.join("good.pem")).unwrap();
+        std::fs::copy(e.join("other.pem"), e.join("cert.pem")).unwrap();
+        let bad = at(&e, &now);
+        assert_eq!(
+            bad,
+            ["cert.pem is not signed by identity_ca.cert.pem (its signature does not verify with the CA's key)"]
+        );
+        std::fs::copy(e.join("good.pem"), e.join("cert.pem")).unwrap();
+        // Another key.
+        std::fs::copy(e.join("key.pem"), e.join("good.key")).unwrap();
+        std::fs::copy(other.join("ca.key"), e.join("key.pem")).unwrap();
+        assert_eq!(at(&e, &now), ["key.pem is not the key of cert.pem"]);
+        std::fs::copy(e.join("good.key"), e.join("key.pem")).unwrap();
+        // Permissions signed by another CA.
+        sign(&e, &other, "permissions.xml", "permissions.p7s");
+        let bad = at(&e, &now);
+        assert!(
+            bad.len() == 1
+                && bad[0].starts_with(
+                    "permissions.p7s does not verify against permissions_ca.cert.pem ("
+                ),
+            "{bad:?}"
+        );
+        // Signed by the CA, then altered: one grant's date moved.
+        sign(&e, &d.join("ca"), "permissions.xml", "permissions.p7s");
+        assert!(at(&e, &now).is_empty());
+        let p7s = std::fs::read_to_string(e.join("permissions.p7s")).unwrap();
+        let year = &from[..4];
+        let later = (year.parse::<u32>().unwrap() + 5).to_string();
+        std::fs::write(
+            e.join("permissions.p7s"),
+            p7s.replacen(
+                &format!("<not_after>{}", &to[..4]),
+                &format!("<not_after>{later}"),
+                1,
+            ),
+        )
+        .unwrap();
+        let bad = at(&e, &now);
+        assert!(
+            bad.len() == 1 && bad[0].starts_with("permissions.p7s does not verify"),
+            "{bad:?}"
+        );
+        // Not S/MIME, not PEM.
+        std::fs::write(e.join("governance.p7s"), "x").unwrap();
+        std::fs::write(e.join("cert.pem"), "x").unwrap();
+        let bad = at(&e, &now);
+        assert!(has(&bad, "governance.p7s is not S/MIME"), "{bad:?}");
+        assert!(has(&bad, "cert.pem is not a PEM certificate"), "{bad:?}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn permission_dates_are_read_as_sros2_writes_them() {
+        let t = xml_time("2026-12-15T19:56:15").unwrap();
+        assert_eq!(t.to_string(), "Dec 15 19:56:15 2026 GMT");
+        assert_eq!(
+            xml_time("2026-12-15T19:56:15Z").unwrap().to_string(),
+            t.to_string()
+        );
+        for bad in [
+            "2026-12-15",
+            "2026-12-15 19:56:15",
+            "2026-13-15T19:56:15",
+            "x",
+        ] {
+            assert!(xml_time(bad).is_err(), "{bad}");
+        }
+        let mut out = Vec::new();
+        validity("<permissions/>", &t, &mut out);
+        assert_eq!(
+            out,
+            ["permissions.p7s has no <validity> with not_before and not_after"]
+        );
     }
 }
