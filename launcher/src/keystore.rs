@@ -43,6 +43,12 @@ pub struct KeystoreArgs {
     /// on every agent's fault_inject (repeatable). Nobody else may.
     #[arg(long = "fault-publisher", value_name = "ENCLAVE")]
     pub fault_publishers: Vec<String>,
+    /// An enclave of yours (e.g. /monitor) with a certificate of the
+    /// keystore's CA whose permissions grant no topic of the suite: only
+    /// what every ros2-client node has (rosout, parameter events, the ROS
+    /// graph, reading /clock, its own parameter services). Repeatable.
+    #[arg(long = "extra-enclave", value_name = "ENCLAVE")]
+    pub extra_enclaves: Vec<String>,
     /// Days the certificates and permissions are valid, from now.
     #[arg(long, default_value_t = 365)]
     pub days: u32,
@@ -67,6 +73,9 @@ pub enum Member {
     Recorder,
     /// A user's enclave that may publish fault commands.
     FaultPublisher(String),
+    /// A user's enclave that may use no topic of the suite
+    /// (`--extra-enclave`).
+    Extra(String),
 }
 
 impl Member {
@@ -80,7 +89,7 @@ impl Member {
             Member::Controller(i) => format!("{}/controller", ns(i)),
             Member::Launcher => LAUNCHER.to_string(),
             Member::Recorder => RECORDER.to_string(),
-            Member::FaultPublisher(e) => e.clone(),
+            Member::FaultPublisher(e) | Member::Extra(e) => e.clone(),
         }
     }
 }
@@ -114,7 +123,7 @@ pub fn endpoints(m: &Member, followers: usize) -> Endpoints {
     let s = |t: &str| t.to_string();
     let (mut publish, mut subscribe) = (Vec::new(), Vec::new());
     // Every suite node announces itself and reports its health.
-    let member_of_graph = !matches!(m, Member::FaultPublisher(_));
+    let member_of_graph = !matches!(m, Member::FaultPublisher(_) | Member::Extra(_));
     if member_of_graph && *m != Member::Launcher {
         publish.extend([s(topics::READY), s(topics::DIAGNOSTICS)]);
     }
@@ -185,6 +194,7 @@ pub fn endpoints(m: &Member, followers: usize) -> Endpoints {
         Member::FaultPublisher(_) => {
             publish.extend((0..=followers).map(|i| at(i, topics::FAULT_INJECT)));
         }
+        Member::Extra(_) => {}
     }
     Endpoints { publish, subscribe }
 }
@@ -235,7 +245,7 @@ fn check_enclave(e: &str) -> Result<(), String> {
         Ok(())
     } else {
         Err(format!(
-            "--fault-publisher {e}: an enclave is an absolute ROS name such as /operator \
+            "{e}: an enclave is an absolute ROS name such as /operator \
              (letters, digits, '_' and '/')"
         ))
     }
@@ -246,13 +256,23 @@ pub fn run(a: KeystoreArgs) -> ExitCode {
         Ok(s) => s,
         Err(e) => return crate::fail_input(e),
     };
-    for e in &a.fault_publishers {
+    for e in a.fault_publishers.iter().chain(&a.extra_enclaves) {
         if let Err(m) = check_enclave(e) {
             eprintln!("error: {m}");
             return ExitCode::from(2);
         }
     }
-    let ms = members(sc.dims.followers, &a.fault_publishers);
+    let mut ms = members(sc.dims.followers, &a.fault_publishers);
+    ms.extend(a.extra_enclaves.iter().cloned().map(Member::Extra));
+    let mut names: Vec<String> = ms.iter().map(Member::enclave).collect();
+    names.sort();
+    if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
+        eprintln!(
+            "error: the enclave {} is given twice (or is a node's)",
+            w[0]
+        );
+        return ExitCode::from(2);
+    }
     match write_keystore(&a.out, &ms, sc.dims.followers, a.days) {
         Ok(()) => {
             println!(
@@ -343,7 +363,12 @@ fn sign(dir: &Path, ks: &Path, xml: &str, p7s: &str) -> Result<(), String> {
     )
 }
 
-fn write_keystore(ks: &Path, ms: &[Member], followers: usize, days: u32) -> Result<(), String> {
+fn write_keystore(
+    ks: &Path,
+    ms: &[Member],
+    followers: usize,
+    days: u32,
+) -> Result<(), String> {
     if ks.exists()
         && std::fs::read_dir(ks)
             .map_err(|e| format!("cannot read {}: {e}", ks.display()))?
@@ -605,7 +630,7 @@ mod tests {
             Member::Observer(_) => "observer",
             Member::Controller(_) => "controller",
             Member::Launcher => "launcher",
-            Member::Recorder | Member::FaultPublisher(_) => "",
+            Member::Recorder | Member::FaultPublisher(_) | Member::Extra(_) => "",
         };
         let spec = |ros: &str| {
             let rel = ros.rsplit('/').next().unwrap();
@@ -643,6 +668,26 @@ mod tests {
             let faults = e.publish.iter().any(|t| t.ends_with("/fault_inject"));
             assert_eq!(faults, matches!(m, Member::FaultPublisher(_)), "{m:?}");
         }
+    }
+
+    /// An `--extra-enclave` may use no topic of the suite: only what every
+    /// ros2-client node has.
+    #[test]
+    fn an_extra_enclave_is_granted_no_suite_topic() {
+        let g = granted(&Member::Extra("/monitor".into()), 3);
+        assert_eq!(
+            g.publish,
+            [
+                "ros_discovery_info",
+                "rr/monitor/*",
+                "rt/parameter_events",
+                "rt/rosout"
+            ]
+        );
+        assert_eq!(
+            g.subscribe,
+            ["ros_discovery_info", "rq/monitor/*", "rt/clock"]
+        );
     }
 
     #[test]

@@ -52,8 +52,16 @@ pub fn context() -> Result<ros2_client::Context, String> {
 /// [`context`] with the `ROS_SECURITY_*` variables read through `env`
 /// (the launcher gives its own participant the enclave `/ftc_launch`).
 pub fn context_with(env: &dyn Fn(&str) -> Option<String>) -> Result<ros2_client::Context, String> {
+    context_in(domain_id()?, env)
+}
+
+/// [`context_with`] in domain `d` (a test's participants, each in its
+/// test's domain, without touching the process environment).
+pub fn context_in(
+    d: u16,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<ros2_client::Context, String> {
     use ros2_client::dds::rustdds::DomainParticipantBuilder;
-    let d = domain_id()?;
     if (102..=214).contains(&d) {
         log::warn!(
             "ROS_DOMAIN_ID {d}: its DDS ports lie in Linux's ephemeral port range; \
