@@ -3,16 +3,19 @@
 # `--secure` with a fresh `ftc keystore`), alternating, PAIRS times, with the
 # same binaries (built with `--features ftc_rosnode/security`; the plain runs
 # use them without security). Prints each run's steps/s (`steps_per_second`
-# of its launch.json: the step loop only, after every node is up), then the
+# of its launch.json: the step loop only, after every node is up); then the
+# relay's added latency, plain and secure alternating PAIRS times each
+# (`ftc bench-dds --latency-only --secure`, PINGS pings a run); then the
 # machine.
 #
-#   scripts/bench-secure.sh [SCENARIO] [STEPS] [PAIRS]
-#   (params/paper.yaml, 2000, 3; ROS_DOMAIN_ID: 90 unless set)
+#   scripts/bench-secure.sh [SCENARIO] [STEPS] [PAIRS] [PINGS]
+#   (params/paper.yaml, 2000, 3, 1000; ROS_DOMAIN_ID: 90 unless set)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SCENARIO="${1:-params/paper.yaml}"
 STEPS="${2:-2000}"
 PAIRS="${3:-3}"
+PINGS="${4:-1000}"
 FTC=target/release/ftc
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-90}"
 TMP="$(mktemp -d)"
@@ -33,4 +36,6 @@ for i in $(seq "$PAIRS"); do
     echo "$which $(rate "$TMP/$which-$i/launch.json") steps/s"
   done
 done
+"$FTC" bench-dds --latency-only --secure --scenario "$SCENARIO" --pings "$PINGS" \
+  --repeat "$PAIRS" | grep "added latency"
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), load average $(cut -d' ' -f1-3 /proc/loadavg)"

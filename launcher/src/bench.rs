@@ -99,6 +99,13 @@ pub struct DdsBenchArgs {
     /// Only the latency measurement (no lockstep runs).
     #[arg(long)]
     latency_only: bool,
+    /// The latency measurement plain and with DDS Security, alternating,
+    /// `--repeat` times each: the secure one with a keystore of the
+    /// scenario (`ftc keystore`, plus the bench's two enclaves) in a
+    /// temporary directory, the relay and both participants authenticated
+    /// and encrypted. Needs the `security` build.
+    #[arg(long)]
+    secure: bool,
     /// For each grouping and N: a ring-with-chords scenario of N followers
     /// run realtime (deadline misses, late deliveries, time until READY,
     /// CPU per step, RSS per process); then the lockstep steps/s of
@@ -328,36 +335,75 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         }
         report.push(median(rates));
     }
-    match relay_latency(&a, domain) {
-        Ok(mut lat) => {
-            lat.relay.sort_by(|x, y| x.total_cmp(y));
-            lat.direct.sort_by(|x, y| x.total_cmp(y));
-            // Quantile of a sorted sample.
-            let q = |v: &[f64], p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-            for (label, v) in [
-                ("through the relay (2 DDS hops)", &lat.relay),
-                ("direct, no relay (1 DDS hop)", &lat.direct),
-            ] {
-                println!(
-                    "latency {label} (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
-                    q(v, 0.5),
-                    q(v, 0.9),
-                    q(v, 0.99),
-                    q(v, 1.0),
-                    v.len()
-                );
+    let ks = if a.secure {
+        match bench_keystore(&a) {
+            Ok(k) => Some(k),
+            Err(e) => {
+                eprintln!("error: --secure: {e}");
+                return ExitCode::from(1);
             }
+        }
+    } else {
+        None
+    };
+    // Plain, or plain and secure alternating.
+    let rounds: Vec<Option<&std::path::Path>> = match &ks {
+        None => vec![None],
+        Some(k) => (0..a.repeat())
+            .flat_map(|_| [None, Some(k.as_path())])
+            .collect(),
+    };
+    let mut added: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for sec in rounds {
+        let which = if sec.is_some() { "secure" } else { "plain" };
+        let mut lat = match relay_latency(&a, domain, sec) {
+            Ok(l) => l,
+            Err(e) => {
+                eprintln!("error: relay latency ({which}): {e}");
+                if let Some(k) = &ks {
+                    let _ = std::fs::remove_dir_all(k);
+                }
+                return ExitCode::from(1);
+            }
+        };
+        lat.relay.sort_by(|x, y| x.total_cmp(y));
+        lat.direct.sort_by(|x, y| x.total_cmp(y));
+        // Quantile of a sorted sample.
+        let q = |v: &[f64], p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        let tag = if ks.is_some() {
+            format!(" [{which}]")
+        } else {
+            String::new()
+        };
+        for (label, v) in [
+            ("through the relay (2 DDS hops)", &lat.relay),
+            ("direct, no relay (1 DDS hop)", &lat.direct),
+        ] {
             println!(
-                "relay's added latency per hop (us): p50 {:.0}, p90 {:.0}, p99 {:.0} (relay path minus direct path, quantile by quantile)",
-                q(&lat.relay, 0.5) - q(&lat.direct, 0.5),
-                q(&lat.relay, 0.9) - q(&lat.direct, 0.9),
-                q(&lat.relay, 0.99) - q(&lat.direct, 0.99)
+                "latency {label}{tag} (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
+                q(v, 0.5),
+                q(v, 0.9),
+                q(v, 0.99),
+                q(v, 1.0),
+                v.len()
             );
         }
-        Err(e) => {
-            eprintln!("error: relay latency: {e}");
-            return ExitCode::from(1);
-        }
+        let p50 = q(&lat.relay, 0.5) - q(&lat.direct, 0.5);
+        println!(
+            "relay's added latency per hop{tag} (us): p50 {p50:.0}, p90 {:.0}, p99 {:.0} (relay path minus direct path, quantile by quantile)",
+            q(&lat.relay, 0.9) - q(&lat.direct, 0.9),
+            q(&lat.relay, 0.99) - q(&lat.direct, 0.99)
+        );
+        added[usize::from(sec.is_some())].push(p50);
+    }
+    if let Some(k) = &ks {
+        let _ = std::fs::remove_dir_all(k);
+        println!(
+            "relay's added latency p50 (us), median of {} runs each: plain {:.0}, secure {:.0}",
+            a.repeat(),
+            median(added[0].clone()),
+            median(added[1].clone())
+        );
     }
     println!(
         "machine: {} cores, {}",
@@ -412,7 +458,30 @@ where
     }
 }
 
-fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Latency, String> {
+/// A keystore of `--scenario` with the bench's enclaves, in a temporary
+/// directory (valid one day).
+fn bench_keystore(a: &DdsBenchArgs) -> Result<std::path::PathBuf, String> {
+    use crate::keystore::{members, write_keystore, Member};
+    let file = ftc_params::rosparams::ParamFile::load(&a.scenario).map_err(|e| e.to_string())?;
+    let sc =
+        ftc_params::Scenario::from_file(&file, &Default::default()).map_err(|e| e.to_string())?;
+    let n = sc.dims.followers;
+    let mut ms = members(n, &[]);
+    ms.extend([Member::BenchSender, Member::BenchReceiver]);
+    let ks = std::env::temp_dir().join(format!("ftc-bench-dds-ks-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&ks);
+    write_keystore(&ks, &ms, n, 1)?;
+    Ok(ks)
+}
+
+/// `sec`: a keystore with the bench's enclaves (DDS Security on the relay
+/// and both participants), or None.
+fn relay_latency(
+    a: &DdsBenchArgs,
+    domain: u16,
+    sec: Option<&std::path::Path>,
+) -> Result<Latency, String> {
+    use crate::keystore::{BENCH_DIRECT, BENCH_RECEIVER, BENCH_SENDER};
     use ftc_msgs::ftc_msgs::{PacketDelivery, TriggerPacket};
     use ftc_rosnode::host::{create_publisher, create_subscription};
     use ftc_rosnode::topics::QosClass;
@@ -424,6 +493,11 @@ fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Latency, String> {
         .arg(&a.scenario)
         .args(["-p", "passthrough:=true"])
         .env("ROS_DOMAIN_ID", domain.to_string())
+        .envs(
+            sec.map(|ks| ftc_rosnode::security::env_for(ks, ftc_rosnode::topics::NETSIM))
+                .into_iter()
+                .flatten(),
+        )
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -440,20 +514,34 @@ fn relay_latency(a: &DdsBenchArgs, domain: u16) -> Result<Latency, String> {
             )
             .map_err(|e| format!("{e:?}"))
         };
-        let ctx_tx = ftc_rosnode::context()?;
-        let ctx_rx = ftc_rosnode::context()?;
-        let mut tx = node(&ctx_tx, "ftc_bench_tx")?;
-        let mut rx = node(&ctx_rx, "ftc_bench_rx")?;
+        // Plain: no ROS_SECURITY_* at all; secure: each its enclave.
+        let ctx = |enclave: &str| {
+            let vars = sec.map(|ks| ftc_rosnode::security::env_for(ks, enclave));
+            ftc_rosnode::context_in(domain, &|k| {
+                if k.starts_with("ROS_SECURITY_") {
+                    vars.as_ref()?
+                        .iter()
+                        .find(|(n, _)| *n == k)
+                        .map(|(_, v)| v.clone())
+                } else {
+                    std::env::var(k).ok()
+                }
+            })
+        };
+        let ctx_tx = ctx(BENCH_SENDER)?;
+        let ctx_rx = ctx(BENCH_RECEIVER)?;
+        let mut tx = node(&ctx_tx, BENCH_SENDER.trim_start_matches('/'))?;
+        let mut rx = node(&ctx_rx, BENCH_RECEIVER.trim_start_matches('/'))?;
         let publ = create_publisher::<TriggerPacket>(&mut tx, "/leader/packet", QosClass::Step)?;
         let direct_pub =
-            create_publisher::<TriggerPacket>(&mut tx, "/ftc_bench/direct", QosClass::Step)?;
+            create_publisher::<TriggerPacket>(&mut tx, BENCH_DIRECT, QosClass::Step)?;
         let sub = create_subscription::<PacketDelivery>(
             &mut rx,
             "/follower_1/packets_in",
             QosClass::Deliveries,
         )?;
         let direct_sub =
-            create_subscription::<TriggerPacket>(&mut rx, "/ftc_bench/direct", QosClass::Step)?;
+            create_subscription::<TriggerPacket>(&mut rx, BENCH_DIRECT, QosClass::Step)?;
         for n in [&mut tx, &mut rx] {
             let spinner = n.spinner().map_err(|e| format!("{e:?}"))?;
             tokio::spawn(async move {

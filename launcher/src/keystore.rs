@@ -61,6 +61,11 @@ const DOMAINS: (u32, u32) = (0, 230);
 /// The launcher's node and the recorder (README, "The ROS 2 graph").
 const LAUNCHER: &str = "/ftc_launch";
 const RECORDER: &str = "/recorder";
+/// `ftc bench-dds`'s nodes (and, with `--secure`, their enclaves).
+pub const BENCH_SENDER: &str = "/ftc_bench_tx";
+pub const BENCH_RECEIVER: &str = "/ftc_bench_rx";
+/// The direct path of `ftc bench-dds`'s latency pings.
+pub const BENCH_DIRECT: &str = "/ftc_bench/direct";
 
 /// Which node an enclave is for.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -76,6 +81,11 @@ pub enum Member {
     /// A user's enclave that may use no topic of the suite
     /// (`--extra-enclave`).
     Extra(String),
+    /// `ftc bench-dds --secure`'s two participants: the sender of the
+    /// latency pings (the leader's packet, and the direct path's topic)
+    /// and their receiver (follower 1's packet deliveries, the direct path).
+    BenchSender,
+    BenchReceiver,
 }
 
 impl Member {
@@ -90,6 +100,8 @@ impl Member {
             Member::Launcher => LAUNCHER.to_string(),
             Member::Recorder => RECORDER.to_string(),
             Member::FaultPublisher(e) | Member::Extra(e) => e.clone(),
+            Member::BenchSender => BENCH_SENDER.to_string(),
+            Member::BenchReceiver => BENCH_RECEIVER.to_string(),
         }
     }
 }
@@ -123,7 +135,10 @@ pub fn endpoints(m: &Member, followers: usize) -> Endpoints {
     let s = |t: &str| t.to_string();
     let (mut publish, mut subscribe) = (Vec::new(), Vec::new());
     // Every suite node announces itself and reports its health.
-    let member_of_graph = !matches!(m, Member::FaultPublisher(_) | Member::Extra(_));
+    let member_of_graph = !matches!(
+        m,
+        Member::FaultPublisher(_) | Member::Extra(_) | Member::BenchSender | Member::BenchReceiver
+    );
     if member_of_graph && *m != Member::Launcher {
         publish.extend([s(topics::READY), s(topics::DIAGNOSTICS)]);
     }
@@ -195,6 +210,10 @@ pub fn endpoints(m: &Member, followers: usize) -> Endpoints {
             publish.extend((0..=followers).map(|i| at(i, topics::FAULT_INJECT)));
         }
         Member::Extra(_) => {}
+        Member::BenchSender => publish.extend([at(0, topics::PACKET), s(BENCH_DIRECT)]),
+        Member::BenchReceiver => {
+            subscribe.extend([at(1, topics::PACKETS_IN), s(BENCH_DIRECT)]);
+        }
     }
     Endpoints { publish, subscribe }
 }
@@ -363,7 +382,7 @@ fn sign(dir: &Path, ks: &Path, xml: &str, p7s: &str) -> Result<(), String> {
     )
 }
 
-fn write_keystore(
+pub(crate) fn write_keystore(
     ks: &Path,
     ms: &[Member],
     followers: usize,
@@ -630,7 +649,11 @@ mod tests {
             Member::Observer(_) => "observer",
             Member::Controller(_) => "controller",
             Member::Launcher => "launcher",
-            Member::Recorder | Member::FaultPublisher(_) | Member::Extra(_) => "",
+            Member::Recorder
+            | Member::FaultPublisher(_)
+            | Member::Extra(_)
+            | Member::BenchSender
+            | Member::BenchReceiver => "",
         };
         let spec = |ros: &str| {
             let rel = ros.rsplit('/').next().unwrap();
