@@ -37,5 +37,5 @@ for i in $(seq "$PAIRS"); do
   done
 done
 "$FTC" bench-dds --latency-only --secure --scenario "$SCENARIO" --pings "$PINGS" \
-  --repeat "$PAIRS" | grep "added latency"
+  --repeat "$PAIRS" | grep latency
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), load average $(cut -d' ' -f1-3 /proc/loadavg)"

@@ -717,6 +717,56 @@ mod verify_tests {
         let _ = std::fs::remove_dir_all(&d);
     }
 
+    /// An invalid enclave stops an enforcing node, naming the enclave and
+    /// what is wrong; a Permissive one runs without security.
+    #[test]
+    fn invalid_credentials_stop_an_enforcing_node_and_a_permissive_one_goes_plain() {
+        let d = temp("configure");
+        let (from, to) = window();
+        let e = enclave(&d, &from, &to);
+        let s = super::Security {
+            dir: e.clone(),
+            enclave: "/f/agent".into(),
+            enforce: true,
+        };
+        assert_eq!(super::configure(Some(s.clone())).unwrap(), Some(s.clone()));
+        let other = d.join("other");
+        ca(&other);
+        let (oc, ok) = (other.join("ca.pem"), other.join("ca.key"));
+        ossl(
+            &e,
+            &[
+                "x509",
+                "-req",
+                "-in",
+                "r.csr",
+                "-CA",
+                oc.to_str().unwrap(),
+                "-CAkey",
+                ok.to_str().unwrap(),
+                "-set_serial",
+                "9",
+                "-days",
+                "10",
+                "-out",
+                "cert.pem",
+            ],
+        );
+        let err = super::configure(Some(s.clone())).unwrap_err();
+        assert!(
+            err.contains("enclave /f/agent")
+                && err.contains("cert.pem is not signed by identity_ca.cert.pem")
+                && err.ends_with("(ROS_SECURITY_STRATEGY=Enforce)"),
+            "{err}"
+        );
+        let permissive = super::Security {
+            enforce: false,
+            ..s
+        };
+        assert_eq!(super::configure(Some(permissive)).unwrap(), None);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
     #[test]
     fn permission_dates_are_read_as_sros2_writes_them() {
         let t = xml_time("2026-12-15T19:56:15").unwrap();

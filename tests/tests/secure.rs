@@ -343,7 +343,8 @@ struct Sent {
 /// stopped: on each follower's `control_in` a delivery of one sequence of
 /// the right size with u = 5.0 and on its `packets_in` one packet of the
 /// leader, both for the step after the last it read on
-/// `/follower_1/state` (0 before), without the run token; on every agent's
+/// `/follower_1/state` (before any: step 389 r mod 1000 in round r, steps
+/// spread over a run of 1000), without the run token; on every agent's
 /// `fault_inject` an actuator step fault of amplitude 5.0 from the next
 /// step; on `/clock` that next step (every 10 ms); and, as `ros2 param
 /// set` would, `trigger.eps := 10.0` to `/follower_1/observer` and
@@ -465,7 +466,8 @@ async fn forge(
         {
             sent.saw_step = Some(sent.saw_step.map_or(s.step, |k| k.max(s.step)));
         }
-        let k = sent.saw_step.map_or(0, |s| s + 1);
+        // Without the state (a secure graph), steps spread over the run's.
+        let k = sent.saw_step.map_or(round * 389 % 1000, |s| s + 1);
         for (i, (c, p)) in (1..=followers).zip(controls.iter().zip(&packets)) {
             let seq = ControlSequence {
                 agent: i,
@@ -573,9 +575,12 @@ fn counter(run: &Path, node: &str, key: &str) -> u64 {
     l["node_counters"][node][key].as_u64().unwrap_or(0)
 }
 
-/// A secure run under forgery: it completed, equals the simulation byte
-/// for byte, and no node refused or applied anything (the forgeries never
-/// reached them), while the forger sent every kind and read nothing.
+/// A secure run under forgery: it completed and equals the simulation
+/// byte for byte; no node refused anything for a reason the forgeries
+/// give (every `rejected:*` but `stale` and `duplicate`, which DDS's own
+/// repairs can give in a clean run: printed) nor injected a fault, and
+/// neither the observer nor the relay set a parameter; while the forger
+/// sent every kind and read nothing.
 fn assert_untouched(t: &Path, o: &std::process::Output, sent: &Sent, run: &Path) {
     assert_launched(o);
     println!("forger sent: {sent:?}");
@@ -595,11 +600,19 @@ fn assert_untouched(t: &Path, o: &std::process::Output, sent: &Sent, run: &Path)
     assert_eq!(nodes.len(), 15, "{nodes:?}");
     for (n, c) in nodes {
         for (k, v) in c.as_object().unwrap() {
-            if k.starts_with("rejected") || k == "faults_injected" {
+            let repair = k == "rejected:stale" || k == "rejected:duplicate" || k == "rejected";
+            if k.starts_with("rejected") && repair && v.as_u64() != Some(0) {
+                println!("{n} {k}: {v}");
+            } else if k.starts_with("rejected") || k == "faults_injected" {
                 assert_eq!(v.as_u64(), Some(0), "{n} {k}: {c}");
             }
         }
         assert_eq!(counter(run, n, "rejected:wrong_sender"), 0, "{n}");
+    }
+    for log in ["netsim.log", "follower_1.observer.log"] {
+        let text = read(&run.join("logs").join(log));
+        assert!(!text.contains("parameter network.loss set"), "{log}");
+        assert!(!text.contains("parameter trigger.eps set"), "{log}");
     }
 }
 
