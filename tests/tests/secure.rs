@@ -759,9 +759,10 @@ fn an_authenticated_forger_without_permissions_changes_nothing_in_a_secure_run()
 /// simulation's: either it completes with another trajectory, the
 /// agents and controllers having refused its deliveries as
 /// `rejected:wrong_sender` (no run token) and the agents applied its
-/// fault commands, or it stalls (the relay, busy with the requests and
-/// losing every packet, does not close a step within 30 s; seen in 1 of
-/// the first 2 runs).
+/// fault commands, or it stalls: a step is not closed within 30 s (in 14
+/// of 17 runs, at step 64-83, "no row yet from /netsim or a controller";
+/// the cause, among thousands of accepted faults and parameter sets, is
+/// not looked into).
 #[test]
 fn the_forger_reaches_a_plain_graph() {
     let t = temp_dir("secure-forger-plain");
