@@ -24,10 +24,11 @@
 //! certificates, S/MIME signatures): nothing is hand-rolled here.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, ExitCode};
+use std::process::ExitCode;
 
 use clap::Args;
 use ftc_params::agent_namespace;
+use ftc_rosnode::security::{new_ca, new_key, openssl, subject};
 use ftc_rosnode::topics;
 
 use crate::ScenarioArgs;
@@ -309,38 +310,6 @@ pub fn run(a: KeystoreArgs) -> ExitCode {
     }
 }
 
-/// A new P-256 key in `dir/file` (what sros2 makes for the CA and for
-/// each enclave).
-fn gen_key(dir: &Path, file: &str) -> Result<(), String> {
-    let args = ["genpkey", "-algorithm", "EC", "-pkeyopt"];
-    openssl(
-        dir,
-        &[&args[..], &["ec_paramgen_curve:P-256", "-out", file]].concat(),
-    )
-}
-
-/// `openssl ARGS` in `dir`; its stderr in the error.
-fn openssl(dir: &Path, args: &[&str]) -> Result<(), String> {
-    let o = Command::new("openssl")
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .map_err(|e| {
-            format!(
-                "cannot run the openssl command-line tool ({e}); install it (Debian: apt-get install openssl)"
-            )
-        })?;
-    if o.status.success() {
-        Ok(())
-    } else {
-        Err(format!(
-            "openssl {} failed: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&o.stderr).trim()
-        ))
-    }
-}
-
 fn write(path: &Path, text: &str) -> Result<(), String> {
     std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
@@ -354,32 +323,12 @@ fn symlink(target: &str, link: &Path) -> Result<(), String> {
         .map_err(|e| format!("cannot link {} -> {target}: {e}", link.display()))
 }
 
-/// A subject for `openssl -subj`: `/CN=<name>`, the name's slashes escaped.
-fn subj(cn: &str) -> String {
-    format!("/CN={}", cn.replace('/', "\\/"))
-}
-
 /// Signs `file` (in `dir`) as S/MIME with the permissions CA, as sros2
 /// does (clear text, detached signature): `file.p7s` next to it.
 fn sign(dir: &Path, ks: &Path, xml: &str, p7s: &str) -> Result<(), String> {
     let cert = ks.join("public/permissions_ca.cert.pem");
     let key = ks.join("private/permissions_ca.key.pem");
-    openssl(
-        dir,
-        &[
-            "smime",
-            "-sign",
-            "-text",
-            "-in",
-            xml,
-            "-out",
-            p7s,
-            "-signer",
-            &cert.display().to_string(),
-            "-inkey",
-            &key.display().to_string(),
-        ],
-    )
+    ftc_rosnode::security::smime_sign(dir, &cert, &key, xml, p7s)
 }
 
 pub(crate) fn write_keystore(
@@ -405,26 +354,12 @@ pub(crate) fn write_keystore(
     }
     let days_s = days.to_string();
     // The CA (sros2: one CA for identities and permissions).
-    let private = ks.join("private");
-    gen_key(&private, "ca.key.pem")?;
-    openssl(
+    new_ca(
         ks,
-        &[
-            "req",
-            "-x509",
-            "-new",
-            "-key",
-            "private/ca.key.pem",
-            "-sha256",
-            "-days",
-            &days_s,
-            "-subj",
-            &subj("ftc-mas keystore CA"),
-            "-addext",
-            "basicConstraints=critical,CA:TRUE",
-            "-out",
-            "public/ca.cert.pem",
-        ],
+        "private/ca.key.pem",
+        "public/ca.cert.pem",
+        "ftc-mas keystore CA",
+        days,
     )?;
     for (dir, f) in [("public", "cert"), ("private", "key")] {
         for ca in ["identity_ca", "permissions_ca"] {
@@ -457,7 +392,7 @@ fn enclave(
     let rel = name.trim_start_matches('/');
     let dir = ks.join("enclaves").join(rel);
     mkdir(&dir)?;
-    gen_key(&dir, "key.pem")?;
+    new_key(&dir, "key.pem")?;
     openssl(
         &dir,
         &[
@@ -466,7 +401,7 @@ fn enclave(
             "-key",
             "key.pem",
             "-subj",
-            &subj(&name),
+            &subject(&name),
             "-out",
             "req.csr",
         ],

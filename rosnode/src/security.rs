@@ -125,6 +125,83 @@ pub fn invalid_credentials(dir: &Path) -> Vec<String> {
     }
 }
 
+/// `openssl ARGS` (the command-line tool) in `dir`; its stderr in the
+/// error. What `ftc keystore` makes keystores with, and the tests their
+/// altered copies.
+pub fn openssl(dir: &Path, args: &[&str]) -> Result<(), String> {
+    let o = std::process::Command::new("openssl")
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .map_err(|e| {
+            format!(
+                "cannot run the openssl command-line tool ({e}); install it (Debian: apt-get install openssl)"
+            )
+        })?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "openssl {} failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr).trim()
+        ))
+    }
+}
+
+/// A new P-256 key in `dir/file` (what sros2 makes for the CA and for
+/// each enclave).
+pub fn new_key(dir: &Path, file: &str) -> Result<(), String> {
+    let args = ["genpkey", "-algorithm", "EC", "-pkeyopt"];
+    openssl(
+        dir,
+        &[&args[..], &["ec_paramgen_curve:P-256", "-out", file]].concat(),
+    )
+}
+
+/// A subject for `openssl -subj`: `/CN=<name>`, the name's slashes escaped.
+pub fn subject(cn: &str) -> String {
+    format!("/CN={}", cn.replace('/', "\\/"))
+}
+
+/// A self-signed CA in `dir`: a new key `key` and the certificate `cert`
+/// (paths relative to `dir`), common name `cn`, valid `days` days.
+pub fn new_ca(dir: &Path, key: &str, cert: &str, cn: &str, days: u32) -> Result<(), String> {
+    new_key(dir, key)?;
+    let (days, subj) = (days.to_string(), subject(cn));
+    openssl(
+        dir,
+        &[
+            "req",
+            "-x509",
+            "-new",
+            "-key",
+            key,
+            "-sha256",
+            "-days",
+            &days,
+            "-subj",
+            &subj,
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-out",
+            cert,
+        ],
+    )
+}
+
+/// Signs `xml` (in `dir`) as S/MIME with the CA `cert`/`key`, as sros2
+/// does (clear text): `p7s` next to it.
+pub fn smime_sign(dir: &Path, cert: &Path, key: &Path, xml: &str, p7s: &str) -> Result<(), String> {
+    let (cert, key) = (cert.display().to_string(), key.display().to_string());
+    openssl(
+        dir,
+        &[
+            "smime", "-sign", "-text", "-in", xml, "-out", p7s, "-signer", &cert, "-inkey", &key,
+        ],
+    )
+}
+
 #[cfg(feature = "security")]
 mod verify {
     use std::path::Path;
@@ -450,58 +527,42 @@ mod verify_tests {
     use std::process::Command;
 
     fn ossl(dir: &Path, args: &[&str]) {
-        let o = Command::new("openssl")
-            .args(args)
-            .current_dir(dir)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "openssl {args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        super::openssl(dir, args).unwrap();
     }
 
     /// A CA (`ca.pem`, `ca.key`, 100 days) in `dir`.
     fn ca(dir: &Path) {
         std::fs::create_dir_all(dir).unwrap();
-        ossl(
-            dir,
-            &[
-                "ecparam",
-                "-name",
-                "prime256v1",
-                "-genkey",
-                "-noout",
-                "-out",
-                "ca.key",
-            ],
-        );
-        ossl(
-            dir,
-            &[
-                "req", "-x509", "-new", "-key", "ca.key", "-subj", "/CN=ca", "-days", "100",
-                "-out", "ca.pem",
-            ],
-        );
+        super::new_ca(dir, "ca.key", "ca.pem", "ca", 100).unwrap();
     }
 
     fn sign(dir: &Path, ca_dir: &Path, xml: &str, p7s: &str) {
         let (c, k) = (ca_dir.join("ca.pem"), ca_dir.join("ca.key"));
+        super::smime_sign(dir, &c, &k, xml, p7s).unwrap();
+    }
+
+    /// `out` in `e`: the certificate of `e/r.csr` by the CA in `ca_dir`,
+    /// valid 10 days.
+    fn cert_by(e: &Path, ca_dir: &Path, serial: u32, out: &str) {
+        let (c, k) = (ca_dir.join("ca.pem"), ca_dir.join("ca.key"));
+        let serial = serial.to_string();
         ossl(
-            dir,
+            e,
             &[
-                "smime",
-                "-sign",
-                "-text",
+                "x509",
+                "-req",
                 "-in",
-                xml,
-                "-out",
-                p7s,
-                "-signer",
+                "r.csr",
+                "-CA",
                 c.to_str().unwrap(),
-                "-inkey",
+                "-CAkey",
                 k.to_str().unwrap(),
+                "-set_serial",
+                &serial,
+                "-days",
+                "10",
+                "-out",
+                out,
             ],
         );
     }
@@ -537,26 +598,8 @@ mod verify_tests {
                 "r.csr",
             ],
         );
-        let (cc, ck) = (c.join("ca.pem"), c.join("ca.key"));
-        ossl(
-            &e,
-            &[
-                "x509",
-                "-req",
-                "-in",
-                "r.csr",
-                "-CA",
-                cc.to_str().unwrap(),
-                "-CAkey",
-                ck.to_str().unwrap(),
-                "-set_serial",
-                "7",
-                "-days",
-                "10",
-                "-out",
-                "cert.pem",
-            ],
-        );
+        let cc = c.join("ca.pem");
+        cert_by(&e, &c, 7, "cert.pem");
         for f in ["identity_ca.cert.pem", "permissions_ca.cert.pem"] {
             std::fs::copy(&cc, e.join(f)).unwrap();
         }
@@ -643,28 +686,11 @@ mod verify_tests {
         let e = enclave(&d, &from, &to);
         let other = d.join("other");
         ca(&other);
-        let now = days(0);
         // A certificate of another CA, for the same key.
-        let (oc, ok) = (other.join("ca.pem"), other.join("ca.key"));
-        ossl(
-            &e,
-            &[
-                "x509",
-                "-req",
-                "-in",
-                "r.csr",
-                "-CA",
-                oc.to_str().unwrap(),
-                "-CAkey",
-                ok.to_str().unwrap(),
-                "-set_serial",
-                "8",
-                "-days",
-                "10",
-                "-out",
-                "other.pem",
-            ],
-        );
+        cert_by(&e, &other, 8, "other.pem");
+        // Taken after every certificate is made: a certificate is not
+        // valid before the second it was made in.
+        let now = days(0);
         std::fs::copy(e.join("cert.pem"), e.join("good.pem")).unwrap();
         std::fs::copy(e.join("other.pem"), e.join("cert.pem")).unwrap();
         let bad = at(&e, &now);
@@ -732,26 +758,7 @@ mod verify_tests {
         assert_eq!(super::configure(Some(s.clone())).unwrap(), Some(s.clone()));
         let other = d.join("other");
         ca(&other);
-        let (oc, ok) = (other.join("ca.pem"), other.join("ca.key"));
-        ossl(
-            &e,
-            &[
-                "x509",
-                "-req",
-                "-in",
-                "r.csr",
-                "-CA",
-                oc.to_str().unwrap(),
-                "-CAkey",
-                ok.to_str().unwrap(),
-                "-set_serial",
-                "9",
-                "-days",
-                "10",
-                "-out",
-                "cert.pem",
-            ],
-        );
+        cert_by(&e, &other, 9, "cert.pem");
         let err = super::configure(Some(s.clone())).unwrap_err();
         assert!(
             err.contains("enclave /f/agent")

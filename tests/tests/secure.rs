@@ -26,16 +26,7 @@ fn keystore(out: &Path) {
 }
 
 fn openssl(dir: &Path, args: &[&str]) {
-    let o = Command::new("openssl")
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "openssl {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    ftc_rosnode::security::openssl(dir, args).unwrap();
 }
 
 /// Replaces the certificate of enclave `enclave` of `ks` by one for the
@@ -679,34 +670,7 @@ fn an_authenticated_forger_without_permissions_changes_nothing_in_a_secure_run()
     }
     let ca = t.join("ca");
     std::fs::create_dir_all(&ca).unwrap();
-    openssl(
-        &ca,
-        &[
-            "ecparam",
-            "-name",
-            "prime256v1",
-            "-genkey",
-            "-noout",
-            "-out",
-            "ca.key",
-        ],
-    );
-    openssl(
-        &ca,
-        &[
-            "req",
-            "-x509",
-            "-new",
-            "-key",
-            "ca.key",
-            "-subj",
-            "/CN=intruder_ca",
-            "-days",
-            "10",
-            "-out",
-            "ca.pem",
-        ],
-    );
+    ftc_rosnode::security::new_ca(&ca, "ca.key", "ca.pem", "intruder_ca", 10).unwrap();
     std::fs::copy(ca.join("ca.pem"), enclave.join("permissions_ca.cert.pem")).unwrap();
     let xml = std::fs::read_to_string(theirs.join("permissions.xml")).unwrap();
     let all = xml
