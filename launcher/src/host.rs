@@ -158,26 +158,6 @@ pub fn run(a: HostArgs) -> ExitCode {
     }
 }
 
-/// What a node's failure does to the other nodes of its process.
-#[derive(Debug, PartialEq, Eq)]
-enum Failure {
-    /// They are stopped, and the process fails (a launcher that respawns
-    /// it brings all of them back, resumed).
-    StopAll,
-    /// They go on: the live view only watches, and its failure must not
-    /// stop the recorder it is hosted beside (or the loop).
-    GoOn,
-}
-
-fn on_failure(role: Role) -> Failure {
-    match role {
-        Role::Live => Failure::GoOn,
-        Role::Agent | Role::Observer | Role::Controller | Role::Netsim | Role::Recorder => {
-            Failure::StopAll
-        }
-    }
-}
-
 /// The nodes on one participant until every one has finished, one has
 /// failed (the others are then stopped, unless it was the live view) or a
 /// signal.
@@ -212,16 +192,14 @@ async fn host(setups: Vec<NodeSetup>) -> Result<(), String> {
             Ok(Err(e)) => format!("{fqn} failed: {e}"),
             Err(e) => format!("{fqn} panicked: {e}"),
         };
-        match on_failure(role) {
-            Failure::GoOn => {
-                log::error!("{err}; the other nodes of this process go on without it");
-                eprintln!("warning: {err}; the other nodes of this process go on without it");
-            }
-            Failure::StopAll => {
-                log::error!("{err}; stopping the other nodes of this process");
-                let _ = tx.send(true);
-                failure.get_or_insert(err);
-            }
+        if role.only_watches() {
+            // The live view: the recorder beside it must go on.
+            log::error!("{err}; the other nodes of this process go on without it");
+            eprintln!("warning: {err}; the other nodes of this process go on without it");
+        } else {
+            log::error!("{err}; stopping the other nodes of this process");
+            let _ = tx.send(true);
+            failure.get_or_insert(err);
         }
     }
     // `ctx` lives until here: the nodes' flushes need the participant.
@@ -242,7 +220,7 @@ mod tests {
 
     #[test]
     fn only_the_live_views_failure_leaves_the_other_nodes_running() {
-        assert_eq!(on_failure(Role::Live), Failure::GoOn);
+        assert!(Role::Live.only_watches());
         for r in [
             Role::Agent,
             Role::Observer,
@@ -250,7 +228,7 @@ mod tests {
             Role::Netsim,
             Role::Recorder,
         ] {
-            assert_eq!(on_failure(r), Failure::StopAll, "{r:?}");
+            assert!(!r.only_watches(), "{r:?}");
         }
     }
 

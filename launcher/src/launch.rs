@@ -1353,7 +1353,7 @@ impl Nodes {
                 }
             } else if early && !status.success() {
                 let msg = format!("{} failed ({status})", p.spec.fqns().join(", "));
-                if p.spec.nodes.iter().all(|n| n.role == Role::Live) {
+                if p.spec.nodes.iter().all(|n| n.role.only_watches()) {
                     // The live view only watches: the run goes on.
                     eprintln!("warning: {msg}; the run goes on without the live view");
                 } else {
@@ -1383,7 +1383,7 @@ impl Nodes {
                 Some(Err(e)) => format!("{} panicked: {e}", spec.fqn),
                 None => continue,
             };
-            if spec.role == Role::Live && !a.respawn {
+            if spec.role.only_watches() && !a.respawn {
                 // The live view only watches: the run goes on (its task,
                 // finished, is not polled again).
                 eprintln!("warning: {msg}; the run goes on without the live view");

@@ -29,6 +29,17 @@ impl Role {
             Role::Live => "foxglove",
         }
     }
+
+    /// A node that only watches the graph (the live view): its failure
+    /// stops neither the nodes of its process nor the run.
+    pub fn only_watches(&self) -> bool {
+        match self {
+            Role::Live => true,
+            Role::Agent | Role::Observer | Role::Controller | Role::Netsim | Role::Recorder => {
+                false
+            }
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
