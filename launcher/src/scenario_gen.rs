@@ -926,6 +926,11 @@ mod tests {
         (ParamFile::load(&p).unwrap(), name.to_string())
     }
 
+    /// A ring with chords (`step` None: the default chord).
+    fn chords(step: Option<usize>, every: usize) -> Family {
+        Family::RingChords { step, every }
+    }
+
     fn spec(family: Family, n: usize) -> Spec {
         Spec {
             followers: n,
@@ -944,10 +949,7 @@ mod tests {
     fn families() -> Vec<Family> {
         vec![
             Family::Ring,
-            Family::RingChords {
-                step: None,
-                every: 1,
-            },
+            chords(None, 1),
             Family::Star,
             Family::Grid,
             Family::RandomGeometric { radius: None },
@@ -981,7 +983,6 @@ mod tests {
         assert_eq!(star[0], 7);
         assert!(star[1..].iter().all(|&k| k == 1));
         // ring-chords, N even, s = N / 2: every follower has one chord.
-        let chords = |step, every| Family::RingChords { step, every };
         assert!(d(chords(None, 1), 10).iter().all(|&k| k == 3));
         // N odd, s = (N - 1) / 2: chords both ways.
         assert!(d(chords(None, 1), 11).iter().all(|&k| k == 4));
@@ -1027,25 +1028,9 @@ mod tests {
         assert!(topology(&Family::Ring, 1, 1).unwrap().edges.is_empty());
         assert_eq!(topology(&Family::Ring, 2, 1).unwrap().edges.len(), 1);
         assert_eq!(topology(&Family::Ring, 3, 1).unwrap().edges.len(), 3);
-        let e = topology(
-            &Family::RingChords {
-                step: None,
-                every: 1,
-            },
-            3,
-            1,
-        )
-        .unwrap_err();
+        let e = topology(&chords(None, 1), 3, 1).unwrap_err();
         assert!(e.contains("at least 4"), "{e}");
-        let e = topology(
-            &Family::RingChords {
-                step: Some(1),
-                every: 1,
-            },
-            8,
-            1,
-        )
-        .unwrap_err();
+        let e = topology(&chords(Some(1), 1), 8, 1).unwrap_err();
         assert!(e.contains("--chord-step"), "{e}");
         for f in families() {
             assert!(topology(&f, 0, 1).unwrap_err().contains(">= 1"));
@@ -1129,13 +1114,7 @@ mod tests {
     #[test]
     fn a_fixed_coupling_too_large_is_refused_with_a_hint() {
         let (base, origin) = repo_file("params/paper_tuned.yaml");
-        let mut s = spec(
-            Family::RingChords {
-                step: None,
-                every: 1,
-            },
-            10,
-        );
+        let mut s = spec(chords(None, 1), 10);
         s.overrides
             .insert("gains.coupling".into(), ParamValue::Double(1.0));
         let e = generate(&base, &origin, &s, "ftc scenario").err().unwrap();
@@ -1167,13 +1146,7 @@ mod tests {
         // c fixed (the one auto chooses: README) so that the test takes
         // seconds; the CLI test loads it with auto.
         let (base, origin) = repo_file("params/paper_tuned.yaml");
-        let mut s = spec(
-            Family::RingChords {
-                step: None,
-                every: 1,
-            },
-            100,
-        );
+        let mut s = spec(chords(None, 1), 100);
         s.faults = 4;
         s.overrides
             .insert("gains.coupling".into(), ParamValue::Double(0.119));
