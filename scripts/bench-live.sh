@@ -9,7 +9,8 @@
 #   client reading and decoding every channel (tests/node/live_client.mjs
 #   read); and, to tell the server's cost from the client's, with one
 #   client that subscribes to every channel and only counts the frames
-#   (live_client.mjs count).
+#   (live_client.mjs count); and the decoding client again at nice 19, as
+#   a viewer sharing the robot's cores would be run (the graph first).
 #   --no-record (the live view reads for itself, a reader per topic a
 #   client reads): without the live view; with it and no client; with it
 #   and one client reading every channel.
@@ -54,12 +55,16 @@ run() {
   case "$live" in
     off) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" ;;
     alone) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
-    client | counter)
+    client | counter | niced)
       "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
       local launch=$!
       local mode=read
       [ "$live" = counter ] && mode=count
-      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" > "$TMP/client.json")
+      # niced: the decoding client at the lowest priority, as a viewer on
+      # the robot's own cores would be run (the graph's processes first).
+      local nice=(nice -n 0)
+      [ "$live" = niced ] && nice=(nice -n 19)
+      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" "${nice[@]}" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" > "$TMP/client.json")
       wait "$launch"
       ;;
   esac
@@ -71,6 +76,7 @@ run() {
   python3 -c 'import sys; print(1000 * float(sys.argv[1]) / int(sys.argv[2]))' "$c" "$STEPS" >> "$TMP/$name.cpu"
   local note=""
   [ "$live" = client ] && note=" (the client decoded $(decoded) messages)"
+  [ "$live" = niced ] && note=" (the client, at nice 19, decoded $(decoded) messages)"
   [ "$live" = counter ] && note=" (the client counted $(decoded) messages)"
   printf '  %-22s %8.1f steps/s, CPU %6.2f s (launch %s s, client %s s)%s\n' "$name" "$r" "$c" \
     "$(cpu "$TMP/cpu.launch")" "$(cpu "$TMP/cpu.client")" "$note"
@@ -84,6 +90,7 @@ for i in $(seq "$REPEAT"); do
         run record_off yes off
         run record_client yes client
         run record_counter yes counter
+        run record_niced yes niced
         ;;
       no-record)
         run norecord_off no off
@@ -101,13 +108,16 @@ def med(name):
     v = [float(x) for x in open(os.path.join(tmp, name)).read().split()]
     return statistics.median(v), len(v)
 if "record" in pairs:
-    (off, n), (on, _), (cnt, _) = med("record_off"), med("record_client"), med("record_counter")
+    (off, n), (on, _), (cnt, _), (nic, _) = (med("record_off"), med("record_client"),
+                                             med("record_counter"), med("record_niced"))
     print(f"with the recorder, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
           f"with it and one client {on:.0f} (ratio {on / off:.3f}); "
-          f"with it and one client only counting frames {cnt:.0f} (ratio {cnt / off:.3f})")
+          f"with it and one client only counting frames {cnt:.0f} (ratio {cnt / off:.3f}); "
+          f"with it and one decoding client at nice 19 {nic:.0f} (ratio {nic / off:.3f})")
 def cpu(name):
     return statistics.median(float(x) for x in open(os.path.join(tmp, name + ".cpu")).read().split())
-names = [n for n in ("record_off", "record_client", "record_counter") if "record" in pairs] + \
+names = [n for n in ("record_off", "record_client", "record_counter", "record_niced")
+         if "record" in pairs] + \
     [n for n in ("norecord_off", "norecord_alone", "norecord_client") if "no-record" in pairs]
 base = {"record": cpu("record_off") if "record" in pairs else None,
         "norecord": cpu("norecord_off") if "no-record" in pairs else None}
