@@ -85,16 +85,7 @@ fn every_invalid_file_exits_2_with_one_line_naming_the_parameter() {
     let mut n = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
-        let text = std::fs::read_to_string(&path).unwrap();
-        let want = text
-            .lines()
-            .find_map(|l| l.strip_prefix("# expect-param: "))
-            .unwrap();
-        let want = if want == "FILE" {
-            path.display().to_string()
-        } else {
-            want.to_string()
-        };
+        let want = ftc_tests::expected_param(&path);
         let out = ftc()
             .arg("sim")
             .arg(&path)
@@ -102,20 +93,7 @@ fn every_invalid_file_exits_2_with_one_line_naming_the_parameter() {
             .arg(tmp("invalid"))
             .output()
             .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{}: {err}", path.display());
-        assert!(
-            err.contains(&format!("parameter '{want}'")),
-            "{}: {err}",
-            path.display()
-        );
-        assert_eq!(
-            err.trim_end().lines().count(),
-            1,
-            "{}: {err}",
-            path.display()
-        );
-        assert!(!err.contains("panicked"));
+        ftc_tests::assert_refused(&out, &want, &path.display().to_string());
         n += 1;
     }
     assert!(n >= 30);

@@ -493,6 +493,109 @@ pub fn lockstep_equals_sim(scenario: &str, t: &Path, extra: &[&str]) {
     assert_same_run(&t.join("sim"), &t.join("dds"));
 }
 
+/// One DDS test's own ROS domain and directories: `temp_dir(name)`, the
+/// run's output directory `run` in it and its `status.json`.
+pub struct RunDirs {
+    pub d: Domain,
+    pub t: PathBuf,
+    pub out: PathBuf,
+    pub status: PathBuf,
+}
+
+/// A domain of its own (see [`domain`]) and `temp_dir(name)` with `run`
+/// and `status.json` in it, for one DDS test.
+pub fn run_dirs(name: &str) -> RunDirs {
+    let d = domain();
+    let t = temp_dir(name);
+    RunDirs {
+        d,
+        out: t.join("run"),
+        status: t.join("status.json"),
+        t,
+    }
+}
+
+/// Runs `cmd` and asserts that it exited with 0, with `what` and its
+/// standard error if not.
+pub fn output_ok(cmd: &mut std::process::Command, what: &str) -> std::process::Output {
+    let o = cmd.output().unwrap();
+    assert!(
+        o.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+/// Node binary `bin` run with `args` in ROS domain `domain`, to its end.
+pub fn node_output<S: AsRef<std::ffi::OsStr>>(
+    bin: &str,
+    args: &[S],
+    domain: &str,
+) -> std::process::Output {
+    std::process::Command::new(binary(bin))
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain)
+        .output()
+        .unwrap()
+}
+
+/// The parameter the `# expect-param: ` line of a file of `params/invalid/`
+/// names (`FILE`: the file's own path).
+pub fn expected_param(f: &Path) -> String {
+    let text = read(f);
+    let want = text
+        .lines()
+        .find_map(|l| l.strip_prefix("# expect-param: "))
+        .unwrap();
+    if want == "FILE" {
+        f.display().to_string()
+    } else {
+        want.to_string()
+    }
+}
+
+/// Asserts that a program refused an invalid scenario file: exit code 2
+/// and one line of error output that names parameter `want`, no panic;
+/// `what` (the program and file) leads the messages.
+pub fn assert_refused(o: &std::process::Output, want: &str, what: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+    assert!(
+        err.contains(&format!("parameter '{want}'")),
+        "{what}: {err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{what}: {err}");
+    assert!(!err.contains("panicked"));
+}
+
+/// The node names rclpy sees in domain `d` (see [`rclpy_node_names`])
+/// while `run` goes on; then `run` is stopped (SIGINT). Panics, `what`
+/// first, with node_names.py's output if rclpy did not see every node.
+pub fn rclpy_sees(
+    d: &Domain,
+    expect: &[String],
+    run: &mut std::process::Child,
+    what: &str,
+) -> Vec<String> {
+    let o = rclpy_node_names(d, expect);
+    interrupt(run);
+    assert!(
+        o.status.success(),
+        "{what}rclpy did not see every node: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+/// The files in a run's `logs/` directory (none if there is none).
+pub fn logs(run: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(run.join("logs"))
+        .map(|r| r.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default()
+}
+
 pub mod rate;
 
 #[cfg(test)]

@@ -143,11 +143,7 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
             "unexpected argument",
         ),
     ] {
-        let o = Command::new(binary(bin))
-            .args(&args)
-            .env("ROS_DOMAIN_ID", "231")
-            .output()
-            .unwrap();
+        let o = ftc_tests::node_output(bin, &args, "231");
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{bin} {args:?}: {err}");
         assert!(err.contains(want), "{bin} {args:?}: {err}");
