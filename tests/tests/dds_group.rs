@@ -73,29 +73,11 @@ fn ros2_sees_the_same_nodes_in_every_grouping() {
             .spawn()
             .unwrap();
         // Once every node is READY.
-        let deadline = Instant::now() + Duration::from_secs(90);
-        loop {
-            assert!(
-                Instant::now() < deadline,
-                "{name}: the graph did not come up"
-            );
-            let st = std::fs::read_to_string(&status)
-                .ok()
-                .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok());
-            if st.is_some_and(|s| s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)) {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let o = ftc_tests::rclpy_node_names(&d, &expect);
-        ftc_tests::interrupt(&mut run);
-        assert!(
-            o.status.success(),
-            "{name}: rclpy did not see every node: {}{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let names: Vec<String> = serde_json::from_slice(&o.stdout).unwrap();
+        let what = format!("{name}: the graph did not come up");
+        ftc_tests::status_until(&status, &what, 50, |s| {
+            s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)
+        });
+        let names = ftc_tests::rclpy_sees(&d, &expect, &mut run, &format!("{name}: "));
         assert_eq!(names, expect, "{name}: the nodes rclpy sees");
         seen.push(names);
     }

@@ -382,15 +382,7 @@ fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() 
     ftc_tests::wait_until_up(&status, |s| {
         s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)
     });
-    let o = ftc_tests::rclpy_node_names(&d, &expect);
-    ftc_tests::interrupt(&mut run);
-    assert!(
-        o.status.success(),
-        "rclpy did not see every node: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let names: Vec<String> = serde_json::from_slice(&o.stdout).unwrap();
+    let names = ftc_tests::rclpy_sees(&d, &expect, &mut run, "");
     assert_eq!(names, expect);
     // One process for both, whose log says where the live view reads from.
     let logs = run_dir.join("logs");
@@ -422,9 +414,7 @@ fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
         "{err}"
     );
     // Nothing ran: no node log, no bag, no launch.json.
-    let logs: Vec<_> = std::fs::read_dir(run_dir.join("logs"))
-        .map(|r| r.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
+    let logs = ftc_tests::logs(&run_dir);
     assert!(logs.is_empty(), "{logs:?}");
     assert!(!run_dir.join("bag").exists());
     assert!(!run_dir.join("launch.json").exists());

@@ -108,9 +108,7 @@ fn secure_launch(ks: &Path, out: &Path) -> (Option<i32>, String) {
         .env("ROS_DOMAIN_ID", d.id.to_string())
         .output()
         .unwrap();
-    let logs: Vec<_> = std::fs::read_dir(out.join("logs"))
-        .map(|r| r.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
+    let logs = ftc_tests::logs(out);
     assert!(logs.is_empty(), "nodes were started: {logs:?}");
     assert!(!out.join("launch.json").exists());
     assert!(!out.join("trajectory.csv").exists());
