@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use ftc_tests::{
     assert_ok, binary, check_bag, domain, json, kill9, launch_cmd, repo, ros_env, ros_python,
-    spawn_launch, stall, status_when_closed, temp_dir,
+    run_dirs, spawn_launch, stall, status_when_closed, temp_dir, RunDirs,
 };
 
 /// Every suite topic in the bag has one message per step (packets: one
@@ -138,10 +138,7 @@ fn lockstep_bag_holds_everything_the_suite_published() {
 /// wait for their readers' acknowledgements before they leave.
 #[test]
 fn a_recorder_stalled_as_the_run_ends_loses_no_message() {
-    let d = domain();
-    let t = temp_dir("bag-stalled");
-    let out = t.join("run");
-    let status = t.join("status.json");
+    let RunDirs { d, out, status, .. } = run_dirs("bag-stalled");
     let child = spawn_launch(&d, "paper", &["--mode", "lockstep", "-q"], &out, &status);
     let pid = status_when_closed(&status, 20)["pids"]["/recorder"]
         .as_u64()
@@ -180,17 +177,13 @@ fn other_types_are_recorded_too() {
     .stderr(Stdio::piped())
     .spawn()
     .unwrap();
-    let talk = Command::new(ros_python())
-        .arg(repo().join("tests/python/talker.py"))
-        .arg("25")
-        .envs(ros_env())
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap();
-    assert!(
-        talk.status.success(),
-        "talker: {}",
-        String::from_utf8_lossy(&talk.stderr)
+    ftc_tests::output_ok(
+        Command::new(ros_python())
+            .arg(repo().join("tests/python/talker.py"))
+            .arg("25")
+            .envs(ros_env())
+            .env("ROS_DOMAIN_ID", d.id.to_string()),
+        "talker",
     );
     assert!(launch.wait().unwrap().success());
     let v = check_bag(&out.join("bag"));
@@ -205,10 +198,7 @@ fn other_types_are_recorded_too() {
 
 #[test]
 fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
-    let d = domain();
-    let t = temp_dir("bag-kill");
-    let out = t.join("run");
-    let status = t.join("status.json");
+    let RunDirs { d, t, out, status } = run_dirs("bag-kill");
     let launch = spawn_launch(
         &d,
         "paper_tuned",

@@ -7,7 +7,7 @@
 
 use std::time::{Duration, Instant};
 
-use ftc_tests::{assert_ok, bag_fields, domain, json, kill9, spawn_launch, temp_dir};
+use ftc_tests::{assert_ok, bag_fields, json, kill9, spawn_launch};
 
 fn status(p: &std::path::Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
@@ -15,10 +15,9 @@ fn status(p: &std::path::Path) -> Option<serde_json::Value> {
 
 #[test]
 fn every_kind_of_node_killed_once_and_the_run_completes() {
-    let d = domain();
-    let t = temp_dir("crash");
-    let out = t.join("run");
-    let st = t.join("status.json");
+    let ftc_tests::RunDirs {
+        d, out, status: st, ..
+    } = ftc_tests::run_dirs("crash");
     let steps = 1500u64;
     let launch = spawn_launch(
         &d,

@@ -326,17 +326,13 @@ impl Rig {
 
 /// The graph's nodes, as `ftc launch --dry-run` lists them.
 fn graph_nodes(scenario: &str, args: &[&str]) -> Vec<String> {
-    let o = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params").join(format!("{scenario}.yaml")))
-        .args(args)
-        .arg("--dry-run")
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "ftc launch --dry-run: {}",
-        String::from_utf8_lossy(&o.stderr)
+    let o = ftc_tests::output_ok(
+        Command::new(binary("ftc"))
+            .arg("launch")
+            .arg(repo().join("params").join(format!("{scenario}.yaml")))
+            .args(args)
+            .arg("--dry-run"),
+        "ftc launch --dry-run",
     );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("dry-run JSON");
     v.as_array()

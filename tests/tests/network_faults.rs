@@ -6,7 +6,7 @@
 
 use std::process::Command;
 
-use ftc_tests::{assert_ok, bag_fields, binary, domain, json, launch_cmd, repo, temp_dir};
+use ftc_tests::{assert_ok, bag_fields, binary, json, launch_cmd, repo, temp_dir};
 
 #[test]
 fn loss_sweep_stays_bounded() {
@@ -64,9 +64,7 @@ fn loss_sweep_stays_bounded() {
 
 #[test]
 fn over_dds_no_control_sequence_is_applied_out_of_order() {
-    let d = domain();
-    let t = temp_dir("order");
-    let out = t.join("run");
+    let ftc_tests::RunDirs { d, out, .. } = ftc_tests::run_dirs("order");
     let o = launch_cmd(
         &d,
         "paper_tuned",
