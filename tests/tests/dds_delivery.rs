@@ -9,13 +9,25 @@ use ftc_rosnode::host::{create_publisher, create_subscription};
 use ftc_rosnode::topics::QosClass;
 use ftc_tests::domain;
 use futures::StreamExt;
-use ros2_client::{Context, NodeName, NodeOptions};
+use ros2_client::{Context, Node, NodeName, NodeOptions};
 
 fn context(domain: u16) -> Context {
     let dp = ros2_client::dds::rustdds::DomainParticipantBuilder::new(domain)
         .build()
         .expect("participant");
     Context::from_domain_participant(dp).expect("context")
+}
+
+/// A node `/NAME` of `ctx`.
+fn node(ctx: &Context, name: &str) -> Node {
+    ctx.new_node(NodeName::new("/", name).unwrap(), NodeOptions::new())
+        .unwrap()
+}
+
+/// Runs a node's spinner on the test's runtime.
+fn spin(node: &mut Node) {
+    let sp = node.spinner().unwrap();
+    tokio::spawn(sp.spin());
 }
 
 /// A reliable reader keeps what it received from a writer that has left:
@@ -33,21 +45,15 @@ fn samples_of_a_writer_that_has_left_stay_readable() {
         .unwrap();
     rt.block_on(async {
         let reader_ctx = context(d.id);
-        let mut rnode = reader_ctx
-            .new_node(NodeName::new("/", "reader").unwrap(), NodeOptions::new())
-            .unwrap();
+        let mut rnode = node(&reader_ctx, "reader");
         let sub = create_subscription::<StepDone>(&mut rnode, "/ftc/t", QosClass::Step).unwrap();
-        let sp = rnode.spinner().unwrap();
-        tokio::spawn(sp.spin());
+        spin(&mut rnode);
         const N: u64 = 40;
         {
             let writer_ctx = context(d.id);
-            let mut wnode = writer_ctx
-                .new_node(NodeName::new("/", "writer").unwrap(), NodeOptions::new())
-                .unwrap();
+            let mut wnode = node(&writer_ctx, "writer");
             let p = create_publisher::<StepDone>(&mut wnode, "/ftc/t", QosClass::Step).unwrap();
-            let sp = wnode.spinner().unwrap();
-            tokio::spawn(sp.spin());
+            spin(&mut wnode);
             let deadline = Instant::now() + Duration::from_secs(30);
             while p.get_subscription_count(&wnode) == 0 {
                 assert!(Instant::now() < deadline, "no match within 30 s");
