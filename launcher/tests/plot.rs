@@ -14,14 +14,7 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?} failed: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    common::run_ok(cmd)
 }
 
 /// (width, height) from a PNG's IHDR chunk.
@@ -34,8 +27,9 @@ fn png_size(path: &Path) -> (u32, u32) {
     (be(16), be(20))
 }
 
-/// Checks DIR/<file>.png (size) and DIR/<file>.svg (contains `title`).
-fn check_figure(dir: &Path, file: &str, title: &str, size: (u32, u32)) {
+/// Checks DIR/<file>.png (size) and DIR/<file>.svg (contains `title`);
+/// the SVG's text.
+fn check_figure(dir: &Path, file: &str, title: &str, size: (u32, u32)) -> String {
     let png = dir.join(format!("{file}.png"));
     assert_eq!(png_size(&png), size, "{}", png.display());
     let svg_path = dir.join(format!("{file}.svg"));
@@ -47,6 +41,7 @@ fn check_figure(dir: &Path, file: &str, title: &str, size: (u32, u32)) {
         "{} does not contain its title {title:?}",
         svg_path.display()
     );
+    svg
 }
 
 const PAPER_FIGURES: [(&str, &str); 10] = [
@@ -193,13 +188,12 @@ fn plot_draws_a_general_run_with_other_dimensions() {
         .arg("--height")
         .arg("500")
         .arg("-q"));
-    check_figure(
+    let s = check_figure(
         &figs2,
         "fig03_delays",
         "Fig. 3: network delay per agent, general",
         (800, 500),
     );
-    let s = std::fs::read_to_string(figs2.join("fig03_delays.svg")).unwrap();
     assert!(s.contains("delay histograms"));
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -223,13 +217,12 @@ fn sim_plot_flag_names_figures_by_the_run_options() {
         "Fig. 5: states without prediction, paper",
         (1200, 700),
     );
-    check_figure(
+    let svg = check_figure(
         &figs,
         "fig07_outputs_no_prediction_no_ftc",
         "Fig. 7: outputs without prediction and without FTC, paper",
         (1200, 700),
     );
-    let svg = std::fs::read_to_string(figs.join("fig07_outputs_no_prediction_no_ftc.svg")).unwrap();
     assert!(svg.contains("prediction off, delay compensation on, FTC off"));
     let _ = std::fs::remove_dir_all(&d);
 }

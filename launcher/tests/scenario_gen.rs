@@ -14,14 +14,7 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn run(cmd: &mut Command) -> Output {
-    let out = cmd.current_dir(repo()).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    common::run_ok(cmd.current_dir(repo()))
 }
 
 fn stderr(o: &Output) -> String {

@@ -36,6 +36,19 @@ pub fn assert_ok(out: &Output) {
     );
 }
 
+/// Runs `cmd` and asserts that it exited with 0, showing the command and
+/// its standard error if not.
+pub fn run_ok(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}",
+        cmd,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// A JSON file (a run's summary.json, ...).
 pub fn json(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
