@@ -596,6 +596,29 @@ pub fn logs(run: &Path) -> Vec<PathBuf> {
         .unwrap_or_default()
 }
 
+/// [`lockstep_equals_sim`] in a fresh `temp_dir(dir)`, which it returns.
+pub fn lockstep_equals_sim_in(dir: &str, scenario: &str, extra: &[&str]) -> PathBuf {
+    let t = temp_dir(dir);
+    lockstep_equals_sim(scenario, &t, extra);
+    t
+}
+
+/// The `-p` overrides of a periodic, lossless run of 1500 steps with fixed
+/// delays (sensor `ts`, actuator `ta` steps), coupling `c`, unstable allowed.
+pub fn periodic_fixed(ts: u32, ta: u32, c: &str) -> Vec<String> {
+    vec![
+        "trigger.law:=periodic".into(),
+        "network.loss:=0.0".into(),
+        "network.sensor.delay:=fixed".into(),
+        format!("network.sensor.delay_fixed:={ts}"),
+        "network.actuator.delay:=fixed".into(),
+        format!("network.actuator.delay_fixed:={ta}"),
+        format!("gains.coupling:={c}"),
+        "allow_unstable:=true".into(),
+        "steps:=1500".into(),
+    ]
+}
+
 pub mod rate;
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ use ftc_tests::{
 
 /// A lockstep `ftc launch` of `scenario` writes what `ftc sim` writes.
 fn lockstep_equals_sim(scenario: &str, dir: &str) {
-    ftc_tests::lockstep_equals_sim(scenario, &temp_dir(dir), &[]);
+    ftc_tests::lockstep_equals_sim_in(dir, scenario, &[]);
 }
 
 #[test]
@@ -65,17 +65,19 @@ fn container_equals_processes_and_sim() {
 
 #[test]
 fn ablations_and_overrides_reach_every_node() {
-    let t = temp_dir("ablate");
-    let extra = [
-        "--no-prediction",
-        "--trigger",
-        "predictive",
-        "-p",
-        "trigger.eps:=0.05",
-        "--steps",
-        "120",
-    ];
-    ftc_tests::lockstep_equals_sim("paper", &t, &extra);
+    ftc_tests::lockstep_equals_sim_in(
+        "ablate",
+        "paper",
+        &[
+            "--no-prediction",
+            "--trigger",
+            "predictive",
+            "-p",
+            "trigger.eps:=0.05",
+            "--steps",
+            "120",
+        ],
+    );
 }
 
 #[test]

@@ -231,17 +231,7 @@ fn shipped_scenarios_decay_at_the_certified_rate_with_fixed_delays() {
     for file in ["paper.yaml", "general.yaml"] {
         for (ts, ta) in [(1, 1), (3, 1), (2, 3)] {
             for c in ["auto", "0.3", "0.45"] {
-                let over = [
-                    "trigger.law:=periodic".to_string(),
-                    "network.loss:=0.0".into(),
-                    "network.sensor.delay:=fixed".into(),
-                    format!("network.sensor.delay_fixed:={ts}"),
-                    "network.actuator.delay:=fixed".into(),
-                    format!("network.actuator.delay_fixed:={ta}"),
-                    format!("gains.coupling:={c}"),
-                    "allow_unstable:=true".into(),
-                    "steps:=1500".into(),
-                ];
+                let over = ftc_tests::periodic_fixed(ts, ta, c);
                 let over: Vec<&str> = over.iter().map(|s| s.as_str()).collect();
                 let sc = fault_free(file, &over).unwrap();
                 if let Err(e) = compare(&sc, sc.radii.network, 0.02) {

@@ -9,21 +9,12 @@
 use ftc_params::netloop::{all_pairs, NetLoop, Predictor};
 use ftc_params::PacketInputs;
 use ftc_tests::rate::{run_track, slope, window};
-use ftc_tests::{fault_free, read, sim, temp_dir};
+use ftc_tests::{fault_free, read, sim};
 
 fn periodic_fixed(ts: u32, ta: u32, c: &str, inputs: &str) -> Vec<String> {
-    vec![
-        "trigger.law:=periodic".into(),
-        "network.loss:=0.0".into(),
-        "network.sensor.delay:=fixed".into(),
-        format!("network.sensor.delay_fixed:={ts}"),
-        "network.actuator.delay:=fixed".into(),
-        format!("network.actuator.delay_fixed:={ta}"),
-        format!("gains.coupling:={c}"),
-        format!("control.packet_inputs:={inputs}"),
-        "allow_unstable:=true".into(),
-        "steps:=1500".into(),
-    ]
+    let mut over = ftc_tests::periodic_fixed(ts, ta, c);
+    over.push(format!("control.packet_inputs:={inputs}"));
+    over
 }
 
 #[test]
@@ -103,16 +94,18 @@ fn sequence_packets_widen_the_certified_range_of_c() {
 /// sequences in them) is the same run as `ftc sim`, byte for byte.
 #[test]
 fn lockstep_graph_with_sequence_packets_equals_sim() {
-    let t = temp_dir("seq-packets");
-    let extra = [
-        "-p",
-        "control.packet_inputs:=sequence",
-        "-p",
-        "gains.coupling:=0.6",
-        "--steps",
-        "300",
-    ];
-    ftc_tests::lockstep_equals_sim("paper", &t, &extra);
+    let t = ftc_tests::lockstep_equals_sim_in(
+        "seq-packets",
+        "paper",
+        &[
+            "-p",
+            "control.packet_inputs:=sequence",
+            "-p",
+            "gains.coupling:=0.6",
+            "--steps",
+            "300",
+        ],
+    );
     // The packets on the wire carry the sequences (read back from the bag
     // by the independent Python reader, with the types of msgs/msg).
     let rows = ftc_tests::bag_fields(
