@@ -306,8 +306,7 @@ fn an_allowed_unstable_loop_ends_early_with_exit_3_once_it_diverges() {
         .arg(&d)
         .output()
         .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(3), "{err}");
+    let err = ftc_tests::exit_stderr(&out, 3);
     let s: serde_json::Value = json(&d.join("summary.json"));
     assert_eq!(s["diverged"], true);
     let k = s["diverged_at_step"].as_u64().unwrap();

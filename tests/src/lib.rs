@@ -589,6 +589,14 @@ pub fn rclpy_sees(
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
+/// Asserts that a command exited with `code` (showing its standard error
+/// if not) and returns its standard error.
+pub fn exit_stderr(o: &std::process::Output, code: i32) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "{err}");
+    err
+}
+
 /// The files in a run's `logs/` directory (none if there is none).
 pub fn logs(run: &Path) -> Vec<PathBuf> {
     std::fs::read_dir(run.join("logs"))

@@ -163,8 +163,8 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
         ])
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("system.F"));
+    let err = ftc_tests::exit_stderr(&o, 2);
+    assert!(err.contains("system.F"));
 }
 
 /// Lockstep flow control: the launcher's collector is frozen (SIGSTOP) for

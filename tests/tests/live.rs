@@ -407,8 +407,7 @@ fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
         .arg(&run_dir)
         .output()
         .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let err = ftc_tests::exit_stderr(&o, 1);
     assert!(
         err.contains(&format!("--live {addr}: cannot listen")) && err.contains("nothing started"),
         "{err}"

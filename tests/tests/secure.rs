@@ -212,9 +212,7 @@ fn a_launch_without_credentials_for_every_enclave_starts_nothing() {
         assert!(err.contains(want), "{want}: {err}");
     }
     // No node was started: no log has anything in it, no launch.json.
-    let logs: Vec<_> = std::fs::read_dir(out.join("logs"))
-        .map(|r| r.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
+    let logs = ftc_tests::logs(&out);
     assert!(logs.is_empty(), "{logs:?}");
     assert!(!out.join("launch.json").exists());
     // One participant per enclave: not with --group agent.
@@ -226,8 +224,8 @@ fn a_launch_without_credentials_for_every_enclave_starts_nothing() {
         .env("ROS_DOMAIN_ID", d.id.to_string())
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--secure needs --group node"));
+    let err = ftc_tests::exit_stderr(&o, 1);
+    assert!(err.contains("--secure needs --group node"));
 }
 
 #[test]
