@@ -15,12 +15,16 @@ fn realtime(out: &std::path::Path, extra: &[&str]) -> std::process::Output {
     launch("paper", out, &args)
 }
 
+/// `run` in a fresh `temp_dir(name)`: the run's output directory.
+fn run_dir(name: &str) -> std::path::PathBuf {
+    temp_dir(name).join("run")
+}
+
 /// A node that never appears (`--external`, nobody runs it): the launch
 /// fails at the discovery timeout, naming it, before any step.
 #[test]
 fn a_graph_that_does_not_come_up_fails_before_step_0() {
-    let t = temp_dir("start-missing");
-    let out = t.join("run");
+    let out = run_dir("start-missing");
     let o = realtime(
         &out,
         &[
@@ -61,8 +65,7 @@ fn a_graph_that_does_not_come_up_fails_before_step_0() {
 /// one in launch.json), and run_seconds is about steps x period.
 #[test]
 fn realtime_step_0_is_the_relays_and_run_seconds_measure_the_steps() {
-    let t = temp_dir("start-rt");
-    let out = t.join("run");
+    let out = run_dir("start-rt");
     let o = realtime(&out, &["--steps", "300", "--group", "agent"]);
     assert_launched(&o);
     let l = json(&out.join("launch.json"));
@@ -91,8 +94,7 @@ fn realtime_step_0_is_the_relays_and_run_seconds_measure_the_steps() {
 /// starts at T, the relay does not fix another.
 #[test]
 fn a_start_time_given_by_hand_is_kept() {
-    let t = temp_dir("start-given");
-    let out = t.join("run");
+    let out = run_dir("start-given");
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .unwrap()
