@@ -123,6 +123,15 @@ def main():
             d[getattr(m, field)].append(m)
         return d
 
+    def deliveries(topic, i, missing):
+        """The first of /follower_i/TOPIC's messages of each step, by step; the
+        steps without one are added to `missing` as (i, steps)."""
+        d = by_step(got[(topic, i)])
+        miss = [k for k in range(steps) if k not in d]
+        if miss:
+            missing.append((i, ic.short(miss)))
+        return {k: ms[0] for k, ms in d.items()}
+
     def fields(m, names):
         return tuple(tuple(getattr(m, f)) if hasattr(getattr(m, f), "__len__")
                      and not isinstance(getattr(m, f), str) else getattr(m, f) for f in names)
@@ -238,13 +247,8 @@ def main():
             subscribers[j].append(i)
     dl_bad, dl_missing, delivered_pk = [], [], defaultdict(int)
     for i in range(1, nf + 1):
-        d = by_step(got[("packets_in", i)])
-        miss = [k for k in range(steps) if k not in d]
-        if miss:
-            dl_missing.append((i, ic.short(miss)))
         seen = defaultdict(int)
-        for k, ms in d.items():
-            m = ms[0]
+        for k, m in deliveries("packets_in", i, dl_missing).items():
             if m.receiver != i or ic.stamp_ns(m.header.stamp) != k * sns:
                 dl_bad.append((i, k, "receiver/stamp", m.receiver))
             for p in m.packets:
@@ -275,13 +279,8 @@ def main():
             else f"{sum(delivered_pk.values())} packet deliveries")
     ca_bad, ca_missing, delivered_cs = [], [], defaultdict(int)
     for i in range(1, nf + 1):
-        d = by_step(got[("control_in", i)])
-        miss = [k for k in range(steps) if k not in d]
-        if miss:
-            ca_missing.append((i, ic.short(miss)))
         seen = defaultdict(int)
-        for k, ms in d.items():
-            m = ms[0]
+        for k, m in deliveries("control_in", i, ca_missing).items():
             if m.receiver != i:
                 ca_bad.append((i, k, "receiver", m.receiver))
             for s in m.sequences:
