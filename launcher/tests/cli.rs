@@ -297,16 +297,16 @@ fn a_loop_certified_unstable_over_the_network_is_refused() {
 #[test]
 fn an_allowed_unstable_loop_ends_early_with_exit_3_once_it_diverges() {
     let d = tmp("diverged");
-    let out = ftc()
-        .arg("sim")
-        .arg(repo().join("params/paper_as_printed.yaml"))
-        .args(["--trigger", "periodic"])
-        .args(WORST_PAIR)
-        .arg("--out")
-        .arg(&d)
-        .output()
-        .unwrap();
-    let err = ftc_tests::exit_stderr(&out, 3);
+    let err = ftc_tests::exit_stderr(
+        ftc()
+            .arg("sim")
+            .arg(repo().join("params/paper_as_printed.yaml"))
+            .args(["--trigger", "periodic"])
+            .args(WORST_PAIR)
+            .arg("--out")
+            .arg(&d),
+        3,
+    );
     let s: serde_json::Value = json(&d.join("summary.json"));
     assert_eq!(s["diverged"], true);
     let k = s["diverged_at_step"].as_u64().unwrap();

@@ -589,9 +589,10 @@ pub fn rclpy_sees(
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
-/// Asserts that a command exited with `code` (showing its standard error
-/// if not) and returns its standard error.
-pub fn exit_stderr(o: &std::process::Output, code: i32) -> String {
+/// Runs `cmd`, asserts that it exited with `code` (showing its standard
+/// error if not) and returns its standard error.
+pub fn exit_stderr(cmd: &mut std::process::Command, code: i32) -> String {
+    let o = cmd.output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert_eq!(o.status.code(), Some(code), "{err}");
     err

@@ -153,17 +153,16 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
     }
     // A bad scenario file too.
     let bad = repo().join("params/invalid/f_rank_deficient.yaml");
-    let o = Command::new(binary("observer_node"))
-        .args([
+    let err = ftc_tests::exit_stderr(
+        Command::new(binary("observer_node")).args([
             "--ros-args",
             "--params-file",
             bad.to_str().unwrap(),
             "-p",
             "agent:=1",
-        ])
-        .output()
-        .unwrap();
-    let err = ftc_tests::exit_stderr(&o, 2);
+        ]),
+        2,
+    );
     assert!(err.contains("system.F"));
 }
 

@@ -402,12 +402,12 @@ fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
     let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = held.local_addr().unwrap().to_string();
     let run_dir = t.join("run");
-    let o = launch_cmd(&d, "paper", &["--steps", "50", "-q", "--live", &addr])
-        .arg("--out")
-        .arg(&run_dir)
-        .output()
-        .unwrap();
-    let err = ftc_tests::exit_stderr(&o, 1);
+    let err = ftc_tests::exit_stderr(
+        launch_cmd(&d, "paper", &["--steps", "50", "-q", "--live", &addr])
+            .arg("--out")
+            .arg(&run_dir),
+        1,
+    );
     assert!(
         err.contains(&format!("--live {addr}: cannot listen")) && err.contains("nothing started"),
         "{err}"

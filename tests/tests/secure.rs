@@ -216,15 +216,15 @@ fn a_launch_without_credentials_for_every_enclave_starts_nothing() {
     assert!(logs.is_empty(), "{logs:?}");
     assert!(!out.join("launch.json").exists());
     // One participant per enclave: not with --group agent.
-    let o = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper.yaml"))
-        .args(["--group", "agent", "-q", "--secure"])
-        .arg(&ks)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap();
-    let err = ftc_tests::exit_stderr(&o, 1);
+    let err = ftc_tests::exit_stderr(
+        Command::new(binary("ftc"))
+            .arg("launch")
+            .arg(repo().join("params/paper.yaml"))
+            .args(["--group", "agent", "-q", "--secure"])
+            .arg(&ks)
+            .env("ROS_DOMAIN_ID", d.id.to_string()),
+        1,
+    );
     assert!(err.contains("--secure needs --group node"));
 }
 
