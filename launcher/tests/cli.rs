@@ -85,16 +85,7 @@ fn every_invalid_file_exits_2_with_one_line_naming_the_parameter() {
     let mut n = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
-        let text = std::fs::read_to_string(&path).unwrap();
-        let want = text
-            .lines()
-            .find_map(|l| l.strip_prefix("# expect-param: "))
-            .unwrap();
-        let want = if want == "FILE" {
-            path.display().to_string()
-        } else {
-            want.to_string()
-        };
+        let want = ftc_tests::expected_param(&path);
         let out = ftc()
             .arg("sim")
             .arg(&path)
@@ -102,20 +93,7 @@ fn every_invalid_file_exits_2_with_one_line_naming_the_parameter() {
             .arg(tmp("invalid"))
             .output()
             .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{}: {err}", path.display());
-        assert!(
-            err.contains(&format!("parameter '{want}'")),
-            "{}: {err}",
-            path.display()
-        );
-        assert_eq!(
-            err.trim_end().lines().count(),
-            1,
-            "{}: {err}",
-            path.display()
-        );
-        assert!(!err.contains("panicked"));
+        ftc_tests::assert_refused(&out, &want, &path.display().to_string());
         n += 1;
     }
     assert!(n >= 30);
@@ -319,17 +297,16 @@ fn a_loop_certified_unstable_over_the_network_is_refused() {
 #[test]
 fn an_allowed_unstable_loop_ends_early_with_exit_3_once_it_diverges() {
     let d = tmp("diverged");
-    let out = ftc()
-        .arg("sim")
-        .arg(repo().join("params/paper_as_printed.yaml"))
-        .args(["--trigger", "periodic"])
-        .args(WORST_PAIR)
-        .arg("--out")
-        .arg(&d)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(3), "{err}");
+    let err = ftc_tests::exit_stderr(
+        ftc()
+            .arg("sim")
+            .arg(repo().join("params/paper_as_printed.yaml"))
+            .args(["--trigger", "periodic"])
+            .args(WORST_PAIR)
+            .arg("--out")
+            .arg(&d),
+        3,
+    );
     let s: serde_json::Value = json(&d.join("summary.json"));
     assert_eq!(s["diverged"], true);
     let k = s["diverged_at_step"].as_u64().unwrap();

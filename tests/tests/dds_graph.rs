@@ -12,7 +12,7 @@ use ftc_tests::{
 
 /// A lockstep `ftc launch` of `scenario` writes what `ftc sim` writes.
 fn lockstep_equals_sim(scenario: &str, dir: &str) {
-    ftc_tests::lockstep_equals_sim(scenario, &temp_dir(dir), &[]);
+    ftc_tests::lockstep_equals_sim_in(dir, scenario, &[]);
 }
 
 #[test]
@@ -65,17 +65,19 @@ fn container_equals_processes_and_sim() {
 
 #[test]
 fn ablations_and_overrides_reach_every_node() {
-    let t = temp_dir("ablate");
-    let extra = [
-        "--no-prediction",
-        "--trigger",
-        "predictive",
-        "-p",
-        "trigger.eps:=0.05",
-        "--steps",
-        "120",
-    ];
-    ftc_tests::lockstep_equals_sim("paper", &t, &extra);
+    ftc_tests::lockstep_equals_sim_in(
+        "ablate",
+        "paper",
+        &[
+            "--no-prediction",
+            "--trigger",
+            "predictive",
+            "-p",
+            "trigger.eps:=0.05",
+            "--steps",
+            "120",
+        ],
+    );
 }
 
 #[test]
@@ -143,11 +145,7 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
             "unexpected argument",
         ),
     ] {
-        let o = Command::new(binary(bin))
-            .args(&args)
-            .env("ROS_DOMAIN_ID", "231")
-            .output()
-            .unwrap();
+        let o = ftc_tests::node_output(bin, &args, "231");
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{bin} {args:?}: {err}");
         assert!(err.contains(want), "{bin} {args:?}: {err}");
@@ -155,18 +153,17 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
     }
     // A bad scenario file too.
     let bad = repo().join("params/invalid/f_rank_deficient.yaml");
-    let o = Command::new(binary("observer_node"))
-        .args([
+    let err = ftc_tests::exit_stderr(
+        Command::new(binary("observer_node")).args([
             "--ros-args",
             "--params-file",
             bad.to_str().unwrap(),
             "-p",
             "agent:=1",
-        ])
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("system.F"));
+        ]),
+        2,
+    );
+    assert!(err.contains("system.F"));
 }
 
 /// Lockstep flow control: the launcher's collector is frozen (SIGSTOP) for

@@ -382,15 +382,7 @@ fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() 
     ftc_tests::wait_until_up(&status, |s| {
         s["ready"] == s["nodes"] && s["nodes"].as_u64() > Some(0)
     });
-    let o = ftc_tests::rclpy_node_names(&d, &expect);
-    ftc_tests::interrupt(&mut run);
-    assert!(
-        o.status.success(),
-        "rclpy did not see every node: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let names: Vec<String> = serde_json::from_slice(&o.stdout).unwrap();
+    let names = ftc_tests::rclpy_sees(&d, &expect, &mut run, "");
     assert_eq!(names, expect);
     // One process for both, whose log says where the live view reads from.
     let logs = run_dir.join("logs");
@@ -410,21 +402,18 @@ fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
     let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = held.local_addr().unwrap().to_string();
     let run_dir = t.join("run");
-    let o = launch_cmd(&d, "paper", &["--steps", "50", "-q", "--live", &addr])
-        .arg("--out")
-        .arg(&run_dir)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let err = ftc_tests::exit_stderr(
+        launch_cmd(&d, "paper", &["--steps", "50", "-q", "--live", &addr])
+            .arg("--out")
+            .arg(&run_dir),
+        1,
+    );
     assert!(
         err.contains(&format!("--live {addr}: cannot listen")) && err.contains("nothing started"),
         "{err}"
     );
     // Nothing ran: no node log, no bag, no launch.json.
-    let logs: Vec<_> = std::fs::read_dir(run_dir.join("logs"))
-        .map(|r| r.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
+    let logs = ftc_tests::logs(&run_dir);
     assert!(logs.is_empty(), "{logs:?}");
     assert!(!run_dir.join("bag").exists());
     assert!(!run_dir.join("launch.json").exists());

@@ -108,9 +108,7 @@ fn secure_launch(ks: &Path, out: &Path) -> (Option<i32>, String) {
         .env("ROS_DOMAIN_ID", d.id.to_string())
         .output()
         .unwrap();
-    let logs: Vec<_> = std::fs::read_dir(out.join("logs"))
-        .map(|r| r.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
+    let logs = ftc_tests::logs(out);
     assert!(logs.is_empty(), "nodes were started: {logs:?}");
     assert!(!out.join("launch.json").exists());
     assert!(!out.join("trajectory.csv").exists());
@@ -214,22 +212,20 @@ fn a_launch_without_credentials_for_every_enclave_starts_nothing() {
         assert!(err.contains(want), "{want}: {err}");
     }
     // No node was started: no log has anything in it, no launch.json.
-    let logs: Vec<_> = std::fs::read_dir(out.join("logs"))
-        .map(|r| r.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
+    let logs = ftc_tests::logs(&out);
     assert!(logs.is_empty(), "{logs:?}");
     assert!(!out.join("launch.json").exists());
     // One participant per enclave: not with --group agent.
-    let o = Command::new(binary("ftc"))
-        .arg("launch")
-        .arg(repo().join("params/paper.yaml"))
-        .args(["--group", "agent", "-q", "--secure"])
-        .arg(&ks)
-        .env("ROS_DOMAIN_ID", d.id.to_string())
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--secure needs --group node"));
+    let err = ftc_tests::exit_stderr(
+        Command::new(binary("ftc"))
+            .arg("launch")
+            .arg(repo().join("params/paper.yaml"))
+            .args(["--group", "agent", "-q", "--secure"])
+            .arg(&ks)
+            .env("ROS_DOMAIN_ID", d.id.to_string()),
+        1,
+    );
+    assert!(err.contains("--secure needs --group node"));
 }
 
 #[test]
