@@ -328,9 +328,9 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         }
         if let Some(g) = growth.1 {
             println!(
-                "  resident memory from step 1000 to the end ({label}): the launcher {:+.1}% (the collector keeps every row{})",
+                "  resident memory from step 1000 to the end ({label}): the launcher {:+.1}% (the collector{})",
                 100.0 * g,
-                if container { ", and it holds every node" } else { "" }
+                if container { ", and every node: it holds them" } else { "" }
             );
         }
         report.push(median(rates));
