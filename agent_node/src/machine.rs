@@ -271,13 +271,17 @@ where
     u: Vect<D>,
     /// Shared with every machine of the process (`ftc sim` runs thousands).
     model: Arc<Model<D>>,
-    i: usize,
     /// Outputs carry the held sequence (`control.packet_inputs`).
     send_sequence: bool,
+    /// Agent 0 (`i == 0`, in the same cache line as the model).
+    leader: bool,
+    /// From the fourth cache line: the arrival counters are written for
+    /// every delivery (the compensator's offers), the rest is the node's.
+    counters: AgentCounters,
+    i: usize,
     /// What was sent for the last step is sent again if the graph stalls
     /// (a sample lost while a peer restarted); receivers drop the copy.
     run: Steps<AgentOut, (OutputRow, StateRow)>,
-    counters: AgentCounters,
     dims: Dims,
     clocking: Clocking,
     seq: Vec<Vect<D>>,
@@ -326,6 +330,7 @@ where
             run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: AgentCounters::default(),
             send_sequence: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
+            leader: i == 0,
             model,
         }
     }
@@ -535,9 +540,8 @@ where
 
     /// u(k) (eq. 18) and y(k) (eq. 3) of step k = `run.next`, as views.
     #[inline(always)]
-    fn begin_step(&mut self) -> AgentStep<'_, D> {
-        let next = self.run.next;
-        if self.i == 0 {
+    fn begin_step(&mut self, next: u64) -> AgentStep<'_, D> {
+        if self.leader {
             self.u.fill(0.0);
         } else {
             self.comp.control(next, &mut self.u);
@@ -563,7 +567,7 @@ where
     /// u(k), y(k), the messages of step k, x(k+1).
     fn step(&mut self) {
         let (out, state) = {
-            let s = self.begin_step();
+            let s = self.begin_step(self.run.next);
             (s.output_row(), s.state_row())
         };
         self.run.out.push_back(AgentOut::Output(out.clone()));
@@ -573,27 +577,29 @@ where
     }
 
     /// `ftc sim`'s in-memory transport, lockstep: the relay's delivery of
-    /// step k = [`AgentMachine::next_step`] hands over the sequence U
-    /// stamped `stamp` in place, padded to D (made by a controller machine
-    /// in the same process: no checks, the checks are the transport
-    /// boundary's).
+    /// step k hands over the sequence U stamped `stamp` in place, padded
+    /// to D (made by a controller machine in the same process: no checks,
+    /// the checks are the transport boundary's).
     #[inline]
     pub fn deliver_direct(&mut self, k: u64, stamp: u64, seq: &[Vect<D>]) {
-        debug_assert_eq!(k, self.run.next, "lockstep");
         let r = self.comp.offer(k, stamp, seq);
         self.count(r);
     }
 
-    /// `ftc sim`'s in-memory transport, lockstep: runs step
-    /// [`AgentMachine::next_step`] (its delivery, if any, handed over by
-    /// [`AgentMachine::deliver_direct`]); `f` reads its messages in place
-    /// (what the node copies into `output` and `state`), before x(k+1).
+    /// `ftc sim`'s in-memory transport, lockstep: runs step `k` (its
+    /// delivery, if any, handed over by [`AgentMachine::deliver_direct`]);
+    /// `f` reads its messages in place (what the node copies into
+    /// `output` and `state`), before x(k+1).
+    ///
+    /// The caller keeps the step: a machine driven this way leaves its
+    /// own step bookkeeping ([`AgentMachine::next_step`]) where it was,
+    /// and a step reads nothing but the plant, the compensator, u, the
+    /// model and two flags (three cache lines: `ftc sim` does this for
+    /// every agent at every step).
     #[inline(always)]
-    pub fn step_direct<R>(&mut self, f: impl FnOnce(&AgentStep<'_, D>) -> R) -> R {
-        debug_assert!(!self.run.finished());
-        let r = f(&self.begin_step());
+    pub fn step_direct<R>(&mut self, k: u64, f: impl FnOnce(&AgentStep<'_, D>) -> R) -> R {
+        let r = f(&self.begin_step(k));
         self.plant.advance(&self.model, &self.u);
-        self.run.done_direct();
         r
     }
 }
@@ -707,6 +713,18 @@ mod tests {
     //! The protocol with a virtual clock (ns), no DDS.
     use super::*;
     use nalgebra::Const;
+
+    #[test]
+    fn a_direct_step_reads_the_first_three_cache_lines_and_a_delivery_the_fourth() {
+        // What step_direct reads (`repr(C, align(64))`): plant,
+        // compensator, u, model and the two flags; deliver_direct adds
+        // the arrival counters.
+        type M = AgentMachine<Const<2>, Sequence>;
+        assert!(std::mem::offset_of!(M, leader) < 3 * 64);
+        let arrivals = std::mem::offset_of!(M, counters)
+            + std::mem::offset_of!(AgentCounters, arrivals_refused);
+        assert!(arrivals + 8 <= 4 * 64, "{arrivals}");
+    }
 
     const T0: u64 = 1_000_000_000;
     const PERIOD: u64 = 10_000_000;

@@ -62,12 +62,12 @@ pub enum ControllerOut {
 ftc_params::counters! {
     /// The controller's counters, on /diagnostics under these names.
     pub struct ControllerCounters {
+        sequences,
         messages_in,
         arrivals_accepted,
         arrivals_stale,
         arrivals_duplicate,
         arrivals_refused,
-        sequences,
         skipped_steps,
         replayed,
         republished,
@@ -123,9 +123,11 @@ where
     ctl: Controller<D>,
     /// Shared with every machine of the process (`ftc sim` runs thousands).
     model: Arc<Model<D>>,
+    /// `sequences` first: the one counter a step of `ftc sim` writes,
+    /// in the cache line of the model.
+    counters: ControllerCounters,
     /// Sent again if the graph stalls: the sequence, if any, and the report.
     run: Steps<ControllerOut, (Option<SequenceOut>, ControllerOut)>,
-    counters: ControllerCounters,
     dims: Dims,
     i: usize,
     realtime: bool,
@@ -284,23 +286,27 @@ where
     }
 
     /// `ftc sim`'s in-memory transport, lockstep: the relay's delivery of
-    /// step k = [`ControllerMachine::next_step`] hands over the packet `p`
-    /// in place, padded to D (made by an observer machine in the same
-    /// process: no checks, the checks are the transport boundary's).
+    /// step k hands over the packet `p` in place, padded to D (made by an
+    /// observer machine in the same process: no checks, the checks are
+    /// the transport boundary's).
     #[inline]
     pub fn deliver_direct(&mut self, k: u64, p: PacketRef<'_, D>) {
-        debug_assert_eq!(k, self.run.next, "lockstep");
         let r = self.ctl.receive(k, p);
         self.count(r);
     }
 
-    /// `ftc sim`'s in-memory transport, lockstep: runs step
-    /// [`ControllerMachine::next_step`]; true if it sent a sequence,
-    /// copied into `out` (tau_bar + 1 controls padded to D).
+    /// `ftc sim`'s in-memory transport, lockstep: runs step `k`; true if
+    /// it sent a sequence, copied into `out` (tau_bar + 1 controls padded
+    /// to D).
+    ///
+    /// The caller keeps the step: a machine driven this way leaves its
+    /// own step bookkeeping ([`ControllerMachine::next_step`]) where it
+    /// was, and a step reads nothing but the controller, the model and
+    /// the `sequences` counter (four cache lines: `ftc sim` does this for
+    /// every follower at every step).
     #[inline(always)]
-    pub fn step_direct(&mut self, out: &mut [Vect<D>]) -> bool {
-        debug_assert!(!self.run.finished());
-        let sent = match self.ctl.step(&self.model, self.run.next) {
+    pub fn step_direct(&mut self, k: u64, out: &mut [Vect<D>]) -> bool {
+        let sent = match self.ctl.step(&self.model, k) {
             Some(seq) => {
                 for (dst, src) in out.iter_mut().zip(seq) {
                     dst.copy_from(src);
@@ -310,7 +316,6 @@ where
             }
             None => false,
         };
-        self.run.done_direct();
         sent
     }
 
@@ -392,6 +397,16 @@ mod tests {
     //! The protocol with a virtual clock, no DDS.
     use super::*;
     use nalgebra::Const;
+
+    #[test]
+    fn a_direct_step_reads_the_first_four_cache_lines() {
+        // What step_direct reads (`repr(C, align(64))`): the controller,
+        // the model and the sequences counter.
+        type M = ControllerMachine<Const<2>, Packet>;
+        let end =
+            std::mem::offset_of!(M, counters) + std::mem::offset_of!(ControllerCounters, sequences);
+        assert!(end + 8 <= 4 * 64, "{end}");
+    }
 
     fn scenario() -> Scenario {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");

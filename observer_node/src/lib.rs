@@ -168,6 +168,9 @@ where
     pub in_stall: bool,
 }
 
+/// [`Trigger`]'s last transmission before the first.
+const NEVER: u64 = u64::MAX;
+
 /// The adaptive event trigger of eqs. (10)-(12), with the three laws.
 #[derive(Debug, Clone)]
 pub struct Trigger<D: Dim>
@@ -182,7 +185,11 @@ where
     u_t: Vect<D>,
     f_a_t: Vect<D>,
     tmp: Vect<D>,
-    last_fire: Option<u64>,
+    /// The step of the last transmission; NEVER before the first (an
+    /// `Option` would take 16 bytes, and `ftc sim` reads this struct
+    /// for every agent at every step: the observer machine fits five
+    /// cache lines with it at 8).
+    last_fire: u64,
     in_stall: bool,
     /// Transmissions so far.
     pub transmissions: u64,
@@ -202,7 +209,7 @@ where
             u_t: model.zeros(),
             f_a_t: model.zeros(),
             tmp: model.zeros(),
-            last_fire: None,
+            last_fire: NEVER,
             in_stall: false,
             transmissions: 0,
             stalls: 0,
@@ -211,7 +218,7 @@ where
 
     /// The step of the last transmission.
     pub fn last_fire(&self) -> Option<u64> {
-        self.last_fire
+        (self.last_fire != NEVER).then_some(self.last_fire)
     }
 
     /// Continues a run (see [`TriggerResume`]). Leaves the trigger ready
@@ -229,7 +236,7 @@ where
         let (sigma_s, err_s) = (r.sigma_s, r.err_s);
         self.sigma =
             sigma_s + self.params.h * (-self.params.lambda * sigma_s + self.params.mu * err_s);
-        self.last_fire = Some(r.k_t);
+        self.last_fire = r.k_t;
         self.in_stall = r.in_stall;
     }
 
@@ -242,7 +249,7 @@ where
         est: &Estimate<D>,
         u: &Vect<D>,
     ) -> TriggerStatus {
-        let first = self.last_fire.is_none();
+        let first = self.last_fire == NEVER;
         if !first && self.params.law == TriggerLaw::Predictive {
             // x_bar(k | k_t) = A x_bar(k-1 | k_t) + B u(k_t) + E f_a_hat(k_t)   (eqs. 35-36)
             model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
@@ -259,7 +266,7 @@ where
         // eq. (11), with the absolute floor eps
         let heartbeat = self.params.max_silence > 0
             && self
-                .last_fire
+                .last_fire()
                 .is_some_and(|t| k - t >= self.params.max_silence);
         let fired =
             first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold || heartbeat;
@@ -272,12 +279,12 @@ where
             self.reference.copy_from(&est.x_hat);
             self.u_t.copy_from(u);
             self.f_a_t.copy_from(&est.f_a_hat);
-            self.last_fire = Some(k);
+            self.last_fire = k;
             self.transmissions += 1;
             self.in_stall = false;
             silent_steps = 0;
         } else {
-            silent_steps = k - self.last_fire.unwrap_or(k);
+            silent_steps = k - self.last_fire().unwrap_or(k);
             if self.params.stall_steps > 0
                 && !self.in_stall
                 && silent_steps >= self.params.stall_steps

@@ -330,33 +330,41 @@ where
         }
     }
 
-    /// `ftc sim`'s in-memory transport, lockstep: runs step
-    /// [`ObserverMachine::next_step`] on its agent's y(k) and u(k) handed
-    /// over in place (made by the agent machine in the same process: no
-    /// checks, the checks are the transport boundary's); `f` reads its
-    /// messages in place (what the node copies into its estimate, trigger
-    /// status and packet). Nothing is logged (the stall is in the status).
+    /// `ftc sim`'s in-memory transport, lockstep: runs step `k` of agent
+    /// `i` (this machine's) with `model` (the one it was made with) on its
+    /// agent's y(k) and u(k) handed over in place (made by the agent
+    /// machine in the same process: no checks, the checks are the
+    /// transport boundary's); `f` reads its messages in place (what the
+    /// node copies into its estimate, trigger status and packet). Nothing
+    /// is logged (the stall is in the status).
+    ///
+    /// The caller keeps the step: a machine driven this way leaves its
+    /// own step bookkeeping ([`ObserverMachine::next_step`]) where it
+    /// was, and a step reads nothing but the observer and the trigger
+    /// (five cache lines: `ftc sim` does this for every agent at every
+    /// step).
     #[inline(always)]
     pub fn step_direct<R>(
         &mut self,
+        k: u64,
+        i: u32,
+        model: &Model<D>,
         y: &Vect<D>,
         u: &Vect<D>,
         f: impl FnOnce(&ObserverStep<'_, D>) -> R,
     ) -> R {
-        debug_assert!(!self.run.finished());
-        let (next, i) = (self.run.next, self.i as u32);
-        let est = self.observer.step(&self.model, y, u);
-        let status = self.trigger.step(&self.model, next, est, u);
+        debug_assert!(std::ptr::eq(model, &*self.model) && i as usize == self.i);
+        let est = self.observer.step(model, y, u);
+        let status = self.trigger.step(model, k, est, u);
         let r = f(&ObserverStep {
-            step: next,
+            step: k,
             agent: i,
             dims: &self.dims,
             est,
             status,
             u,
         });
-        self.note(next, &status);
-        self.run.done_direct();
+        self.note(k, &status);
         r
     }
 }
@@ -470,6 +478,15 @@ mod tests {
     //! The protocol with a virtual clock, no DDS.
     use super::*;
     use nalgebra::Const;
+
+    #[test]
+    fn a_direct_step_reads_the_first_five_cache_lines() {
+        // What step_direct reads (`repr(C, align(64))`): the observer and
+        // the trigger.
+        type M = ObserverMachine<Const<2>>;
+        let end = std::mem::offset_of!(M, trigger) + std::mem::size_of::<Trigger<Const<2>>>();
+        assert!(end <= 5 * 64, "{end}");
+    }
 
     fn scenario() -> Scenario {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");

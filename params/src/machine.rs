@@ -116,16 +116,6 @@ impl<O, S> Steps<O, S> {
         self.next += 1;
     }
 
-    /// Step `next` is done, its messages handed straight to the next
-    /// machine (`ftc sim`'s in-memory transport, which loses nothing and
-    /// has no diagnostics period): nothing is kept to send again (a
-    /// machine runs on one transport only).
-    #[inline(always)]
-    pub fn done_direct(&mut self) {
-        self.last_step = Some(self.next);
-        self.next += 1;
-    }
-
     /// Once per diagnostics period: when no step was made since the last
     /// one, `resend` queues what was sent for the last step again; true
     /// if it did.

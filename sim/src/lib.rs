@@ -273,21 +273,23 @@ where
             control_ring,
             metrics,
             watch,
+            model,
             ..
         } = self;
+        let model: &Model<D> = model;
         // Phases 2-5 for each agent in turn. Within a step nothing one agent
         // does reaches another (every packet sent at k is due at k + 1 or
         // later, and each link has its own random stream), so this is the
         // order of docs/model.md's phases, agent by agent, with better locality.
         for (i, agent) in agents.iter_mut().enumerate() {
             // 2. The agent chooses u(k) and emits y(k) ...
-            agent.step_direct(|a| {
+            agent.step_direct(k, |a| {
                 if i == 0 {
                     // The leader's x(k), for the tracking errors.
                     x_leader.copy_from(a.x);
                 }
                 // 3. ... its observer estimates step k, runs the trigger, sends ...
-                observers[i].step_direct(a.y, a.u, |o| {
+                observers[i].step_direct(k, i as u32, model, a.y, a.u, |o| {
                     let st = &o.status;
                     if st.stall_started {
                         rec.stall(k, i, st.silent_steps, st.err_norm);
@@ -320,7 +322,7 @@ where
                     }
                     // 4. ... its controller reads what has arrived and sends its sequence ...
                     let c = i.wrapping_sub(1);
-                    if i > 0 && controllers[c].step_direct(&mut control_ring[c][slot].seq) {
+                    if i > 0 && controllers[c].step_direct(k, &mut control_ring[c][slot].seq) {
                         control_ring[c][slot].stamp = k;
                         let fate = relay.sequence_direct(i, k, &());
                         rec.packet(&PacketEvent {
