@@ -594,7 +594,7 @@ where
     /// The caller keeps the step: a machine driven this way leaves its
     /// own step bookkeeping ([`AgentMachine::next_step`]) where it was,
     /// and a step reads nothing but the plant, the compensator, u, the
-    /// model and two flags (three cache lines: `ftc sim` does this for
+    /// model and two flags (three cache lines at D = 2: `ftc sim` does this for
     /// every agent at every step).
     #[inline(always)]
     pub fn step_direct<R>(&mut self, k: u64, f: impl FnOnce(&AgentStep<'_, D>) -> R) -> R {

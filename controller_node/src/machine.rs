@@ -302,7 +302,7 @@ where
     /// The caller keeps the step: a machine driven this way leaves its
     /// own step bookkeeping ([`ControllerMachine::next_step`]) where it
     /// was, and a step reads nothing but the controller, the model and
-    /// the `sequences` counter (four cache lines: `ftc sim` does this for
+    /// the `sequences` counter (four cache lines at D = 2: `ftc sim` does this for
     /// every follower at every step).
     #[inline(always)]
     pub fn step_direct(&mut self, k: u64, out: &mut [Vect<D>]) -> bool {
