@@ -90,40 +90,25 @@ fn kill_and_compare(scenario: &str, fqn: &str, at: u64) {
     );
 }
 
-/// `#[test] fn NAME`: `kill_and_compare(SCENARIO, FQN, AT)`.
-macro_rules! kill_test {
-    ($name:ident, $scenario:literal, $fqn:literal, $at:literal) => {
-        #[test]
-        fn $name() {
-            kill_and_compare($scenario, $fqn, $at);
-        }
-    };
+#[test]
+fn killed_observer_resumes_exactly() {
+    kill_and_compare("paper", "/follower_2/observer", 120);
 }
 
-kill_test!(
-    killed_observer_resumes_exactly,
-    "paper",
-    "/follower_2/observer",
-    120
-);
-kill_test!(
-    killed_agent_resumes_exactly,
-    "paper",
-    "/follower_3/agent",
-    150
-);
-kill_test!(
-    killed_controller_resumes_exactly,
-    "paper_tuned",
-    "/follower_1/controller",
-    130
-);
-kill_test!(
-    killed_leader_observer_resumes_exactly,
-    "paper_tuned",
-    "/leader/observer",
-    110
-);
+#[test]
+fn killed_agent_resumes_exactly() {
+    kill_and_compare("paper", "/follower_3/agent", 150);
+}
+
+#[test]
+fn killed_controller_resumes_exactly() {
+    kill_and_compare("paper_tuned", "/follower_1/controller", 130);
+}
+
+#[test]
+fn killed_leader_observer_resumes_exactly() {
+    kill_and_compare("paper_tuned", "/leader/observer", 110);
+}
 
 #[test]
 fn killed_relay_comes_back_and_the_run_completes() {
