@@ -10,7 +10,10 @@
 #   read); and, to tell the server's cost from the client's, with one
 #   client that subscribes to every channel and only counts the frames
 #   (live_client.mjs count); and the decoding client again at nice 19, as
-#   a viewer sharing the robot's cores would be run (the graph first).
+#   a viewer sharing the robot's cores would be run (the graph first);
+#   and one decoding client that subscribes only to the topics of the
+#   shipped Foxglove layout (docs/foxglove/ftc.json; live_client.mjs
+#   layout), what Foxglove itself subscribes to with that layout open.
 #   --no-record (the live view reads for itself, a reader per topic a
 #   client reads): without the live view; with it and no client; with it
 #   and one client reading every channel.
@@ -55,16 +58,18 @@ run() {
   case "$live" in
     off) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" ;;
     alone) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
-    client | counter | niced)
+    client | counter | niced | layout)
       "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
       local launch=$!
       local mode=read
       [ "$live" = counter ] && mode=count
+      local layout=()
+      [ "$live" = layout ] && mode=layout && layout=("$REPO/docs/foxglove/ftc.json")
       # niced: the decoding client at the lowest priority, as a viewer on
       # the robot's own cores would be run (the graph's processes first).
       local nice=(nice -n 0)
       [ "$live" = niced ] && nice=(nice -n 19)
-      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" "${nice[@]}" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" > "$TMP/client.json")
+      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" "${nice[@]}" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" "${layout[@]}" > "$TMP/client.json")
       wait "$launch"
       ;;
   esac
@@ -78,6 +83,7 @@ run() {
   [ "$live" = client ] && note=" (the client decoded $(decoded) messages)"
   [ "$live" = niced ] && note=" (the client, at nice 19, decoded $(decoded) messages)"
   [ "$live" = counter ] && note=" (the client counted $(decoded) messages)"
+  [ "$live" = layout ] && note=" (the layout's client decoded $(decoded) messages)"
   printf '  %-22s %8.1f steps/s, CPU %6.2f s (launch %s s, client %s s)%s\n' "$name" "$r" "$c" \
     "$(cpu "$TMP/cpu.launch")" "$(cpu "$TMP/cpu.client")" "$note"
 }
@@ -91,6 +97,7 @@ for i in $(seq "$REPEAT"); do
         run record_client yes client
         run record_counter yes counter
         run record_niced yes niced
+        run record_layout yes layout
         ;;
       no-record)
         run norecord_off no off
@@ -108,15 +115,18 @@ def med(name):
     v = [float(x) for x in open(os.path.join(tmp, name)).read().split()]
     return statistics.median(v), len(v)
 if "record" in pairs:
-    (off, n), (on, _), (cnt, _), (nic, _) = (med("record_off"), med("record_client"),
-                                             med("record_counter"), med("record_niced"))
+    (off, n), (on, _), (cnt, _), (nic, _), (lay, _) = (
+        med("record_off"), med("record_client"), med("record_counter"), med("record_niced"),
+        med("record_layout"))
     print(f"with the recorder, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
           f"with it and one client {on:.0f} (ratio {on / off:.3f}); "
           f"with it and one client only counting frames {cnt:.0f} (ratio {cnt / off:.3f}); "
-          f"with it and one decoding client at nice 19 {nic:.0f} (ratio {nic / off:.3f})")
+          f"with it and one decoding client at nice 19 {nic:.0f} (ratio {nic / off:.3f}); "
+          f"with it and one client decoding the layout's topics {lay:.0f} (ratio {lay / off:.3f})")
 def cpu(name):
     return statistics.median(float(x) for x in open(os.path.join(tmp, name + ".cpu")).read().split())
-names = [n for n in ("record_off", "record_client", "record_counter", "record_niced")
+names = [n for n in ("record_off", "record_client", "record_counter", "record_niced",
+                     "record_layout")
          if "record" in pairs] + \
     [n for n in ("norecord_off", "norecord_alone", "norecord_client") if "no-record" in pairs]
 base = {"record": cpu("record_off") if "record" in pairs else None,

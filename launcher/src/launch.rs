@@ -112,7 +112,8 @@ pub struct LaunchArgs {
     /// Foxglove or Lichtblick: ws://ADDR, layout docs/foxglove/ftc.json).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live_node::node::DEFAULT_ADDRESS, value_parser = host_port)]
     pub live: Option<String>,
-    /// With --live: step 0 waits until this many clients read every channel.
+    /// With --live: step 0 waits until this many clients read every channel,
+    /// or read some and have not changed their subscriptions for 0.5 s.
     #[arg(long, value_name = "N", default_value_t = 0, requires = "live")]
     pub live_wait_clients: u32,
     /// DDS Security with this SROS2 keystore (`ftc keystore`): every node

@@ -281,6 +281,11 @@ pub enum Frame {
     Binary(Vec<u8>),
 }
 
+/// How many consecutive readiness checks a client that reads only some
+/// channels must leave its subscriptions unchanged to count as ready
+/// ([`Hub::waiting_clients_ready`]; at the node's 20 ms, 0.5 s).
+pub const SETTLE_CHECKS: u32 = 25;
+
 /// One client: its subscriptions and its bounded queue.
 #[derive(Debug)]
 pub struct Client {
@@ -291,6 +296,9 @@ pub struct Client {
     capacity: usize,
     /// Frames dropped because the queue was full.
     pub dropped: u64,
+    /// Consecutive [`Hub::waiting_clients_ready`] checks over which its
+    /// subscriptions did not change.
+    quiet_checks: u32,
 }
 
 impl Client {
@@ -301,6 +309,7 @@ impl Client {
             queue: VecDeque::with_capacity(capacity.min(4096)),
             capacity: capacity.max(1),
             dropped: 0,
+            quiet_checks: 0,
         }
     }
 
@@ -334,6 +343,9 @@ impl Client {
 
     /// Handles a parsed request; what is refused is answered with a status.
     fn handle(&mut self, r: Request, channels: &Channels, params: &[(String, Value)]) {
+        if matches!(r, Request::Subscribe(_) | Request::Unsubscribe(_)) {
+            self.quiet_checks = 0;
+        }
         match r {
             Request::Subscribe(list) => {
                 for (id, ch) in list {
@@ -554,6 +566,26 @@ impl Hub {
             .count()
     }
 
+    /// The clients step 0 may start for (`live_wait_clients`), called at a
+    /// fixed period (the node: every 20 ms): those that read every
+    /// channel, and those that read some channels and have not changed
+    /// their subscriptions over the last [`SETTLE_CHECKS`] calls, as a
+    /// Foxglove with a layout open reads only the layout's topics. Each
+    /// call counts one check for every client.
+    pub fn waiting_clients_ready(&mut self) -> usize {
+        let channels = &self.channels;
+        let mut ready = 0;
+        for c in self.clients.values_mut() {
+            c.quiet_checks = c.quiet_checks.saturating_add(1);
+            if c.subscribed_to_all(channels)
+                || (!c.subs.is_empty() && c.quiet_checks > SETTLE_CHECKS)
+            {
+                ready += 1;
+            }
+        }
+        ready
+    }
+
     pub fn counters(&self) -> HubCounters {
         let mut c = self.counters;
         c.frames_dropped =
@@ -740,6 +772,35 @@ mod tests {
         assert_eq!(h.fully_subscribed(), 1);
         h.add_channel("/c", "json", "C", "{}", "jsonschema");
         assert_eq!(h.fully_subscribed(), 0);
+    }
+
+    #[test]
+    fn a_client_reading_some_channels_is_ready_once_its_subscriptions_settle() {
+        let mut h = hub();
+        let all = h.connect();
+        let some = h.connect();
+        let none = h.connect();
+        subscribe(&mut h, all, 0, 1);
+        subscribe(&mut h, all, 1, 2);
+        subscribe(&mut h, some, 0, 2);
+        // The one reading every channel at once, the other not yet.
+        assert_eq!(h.waiting_clients_ready(), 1);
+        for _ in 1..SETTLE_CHECKS {
+            assert_eq!(h.waiting_clients_ready(), 1);
+        }
+        // A change of subscriptions starts its wait again.
+        subscribe(&mut h, some, 1, 1);
+        let text = r#"{"op":"unsubscribe","subscriptionIds":[1]}"#;
+        h.text(some, text).unwrap();
+        for _ in 0..SETTLE_CHECKS {
+            assert_eq!(h.waiting_clients_ready(), 1);
+        }
+        // Settled: counted; a client reading nothing never is.
+        assert_eq!(h.waiting_clients_ready(), 2);
+        assert_eq!(h.waiting_clients_ready(), 2);
+        h.disconnect(all);
+        assert_eq!(h.waiting_clients_ready(), 1);
+        assert!(h.is_connected(none));
     }
 
     #[test]

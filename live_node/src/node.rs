@@ -53,7 +53,8 @@ pub fn run(ctx: Context, setup: NodeSetup, stop: watch::Receiver<bool>) -> NodeF
 struct LiveOptions {
     address: String,
     queue: usize,
-    /// READY only once this many clients read every channel (0: at once).
+    /// READY only once this many clients read every channel, or read some
+    /// and have settled (`Hub::waiting_clients_ready`; 0: at once).
     wait_clients: usize,
 }
 
@@ -365,6 +366,7 @@ async fn run_live(
         ),
     );
     let mut diag = tokio::time::interval(setup.diagnostics_period());
+    // `Hub::waiting_clients_ready` counts these checks (SETTLE_CHECKS).
     let mut check_ready = tokio::time::interval(Duration::from_millis(20));
     // The clients' writers are woken at most every FLUSH_MS, so each
     // writes what came meanwhile in one go (fewer syscalls on both sides).
@@ -393,7 +395,7 @@ async fn run_live(
                 }
             },
             _ = check_ready.tick(), if !announced_ready => {
-                if shared.hub.borrow().fully_subscribed() >= opts.wait_clients {
+                if shared.hub.borrow_mut().waiting_clients_ready() >= opts.wait_clients {
                     announced_ready = true;
                     if source == Source::Own {
                         if let Err(e) = readers.reconcile(&shared, false) {

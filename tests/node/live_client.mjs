@@ -13,6 +13,11 @@
 //     /leader/state, a late client that records what it is advertised.
 //   node live_client.mjs read URL
 //     one full client alone, printing how many messages it decoded (per topic).
+//   node live_client.mjs layout URL LAYOUT.json
+//     one full client alone that subscribes only to the topics the Foxglove
+//     layout's panels read (their message paths and topic paths, e.g.
+//     docs/foxglove/ftc.json), as Foxglove does with that layout open, and
+//     decodes them; prints the counts as `read` does.
 //   node live_client.mjs count URL
 //     one client subscribing to every channel and only counting what it
 //     gets (no decoding), printing the count: the server's side of a
@@ -72,7 +77,7 @@ const COLUMNS = {
   trigger: [["triggered", "fired"], ["sigma", "sigma"], ["err_norm", "err_norm"]],
 };
 
-async function fullClient(url, lateStep, onLate, share) {
+async function fullClient(url, lateStep, onLate, share, only = null) {
   const out = {
     channels: {},
     messages: {},
@@ -99,6 +104,7 @@ async function fullClient(url, lateStep, onLate, share) {
     client.on("status", (s) => out.statuses.push(s));
     client.on("advertise", (channels) => {
       for (const ch of channels) {
+        if (only && !only.has(ch.topic)) continue;
         out.channels[ch.topic] = {
           id: ch.id,
           encoding: ch.encoding,
@@ -302,6 +308,32 @@ if (cmd === "run") {
   const out = await fullClient(a, Infinity, () => {}, () => {});
   const total = Object.values(out.messages).reduce((x, y) => x + y, 0);
   console.log(JSON.stringify({ total, undecodable: out.undecodable, messages: out.messages }));
+} else if (cmd === "layout") {
+  // The topics of a Foxglove layout: every message path ("value") and topic
+  // path ("topicPath") names a topic up to its first "." or "[" (ROS names
+  // have neither).
+  const topics = new Set();
+  const walk = (v, key) => {
+    if (typeof v === "string" && (key === "value" || key === "topicPath") && v.startsWith("/")) {
+      topics.add(v.split(/[.[]/)[0]);
+    } else if (v && typeof v === "object") {
+      for (const [k, x] of Object.entries(v)) walk(x, Array.isArray(v) ? key : k);
+    }
+  };
+  walk(JSON.parse(fs.readFileSync(b, "utf8")), null);
+  if (topics.size === 0) {
+    console.error(`${b}: no topics in the layout`);
+    process.exit(2);
+  }
+  const out = await fullClient(a, Infinity, () => {}, () => {}, topics);
+  const total = Object.values(out.messages).reduce((x, y) => x + y, 0);
+  console.log(JSON.stringify({
+    total,
+    layoutTopics: [...topics].sort(),
+    subscribed: Object.keys(out.channels).sort(),
+    undecodable: out.undecodable,
+    messages: out.messages,
+  }));
 } else if (cmd === "count") {
   let total = 0;
   let closed;
@@ -318,6 +350,6 @@ if (cmd === "run") {
 } else if (cmd === "compare") {
   compare(a, b);
 } else {
-  console.error("usage: live_client.mjs run URL OUT.json [--late-step K] | read URL | count URL | compare OUT.json trajectory.csv");
+  console.error("usage: live_client.mjs run URL OUT.json [--late-step K] | read URL | layout URL LAYOUT.json | count URL | compare OUT.json trajectory.csv");
   process.exit(2);
 }

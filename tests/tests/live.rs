@@ -419,3 +419,60 @@ fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
     assert!(!run_dir.join("launch.json").exists());
     drop(held);
 }
+
+#[test]
+fn the_shipped_foxglove_layout_reads_topics_the_live_view_advertises() {
+    let _g = graph_beside_others();
+    let (nd, d, addr) = live_setup();
+    let layout = repo().join("docs/foxglove/ftc.json");
+    // Step 0 waits for the client, which subscribes as Foxglove does with
+    // the layout open: to the topics its panels read, and no other.
+    let launch = launch_cmd(&d, "paper_tuned", &["--mode", "lockstep", "-q"])
+        .args(["--steps", "300", "--no-record"])
+        .args(["--live", &addr, "--live-wait-clients", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let c = node(
+        &nd,
+        &["layout", &format!("ws://{addr}"), layout.to_str().unwrap()],
+    )
+    .output()
+    .expect("run node (scripts/node-deps.sh installs it)");
+    assert_launched(&launch.wait_with_output().unwrap());
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).expect("the client's JSON");
+    assert_eq!(v["undecodable"], serde_json::json!([]), "{v}");
+    let topics: Vec<&str> = v["layoutTopics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    // Every panel's topic is a channel of the live view: the layout's
+    // topics are exactly the ones the client found advertised.
+    assert_eq!(v["subscribed"], v["layoutTopics"], "{v}");
+    for want in [
+        "/follower_1/state",
+        "/follower_1/estimate",
+        "/ftc/live/tracking_error",
+        "/ftc/live/fault_error",
+        "/ftc/live/trigger",
+        "/ftc/live/delays",
+    ] {
+        assert!(topics.contains(&want), "the layout reads {want}: {v}");
+    }
+    // A message per step on the per-step channels; the client read
+    // nothing it did not subscribe to.
+    for t in [
+        "/follower_1/state",
+        "/follower_1/estimate",
+        "/ftc/live/tracking_error",
+    ] {
+        assert_eq!(v["messages"][t], 300, "{t}: {v}");
+    }
+    for (t, _) in v["messages"].as_object().unwrap() {
+        assert!(topics.contains(&t.as_str()), "{t} is not the layout's: {v}");
+    }
+}
