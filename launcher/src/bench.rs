@@ -510,7 +510,9 @@ fn relay_latency(
         let node = |ctx: &ros2_client::Context, name: &str| {
             ctx.new_node(
                 ros2_client::NodeName::new("/", name).map_err(|e| e.to_string())?,
-                ros2_client::NodeOptions::new().sim_time_reader(false),
+                ros2_client::NodeOptions::new()
+                    .sim_time_reader(false)
+                    .discovery_info_reader(false),
             )
             .map_err(|e| format!("{e:?}"))
         };

@@ -1049,7 +1049,8 @@ impl Launcher {
                 NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,
                 NodeOptions::new()
                     .enable_rosout(true)
-                    .sim_time_reader(false),
+                    .sim_time_reader(false)
+                    .discovery_info_reader(false),
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
         let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;

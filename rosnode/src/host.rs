@@ -96,10 +96,15 @@ impl NodeHost {
         let live_v = live.clone();
         // The nodes read /clock themselves (as rosgraph_msgs/Clock) where
         // they need it; ros2-client's own reader would be one more reader
-        // of every /clock sample per node.
+        // of every /clock sample per node. Nor do they read the ROS graph
+        // (ros_discovery_info): with one reader per node, every node list
+        // a participant publishes went to each of its nodes (in a
+        // container of 195 nodes, 43 KB to each of 195 readers, repaired
+        // for the whole run).
         let mut opts = NodeOptions::new()
             .enable_rosout(true)
             .sim_time_reader(false)
+            .discovery_info_reader(false)
             .parameter_validator(Box::new(move |name, value| {
                 if !live_v.load(Ordering::SeqCst) {
                     return Ok(()); // declaration of the initial values
