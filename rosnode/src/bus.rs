@@ -90,10 +90,15 @@ pub fn set_participant(dp: ros2_client::dds::rustdds::DomainParticipant) {
     let _ = PARTICIPANT.set(dp);
 }
 
-/// Whether a reader outside this participant subscribes to `topic` (the
-/// participant's discovery database, read at most every 200 ms), or None
-/// if the bus has no participant.
-fn has_remote_reader(topic: &str) -> Option<bool> {
+/// The DDS topic name of ROS topic `topic` (`/a/b` -> `rt/a/b`).
+fn dds_topic(topic: &str) -> String {
+    format!("rt/{}", topic.trim_start_matches('/'))
+}
+
+/// Whether a reader outside this participant subscribes to the DDS topic
+/// `dds` ([`dds_topic`]; the participant's discovery database, read at
+/// most every 200 ms), or None if the bus has no participant.
+fn has_remote_reader(dds: &str) -> Option<bool> {
     let dp = PARTICIPANT.get()?;
     let mut r = REMOTE.lock().expect("remote readers lock");
     if r.at
@@ -106,8 +111,7 @@ fn has_remote_reader(topic: &str) -> Option<bool> {
             .collect();
         r.at = Some(std::time::Instant::now());
     }
-    let dds = format!("rt/{}", topic.trim_start_matches('/'));
-    Some(r.topics.contains(&dds))
+    Some(r.topics.contains(dds))
 }
 
 pub fn enabled() -> bool {
@@ -158,7 +162,8 @@ fn depth(qos: QosClass) -> usize {
 pub struct Pub<M: RosMsg> {
     pub dds: Arc<Publisher<M>>,
     local: Option<Arc<Mutex<Channel<M>>>>,
-    name: String,
+    /// Its DDS topic name, for [`has_remote_reader`] at each publish.
+    dds_name: String,
 }
 
 impl<M: RosMsg> Pub<M> {
@@ -172,7 +177,7 @@ impl<M: RosMsg> Pub<M> {
         Pub {
             dds,
             local,
-            name: name.to_string(),
+            dds_name: dds_topic(name),
         }
     }
 
@@ -190,7 +195,7 @@ impl<M: RosMsg> Pub<M> {
             }
             // In the container, DDS only carries it to readers outside.
             via_dds = BUS.get().is_some_and(|b| b.dds_always)
-                || has_remote_reader(&self.name)
+                || has_remote_reader(&self.dds_name)
                     .unwrap_or_else(|| self.dds.get_subscription_count(node) > 0);
         }
         counters.inc("messages_out");
@@ -284,5 +289,14 @@ impl<M: RosMsg> Sub<M> {
             .right_stream(),
             (None, None) => futures::stream::pending().left_stream().right_stream(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_ros_topic_is_its_dds_topic_under_rt() {
+        assert_eq!(super::dds_topic("/follower_1/state"), "rt/follower_1/state");
+        assert_eq!(super::dds_topic("/clock"), "rt/clock");
     }
 }

@@ -22,7 +22,13 @@ pub struct Counters {
 
 impl Counters {
     pub fn add(&mut self, key: &str, n: u64) {
-        *self.values.entry(key.to_string()).or_insert(0) += n;
+        // No String for a key already there (every message counts once).
+        match self.values.get_mut(key) {
+            Some(v) => *v += n,
+            None => {
+                self.values.insert(key.to_string(), n);
+            }
+        }
     }
 
     pub fn inc(&mut self, key: &str) {
@@ -100,4 +106,22 @@ pub fn value_of(status: &DiagnosticStatus, key: &str) -> Option<u64> {
         .iter()
         .find(|kv| kv.key == key)
         .and_then(|kv| kv.value.parse().ok())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Counters;
+
+    #[test]
+    fn counters_add_to_a_key_or_start_it() {
+        let mut c = Counters::default();
+        assert_eq!(c.get("messages_out"), 0);
+        c.inc("messages_out");
+        c.add("messages_out", 4);
+        c.add("rejected", 0);
+        c.reject("nan");
+        assert_eq!(c.get("messages_out"), 5);
+        assert_eq!(c.get("rejected"), 1);
+        assert_eq!(c.get("rejected:nan"), 1);
+    }
 }
