@@ -17,6 +17,7 @@
 
 use std::any::{Any, TypeId};
 use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 
 use ftc_msgs::RosMsg;
@@ -32,6 +33,19 @@ struct Channel<M> {
     /// The last `depth` messages, for late subscribers (transient local).
     history: VecDeque<M>,
     depth: usize,
+}
+
+impl<M> Channel<M> {
+    /// Keeps `m` in the history (the oldest goes when it is full).
+    fn keep(&mut self, m: M) {
+        if self.depth == 0 {
+            return;
+        }
+        if self.history.len() == self.depth {
+            self.history.pop_front();
+        }
+        self.history.push_back(m);
+    }
 }
 
 #[derive(Default)]
@@ -74,14 +88,12 @@ pub fn enable_only(topics: impl IntoIterator<Item = String>) {
 /// reaches only one of the nodes' spinners.
 static PARTICIPANT: OnceLock<ros2_client::dds::rustdds::DomainParticipant> = OnceLock::new();
 
-/// Topics with a reader in another participant, as of `at`.
+/// Topics with a reader in another participant, as of [`REMOTE_AT_NS`].
 struct RemoteReaders {
-    at: Option<std::time::Instant>,
     topics: std::collections::BTreeSet<String>,
 }
 
 static REMOTE: Mutex<RemoteReaders> = Mutex::new(RemoteReaders {
-    at: None,
     topics: std::collections::BTreeSet::new(),
 });
 
@@ -95,23 +107,62 @@ fn dds_topic(topic: &str) -> String {
     format!("rt/{}", topic.trim_start_matches('/'))
 }
 
+/// How often [`has_remote_reader`] reads the discovery database again.
+const REMOTE_REFRESH: std::time::Duration = std::time::Duration::from_millis(200);
+
+/// When [`REMOTE`] was last read from the database (ns since [`EPOCH`];
+/// `u64::MAX`: never). Two reads are more than [`REMOTE_REFRESH`] apart,
+/// so the time also names the set: [`RemoteCache`]'s tag, so that a
+/// publish in between needs neither the lock nor a lookup by name.
+static REMOTE_AT_NS: AtomicU64 = AtomicU64::new(u64::MAX);
+static EPOCH: OnceLock<std::time::Instant> = OnceLock::new();
+
+/// A publisher's last answer of [`has_remote_reader`]: the
+/// [`REMOTE_AT_NS`] of the set it came from (shifted left by one) and the
+/// answer (bit 0); `u64::MAX`: none yet.
+struct RemoteCache(AtomicU64);
+
+impl RemoteCache {
+    fn new() -> RemoteCache {
+        RemoteCache(AtomicU64::new(u64::MAX))
+    }
+}
+
 /// Whether a reader outside this participant subscribes to the DDS topic
 /// `dds` ([`dds_topic`]; the participant's discovery database, read at
-/// most every 200 ms), or None if the bus has no participant.
-fn has_remote_reader(dds: &str) -> Option<bool> {
+/// most every 200 ms, the answer kept per publisher until the next read),
+/// or None if the bus has no participant.
+fn has_remote_reader(dds: &str, cache: &RemoteCache) -> Option<bool> {
     let dp = PARTICIPANT.get()?;
-    let mut r = REMOTE.lock().expect("remote readers lock");
-    if r.at
-        .is_none_or(|t| t.elapsed() > std::time::Duration::from_millis(200))
-    {
-        r.topics = dp
-            .discovered_readers()
-            .into_iter()
-            .map(|d| d.subscription_topic_data.topic_name().clone())
-            .collect();
-        r.at = Some(std::time::Instant::now());
+    let now_ns = EPOCH
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_nanos() as u64;
+    let refresh_ns = REMOTE_REFRESH.as_nanos() as u64;
+    let due = |at: u64| at == u64::MAX || now_ns.saturating_sub(at) > refresh_ns;
+    if due(REMOTE_AT_NS.load(Ordering::Acquire)) {
+        let mut r = REMOTE.lock().expect("remote readers lock");
+        // Another publisher may have read it meanwhile.
+        if due(REMOTE_AT_NS.load(Ordering::Acquire)) {
+            r.topics = dp
+                .discovered_readers()
+                .into_iter()
+                .map(|d| d.subscription_topic_data.topic_name().clone())
+                .collect();
+            REMOTE_AT_NS.store(now_ns, Ordering::Release);
+        }
     }
-    Some(r.topics.contains(dds))
+    // The set's time before the lookup: an answer from a newer set under
+    // an older tag only costs one more lookup, never a stale answer.
+    let set_at = REMOTE_AT_NS.load(Ordering::Acquire);
+    let c = cache.0.load(Ordering::Relaxed);
+    if c != u64::MAX && c >> 1 == set_at {
+        return Some(c & 1 == 1);
+    }
+    let r = REMOTE.lock().expect("remote readers lock");
+    let v = r.topics.contains(dds);
+    cache.0.store(set_at << 1 | v as u64, Ordering::Relaxed);
+    Some(v)
 }
 
 pub fn enabled() -> bool {
@@ -164,6 +215,7 @@ pub struct Pub<M: RosMsg> {
     local: Option<Arc<Mutex<Channel<M>>>>,
     /// Its DDS topic name, for [`has_remote_reader`] at each publish.
     dds_name: String,
+    remote: RemoteCache,
 }
 
 impl<M: RosMsg> Pub<M> {
@@ -178,32 +230,30 @@ impl<M: RosMsg> Pub<M> {
             dds,
             local,
             dds_name: dds_topic(name),
+            remote: RemoteCache::new(),
         }
     }
 
     /// Publishes; counts under `messages_out` (failures `publish_errors`).
     pub fn publish(&self, node: &Node, counters: &mut Counters, m: M) {
-        let mut via_dds = true;
+        counters.message_out();
         if let Some(ch) = &self.local {
+            // In the container, DDS only carries it to readers outside.
+            let via_dds = BUS.get().is_some_and(|b| b.dds_always)
+                || has_remote_reader(&self.dds_name, &self.remote)
+                    .unwrap_or_else(|| self.dds.get_subscription_count(node) > 0);
             let mut c = ch.lock().expect("channel lock");
             c.subs.retain(|s| s.send(m.clone()).is_ok());
-            if c.depth > 0 {
-                if c.history.len() == c.depth {
-                    c.history.pop_front();
-                }
-                c.history.push_back(m.clone());
+            if !via_dds {
+                // The message itself: DDS does not need it.
+                c.keep(m);
+                return;
             }
-            // In the container, DDS only carries it to readers outside.
-            via_dds = BUS.get().is_some_and(|b| b.dds_always)
-                || has_remote_reader(&self.dds_name)
-                    .unwrap_or_else(|| self.dds.get_subscription_count(node) > 0);
+            c.keep(m.clone());
         }
-        counters.inc("messages_out");
-        if via_dds {
-            if let Err(e) = self.dds.publish(m) {
-                counters.inc("publish_errors");
-                log::warn!("publish failed: {e:?}");
-            }
+        if let Err(e) = self.dds.publish(m) {
+            counters.inc("publish_errors");
+            log::warn!("publish failed: {e:?}");
         }
     }
 }

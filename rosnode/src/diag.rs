@@ -16,12 +16,23 @@ use ftc_msgs::std_msgs::Header;
 #[derive(Debug, Clone, Default)]
 pub struct Counters {
     values: BTreeMap<String, u64>,
+    /// `messages_out`, counted at every publish, out of the map (a lookup
+    /// by string per message); None until first counted, as a key of the
+    /// map would be absent.
+    messages_out: Option<u64>,
     pub last_step: Option<u64>,
     pub warning: Option<String>,
 }
 
+/// The key of [`Counters::message_out`].
+pub const MESSAGES_OUT: &str = "messages_out";
+
 impl Counters {
     pub fn add(&mut self, key: &str, n: u64) {
+        if key == MESSAGES_OUT {
+            *self.messages_out.get_or_insert(0) += n;
+            return;
+        }
         // No String for a key already there (every message counts once).
         match self.values.get_mut(key) {
             Some(v) => *v += n,
@@ -35,7 +46,16 @@ impl Counters {
         self.add(key, 1);
     }
 
+    /// One message published: `messages_out` + 1.
+    #[inline]
+    pub fn message_out(&mut self) {
+        *self.messages_out.get_or_insert(0) += 1;
+    }
+
     pub fn get(&self, key: &str) -> u64 {
+        if key == MESSAGES_OUT {
+            return self.messages_out.unwrap_or(0);
+        }
         self.values.get(key).copied().unwrap_or(0)
     }
 
@@ -49,8 +69,16 @@ impl Counters {
         self.get("rejected")
     }
 
-    pub fn entries(&self) -> impl Iterator<Item = (&String, &u64)> {
-        self.values.iter()
+    /// Every counter by name, in name order.
+    pub fn entries(&self) -> impl Iterator<Item = (&str, u64)> {
+        let out = self.messages_out.map(|v| (MESSAGES_OUT, v));
+        let mut out = out.into_iter().peekable();
+        let mut map = self.values.iter().map(|(k, v)| (k.as_str(), *v)).peekable();
+        std::iter::from_fn(move || match (out.peek(), map.peek()) {
+            (Some(o), Some(m)) if o.0 < m.0 => out.next(),
+            (Some(_), None) => out.next(),
+            _ => map.next(),
+        })
     }
 
     /// The node's status.
@@ -71,10 +99,9 @@ impl Counters {
             (DiagnosticStatus::OK, "ok".to_string())
         };
         let mut values: Vec<KeyValue> = self
-            .values
-            .iter()
+            .entries()
             .map(|(k, v)| KeyValue {
-                key: k.clone(),
+                key: k.to_string(),
                 value: v.to_string(),
             })
             .collect();
@@ -123,5 +150,47 @@ mod tests {
         assert_eq!(c.get("messages_out"), 5);
         assert_eq!(c.get("rejected"), 1);
         assert_eq!(c.get("rejected:nan"), 1);
+    }
+
+    /// `messages_out` is kept out of the map; the status lists every key
+    /// in name order all the same, and none that was never counted.
+    #[test]
+    fn messages_out_takes_its_place_among_the_keys_in_name_order() {
+        let mut c = Counters::default();
+        let keys = |c: &Counters| -> Vec<String> {
+            c.status("/n", "h")
+                .values
+                .into_iter()
+                .map(|kv| kv.key)
+                .collect()
+        };
+        assert_eq!(keys(&c), ["last_step"]);
+        c.inc("arrivals");
+        c.inc("rejected");
+        assert_eq!(keys(&c), ["arrivals", "rejected", "last_step"]);
+        c.message_out();
+        c.message_out();
+        c.inc("zeta");
+        assert_eq!(
+            keys(&c),
+            ["arrivals", "messages_out", "rejected", "zeta", "last_step"]
+        );
+        assert_eq!(c.get("messages_out"), 2);
+        let e: Vec<(&str, u64)> = c.entries().collect();
+        assert_eq!(
+            e,
+            [
+                ("arrivals", 1),
+                ("messages_out", 2),
+                ("rejected", 1),
+                ("zeta", 1)
+            ]
+        );
+        let mut only = Counters::default();
+        only.message_out();
+        let e: Vec<(&str, u64)> = only.entries().collect();
+        assert_eq!(e, [("messages_out", 1)]);
+        let st = c.status("/n", "h");
+        assert_eq!(super::value_of(&st, "messages_out"), Some(2));
     }
 }
