@@ -142,7 +142,7 @@ impl NodeSetup {
         } else {
             format!("{namespace}/{name}")
         };
-        let scenario = Scenario::from_file(&file, &overrides).map_err(|e| e.to_string())?;
+        let scenario = scenario_once(&file, &overrides)?;
         check_agent(role, agent, &scenario)?;
         let mut params = file.resolve(&fqn);
         for (k, v) in &overrides {
@@ -192,6 +192,46 @@ fn parse_once(path: &std::path::Path) -> Result<ParamFile, String> {
         .get_or_insert_with(Default::default)
         .insert(key, f.clone());
     Ok(f)
+}
+
+/// The scenario of `file` and `overrides`, built once per process for each
+/// file and set of overrides that enter it: the nodes of a container
+/// (`--container`, hundreds of them) all load the same scenario, and
+/// building it (its checks, the Laplacian's eigenvalues, the loop's
+/// radii) was most of their set-up (75% of the container's CPU until its
+/// 771 nodes of 256 followers were up). What only a node reads (the
+/// run-time parameters `agent`, `mode`, `run_token`, ...: the scenario
+/// only allows them, [`ftc_params::scenario::RUNTIME_PARAMS`]) and the
+/// `resume.*` state of a respawned node are left out of the key;
+/// `certified_coupling`, which the scenario takes as its coupling, is in
+/// it. Errors are not kept.
+fn scenario_once(file: &ParamFile, overrides: &ParamMap) -> Result<Scenario, String> {
+    use ftc_params::scenario::{CERTIFIED_COUPLING, RUNTIME_PARAMS};
+    type Built = Vec<(ParamFile, ParamMap, Scenario)>;
+    /// Distinct scenarios kept (a process loads one, or a few).
+    const KEEP: usize = 8;
+    static BUILT: std::sync::Mutex<Built> = std::sync::Mutex::new(Vec::new());
+    let enters = |k: &str| {
+        k == CERTIFIED_COUPLING || !(RUNTIME_PARAMS.contains(&k) || k.starts_with("resume."))
+    };
+    let key: ParamMap = overrides
+        .iter()
+        .filter(|(k, _)| enters(k))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    {
+        let built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, _, sc)) = built.iter().find(|(f, o, _)| f == file && *o == key) {
+            return Ok(sc.clone());
+        }
+    }
+    let sc = Scenario::from_file(file, &key).map_err(|e| e.to_string())?;
+    let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
+    if built.len() == KEEP {
+        built.remove(0);
+    }
+    built.push((file.clone(), key, sc.clone()));
+    Ok(sc)
 }
 
 /// The parameter files (their sections in order) and the `-p` overrides.
@@ -433,6 +473,44 @@ mod tests {
 
     fn argv(s: &str) -> Vec<String> {
         s.split_whitespace().map(String::from).collect()
+    }
+
+    /// Nodes that differ only in what the scenario does not read share one
+    /// build of it and get the scenario each would have built alone; an
+    /// override that enters the scenario builds another.
+    #[test]
+    fn the_scenario_is_built_once_for_what_enters_it() {
+        let file = ParamFile::load(std::path::Path::new(&paper())).unwrap();
+        let with = |pairs: &[(&str, ParamValue)]| -> ParamMap {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.clone()))
+                .collect()
+        };
+        let plain = with(&[]);
+        let node = with(&[
+            ("agent", ParamValue::Integer(2)),
+            ("mode", ParamValue::String("realtime".into())),
+            ("run_token", ParamValue::Integer(77)),
+            ("resume.step", ParamValue::Integer(40)),
+        ]);
+        let alone = |o: &ParamMap| Scenario::from_file(&file, o).unwrap();
+        let a = scenario_once(&file, &plain).unwrap();
+        let b = scenario_once(&file, &node).unwrap();
+        for sc in [&a, &b] {
+            let own = alone(&node);
+            assert_eq!(sc.coupling, own.coupling);
+            assert_eq!(sc.steps, own.steps);
+            assert_eq!(format!("{:?}", sc.dims), format!("{:?}", own.dims));
+        }
+        let steps = with(&[("steps", ParamValue::Integer(17))]);
+        assert_eq!(scenario_once(&file, &steps).unwrap().steps, 17);
+        let c = with(&[("certified_coupling", ParamValue::Double(0.25))]);
+        let sc = scenario_once(&file, &c).unwrap();
+        assert_eq!(sc.coupling, 0.25);
+        assert_eq!(sc.coupling, alone(&c).coupling);
+        let bad = with(&[("steps", ParamValue::Integer(0))]);
+        assert!(scenario_once(&file, &bad).is_err());
     }
 
     #[test]
