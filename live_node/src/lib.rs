@@ -281,10 +281,17 @@ pub enum Frame {
     Binary(Vec<u8>),
 }
 
-/// How many consecutive readiness checks a client that reads only some
-/// channels must leave its subscriptions unchanged to count as ready
-/// ([`Hub::waiting_clients_ready`]; at the node's 20 ms, 0.5 s).
-pub const SETTLE_CHECKS: u32 = 25;
+/// The period at which the node calls [`Hub::waiting_clients_ready`].
+pub const READY_CHECK_MS: u64 = 20;
+
+/// How long a client that reads only some channels must leave its
+/// subscriptions unchanged to count as ready.
+pub const SETTLE_MS: u64 = 500;
+
+/// [`SETTLE_MS`] in readiness checks ([`Hub::waiting_clients_ready`]
+/// counts calls, one every [`READY_CHECK_MS`]).
+pub const SETTLE_CHECKS: u32 = (SETTLE_MS / READY_CHECK_MS) as u32;
+const _: () = assert!(SETTLE_CHECKS > 0 && SETTLE_MS.is_multiple_of(READY_CHECK_MS));
 
 /// One client: its subscriptions and its bounded queue.
 #[derive(Debug)]
@@ -567,7 +574,7 @@ impl Hub {
     }
 
     /// The clients step 0 may start for (`live_wait_clients`), called at a
-    /// fixed period (the node: every 20 ms): those that read every
+    /// fixed period (the node: every [`READY_CHECK_MS`]): those that read every
     /// channel, and those that read some channels and have not changed
     /// their subscriptions over the last [`SETTLE_CHECKS`] calls, as a
     /// Foxglove with a layout open reads only the layout's topics. Each

@@ -367,7 +367,7 @@ async fn run_live(
     );
     let mut diag = tokio::time::interval(setup.diagnostics_period());
     // `Hub::waiting_clients_ready` counts these checks (SETTLE_CHECKS).
-    let mut check_ready = tokio::time::interval(Duration::from_millis(20));
+    let mut check_ready = tokio::time::interval(Duration::from_millis(crate::READY_CHECK_MS));
     // The clients' writers are woken at most every FLUSH_MS, so each
     // writes what came meanwhile in one go (fewer syscalls on both sides).
     let mut flush = tokio::time::interval(Duration::from_millis(FLUSH_MS));

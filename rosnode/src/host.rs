@@ -66,6 +66,20 @@ pub fn as_f64(v: &ParameterValue) -> Option<f64> {
 /// Checks a run-time change of a parameter the node allows to change.
 pub type Validator = fn(&str, &ParameterValue) -> Result<(), String>;
 
+/// The options every node of the suite starts from (the suite's nodes,
+/// the launcher's collector, the benchmark's nodes): the nodes read
+/// /clock themselves (as rosgraph_msgs/Clock) where they need it, so
+/// ros2-client's own reader would be one more reader of every /clock
+/// sample per node; nor do they read the ROS graph (ros_discovery_info):
+/// with one reader per node, every node list a participant publishes
+/// went to each of its nodes (in a container of 195 nodes, 43 KB to each
+/// of 195 readers, repaired for the whole run; ros2-client patch 05).
+pub fn suite_node_options() -> NodeOptions {
+    NodeOptions::new()
+        .sim_time_reader(false)
+        .discovery_info_reader(false)
+}
+
 pub struct NodeHost {
     pub node: Node,
     pub setup: NodeSetup,
@@ -94,17 +108,8 @@ impl NodeHost {
         let (tx, params_rx) = mpsc::unbounded_channel();
         let live = Arc::new(AtomicBool::new(false));
         let live_v = live.clone();
-        // The nodes read /clock themselves (as rosgraph_msgs/Clock) where
-        // they need it; ros2-client's own reader would be one more reader
-        // of every /clock sample per node. Nor do they read the ROS graph
-        // (ros_discovery_info): with one reader per node, every node list
-        // a participant publishes went to each of its nodes (in a
-        // container of 195 nodes, 43 KB to each of 195 readers, repaired
-        // for the whole run).
-        let mut opts = NodeOptions::new()
+        let mut opts = suite_node_options()
             .enable_rosout(true)
-            .sim_time_reader(false)
-            .discovery_info_reader(false)
             .parameter_validator(Box::new(move |name, value| {
                 if !live_v.load(Ordering::SeqCst) {
                     return Ok(()); // declaration of the initial values
@@ -331,7 +336,7 @@ pub fn logger_name(fqn: &str) -> String {
 /// Publishes and counts under `messages_out` (failures under `publish_errors`).
 pub fn publish_counted<M: RosMsg>(counters: &mut Counters, who: &str, p: &Publisher<M>, m: M) {
     match p.publish(m) {
-        Ok(()) => counters.inc("messages_out"),
+        Ok(()) => counters.message_out(),
         Err(e) => {
             counters.inc("publish_errors");
             log::warn!("{who}: publish failed: {e:?}");

@@ -628,6 +628,34 @@ pub fn periodic_fixed(ts: u32, ta: u32, c: &str) -> Vec<String> {
     ]
 }
 
+/// The graphs of one test file on a machine's few cores: most tests run
+/// beside each other (`beside_others`, a read guard), a test whose timing
+/// needs the cores to itself runs alone (`alone`, a write guard, taken
+/// once the running ones are done). A `static` of it is per test binary,
+/// so each file orders only its own tests. A test that panicked while
+/// holding a guard does not stop the others (the poison is ignored).
+pub struct Graphs(std::sync::RwLock<()>);
+
+impl Graphs {
+    pub const fn new() -> Graphs {
+        Graphs(std::sync::RwLock::new(()))
+    }
+
+    pub fn beside_others(&self) -> std::sync::RwLockReadGuard<'_, ()> {
+        self.0.read().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub fn alone(&self) -> std::sync::RwLockWriteGuard<'_, ()> {
+        self.0.write().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+impl Default for Graphs {
+    fn default() -> Graphs {
+        Graphs::new()
+    }
+}
+
 pub mod rate;
 
 #[cfg(test)]

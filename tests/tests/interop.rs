@@ -329,11 +329,7 @@ impl Rig {
 /// arrives after its step is stale, and at most 10% may be): that test runs
 /// alone (write), the other tests of this file beside each other (read), so
 /// that its 2 cores are not shared with five other graphs and their probes.
-static GRAPHS: std::sync::RwLock<()> = std::sync::RwLock::new(());
-
-fn beside_others() -> std::sync::RwLockReadGuard<'static, ()> {
-    GRAPHS.read().unwrap_or_else(|e| e.into_inner())
-}
+static GRAPHS: ftc_tests::Graphs = ftc_tests::Graphs::new();
 
 /// The graph's nodes, as `ftc launch --dry-run` lists them.
 fn graph_nodes(scenario: &str, args: &[&str]) -> Vec<String> {
@@ -397,7 +393,7 @@ fn fails(out: &str) -> String {
 /// deliveries, step-done counts and link statistics consistent with them.
 #[test]
 fn echo_rclpy_receives_the_lockstep_run_exactly() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("echo");
     let fqn = "/interop_echo";
     let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
@@ -428,7 +424,7 @@ fn echo_rclpy_receives_the_lockstep_run_exactly() {
 /// rule is in interop_graph.py: the table's roles, plus the probe itself).
 #[test]
 fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("graph");
     let nodes = graph_nodes("paper", &["--mode", "realtime"]);
     let table = Command::new(binary("ftc")).arg("topics").output().unwrap();
@@ -468,7 +464,7 @@ fn graph_rclpy_sees_the_nodes_topics_and_counts_of_the_topic_table() {
 /// reason; network.loss := 1.0 on the relay drops every packet from then on.
 #[test]
 fn parameters_rclpy_lists_gets_describes_and_sets_suite_parameters() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("params");
     let mut launch = rig.start("paper", "realtime", &["--steps", "4000"], 0);
     let mut probe = rig.python(
@@ -495,7 +491,7 @@ fn parameters_rclpy_lists_gets_describes_and_sets_suite_parameters() {
 /// /follower_3/estimate f_a_hat converges to 0.5 (within 0.02).
 #[test]
 fn drive_rclpy_fault_command_is_injected_and_estimated() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("drive");
     let mut launch = rig.start("paper", "realtime", &["--steps", "1200"], 0);
     let mut probe = rig.python(
@@ -521,7 +517,7 @@ fn drive_rclpy_fault_command_is_injected_and_estimated() {
 /// steps k it observed, and the last step's time at the end.
 #[test]
 fn time_rclpy_follows_the_suites_clock() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("clock-follow");
     let fqn = "/interop_sim_time";
     let run = rig.path("run");
@@ -548,7 +544,7 @@ fn time_rclpy_follows_the_suites_clock() {
 /// with all 200 steps, and no agent runs ahead of the driver's clock.
 #[test]
 fn time_the_suite_follows_an_rclpy_clock() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("clock-drive");
     let fqn = "/clock_driver";
     let run = rig.path("run");
@@ -645,7 +641,7 @@ fn max_abs_diff(a: &Path, b: &Path) -> (usize, f64) {
 /// and follower 2 tracks the leader (max error over k >= 250 below 0.1).
 #[test]
 fn replace_a_node_rclpy_controller_drives_follower_2() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("controller");
     let fqn = "/follower_2/controller";
     let c = check_coupling("paper_tuned");
@@ -732,7 +728,7 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
 /// probe an --expect-node: it sees the run from step 0 whatever the load).
 #[test]
 fn diagnostics_and_rosout_reach_rclpy() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("diag");
     let fqn = "/interop_diag";
     let nodes = graph_nodes("paper", &["--mode", "lockstep"]);
@@ -765,7 +761,7 @@ fn diagnostics_and_rosout_reach_rclpy() {
 /// the run goes through every step, and the launch must then complete.
 #[test]
 fn expect_node_needs_only_ready() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("ready-only");
     let fqn = "/interop_ready";
     let run = rig.path("run");
@@ -798,7 +794,7 @@ fn expect_node_needs_only_ready() {
 /// once the suite is up, as it does when it starts after them.
 #[test]
 fn rclpy_started_before_the_suite_discovers_every_endpoint() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     started_before("early", false);
 }
 
@@ -807,7 +803,7 @@ fn rclpy_started_before_the_suite_discovers_every_endpoint() {
 /// every topic a reader outside subscribes to (READY from each node).
 #[test]
 fn rclpy_started_before_a_container_gets_every_nodes_messages() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     started_before("early-container", true);
 }
 
@@ -850,7 +846,7 @@ fn started_before(name: &str, container: bool) {
 /// clean run's (`ftc sim`) byte for byte.
 #[test]
 fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
-    let _g = beside_others();
+    let _g = GRAPHS.beside_others();
     let rig = Rig::new("rogue");
     let fqn = "/interop_rogue";
     // Long enough that a Python rogue (a batch takes a few hundred ms)
@@ -975,7 +971,7 @@ fn rogue_rclpy_publisher_is_refused_and_counted_and_changes_nothing() {
 /// applies u = 5.0 (trajectory.csv).
 #[test]
 fn forged_deliveries_without_the_run_token_are_refused_and_never_applied() {
-    let _alone = GRAPHS.write().unwrap_or_else(|e| e.into_inner());
+    let _alone = GRAPHS.alone();
     let rig = Rig::new("forger");
     let run = rig.path("run");
     let args = [

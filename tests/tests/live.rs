@@ -63,15 +63,11 @@ const STEPS: u64 = 3000;
 /// test runs alone (write), the other graphs of this file beside each
 /// other (read), so that 2 cores are not shared by four graphs and five
 /// Node.js clients while it decodes.
-static GRAPHS: std::sync::RwLock<()> = std::sync::RwLock::new(());
-
-fn graph_beside_others() -> std::sync::RwLockReadGuard<'static, ()> {
-    GRAPHS.read().unwrap_or_else(|e| e.into_inner())
-}
+static GRAPHS: ftc_tests::Graphs = ftc_tests::Graphs::new();
 
 #[test]
 fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_changes_it() {
-    let _alone = GRAPHS.write().unwrap_or_else(|e| e.into_inner());
+    let _alone = GRAPHS.alone();
     let t = temp_dir("live");
     let (nd, d, addr) = live_setup();
     let steps = STEPS.to_string();
@@ -227,7 +223,7 @@ fn foxglove_clients_decode_the_run_and_neither_a_stalled_nor_a_garbage_client_ch
 
 #[test]
 fn the_live_view_runs_on_its_own_beside_a_graph() {
-    let _g = graph_beside_others();
+    let _g = GRAPHS.beside_others();
     let (nd, d, addr) = live_setup();
     let scenario = repo().join("params/paper_tuned.yaml");
     // `live_node` started by hand, READY once one client reads every channel.
@@ -293,7 +289,7 @@ fn fox_counter(run: &Path, key: &str) -> u64 {
 
 #[test]
 fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_channel() {
-    let _g = graph_beside_others();
+    let _g = GRAPHS.beside_others();
     let t = temp_dir("live-lazy");
     let (nd, d, addr) = live_setup();
     let args = [
@@ -353,7 +349,7 @@ fn without_a_recorder_the_live_view_reads_a_topic_only_while_a_client_reads_its_
 /// API) shows it beside `/recorder` and every node of the graph.
 #[test]
 fn beside_the_recorder_the_live_view_is_its_own_node_in_the_recorders_process() {
-    let _g = graph_beside_others();
+    let _g = GRAPHS.beside_others();
     let t = temp_dir("live-hosted");
     let d = domain();
     let addr = format!("127.0.0.1:{}", free_port());
@@ -422,7 +418,7 @@ fn a_live_address_in_use_fails_the_launch_before_anything_starts() {
 
 #[test]
 fn the_shipped_foxglove_layout_reads_topics_the_live_view_advertises() {
-    let _g = graph_beside_others();
+    let _g = GRAPHS.beside_others();
     let (nd, d, addr) = live_setup();
     let layout = repo().join("docs/foxglove/ftc.json");
     // Step 0 waits for the client, which subscribes as Foxglove does with
