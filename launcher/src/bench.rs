@@ -142,6 +142,11 @@ pub struct DdsBenchArgs {
     /// --scale: no lockstep runs.
     #[arg(long)]
     pub no_lockstep: bool,
+    /// --scale: the realtime container runs with `ftc launch --threads N`
+    /// (the agents' nodes on N worker threads; 0: all on one thread, as
+    /// `ftc launch --container` by default).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub container_threads: usize,
     /// --scale: where to write scale.json, scale.png, the scenarios and the runs.
     #[arg(long, default_value = "out/bench-scale")]
     pub out: std::path::PathBuf,
@@ -510,9 +515,7 @@ fn relay_latency(
         let node = |ctx: &ros2_client::Context, name: &str| {
             ctx.new_node(
                 ros2_client::NodeName::new("/", name).map_err(|e| e.to_string())?,
-                ros2_client::NodeOptions::new()
-                    .sim_time_reader(false)
-                    .discovery_info_reader(false),
+                ftc_rosnode::host::suite_node_options(),
             )
             .map_err(|e| format!("{e:?}"))
         };

@@ -236,6 +236,9 @@ fn realtime_run(
     if let Some(s) = a.stagger_ms {
         cmd.args(["--stagger-ms", &s.to_string()]);
     }
+    if group == Group::Container && a.container_threads > 0 {
+        cmd.args(["--threads", &a.container_threads.to_string()]);
+    }
     let err = std::fs::File::create(&stderr_file).map_err(|e| e.to_string())?;
     cmd.env("ROS_DOMAIN_ID", domain.to_string())
         .stdout(Stdio::null())
@@ -274,7 +277,7 @@ fn cell(v: &Value, digits: usize) -> String {
 /// The markdown tables of the realtime rows and the lockstep rates.
 fn tables(j: &Value) -> String {
     let mut s = format!(
-        "realtime, {} ms period, {} steps, recorder {}, median of {} run(s) per row:\n\n",
+        "realtime, {} ms period, {} steps, recorder {}, median of {} run(s) per row{}:\n\n",
         j["period_ms"],
         j["steps"],
         if j["record"].as_bool() == Some(true) {
@@ -282,7 +285,11 @@ fn tables(j: &Value) -> String {
         } else {
             "off"
         },
-        j["repeat"]
+        j["repeat"],
+        match j["container_threads"].as_u64() {
+            Some(n) if n > 0 => format!("; the container with --threads {n}"),
+            _ => String::new(),
+        }
     );
     s.push_str("| grouping | N | nodes | processes | all READY (s) | deadline misses | late deliveries | CPU per step (ms) | max RSS per process (MB) | mean RSS per process (MB) | max RSS growth step 0 to end (kB) | result |\n");
     s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
@@ -558,6 +565,7 @@ pub fn run(a: &DdsBenchArgs) -> ExitCode {
         "repeat": a.repeat(),
         "record": a.record,
         "discovery_timeout": a.discovery_timeout,
+        "container_threads": a.container_threads,
         "realtime": rows.iter().map(Row::json).collect::<Vec<_>>(),
         "lockstep_scenario": a.scenario,
         "lockstep": lockstep,

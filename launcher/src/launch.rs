@@ -33,7 +33,7 @@ use ftc_rosnode::setup::{Mode, NodeSetup, Role};
 use ftc_rosnode::topics::{self, QosClass};
 use futures::stream::select_all;
 use futures::StreamExt;
-use ros2_client::{Context, Node, NodeName, NodeOptions};
+use ros2_client::{Context, Node, NodeName};
 use tokio::process::{Child, Command};
 use tokio::sync::watch;
 
@@ -67,6 +67,12 @@ pub struct LaunchArgs {
     /// Run every node in this process on one shared DDS participant.
     #[arg(long, conflicts_with = "group")]
     pub container: bool,
+    /// With --container: the agents' nodes (each agent's agent, observer
+    /// and controller together) on N worker threads; the relay, the
+    /// recorder, the live view and the collector on the launcher's own.
+    /// 0: every node on the launcher's thread.
+    #[arg(long, value_name = "N", requires = "container")]
+    pub threads: Option<usize>,
     /// Seconds to wait for every node to come up.
     #[arg(long, default_value_t = 60.0)]
     pub discovery_timeout: f64,
@@ -468,6 +474,12 @@ pub fn run(a: LaunchArgs) -> ExitCode {
     }
     if a.plot && a.out.is_none() {
         eprintln!("error: --plot needs --out DIR");
+        return ExitCode::from(2);
+    }
+    // clap's `requires` does not hold beside --group (which --container
+    // conflicts with).
+    if a.threads.is_some() && !a.container {
+        eprintln!("error: --threads is for --container (its worker threads)");
         return ExitCode::from(2);
     }
     if a.mode == Mode::Realtime {
@@ -1006,7 +1018,10 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
             "launched {} nodes ({}, {} mode{}) in domain {}",
             plan.specs.len(),
             match (a.container, a.group) {
-                (true, _) => "one process".to_string(),
+                (true, _) => match &nodes.workers {
+                    Some(w) => format!("one process, the agents on {} worker threads", w.len()),
+                    None => "one process".to_string(),
+                },
                 (false, Grouping::Node) => "one process each".to_string(),
                 (false, Grouping::Agent) =>
                     format!("{} processes: one per agent", nodes.procs.len()),
@@ -1047,10 +1062,7 @@ impl Launcher {
         let mut node = ctx
             .new_node(
                 NodeName::new("/", COLLECTOR.trim_start_matches('/')).map_err(|e| e.to_string())?,
-                NodeOptions::new()
-                    .enable_rosout(true)
-                    .sim_time_reader(false)
-                    .discovery_info_reader(false),
+                ftc_rosnode::host::suite_node_options().enable_rosout(true),
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
         let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
@@ -1205,7 +1217,46 @@ struct Proc {
     exit: Option<std::process::ExitStatus>,
 }
 
-type Task = tokio::task::JoinHandle<Result<(), String>>;
+/// A node of the container: a task on the launcher's thread, or on one
+/// of the worker threads (`--threads`).
+enum Task {
+    Local(tokio::task::JoinHandle<Result<(), String>>),
+    Worker(crate::workers::WorkerTask),
+}
+
+impl Task {
+    fn is_finished(&mut self) -> bool {
+        match self {
+            Task::Local(h) => h.is_finished(),
+            Task::Worker(w) => w.is_finished(),
+        }
+    }
+
+    /// How it ended, once it has (given once).
+    fn take_end(&mut self) -> Option<crate::workers::TaskEnd> {
+        match self {
+            Task::Local(h) => {
+                futures::FutureExt::now_or_never(&mut *h).map(|r| r.map_err(|e| e.to_string()))
+            }
+            Task::Worker(w) => w.take_end(),
+        }
+    }
+
+    /// Waits at most `d` for it to end.
+    async fn wait(&mut self, d: Duration) {
+        match self {
+            // A finished task may have given its output to check_tasks
+            // already: polling it again would panic.
+            Task::Local(h) if !h.is_finished() => {
+                let _ = tokio::time::timeout(d, h).await;
+            }
+            Task::Local(_) => {}
+            Task::Worker(w) => {
+                let _ = tokio::time::timeout(d, w.wait()).await;
+            }
+        }
+    }
+}
 
 /// The nodes this launcher runs: child processes, or the container's
 /// tasks on the launcher's participant.
@@ -1220,16 +1271,28 @@ struct Nodes {
     realtime: bool,
     /// --secure: the keystore (absolute).
     keystore: Option<PathBuf>,
+    /// --container --threads N (N > 0): the agents' worker threads.
+    workers: Option<crate::workers::Workers>,
 }
 
-/// Starts `s` as a task of the container.
-fn start_task(s: &NodeSpec, ctx: &Context, stop: &watch::Receiver<bool>) -> Result<Task, String> {
+/// Starts `s` as a task of the container: an agent's node on the worker
+/// of its agent, if there are workers; any other node on this thread.
+fn start_task(
+    s: &NodeSpec,
+    ctx: &Context,
+    stop: &watch::Receiver<bool>,
+    workers: Option<&crate::workers::Workers>,
+) -> Result<Task, String> {
+    if let (Some(w), Some(agent)) = (workers, s.agent) {
+        return w
+            .start_node(agent, s.role, &s.fqn, s.args.clone(), ctx, stop)
+            .map(Task::Worker);
+    }
     let setup =
         NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
     let fut = node_fn(s.role)(ctx.clone(), setup, stop.clone());
-    Ok(tokio::task::spawn_local(ftc_rosnode::run::flushed(
-        fut,
-        ftc_rosnode::run::FLUSH_WAIT,
+    Ok(Task::Local(tokio::task::spawn_local(
+        ftc_rosnode::run::flushed(fut, ftc_rosnode::run::FLUSH_WAIT),
     )))
 }
 
@@ -1253,10 +1316,14 @@ impl Nodes {
             logs,
             realtime: plan.realtime(),
             keystore: secure_keystore(a)?,
+            workers: None,
         };
         if a.container {
+            if let Some(n) = a.threads.filter(|&n| n > 0) {
+                nodes.workers = Some(crate::workers::Workers::start(n)?);
+            }
             for s in plan.specs.iter().filter(|s| !a.external.contains(&s.fqn)) {
-                let task = start_task(s, &nodes.ctx, &nodes.stop_rx)?;
+                let task = start_task(s, &nodes.ctx, &nodes.stop_rx, nodes.workers.as_ref())?;
                 nodes.tasks.push((s.clone(), task));
             }
             return Ok(nodes);
@@ -1376,10 +1443,10 @@ impl Nodes {
         let mut failure = None;
         let mut watcher_gone = None;
         for (idx, (spec, h)) in self.tasks.iter_mut().enumerate() {
-            if !h.is_finished() || finished_steps {
+            if finished_steps || !h.is_finished() {
                 continue;
             }
-            let msg = match futures::FutureExt::now_or_never(&mut *h) {
+            let msg = match h.take_end() {
                 Some(Ok(Ok(()))) => format!("{} stopped early", spec.fqn),
                 Some(Ok(Err(e))) => format!("{} failed: {e}", spec.fqn),
                 Some(Err(e)) => format!("{} panicked: {e}", spec.fqn),
@@ -1394,7 +1461,7 @@ impl Nodes {
                 if !a.quiet {
                     eprintln!("{msg}; restarting it");
                 }
-                *h = start_task(spec, &self.ctx, &self.stop_rx)?;
+                *h = start_task(spec, &self.ctx, &self.stop_rx, self.workers.as_ref())?;
             } else {
                 failure = Some(msg);
             }
@@ -1431,12 +1498,8 @@ impl Nodes {
                 }
             }
         }
-        for (_, h) in std::mem::take(&mut self.tasks) {
-            // A finished task may have given its output to check_tasks
-            // already: polling it again would panic.
-            if !h.is_finished() {
-                let _ = tokio::time::timeout(Duration::from_secs(5), h).await;
-            }
+        for (_, mut h) in std::mem::take(&mut self.tasks) {
+            h.wait(Duration::from_secs(5)).await;
         }
     }
 }
@@ -2044,6 +2107,8 @@ fn outputs(
     launch["collector_ready_seconds"] = run.collector_ready_at.map(|d| d.as_secs_f64()).into();
     launch["collector_unmatched_at_all_ready"] = run.unmatched_at_all_ready.into();
     launch["resources"] = resources_json(&run.usage, sc.steps);
+    // The container's worker threads (`--threads`; 0: none).
+    launch["threads"] = nodes.workers.as_ref().map_or(0, |w| w.len()).into();
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
@@ -2067,6 +2132,11 @@ fn outputs(
             launch["deadline_misses"],
             launch["rejected_messages"]
         );
+        if a.container && nodes.workers.is_none() && launch["deadline_misses"].as_u64() > Some(0) {
+            eprintln!(
+                "note: every node of this container ran on one thread; `--threads N` runs the agents' nodes on N threads"
+            );
+        }
         if let Some(d) = &a.out {
             println!(
                 "wrote {}/trajectory.csv, summary.json, launch.json, logs/",

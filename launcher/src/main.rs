@@ -14,6 +14,7 @@ mod report;
 mod scenario_gen;
 mod stability;
 mod sweep;
+mod workers;
 
 use std::path::PathBuf;
 use std::process::ExitCode;

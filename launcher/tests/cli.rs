@@ -123,6 +123,30 @@ fn bad_arguments_exit_2() {
     }
 }
 
+/// `--threads` is the container's: without `--container`, or not a
+/// number, the launch is refused before anything starts.
+#[test]
+fn threads_only_with_the_container() {
+    let paper = repo().join("params/paper.yaml");
+    let p = paper.to_str().unwrap();
+    for (args, want) in [
+        (vec!["launch", p, "--threads", "2"], "--container"),
+        (
+            vec!["launch", p, "--group", "agent", "--threads", "2"],
+            "--container",
+        ),
+        (
+            vec!["launch", p, "--container", "--threads", "two"],
+            "--threads",
+        ),
+    ] {
+        let out = ftc().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
 #[test]
 fn check_reports_radii_and_c() {
     let out = ftc()

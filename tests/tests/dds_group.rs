@@ -43,6 +43,45 @@ fn lockstep_is_sim_byte_for_byte_in_every_grouping() {
     assert_eq!(procs("container"), 0);
 }
 
+/// `--container --threads 2`: the agents' nodes on two worker threads
+/// (each agent's three together), the relay and the collector on the
+/// launcher's: in lockstep still `ftc sim` byte for byte (with the
+/// recorder), and in realtime a run with every row.
+#[test]
+fn the_container_on_worker_threads_runs_the_same_graph() {
+    let t = temp_dir("group-threads");
+    let steps = ["--steps", "200"];
+    sim("paper_tuned", &t.join("sim"), &steps);
+    let mut all = vec!["--mode", "lockstep", "--container", "--threads", "2"];
+    all.extend(steps);
+    let o = launch("paper_tuned", &t.join("lockstep"), &all);
+    assert_launched(&o);
+    assert_same_run(&t.join("sim"), &t.join("lockstep"));
+    let l = json(&t.join("lockstep").join("launch.json"));
+    assert_eq!(l["threads"], 2, "{l}");
+    assert_eq!(l["group"], "container", "{l}");
+    assert!(t.join("lockstep").join("bag").is_dir());
+    let rt = [
+        "--mode",
+        "realtime",
+        "--period-ms",
+        "10",
+        "--steps",
+        "300",
+        "--container",
+        "--threads",
+        "2",
+        "--no-record",
+    ];
+    let o = launch("paper_tuned", &t.join("realtime"), &rt);
+    assert_launched(&o);
+    let l = json(&t.join("realtime").join("launch.json"));
+    assert_eq!(l["threads"], 2, "{l}");
+    let rows = std::fs::read_to_string(t.join("realtime").join("trajectory.csv")).unwrap();
+    // A header, then a row per agent and step (5 agents).
+    assert_eq!(rows.lines().count(), 1 + 5 * 300);
+}
+
 /// The full names of the graph's nodes (`ftc launch --dry-run`) and the
 /// launcher's own.
 fn graph_fqns() -> Vec<String> {
