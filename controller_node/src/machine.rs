@@ -302,8 +302,12 @@ where
     /// The caller keeps the step: a machine driven this way leaves its
     /// own step bookkeeping ([`ControllerMachine::next_step`]) where it
     /// was, and a step reads nothing but the controller, the model and
-    /// the `sequences` counter (four cache lines at D = 2: `ftc sim` does this for
-    /// every follower at every step).
+    /// the `sequences` counter (four cache lines at D = 2).
+    ///
+    /// Only a packet handed over since the last call can make it send: a
+    /// call with no [`ControllerMachine::deliver_direct`] since the last
+    /// one returns false and changes nothing, so `ftc sim` skips those
+    /// (most steps, most followers) without reading the controller.
     #[inline(always)]
     pub fn step_direct(&mut self, k: u64, out: &mut [Vect<D>]) -> bool {
         let sent = match self.ctl.step(&self.model, k) {
@@ -406,6 +410,49 @@ mod tests {
         let end =
             std::mem::offset_of!(M, counters) + std::mem::offset_of!(ControllerCounters, sequences);
         assert!(end + 8 <= 4 * 64, "{end}");
+    }
+
+    /// What `ftc sim` relies on to skip a step: without a packet handed
+    /// over since the last direct step, a direct step sends nothing and
+    /// changes nothing; a packet that leaves the controller not ready
+    /// (not every source known) sends nothing either, until the packet
+    /// that completes its sources.
+    #[test]
+    fn a_direct_step_sends_only_after_a_packet_was_handed_over() {
+        let src = sources();
+        let mut c = controller(false, None);
+        let n = c.ctl.sequence().len();
+        let mut out = vec![nalgebra::Vector2::zeros(); n];
+        let x = nalgebra::Vector2::new(1.0, 0.5);
+        let z = nalgebra::Vector2::zeros();
+        let pkt = |agent: usize, stamp: u64| PacketRef {
+            agent,
+            stamp,
+            x_hat: &x,
+            f_a_hat: &z,
+            u: &z,
+            sequence: None,
+        };
+        let mut sent = Vec::new();
+        for k in 0..12u64 {
+            // Source j's first packet at step 2 j + 1: ready once all are in.
+            for (j, &a) in src.iter().enumerate() {
+                if k == 2 * j as u64 + 1 || k == 10 && j == 0 {
+                    c.deliver_direct(k, pkt(a as usize, k - 1));
+                }
+            }
+            let before = c.counters.sequences;
+            let s = c.step_direct(k, &mut out);
+            assert_eq!(c.counters.sequences, before + s as u64);
+            if s {
+                sent.push(k);
+            }
+            // Again at the same step, nothing handed over: nothing sent.
+            let again = c.step_direct(k, &mut out);
+            assert!(!again, "step {k}");
+        }
+        let ready_at = 2 * (src.len() as u64 - 1) + 1;
+        assert_eq!(sent, vec![ready_at, 10], "sources {src:?}");
     }
 
     fn scenario() -> Scenario {

@@ -165,6 +165,11 @@ where
     packet_ring: Vec<Vec<PacketSlot<D>>>,
     /// The sequence each follower's controller sent at each step.
     control_ring: Vec<Vec<ControlSlot<D>>>,
+    /// Follower i's controller was handed a packet since its last step
+    /// (index i - 1): only then can its step send (see
+    /// `ControllerMachine::step_direct`), so a step of the others skips
+    /// it (a byte each, where the controller's check is a cache line).
+    handed: Vec<bool>,
     ring: u64,
     k: u64,
     pub metrics: Metrics,
@@ -210,6 +215,7 @@ where
             relay: Relay::in_memory(sc),
             packet_ring,
             control_ring,
+            handed: vec![false; na.saturating_sub(1)],
             ring,
             k: 0,
             metrics: Metrics::new(sc),
@@ -248,6 +254,7 @@ where
                     .map(|(stamp, u)| HeldSequence { stamp: *stamp, u }),
             };
             self.controllers[a.to - 1].deliver_direct(k, p);
+            self.handed[a.to - 1] = true;
         }
         for a in actuator {
             let slot = &self.control_ring[a.to - 1][(a.stamp % ring) as usize];
@@ -271,6 +278,7 @@ where
             relay,
             packet_ring,
             control_ring,
+            handed,
             metrics,
             watch,
             model,
@@ -322,7 +330,10 @@ where
                     }
                     // 4. ... its controller reads what has arrived and sends its sequence ...
                     let c = i.wrapping_sub(1);
-                    if i > 0 && controllers[c].step_direct(k, &mut control_ring[c][slot].seq) {
+                    if i > 0
+                        && std::mem::take(&mut handed[c])
+                        && controllers[c].step_direct(k, &mut control_ring[c][slot].seq)
+                    {
                         control_ring[c][slot].stamp = k;
                         let fate = relay.sequence_direct(i, k, &());
                         rec.packet(&PacketEvent {
