@@ -33,12 +33,10 @@ where
     DefaultAllocator: Allocator<D>,
 {
     est: Estimate<D>,
-    /// V(k) of eq. (6).
-    v: Vect<D>,
     x_next: Vect<D>,
     f_a_next: Vect<D>,
+    /// V(k+1) of eq. (6); V(k) while step k runs, until it is replaced.
     v_next: Vect<D>,
-    p: Vect<D>,
     steps: u64,
 }
 
@@ -60,11 +58,9 @@ where
                 f_s_hat: model.zeros(),
                 residual: model.zeros(),
             },
-            v: model.zeros(),
             x_next: x_hat,
             f_a_next: f_a_hat,
             v_next: model.zeros(),
-            p: model.zeros(),
             steps: 0,
         }
     }
@@ -97,13 +93,13 @@ where
         // The prediction made last step becomes the estimate of this one.
         self.est.x_hat.copy_from(&self.x_next);
         self.est.f_a_hat.copy_from(&self.f_a_next);
-        self.v.copy_from(&self.v_next);
         let e = &mut self.est;
         // 1. f_s_hat(k) = V(k) - M1 y(k)   (eq. 8); f_s_hat(0) = 0
+        // (V(k) is v_next until `predict` replaces it with V(k+1))
         if self.steps == 0 {
             e.f_s_hat.fill(0.0);
         } else {
-            e.f_s_hat.copy_from(&self.v);
+            e.f_s_hat.copy_from(&self.v_next);
             e.f_s_hat.gemv(-1.0, &model.m1, y, 1.0);
         }
         self.predict(model, y, u);
@@ -120,14 +116,13 @@ where
         e.residual.copy_from(y);
         e.residual.gemv(-1.0, &model.c_mat, &e.x_hat, 1.0);
         e.residual.gemv(-1.0, &model.f, &e.f_s_hat, 1.0);
-        // 4. p(k) = A x_hat(k) + B u(k) + E f_a_hat(k)
-        model.advance(&mut self.p, &e.x_hat, u, &e.f_a_hat);
-        // x_hat(k+1) = p(k) + L delta(k)   (eq. 5)
-        self.x_next.copy_from(&self.p);
-        self.x_next.gemv(1.0, &model.l_obs, &e.residual, 1.0);
+        // 4. p(k) = A x_hat(k) + B u(k) + E f_a_hat(k), held in x_next
+        model.advance(&mut self.x_next, &e.x_hat, u, &e.f_a_hat);
         // V(k+1) = M1 C p(k) + M2 delta(k)   (eq. 6)
-        self.v_next.gemv(1.0, &model.m1_c, &self.p, 0.0);
+        self.v_next.gemv(1.0, &model.m1_c, &self.x_next, 0.0);
         self.v_next.gemv(1.0, &model.m2, &e.residual, 1.0);
+        // x_hat(k+1) = p(k) + L delta(k)   (eq. 5)
+        self.x_next.gemv(1.0, &model.l_obs, &e.residual, 1.0);
         // f_a_hat(k+1) = f_a_hat(k) + H delta(k)   (eq. 7)
         self.f_a_next.copy_from(&e.f_a_hat);
         self.f_a_next.gemv(1.0, &model.h_gain, &e.residual, 1.0);
@@ -172,12 +167,24 @@ where
 const NEVER: u64 = u64::MAX;
 
 /// The adaptive event trigger of eqs. (10)-(12), with the three laws.
+///
+/// `repr(C)`, what a step reads first (the law's numbers, sigma, the
+/// reference and what advances it, the last firing, two flags: 136 bytes
+/// at D = 2), then what only a firing or a stall writes, and sigma(0):
+/// `ftc sim` reads it for every agent at every step, and with the
+/// observer before it (120 bytes) a step reads four cache lines.
 #[derive(Debug, Clone)]
+#[repr(C)]
 pub struct Trigger<D: Dim>
 where
     DefaultAllocator: Allocator<D>,
 {
-    pub params: TriggerParams,
+    lambda: f64,
+    mu: f64,
+    h: f64,
+    eps: f64,
+    stall_steps: u64,
+    max_silence: u64,
     sigma: f64,
     /// x_hat(k_t) (law `paper`) or the prediction x_bar(k | k_t) (`predictive`).
     reference: Vect<D>,
@@ -186,11 +193,12 @@ where
     f_a_t: Vect<D>,
     tmp: Vect<D>,
     /// The step of the last transmission; NEVER before the first (an
-    /// `Option` would take 16 bytes, and `ftc sim` reads this struct
-    /// for every agent at every step: the observer machine fits five
-    /// cache lines with it at 8).
+    /// `Option` would take 16 bytes).
     last_fire: u64,
+    law: TriggerLaw,
     in_stall: bool,
+    /// Read by no step: only `params`.
+    sigma0: f64,
     /// Transmissions so far.
     pub transmissions: u64,
     /// Stalls detected so far.
@@ -202,18 +210,64 @@ where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     pub fn new(model: &Model<D>, params: TriggerParams) -> Trigger<D> {
-        Trigger {
+        let mut t = Trigger {
+            lambda: 0.0,
+            mu: 0.0,
+            h: 0.0,
+            eps: 0.0,
+            stall_steps: 0,
+            max_silence: 0,
             sigma: params.sigma0,
-            params,
             reference: model.zeros(),
             u_t: model.zeros(),
             f_a_t: model.zeros(),
             tmp: model.zeros(),
             last_fire: NEVER,
+            law: params.law,
             in_stall: false,
+            sigma0: 0.0,
             transmissions: 0,
             stalls: 0,
+        };
+        t.set_params(params);
+        t
+    }
+
+    /// The law and its numbers.
+    pub fn params(&self) -> TriggerParams {
+        TriggerParams {
+            law: self.law,
+            lambda: self.lambda,
+            mu: self.mu,
+            h: self.h,
+            sigma0: self.sigma0,
+            eps: self.eps,
+            stall_steps: self.stall_steps,
+            max_silence: self.max_silence,
         }
+    }
+
+    /// Changes the law and its numbers from the next step on (sigma goes
+    /// on from its current value: sigma(0) matters only at the start).
+    pub fn set_params(&mut self, p: TriggerParams) {
+        let TriggerParams {
+            law,
+            lambda,
+            mu,
+            h,
+            sigma0,
+            eps,
+            stall_steps,
+            max_silence,
+        } = p;
+        self.law = law;
+        self.lambda = lambda;
+        self.mu = mu;
+        self.h = h;
+        self.sigma0 = sigma0;
+        self.eps = eps;
+        self.stall_steps = stall_steps;
+        self.max_silence = max_silence;
     }
 
     /// The step of the last transmission.
@@ -227,15 +281,14 @@ where
         self.reference.copy_from(r.x_hat_t);
         self.u_t.copy_from(r.u_t);
         self.f_a_t.copy_from(r.f_a_hat_t);
-        if self.params.law == TriggerLaw::Predictive {
+        if self.law == TriggerLaw::Predictive {
             for _ in r.k_t..r.s {
                 model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
                 self.reference.copy_from(&self.tmp);
             }
         }
         let (sigma_s, err_s) = (r.sigma_s, r.err_s);
-        self.sigma =
-            sigma_s + self.params.h * (-self.params.lambda * sigma_s + self.params.mu * err_s);
+        self.sigma = sigma_s + self.h * (-self.lambda * sigma_s + self.mu * err_s);
         self.last_fire = r.k_t;
         self.in_stall = r.in_stall;
     }
@@ -250,7 +303,7 @@ where
         u: &Vect<D>,
     ) -> TriggerStatus {
         let first = self.last_fire == NEVER;
-        if !first && self.params.law == TriggerLaw::Predictive {
+        if !first && self.law == TriggerLaw::Predictive {
             // x_bar(k | k_t) = A x_bar(k-1 | k_t) + B u(k_t) + E f_a_hat(k_t)   (eqs. 35-36)
             model.advance(&mut self.tmp, &self.reference, &self.u_t, &self.f_a_t);
             self.reference.copy_from(&self.tmp);
@@ -262,17 +315,13 @@ where
             self.reference.metric_distance(&est.x_hat)
         };
         let sigma = self.sigma;
-        let threshold = sigma * est.x_hat.norm() + self.params.eps;
+        let threshold = sigma * est.x_hat.norm() + self.eps;
         // eq. (11), with the absolute floor eps
-        let heartbeat = self.params.max_silence > 0
-            && self
-                .last_fire()
-                .is_some_and(|t| k - t >= self.params.max_silence);
-        let fired =
-            first || self.params.law == TriggerLaw::Periodic || err_norm >= threshold || heartbeat;
+        let heartbeat =
+            self.max_silence > 0 && self.last_fire().is_some_and(|t| k - t >= self.max_silence);
+        let fired = first || self.law == TriggerLaw::Periodic || err_norm >= threshold || heartbeat;
         // sigma(k+1) = sigma(k) + h (-lambda sigma(k) + mu ||e(k)||)   (eq. 12, Euler)
-        self.sigma =
-            sigma + self.params.h * (-self.params.lambda * sigma + self.params.mu * err_norm);
+        self.sigma = sigma + self.h * (-self.lambda * sigma + self.mu * err_norm);
         let silent_steps;
         let mut stall_started = false;
         if fired {
@@ -285,10 +334,10 @@ where
             silent_steps = 0;
         } else {
             silent_steps = k - self.last_fire().unwrap_or(k);
-            if self.params.stall_steps > 0
+            if self.stall_steps > 0
                 && !self.in_stall
-                && silent_steps >= self.params.stall_steps
-                && err_norm > self.params.eps + 1e-6
+                && silent_steps >= self.stall_steps
+                && err_norm > self.eps + 1e-6
             {
                 self.in_stall = true;
                 self.stalls += 1;

@@ -231,15 +231,16 @@ where
 
     /// A run-time `trigger.*` change (validated by the node).
     fn set_param(&mut self, name: &str, v: &ParamValue) {
-        let p = &mut self.trigger.params;
+        let mut p = self.trigger.params();
         match (name, v) {
             ("trigger.law", ParamValue::String(s)) => p.law = TriggerLaw::parse(s).unwrap_or(p.law),
             ("trigger.max_silence", ParamValue::Integer(i)) => p.max_silence = *i as u64,
             ("trigger.stall_steps", ParamValue::Integer(i)) => p.stall_steps = *i as u64,
-            (_, ParamValue::Double(x)) => set_number(p, name, *x),
-            (_, ParamValue::Integer(i)) => set_number(p, name, *i as f64),
+            (_, ParamValue::Double(x)) => set_number(&mut p, name, *x),
+            (_, ParamValue::Integer(i)) => set_number(&mut p, name, *i as f64),
             _ => {}
         }
+        self.trigger.set_params(p);
     }
 
     fn on_tick(&mut self) {
@@ -488,6 +489,22 @@ mod tests {
         assert!(end <= 5 * 64, "{end}");
     }
 
+    /// What a step of the trigger reads ends before sigma(0) and the
+    /// counters a firing writes: with the observer before it, four lines.
+    #[test]
+    fn a_direct_step_without_a_firing_reads_the_first_four_cache_lines() {
+        type M = ObserverMachine<Const<2>>;
+        type T = Trigger<Const<2>>;
+        let hot = std::mem::offset_of!(M, trigger) + std::mem::offset_of!(T, sigma0);
+        assert!(hot <= 4 * 64, "{hot}");
+        for cold in [
+            std::mem::offset_of!(T, transmissions),
+            std::mem::offset_of!(T, stalls),
+        ] {
+            assert!(cold >= std::mem::offset_of!(T, sigma0), "{cold}");
+        }
+    }
+
     fn scenario() -> Scenario {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/paper.yaml");
         Scenario::load(&path, &Default::default()).unwrap()
@@ -661,7 +678,7 @@ mod tests {
             ObserverIn::SetParam("trigger.max_silence".into(), ParamValue::Integer(7)),
             0,
         );
-        let p = &o.trigger().params;
+        let p = &o.trigger().params();
         assert_eq!(
             (p.eps, p.law, p.max_silence),
             (2.0, TriggerLaw::Periodic, 7)

@@ -12,15 +12,15 @@ use crate::{ArrivalCounts, Sim};
 /// Fault-estimate errors "settled" are taken from this many steps after onset.
 pub const FAULT_SETTLE_STEPS: u64 = 20;
 
+/// The sum of squares, count and maximum of a series (its RMS and max).
 #[derive(Debug, Clone, Default)]
-struct Acc {
+struct Peak {
     sumsq: f64,
     count: u64,
     max: f64,
-    last: f64,
 }
 
-impl Acc {
+impl Peak {
     #[inline]
     fn add(&mut self, v: f64) {
         self.sumsq += v * v;
@@ -29,7 +29,6 @@ impl Acc {
         if v > self.max || v.is_nan() {
             self.max = v;
         }
-        self.last = v;
     }
     fn rms(&self) -> Option<f64> {
         (self.count > 0).then(|| (self.sumsq / self.count as f64).sqrt())
@@ -37,6 +36,31 @@ impl Acc {
     fn max(&self) -> Option<f64> {
         (self.count > 0).then_some(self.max)
     }
+}
+
+/// A [`Peak`] and the last value.
+#[derive(Debug, Clone, Default)]
+struct Acc {
+    peak: Peak,
+    last: f64,
+}
+
+impl Acc {
+    #[inline]
+    fn add(&mut self, v: f64) {
+        self.peak.add(v);
+        self.last = v;
+    }
+}
+
+/// One agent's tracking error, all steps and settled, and where its
+/// faults are in `Metrics::fault_order`: one struct (56 bytes) that a
+/// step of `ftc sim` reads for every agent, in agent order.
+#[derive(Debug, Clone, Default)]
+struct AgentAcc {
+    track: Peak,
+    settled: Peak,
+    faults: [u32; 2],
 }
 
 #[derive(Debug, Clone)]
@@ -54,25 +78,28 @@ struct FaultAcc {
 #[derive(Debug, Clone)]
 pub struct Metrics {
     settle_step: u64,
-    track: Vec<Acc>,
-    track_settled: Vec<Acc>,
+    agents: Vec<AgentAcc>,
     faults: Vec<FaultAcc>,
-    /// Indices into `faults`, per agent.
-    by_agent: Vec<Vec<usize>>,
+    /// Indices into `faults` by agent, each agent's in the scenario's
+    /// order (agent i's: `agents[i].faults[0]..agents[i].faults[1]`).
+    fault_order: Vec<u32>,
 }
 
 impl Metrics {
     pub fn new(sc: &Scenario) -> Metrics {
         let na = sc.dims.agents();
-        let mut by_agent = vec![Vec::new(); na];
-        for (i, f) in sc.faults.iter().enumerate() {
-            by_agent[f.agent].push(i);
+        let mut agents = vec![AgentAcc::default(); na];
+        let mut fault_order = Vec::with_capacity(sc.faults.len());
+        for (i, a) in agents.iter_mut().enumerate() {
+            a.faults[0] = fault_order.len() as u32;
+            let of_i = (0..sc.faults.len()).filter(|&f| sc.faults[f].agent == i);
+            fault_order.extend(of_i.map(|f| f as u32));
+            a.faults[1] = fault_order.len() as u32;
         }
         Metrics {
-            by_agent,
+            agents,
+            fault_order,
             settle_step: sc.settle_step,
-            track: vec![Acc::default(); na],
-            track_settled: vec![Acc::default(); na],
             faults: sc
                 .faults
                 .iter()
@@ -102,14 +129,16 @@ impl Metrics {
         f_a_hat: &[f64],
         f_s_hat: &[f64],
     ) {
+        let a = &mut self.agents[agent];
         if agent > 0 {
-            self.track[agent].add(track);
+            a.track.add(track);
             if k >= self.settle_step {
-                self.track_settled[agent].add(track);
+                a.settled.add(track);
             }
         }
-        for &fi in &self.by_agent[agent] {
-            let f = &mut self.faults[fi];
+        let [first, end] = a.faults;
+        for &fi in &self.fault_order[first as usize..end as usize] {
+            let f = &mut self.faults[fi as usize];
             if k < f.onset || f.end.is_some_and(|e| k >= e) {
                 continue;
             }
@@ -323,15 +352,15 @@ impl Summary {
                 transmissions: counts[i].0,
                 transmission_rate: rate(counts[i].0, steps),
                 stalls: counts[i].1,
-                rms_tracking_error: m.track[i].rms(),
-                max_tracking_error: m.track[i].max(),
-                rms_tracking_error_settled: m.track_settled[i].rms(),
-                max_tracking_error_settled: m.track_settled[i].max(),
+                rms_tracking_error: m.agents[i].track.rms(),
+                max_tracking_error: m.agents[i].track.max(),
+                rms_tracking_error_settled: m.agents[i].settled.rms(),
+                max_tracking_error_settled: m.agents[i].settled.max(),
             })
             .collect();
-        let pool = |accs: &[Acc]| -> (Option<f64>, Option<f64>) {
-            let mut all = Acc::default();
-            for a in &accs[1..] {
+        let pool = |peaks: &mut dyn Iterator<Item = &Peak>| -> (Option<f64>, Option<f64>) {
+            let mut all = Peak::default();
+            for a in peaks.skip(1) {
                 all.sumsq += a.sumsq;
                 all.count += a.count;
                 if a.count > 0 && (a.max > all.max || a.max.is_nan()) {
@@ -340,8 +369,8 @@ impl Summary {
             }
             (all.rms(), all.max())
         };
-        let (rms_all, max_all) = pool(&m.track);
-        let (rms_set, max_set) = pool(&m.track_settled);
+        let (rms_all, max_all) = pool(&mut m.agents.iter().map(|a| &a.track));
+        let (rms_set, max_set) = pool(&mut m.agents.iter().map(|a| &a.settled));
         let links = c.links.clone();
         let follower_tx: u64 = counts[1..].iter().map(|c| c.0).sum();
         let follower_steps = steps * sc.dims.followers as u64;
@@ -407,11 +436,11 @@ impl Summary {
                     shape: f.shape.name().to_string(),
                     onset: a.onset,
                     end: a.end,
-                    rms_error: a.all.rms(),
-                    max_error: a.all.max(),
-                    rms_error_settled: a.settled.rms(),
-                    max_error_settled: a.settled.max(),
-                    final_error: (a.all.count > 0).then_some(a.all.last),
+                    rms_error: a.all.peak.rms(),
+                    max_error: a.all.peak.max(),
+                    rms_error_settled: a.settled.peak.rms(),
+                    max_error_settled: a.settled.peak.max(),
+                    final_error: (a.all.peak.count > 0).then_some(a.all.last),
                 })
                 .collect(),
             links,
