@@ -342,8 +342,8 @@ where
     /// The caller keeps the step: a machine driven this way leaves its
     /// own step bookkeeping ([`ObserverMachine::next_step`]) where it
     /// was, and a step reads nothing but the observer and the trigger
-    /// (five cache lines at D = 2: `ftc sim` does this for every agent at every
-    /// step).
+    /// (four cache lines at D = 2, five when it fires: `ftc sim` does
+    /// this for every agent at every step).
     #[inline(always)]
     pub fn step_direct<R>(
         &mut self,
