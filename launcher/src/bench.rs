@@ -297,48 +297,13 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         &[(false, true), (false, false), (true, true), (true, false)]
     };
     for &(container, record) in configs {
-        let (mut rates, mut growth): (_, Growth) = (Vec::new(), (None, None));
-        let group = if container {
-            Group::Container
-        } else {
-            Group::Node
-        };
-        for _ in 0..a.repeat() {
-            match launch_rate(&a, group, record, domain) {
-                Ok((r, g)) => {
-                    rates.push(r);
-                    growth = larger(growth, g);
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(1);
-                }
+        match lockstep_config(&a, container, record, domain) {
+            Ok(rate) => report.push(rate),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(1);
             }
         }
-        let label = format!(
-            "{}, {}",
-            if container { "container" } else { "processes" },
-            if record { "recorder on" } else { "no recorder" }
-        );
-        println!(
-            "lockstep steps/s ({label}): {:.0} (runs: {:?})",
-            median(rates.clone()),
-            rates.iter().map(|r| r.round()).collect::<Vec<_>>()
-        );
-        if let Some((g, name)) = &growth.0 {
-            println!(
-                "  resident memory from step 1000 to the end ({label}): node processes at most {:+.1}% ({name})",
-                100.0 * g
-            );
-        }
-        if let Some(g) = growth.1 {
-            println!(
-                "  resident memory from step 1000 to the end ({label}): the launcher {:+.1}% (the collector{})",
-                100.0 * g,
-                if container { ", and every node: it holds them" } else { "" }
-            );
-        }
-        report.push(median(rates));
     }
     let ks = if a.secure {
         match bench_keystore(&a) {
@@ -371,34 +336,12 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
                 return ExitCode::from(1);
             }
         };
-        lat.relay.sort_by(|x, y| x.total_cmp(y));
-        lat.direct.sort_by(|x, y| x.total_cmp(y));
-        // Quantile of a sorted sample.
-        let q = |v: &[f64], p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
         let tag = if ks.is_some() {
             format!(" [{which}]")
         } else {
             String::new()
         };
-        for (label, v) in [
-            ("through the relay (2 DDS hops)", &lat.relay),
-            ("direct, no relay (1 DDS hop)", &lat.direct),
-        ] {
-            println!(
-                "latency {label}{tag} (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
-                q(v, 0.5),
-                q(v, 0.9),
-                q(v, 0.99),
-                q(v, 1.0),
-                v.len()
-            );
-        }
-        let p50 = q(&lat.relay, 0.5) - q(&lat.direct, 0.5);
-        println!(
-            "relay's added latency per hop{tag} (us): p50 {p50:.0}, p90 {:.0}, p99 {:.0} (relay path minus direct path, quantile by quantile)",
-            q(&lat.relay, 0.9) - q(&lat.direct, 0.9),
-            q(&lat.relay, 0.99) - q(&lat.direct, 0.99)
-        );
+        let p50 = print_latency(&mut lat, &tag);
         added[usize::from(sec.is_some())].push(p50);
     }
     if let Some(k) = &ks {
@@ -418,6 +361,80 @@ pub fn run_dds(a: DdsBenchArgs) -> ExitCode {
         cpu_model()
     );
     ExitCode::SUCCESS
+}
+
+/// The lockstep runs of one configuration (`--repeat` of them): prints
+/// their rate and memory growth; the median rate.
+fn lockstep_config(
+    a: &DdsBenchArgs,
+    container: bool,
+    record: bool,
+    domain: u16,
+) -> Result<f64, String> {
+    let (mut rates, mut growth): (_, Growth) = (Vec::new(), (None, None));
+    let group = if container {
+        Group::Container
+    } else {
+        Group::Node
+    };
+    for _ in 0..a.repeat() {
+        let (r, g) = launch_rate(a, group, record, domain)?;
+        rates.push(r);
+        growth = larger(growth, g);
+    }
+    let label = format!(
+        "{}, {}",
+        if container { "container" } else { "processes" },
+        if record { "recorder on" } else { "no recorder" }
+    );
+    println!(
+        "lockstep steps/s ({label}): {:.0} (runs: {:?})",
+        median(rates.clone()),
+        rates.iter().map(|r| r.round()).collect::<Vec<_>>()
+    );
+    if let Some((g, name)) = &growth.0 {
+        println!(
+            "  resident memory from step 1000 to the end ({label}): node processes at most {:+.1}% ({name})",
+            100.0 * g
+        );
+    }
+    if let Some(g) = growth.1 {
+        println!(
+            "  resident memory from step 1000 to the end ({label}): the launcher {:+.1}% (the collector{})",
+            100.0 * g,
+            if container { ", and every node: it holds them" } else { "" }
+        );
+    }
+    Ok(median(rates))
+}
+
+/// Prints the two paths' latency quantiles and the relay's added part;
+/// the added p50.
+fn print_latency(lat: &mut Latency, tag: &str) -> f64 {
+    lat.relay.sort_by(|x, y| x.total_cmp(y));
+    lat.direct.sort_by(|x, y| x.total_cmp(y));
+    // Quantile of a sorted sample.
+    let q = |v: &[f64], p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    for (label, v) in [
+        ("through the relay (2 DDS hops)", &lat.relay),
+        ("direct, no relay (1 DDS hop)", &lat.direct),
+    ] {
+        println!(
+            "latency {label}{tag} (us): p50 {:.0}, p90 {:.0}, p99 {:.0}, max {:.0} over {} pings",
+            q(v, 0.5),
+            q(v, 0.9),
+            q(v, 0.99),
+            q(v, 1.0),
+            v.len()
+        );
+    }
+    let p50 = q(&lat.relay, 0.5) - q(&lat.direct, 0.5);
+    println!(
+        "relay's added latency per hop{tag} (us): p50 {p50:.0}, p90 {:.0}, p99 {:.0} (relay path minus direct path, quantile by quantile)",
+        q(&lat.relay, 0.9) - q(&lat.direct, 0.9),
+        q(&lat.relay, 0.99) - q(&lat.direct, 0.99)
+    );
+    p50
 }
 
 pub fn cpu_model() -> String {
@@ -479,21 +496,16 @@ fn bench_keystore(a: &DdsBenchArgs) -> Result<std::path::PathBuf, String> {
     Ok(ks)
 }
 
-/// `sec`: a keystore with the bench's enclaves (DDS Security on the relay
-/// and both participants), or None.
-fn relay_latency(
+/// The relay node (`netsim_node`, beside this binary) in passthrough
+/// mode, in `domain`, with its enclave's keys when `sec`.
+fn spawn_relay(
     a: &DdsBenchArgs,
     domain: u16,
     sec: Option<&std::path::Path>,
-) -> Result<Latency, String> {
-    use crate::keystore::{BENCH_DIRECT, BENCH_RECEIVER, BENCH_SENDER};
-    use ftc_msgs::ftc_msgs::{PacketDelivery, TriggerPacket};
-    use ftc_rosnode::host::{create_publisher, create_subscription};
-    use ftc_rosnode::topics::QosClass;
-    use futures::StreamExt;
+) -> Result<std::process::Child, String> {
     let bins = std::env::current_exe().map_err(|e| e.to_string())?;
     let relay_bin = bins.parent().ok_or("no bin dir")?.join("netsim_node");
-    let mut relay = std::process::Command::new(&relay_bin)
+    std::process::Command::new(&relay_bin)
         .args(["--ros-args", "--params-file"])
         .arg(&a.scenario)
         .args(["-p", "passthrough:=true"])
@@ -506,7 +518,22 @@ fn relay_latency(
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
-        .map_err(|e| format!("cannot start {}: {e}", relay_bin.display()))?;
+        .map_err(|e| format!("cannot start {}: {e}", relay_bin.display()))
+}
+
+/// `sec`: a keystore with the bench's enclaves (DDS Security on the relay
+/// and both participants), or None.
+fn relay_latency(
+    a: &DdsBenchArgs,
+    domain: u16,
+    sec: Option<&std::path::Path>,
+) -> Result<Latency, String> {
+    use crate::keystore::{BENCH_DIRECT, BENCH_RECEIVER, BENCH_SENDER};
+    use ftc_msgs::ftc_msgs::{PacketDelivery, TriggerPacket};
+    use ftc_rosnode::host::{create_publisher, create_subscription};
+    use ftc_rosnode::topics::QosClass;
+    use futures::StreamExt;
+    let mut relay = spawn_relay(a, domain, sec)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

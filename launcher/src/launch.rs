@@ -744,6 +744,42 @@ pub fn plan(
             return Err(format!("--external {e}: the graph has no such node"));
         }
     }
+    let (relay_args, collector_ready) = relay_args(a, &waits, start_ns);
+    for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
+        for p in &relay_args {
+            s.args.extend(["-p".to_string(), p.clone()]);
+        }
+    }
+    stamp_run(a, sc, &mut specs)?;
+    let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
+    expected.extend(waits);
+    let reporters = expected
+        .iter()
+        .filter(|n| {
+            n.as_str() != RECORDER
+                && n.as_str() != LIVE
+                && !a.external.contains(n)
+                && !a.expect_node.contains(n)
+        })
+        .cloned()
+        .collect();
+    Ok(Plan {
+        mode: a.mode,
+        period_ms,
+        start_ns,
+        specs,
+        expected,
+        reporters,
+        collector_ready,
+    })
+}
+
+/// The relay's `-p` arguments: the nodes its realtime step 0 waits for
+/// (`expected_nodes`, with this launcher's collector unless the start is
+/// fixed or it is a dry run) and, in lockstep, the collector it lets fall
+/// at most a window behind; and whether the collector is awaited.
+fn relay_args(a: &LaunchArgs, waits: &[String], start_ns: Option<u64>) -> (Vec<String>, bool) {
+    let realtime = a.mode == Mode::Realtime;
     let mut relay_args = Vec::new();
     // Realtime: step 0 also waits for this launcher's collector, which says
     // READY only once each of its row readers has matched its writer and
@@ -751,7 +787,7 @@ pub fn plan(
     // 64 samples of history had moved past step 0 lost those rows for good
     // (README, "Scale"). Not in the dry-run graph (no collector), nor with
     // a start time fixed by hand (no READY awaited).
-    let mut relay_waits = waits.clone();
+    let mut relay_waits = waits.to_vec();
     let collector_ready = realtime && !a.dry_run && start_ns.is_none() && !a.use_sim_time;
     if collector_ready {
         relay_waits.push(COLLECTOR.to_string());
@@ -767,11 +803,12 @@ pub fn plan(
     if !realtime && !a.dry_run {
         relay_args.push(format!("collector:={COLLECTOR}"));
     }
-    for s in specs.iter_mut().filter(|s| s.role == Role::Netsim) {
-        for p in &relay_args {
-            s.args.extend(["-p".to_string(), p.clone()]);
-        }
-    }
+    (relay_args, collector_ready)
+}
+
+/// What only a launch of this launcher gives its nodes: the run's token
+/// and the coupling it certified (neither in the dry-run graph).
+fn stamp_run(a: &LaunchArgs, sc: &Scenario, specs: &mut [NodeSpec]) -> Result<(), String> {
     // The run's token (README, "Who may drive an actuator"): the relay
     // writes it in every delivery, agents and controllers refuse any
     // delivery without it. Fresh for every launch, unless given (`-p
@@ -799,32 +836,12 @@ pub fn plan(
     let exact = ParamValue::parse_cli(CERTIFIED_COUPLING, &c)
         .is_ok_and(|v| matches!(v, ParamValue::Double(x) if x.to_bits() == sc.coupling.to_bits()));
     if !a.dry_run && exact {
-        for s in &mut specs {
+        for s in specs.iter_mut() {
             s.args
                 .extend(["-p".to_string(), format!("{CERTIFIED_COUPLING}:={c}")]);
         }
     }
-    let mut expected: BTreeSet<String> = specs.iter().map(|s| s.fqn.clone()).collect();
-    expected.extend(waits);
-    let reporters = expected
-        .iter()
-        .filter(|n| {
-            n.as_str() != RECORDER
-                && n.as_str() != LIVE
-                && !a.external.contains(n)
-                && !a.expect_node.contains(n)
-        })
-        .cloned()
-        .collect();
-    Ok(Plan {
-        mode: a.mode,
-        period_ms,
-        start_ns,
-        specs,
-        expected,
-        reporters,
-        collector_ready,
-    })
+    Ok(())
 }
 
 /// A random run token in 1..=2^63 - 1 (a ROS integer parameter is an

@@ -264,29 +264,13 @@ async fn forward(mut items: RawStream<'_>, shared: Rc<Shared>) {
     }
 }
 
-async fn run_live(
-    ctx: Context,
-    setup: NodeSetup,
-    mut stop: watch::Receiver<bool>,
-) -> Result<(), String> {
-    let opts = read_options(&setup)?;
-    let source = read_source(&setup)?;
-    let listener = TcpListener::bind(&opts.address)
-        .await
-        .map_err(|e| format!("live view: cannot listen on {}: {e}", opts.address))?;
-    let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
-    let session = format!("{}", ftc_rosnode::time::wall_ns());
-    let mut hub = Hub::new("ftc-mas /foxglove", &session, opts.queue);
-    hub.set_params(params_json(&setup));
-    let dims = setup.scenario.dims;
-    let dp = ctx.domain_participant();
-    let subscriber = dp
-        .create_subscriber(&rustdds::QosPolicyBuilder::new().build())
-        .map_err(|e| format!("cannot create a DDS subscriber: {e:?}"))?;
-    // Every channel is advertised from the topic table; no reader yet.
+/// Every channel, advertised from the topic table (no reader yet), then
+/// the derived ones: the topic readers to open on demand, each channel's
+/// id by topic, and the derived channels' ids.
+fn advertise(hub: &mut Hub, agents: usize) -> (Vec<TopicReader>, HashMap<String, u32>, Vec<u32>) {
     let mut list = Vec::new();
     let mut channel_of: HashMap<String, u32> = HashMap::new();
-    for name in suite_topics(dims.agents()) {
+    for name in suite_topics(agents) {
         let Some((ros_type, qos)) = suite_topic(&name) else {
             continue;
         };
@@ -316,11 +300,34 @@ async fn run_live(
         });
     }
     let mut derived_ids = Vec::new();
-    for d in Derived::channels(dims.agents()) {
+    for d in Derived::channels(agents) {
         let id = hub.add_channel(d.topic, "json", d.schema_name, &d.schema, "jsonschema");
         channel_of.insert(d.topic.to_string(), id);
         derived_ids.push(id);
     }
+    (list, channel_of, derived_ids)
+}
+
+async fn run_live(
+    ctx: Context,
+    setup: NodeSetup,
+    mut stop: watch::Receiver<bool>,
+) -> Result<(), String> {
+    let opts = read_options(&setup)?;
+    let source = read_source(&setup)?;
+    let listener = TcpListener::bind(&opts.address)
+        .await
+        .map_err(|e| format!("live view: cannot listen on {}: {e}", opts.address))?;
+    let mut host = NodeHost::new(&ctx, &setup, &[], |_, _| Ok(()))?;
+    let session = format!("{}", ftc_rosnode::time::wall_ns());
+    let mut hub = Hub::new("ftc-mas /foxglove", &session, opts.queue);
+    hub.set_params(params_json(&setup));
+    let dims = setup.scenario.dims;
+    let dp = ctx.domain_participant();
+    let subscriber = dp
+        .create_subscriber(&rustdds::QosPolicyBuilder::new().build())
+        .map_err(|e| format!("cannot create a DDS subscriber: {e:?}"))?;
+    let (list, channel_of, derived_ids) = advertise(&mut hub, dims.agents());
     let channels = channel_of.len();
     let shared = Rc::new(Shared {
         hub: RefCell::new(hub),
@@ -353,18 +360,7 @@ async fn run_live(
     if pin(false) {
         readers.reconcile(&shared, true)?;
     }
-    host.log(
-        log::Level::Info,
-        &format!(
-            "live view on ws://{} ({channels} channels; subprotocols {}; messages from {})",
-            opts.address,
-            SUBPROTOCOLS.join(", "),
-            match source {
-                Source::Own => "its own readers, of the channels clients read",
-                Source::Recorder => "the recorder of this process",
-            }
-        ),
-    );
+    log_start(&mut host, &opts.address, channels, source);
     let mut diag = tokio::time::interval(setup.diagnostics_period());
     // `Hub::waiting_clients_ready` counts these checks (SETTLE_CHECKS).
     let mut check_ready = tokio::time::interval(Duration::from_millis(crate::READY_CHECK_MS));
@@ -432,9 +428,29 @@ async fn run_live(
     }
     readers.close();
     result?;
-    // What the last messages queued goes out before the node closes.
+    finish(&mut host, &shared, &readers);
+    Ok(())
+}
+
+fn log_start(host: &mut NodeHost, address: &str, channels: usize, source: Source) {
+    host.log(
+        log::Level::Info,
+        &format!(
+            "live view on ws://{address} ({channels} channels; subprotocols {}; messages from {})",
+            SUBPROTOCOLS.join(", "),
+            match source {
+                Source::Own => "its own readers, of the channels clients read",
+                Source::Recorder => "the recorder of this process",
+            }
+        ),
+    );
+}
+
+/// What the last messages queued goes out before the node closes; the
+/// last counts.
+fn finish(host: &mut NodeHost, shared: &Shared, readers: &Readers) {
     shared.wake_all();
-    publish_counts(&mut host, &shared, &readers);
+    publish_counts(host, shared, readers);
     host.publish_diagnostics();
     let c = shared.hub.borrow().counters();
     host.log(
@@ -444,7 +460,6 @@ async fn run_live(
             c.clients_total, c.frames_queued, c.frames_dropped, readers.opened
         ),
     );
-    Ok(())
 }
 
 /// The hub's counts as this node's /diagnostics keys.
