@@ -69,7 +69,9 @@ pub struct NodeSetup {
     pub namespace: String,
     pub name: String,
     pub remaps: Vec<Remap>,
-    pub scenario: Scenario,
+    /// Shared by the nodes of one process that load the same scenario
+    /// ([`scenario_once`]): a 256-follower container holds one copy, not 771.
+    pub scenario: std::sync::Arc<Scenario>,
     /// The parameters that apply to this node (file sections and -p), for
     /// declaring them.
     pub params: ParamMap,
@@ -205,9 +207,12 @@ fn parse_once(path: &std::path::Path) -> Result<ParamFile, String> {
 /// `resume.*` state of a respawned node are left out of the key;
 /// `certified_coupling`, which the scenario takes as its coupling, is in
 /// it. Errors are not kept.
-fn scenario_once(file: &ParamFile, overrides: &ParamMap) -> Result<Scenario, String> {
+fn scenario_once(
+    file: &ParamFile,
+    overrides: &ParamMap,
+) -> Result<std::sync::Arc<Scenario>, String> {
     use ftc_params::scenario::{CERTIFIED_COUPLING, RUNTIME_PARAMS};
-    type Built = Vec<(ParamFile, ParamMap, Scenario)>;
+    type Built = Vec<(ParamFile, ParamMap, std::sync::Arc<Scenario>)>;
     /// Distinct scenarios kept (a process loads one, or a few).
     const KEEP: usize = 8;
     static BUILT: std::sync::Mutex<Built> = std::sync::Mutex::new(Vec::new());
@@ -225,7 +230,7 @@ fn scenario_once(file: &ParamFile, overrides: &ParamMap) -> Result<Scenario, Str
             return Ok(sc.clone());
         }
     }
-    let sc = Scenario::from_file(file, &key).map_err(|e| e.to_string())?;
+    let sc = std::sync::Arc::new(Scenario::from_file(file, &key).map_err(|e| e.to_string())?);
     let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
     if built.len() == KEEP {
         built.remove(0);
@@ -503,8 +508,12 @@ mod tests {
             assert_eq!(sc.steps, own.steps);
             assert_eq!(format!("{:?}", sc.dims), format!("{:?}", own.dims));
         }
+        // One copy in memory for both (a container's nodes share it).
+        assert!(std::sync::Arc::ptr_eq(&a, &b));
         let steps = with(&[("steps", ParamValue::Integer(17))]);
-        assert_eq!(scenario_once(&file, &steps).unwrap().steps, 17);
+        let s17 = scenario_once(&file, &steps).unwrap();
+        assert_eq!(s17.steps, 17);
+        assert!(!std::sync::Arc::ptr_eq(&a, &s17));
         let c = with(&[("certified_coupling", ParamValue::Double(0.25))]);
         let sc = scenario_once(&file, &c).unwrap();
         assert_eq!(sc.coupling, 0.25);
