@@ -9,11 +9,13 @@
 #   client reading and decoding every channel (tests/node/live_client.mjs
 #   read); and, to tell the server's cost from the client's, with one
 #   client that subscribes to every channel and only counts the frames
-#   (live_client.mjs count); and the decoding client again at nice 19, as
-#   a viewer sharing the robot's cores would be run (the graph first);
-#   and one decoding client that subscribes only to the topics of the
-#   shipped Foxglove layout (docs/foxglove/ftc.json; live_client.mjs
-#   layout), what Foxglove itself subscribes to with that layout open.
+#   (live_client.mjs count); and the decoding client again at idle
+#   priority (SCHED_IDLE, `chrt --idle 0`: it runs only when no task of
+#   the graph wants the CPU), as a viewer sharing the robot's cores
+#   should be run; and one decoding client that subscribes only to the
+#   topics of the shipped Foxglove layout (docs/foxglove/ftc.json;
+#   live_client.mjs layout), what Foxglove itself subscribes to with that
+#   layout open, at normal and at idle priority.
 #   --no-record (the live view reads for itself, a reader per topic a
 #   client reads): without the live view; with it and no client; with it
 #   and one client reading every channel.
@@ -50,7 +52,7 @@ decoded() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["tot
 # One run: NAME RECORD(yes|no) LIVE(off|alone|client); appends its rate to $TMP/NAME.
 run() {
   local name="$1" record="$2" live="$3" out="$TMP/run"
-  rm -rf "$out" "$TMP/cpu.launch" "$TMP/cpu.client"
+  rm -rf "$out" "$TMP/cpu.launch" "$TMP/cpu.client" "$TMP/client.json"
   : > "$TMP/cpu.client"
   local T=(/usr/bin/time -f "%U %S")
   local args=("$SCENARIO" --mode lockstep --steps "$STEPS" -q "${EXTRA[@]}" --out "$out")
@@ -58,18 +60,23 @@ run() {
   case "$live" in
     off) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" ;;
     alone) "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" ;;
-    client | counter | niced | layout)
+    client | counter | idle | layout | layout_idle)
       "${T[@]}" -o "$TMP/cpu.launch" "$FTC" launch "${args[@]}" --live "127.0.0.1:$PORT" --live-wait-clients 1 &
       local launch=$!
       local mode=read
       [ "$live" = counter ] && mode=count
       local layout=()
-      [ "$live" = layout ] && mode=layout && layout=("$REPO/docs/foxglove/ftc.json")
-      # niced: the decoding client at the lowest priority, as a viewer on
-      # the robot's own cores would be run (the graph's processes first).
-      local nice=(nice -n 0)
-      [ "$live" = niced ] && nice=(nice -n 19)
-      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" "${nice[@]}" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" "${layout[@]}" > "$TMP/client.json")
+      case "$live" in layout | layout_idle) mode=layout && layout=("$REPO/docs/foxglove/ftc.json") ;; esac
+      # idle, layout_idle: the client at idle priority (SCHED_IDLE), as a
+      # viewer on the robot's own cores should be run: any task of the
+      # graph that wakes takes the CPU from it at once. (nice 19 does
+      # not do that: under the kernel's EEVDF scheduler a waking task
+      # does not preempt a niced one before its slice is used, and the
+      # decoding client at nice 19 still took about 1 s of CPU per run
+      # from the graph, README "Live view: Foxglove".)
+      local prio=(chrt --other 0)
+      case "$live" in idle | layout_idle) prio=(chrt --idle 0) ;; esac
+      (cd "$NODE_DIR" && "${T[@]}" -o "$TMP/cpu.client" "${prio[@]}" node live_client.mjs "$mode" "ws://127.0.0.1:$PORT" "${layout[@]}" > "$TMP/client.json")
       wait "$launch"
       ;;
   esac
@@ -81,9 +88,11 @@ run() {
   python3 -c 'import sys; print(1000 * float(sys.argv[1]) / int(sys.argv[2]))' "$c" "$STEPS" >> "$TMP/$name.cpu"
   local note=""
   [ "$live" = client ] && note=" (the client decoded $(decoded) messages)"
-  [ "$live" = niced ] && note=" (the client, at nice 19, decoded $(decoded) messages)"
+  [ "$live" = idle ] && note=" (the client, at idle priority, decoded $(decoded) messages)"
+  [ "$live" = layout_idle ] && note=" (the layout's client, at idle priority, decoded $(decoded) messages)"
   [ "$live" = counter ] && note=" (the client counted $(decoded) messages)"
   [ "$live" = layout ] && note=" (the layout's client decoded $(decoded) messages)"
+  [ -s "$TMP/client.json" ] && decoded >> "$TMP/$name.decoded"
   printf '  %-22s %8.1f steps/s, CPU %6.2f s (launch %s s, client %s s)%s\n' "$name" "$r" "$c" \
     "$(cpu "$TMP/cpu.launch")" "$(cpu "$TMP/cpu.client")" "$note"
 }
@@ -96,8 +105,9 @@ for i in $(seq "$REPEAT"); do
         run record_off yes off
         run record_client yes client
         run record_counter yes counter
-        run record_niced yes niced
+        run record_idle yes idle
         run record_layout yes layout
+        run record_layout_idle yes layout_idle
         ;;
       no-record)
         run norecord_off no off
@@ -111,32 +121,37 @@ done
 python3 - "$TMP" "$PAIRS" <<'PY'
 import os, statistics, sys
 tmp, pairs = sys.argv[1], sys.argv[2].split()
-def med(name):
-    v = [float(x) for x in open(os.path.join(tmp, name)).read().split()]
-    return statistics.median(v), len(v)
-if "record" in pairs:
-    (off, n), (on, _), (cnt, _), (nic, _), (lay, _) = (
-        med("record_off"), med("record_client"), med("record_counter"), med("record_niced"),
-        med("record_layout"))
-    print(f"with the recorder, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
-          f"with it and one client {on:.0f} (ratio {on / off:.3f}); "
-          f"with it and one client only counting frames {cnt:.0f} (ratio {cnt / off:.3f}); "
-          f"with it and one decoding client at nice 19 {nic:.0f} (ratio {nic / off:.3f}); "
-          f"with it and one client decoding the layout's topics {lay:.0f} (ratio {lay / off:.3f})")
-def cpu(name):
-    return statistics.median(float(x) for x in open(os.path.join(tmp, name + ".cpu")).read().split())
-names = [n for n in ("record_off", "record_client", "record_counter", "record_niced",
-                     "record_layout")
-         if "record" in pairs] + \
-    [n for n in ("norecord_off", "norecord_alone", "norecord_client") if "no-record" in pairs]
-base = {"record": cpu("record_off") if "record" in pairs else None,
-        "norecord": cpu("norecord_off") if "no-record" in pairs else None}
-print("CPU ms per step (launch + client, user + sys), median: " + "; ".join(
-    f"{n} {cpu(n):.2f} (ratio {cpu(n) / base[n.split('_')[0]]:.3f})" for n in names))
-if "no-record" in pairs:
-    (off, n), (alone, _), (on, _) = med("norecord_off"), med("norecord_alone"), med("norecord_client")
-    print(f"--no-record, lockstep steps/s, median of {n}: without the live view {off:.0f}; "
-          f"with it, no client {alone:.0f} (ratio {alone / off:.3f}); "
-          f"with it and one client {on:.0f} (ratio {on / off:.3f})")
+def vals(name, ext=""):
+    path = os.path.join(tmp, name + ext)
+    return [float(x) for x in open(path).read().split()] if os.path.exists(path) else []
+# Per pair: its baseline, then each configuration and what it is.
+CONFIGS = {
+    "record": ("with the recorder", "record_off", [
+        ("record_off", "without the live view"),
+        ("record_client", "live view + a client decoding every channel"),
+        ("record_counter", "live view + a client counting every frame"),
+        ("record_idle", "live view + a client decoding every channel, at idle priority"),
+        ("record_layout", "live view + a client decoding the layout's topics"),
+        ("record_layout_idle", "live view + a client decoding the layout's topics, at idle priority"),
+    ]),
+    "no-record": ("--no-record", "norecord_off", [
+        ("norecord_off", "without the live view"),
+        ("norecord_alone", "live view, no client"),
+        ("norecord_client", "live view + a client decoding every channel"),
+    ]),
+}
+for p in pairs:
+    title, base, rows = CONFIGS[p]
+    b, bc = vals(base), vals(base, ".cpu")
+    print(f"{title}, lockstep, {len(b)} rounds; steps/s median, and the median of each round's "
+          f"ratio to that round's run without the live view; CPU ms per step (launch + client):")
+    for name, what in rows:
+        r, c, d = vals(name), vals(name, ".cpu"), vals(name, ".decoded")
+        ratios = [x / y for x, y in zip(r, b)]
+        cr = [x / y for x, y in zip(c, bc)]
+        got = f"; the client got {min(d):.0f}-{max(d):.0f} messages" if d else ""
+        print(f"  {what}: {statistics.median(r):.0f} steps/s, ratio {statistics.median(ratios):.3f} "
+              f"(rounds {min(ratios):.3f}-{max(ratios):.3f}); CPU {statistics.median(c):.2f} ms/step, "
+              f"ratio {statistics.median(cr):.3f}{got}")
 PY
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')"

@@ -116,6 +116,8 @@ pub struct LaunchArgs {
     /// Also run the live view `/foxglove`: a Foxglove WebSocket server of
     /// every suite topic and the derived channels on ADDR (open it in
     /// Foxglove or Lichtblick: ws://ADDR, layout docs/foxglove/ftc.json).
+    /// A viewer on this host's cores: run it at idle priority (`chrt
+    /// --idle 0 ...`), so that it never delays the graph (README).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live_node::node::DEFAULT_ADDRESS, value_parser = host_port)]
     pub live: Option<String>,
     /// With --live: step 0 waits until this many clients read every channel,
