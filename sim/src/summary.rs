@@ -89,12 +89,20 @@ impl Metrics {
     pub fn new(sc: &Scenario) -> Metrics {
         let na = sc.dims.agents();
         let mut agents = vec![AgentAcc::default(); na];
-        let mut fault_order = Vec::with_capacity(sc.faults.len());
+        // The faults by agent (a stable sort: each agent's in file order),
+        // each agent's range into them: O(F log F), not O(agents x F).
+        let agent_of = |f: u32| sc.faults[f as usize].agent;
+        let mut fault_order: Vec<u32> = (0..sc.faults.len() as u32)
+            .filter(|&f| agent_of(f) < na)
+            .collect();
+        fault_order.sort_by_key(|&f| agent_of(f));
+        let mut k = 0;
         for (i, a) in agents.iter_mut().enumerate() {
-            a.faults[0] = fault_order.len() as u32;
-            let of_i = (0..sc.faults.len()).filter(|&f| sc.faults[f].agent == i);
-            fault_order.extend(of_i.map(|f| f as u32));
-            a.faults[1] = fault_order.len() as u32;
+            a.faults[0] = k as u32;
+            while k < fault_order.len() && agent_of(fault_order[k]) == i {
+                k += 1;
+            }
+            a.faults[1] = k as u32;
         }
         Metrics {
             agents,
