@@ -991,8 +991,11 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
                 .map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
         }
     }
+    let mut level = log::LevelFilter::Off;
     for s in &plan.specs {
-        NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
+        let setup =
+            NodeSetup::from_args(s.role, s.args.clone()).map_err(|e| format!("{}: {e}", s.fqn))?;
+        level = level.max(setup.log_level);
     }
     let logs = match &a.out {
         Some(d) => {
@@ -1013,6 +1016,20 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
             );
         }
         ftc_rosnode::bus::enable(false);
+        // Its nodes log as a node process does into logs/NAME.log (info,
+        // or what RUST_LOG says): into logs/container.log; without --out,
+        // to standard error where RUST_LOG asks for it.
+        match &logs {
+            Some(dir) => {
+                let f = std::fs::File::create(dir.join("container.log"))
+                    .map_err(|e| format!("cannot create {}/container.log: {e}", dir.display()))?;
+                ftc_rosnode::run::init_logging_to(level, Some(f));
+            }
+            None if std::env::var_os("RUST_LOG").is_some() => {
+                ftc_rosnode::run::init_logging(level);
+            }
+            None => {}
+        }
     }
     let ctx = match secure_keystore(a)? {
         Some(ks) => {

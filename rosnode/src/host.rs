@@ -91,6 +91,8 @@ pub struct NodeHost {
     done_pub: Option<Pub<StepDone>>,
     ready_pub: Pub<StepDone>,
     fqn: String,
+    /// `setup.frame_id()`, made once: every message's header carries it.
+    frame_id: String,
 }
 
 impl NodeHost {
@@ -194,6 +196,7 @@ impl NodeHost {
         });
         Ok(NodeHost {
             fqn: setup.fqn(),
+            frame_id: setup.frame_id(),
             sample_ns: crate::sample_ns(setup.scenario.sample_time),
             node,
             setup: setup.clone(),
@@ -232,7 +235,7 @@ impl NodeHost {
 
     /// The header of this node's message of step k.
     pub fn header(&self, step: u64) -> Header {
-        Header::of_step(step, self.sample_ns, &self.setup.frame_id())
+        Header::of_step(step, self.sample_ns, &self.frame_id)
     }
 
     /// Publishes and counts; a failure is logged and counted, never fatal.
@@ -279,7 +282,7 @@ impl NodeHost {
         let step = self.counters.last_step.unwrap_or(0);
         let arr = self
             .counters
-            .array(self.header(step), &self.fqn, &self.setup.frame_id());
+            .array(self.header(step), &self.fqn, &self.frame_id);
         self.diag_pub.publish(&self.node, &mut self.counters, arr);
     }
 
@@ -287,7 +290,7 @@ impl NodeHost {
     /// this node's status on /diagnostics.
     pub fn publish_counters(&mut self, c: &Counters) {
         let step = c.last_step.unwrap_or(0);
-        let arr = c.array(self.header(step), &self.fqn, &self.setup.frame_id());
+        let arr = c.array(self.header(step), &self.fqn, &self.frame_id);
         self.diag_pub.publish(&self.node, &mut self.counters, arr);
     }
 

@@ -84,7 +84,16 @@ pub fn runtime() -> Result<tokio::runtime::Runtime, ExitCode> {
 
 /// Initialises stderr logging once per process (RUST_LOG overrides).
 pub fn init_logging(level: log::LevelFilter) {
+    init_logging_to(level, None);
+}
+
+/// As [`init_logging`], into `file` instead of standard error (a
+/// container's nodes: `logs/container.log`).
+pub fn init_logging_to(level: log::LevelFilter, file: Option<std::fs::File>) {
     let mut b = env_logger::Builder::new();
+    if let Some(f) = file {
+        b.target(env_logger::Target::Pipe(Box::new(f)));
+    }
     b.filter_level(level);
     // RustDDS is chatty at info.
     b.filter_module("rustdds", log::LevelFilter::Warn);

@@ -9,8 +9,8 @@
 use std::time::{Duration, Instant};
 
 use ftc_tests::{
-    assert_launched, assert_same_run, domain, json, kill9, launch, launch_cmd, sim, spawn_launch,
-    status_when_closed, temp_dir,
+    assert_launched, assert_same_run, binary, domain, json, kill9, launch, launch_cmd, output_ok,
+    repo, sim, spawn_launch, status_when_closed, temp_dir,
 };
 
 /// The three groupings, as `ftc launch` arguments.
@@ -41,6 +41,77 @@ fn lockstep_is_sim_byte_for_byte_in_every_grouping() {
     assert_eq!(procs("node"), 16);
     assert_eq!(procs("agent"), 7);
     assert_eq!(procs("container"), 0);
+}
+
+/// Scenarios no shipped file has (issue 11 item 4; the brief's "unseen
+/// cases"): `ftc scenario` draws a topology family, a size, a pinning, a
+/// seed of the initial states and faults from `FTC_TEST_SEED` (a fixed
+/// default, so that CI is reproducible; set it to draw others), and in
+/// lockstep every grouping is still `ftc sim` of the same file byte for
+/// byte.
+#[test]
+fn generated_scenarios_are_sim_byte_for_byte_in_every_grouping() {
+    let seed: u64 = std::env::var("FTC_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20_261_216);
+    // A 64-bit LCG (Knuth's MMIX constants): enough to draw the cases.
+    let mut x = seed;
+    let mut draw = |n: u64| {
+        x = x
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (x >> 33) % n
+    };
+    const FAMILIES: [&str; 6] = [
+        "ring",
+        "ring-chords",
+        "star",
+        "grid",
+        "random-geometric",
+        "complete",
+    ];
+    const PINNING: [&str; 3] = ["first:1", "every:2", "all"];
+    let t = temp_dir("group-generated");
+    let base = repo().join("params/paper_tuned.yaml");
+    for case in 0..2 {
+        let family = FAMILIES[draw(6) as usize];
+        let n = (3 + draw(4)).to_string();
+        let pinning = PINNING[draw(3) as usize];
+        let s = draw(1_000_000).to_string();
+        let faults = (1 + draw(4)).to_string();
+        let what = format!(
+            "FTC_TEST_SEED={seed}, case {case}: -t {family} -N {n} --pinning {pinning} --seed {s} --faults {faults}"
+        );
+        let dir = t.join(format!("case{case}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("scenario.yaml");
+        output_ok(
+            std::process::Command::new(binary("ftc"))
+                .arg("scenario")
+                .arg(&base)
+                .args(["-t", family, "-N", &n, "--pinning", pinning])
+                .args(["--seed", &s, "--faults", &faults, "--steps", "150"])
+                .arg("--fix-coupling")
+                .arg("-o")
+                .arg(&file),
+            &format!("ftc scenario ({what})"),
+        );
+        let file = file.to_str().unwrap();
+        sim(file, &dir.join("sim"), &[]);
+        for (name, args) in GROUPINGS {
+            let mut all = vec!["--mode", "lockstep"];
+            all.extend(args);
+            let o = launch(file, &dir.join(name), &all);
+            assert!(
+                o.status.success(),
+                "{what}, {name}: launch failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            assert_same_run(&dir.join("sim"), &dir.join(name));
+        }
+        eprintln!("{what}: sim = lockstep in every grouping");
+    }
 }
 
 /// `--container --threads 2`: the agents' nodes on two worker threads
