@@ -1123,14 +1123,14 @@ mod tests {
             "{e}"
         );
         assert!(e.contains("gains.coupling:=auto"), "{e}");
-        // Where no c works (a star of 8: L_s's eigenvalues 1..8 apart), the hint says so.
-        let e = generate(&base, &origin, &spec(Family::Star, 8), "ftc scenario")
-            .err()
-            .unwrap();
-        assert!(
-            e.contains("no coupling c works") && e.contains("ftc design --network"),
-            "{e}"
-        );
+        // A star of 8 (L_s's eigenvalues 1..8 apart) was refused here with
+        // "no coupling c works": every candidate's networked-loop radius had
+        // come out infinite, nalgebra's Schur iteration stalling on the
+        // loop's repeated eigenvalues (linalg::hqr is the fallback now). A c
+        // exists, and the loop is certified with it.
+        let g = generate(&base, &origin, &spec(Family::Star, 8), "ftc scenario").unwrap();
+        assert!(g.scenario.coupling > 0.0 && g.scenario.coupling < 1.0);
+        assert!(g.scenario.radii.network < 1.0, "{:?}", g.scenario.radii);
         // --fix-coupling writes auto's c.
         let mut s = spec(Family::Ring, 6);
         s.fix_coupling = true;
