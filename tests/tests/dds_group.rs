@@ -9,8 +9,8 @@
 use std::time::{Duration, Instant};
 
 use ftc_tests::{
-    assert_launched, assert_same_run, binary, domain, json, kill9, launch, launch_cmd, output_ok,
-    repo, sim, spawn_launch, status_when_closed, temp_dir,
+    assert_launched, assert_same_run, binary, domain, json, kill9, launch, launch_cmd, repo, sim,
+    spawn_launch, status_when_closed, temp_dir,
 };
 
 /// The three groupings, as `ftc launch` arguments.
@@ -74,29 +74,46 @@ fn generated_scenarios_are_sim_byte_for_byte_in_every_grouping() {
     const PINNING: [&str; 3] = ["first:1", "every:2", "all"];
     let t = temp_dir("group-generated");
     let base = repo().join("params/paper_tuned.yaml");
-    for case in 0..2 {
+    let mut case = 0;
+    let mut draws = 0;
+    while case < 2 {
+        draws += 1;
+        assert!(draws <= 20, "FTC_TEST_SEED={seed}: 20 draws, {case} usable");
         let family = FAMILIES[draw(6) as usize];
         let n = (3 + draw(4)).to_string();
         let pinning = PINNING[draw(3) as usize];
         let s = draw(1_000_000).to_string();
         let faults = (1 + draw(4)).to_string();
         let what = format!(
-            "FTC_TEST_SEED={seed}, case {case}: -t {family} -N {n} --pinning {pinning} --seed {s} --faults {faults}"
+            "FTC_TEST_SEED={seed}, draw {draws}: -t {family} -N {n} --pinning {pinning} --seed {s} --faults {faults}"
         );
-        let dir = t.join(format!("case{case}"));
+        let dir = t.join(format!("draw{draws}"));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("scenario.yaml");
-        output_ok(
-            std::process::Command::new(binary("ftc"))
-                .arg("scenario")
-                .arg(&base)
-                .args(["-t", family, "-N", &n, "--pinning", pinning])
-                .args(["--seed", &s, "--faults", &faults, "--steps", "150"])
-                .arg("--fix-coupling")
-                .arg("-o")
-                .arg(&file),
-            &format!("ftc scenario ({what})"),
-        );
+        let o = std::process::Command::new(binary("ftc"))
+            .arg("scenario")
+            .arg(&base)
+            .args(["-t", family, "-N", &n, "--pinning", pinning])
+            .args(["--seed", &s, "--faults", &faults, "--steps", "150"])
+            .arg("--fix-coupling")
+            .arg("-o")
+            .arg(&file)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        if o.status.code() == Some(2) && err.contains("no coupling c works for this graph") {
+            // The base's K has no coupling for this graph (a dense one with
+            // few pinned followers): refused with the reason, no file.
+            assert!(
+                !file.exists(),
+                "{what}: refused, but wrote {}",
+                file.display()
+            );
+            eprintln!("{what}: refused (no coupling c works), drawing again");
+            continue;
+        }
+        assert!(o.status.success(), "ftc scenario ({what}): {err}");
+        case += 1;
         let file = file.to_str().unwrap();
         sim(file, &dir.join("sim"), &[]);
         for (name, args) in GROUPINGS {
@@ -112,6 +129,43 @@ fn generated_scenarios_are_sim_byte_for_byte_in_every_grouping() {
         }
         eprintln!("{what}: sim = lockstep in every grouping");
     }
+}
+
+/// Past the 120 well-known participant ids of a domain on one host (RustDDS
+/// patch 22, third_party/README.md): with every one of them taken (here by
+/// plain sockets on the SPDP ports of the test's domain, as 120 other
+/// participants would), each process of the graph takes ephemeral ports,
+/// the participants find each other and the run is `ftc sim` byte for byte.
+/// Before the patch each process failed with "Could not find free
+/// ParticipantId".
+#[test]
+fn a_graph_past_the_well_known_participant_ids_runs_on_ephemeral_ports() {
+    let t = temp_dir("group-ephemeral");
+    let d = domain();
+    let held: Vec<std::net::UdpSocket> = (0..120u16)
+        .filter_map(|pid| std::net::UdpSocket::bind(("0.0.0.0", 7410 + 250 * d.id + 2 * pid)).ok())
+        .collect();
+    assert_eq!(
+        held.len(),
+        120,
+        "some SPDP port of domain {} is in use already",
+        d.id
+    );
+    let steps = ["--steps", "100"];
+    sim("paper", &t.join("sim"), &steps);
+    let o = launch_cmd(
+        &d,
+        "paper",
+        &["--group", "agent", "--mode", "lockstep", "-q"],
+    )
+    .args(steps)
+    .arg("--out")
+    .arg(t.join("dds"))
+    .output()
+    .unwrap();
+    assert_launched(&o);
+    assert_same_run(&t.join("sim"), &t.join("dds"));
+    drop(held);
 }
 
 /// `--container --threads 2`: the agents' nodes on two worker threads
