@@ -10,7 +10,7 @@ pub const RANK_TOL: f64 = 1e-9;
 /// Eigenvalues of a square real matrix, or None if it has a number that is
 /// not finite or neither nalgebra's Schur iteration (within 100 sweeps per
 /// row: its `complex_eigenvalues` iterates without a bound) nor the
-/// fallback [`hqr`] converges.
+/// fallback [`hqr`] converges to finite eigenvalues.
 pub fn try_eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
     if m.nrows() == 0 {
         return Some(Vec::new());
@@ -19,8 +19,14 @@ pub fn try_eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
         return None;
     }
     let n = m.nrows();
+    let finite = |e: &Vec<Complex<f64>>| e.iter().all(|z| z.re.is_finite() && z.im.is_finite());
     if let Some(s) = nalgebra::linalg::Schur::try_new(m.clone(), f64::EPSILON, 100 * n) {
-        return Some(s.complex_eigenvalues().iter().copied().collect());
+        let e: Vec<Complex<f64>> = s.complex_eigenvalues().iter().copied().collect();
+        // (nalgebra's 2 x 2 blocks can give a NaN imaginary part, its issue
+        // 655; a NaN would drop out of the radius's max.)
+        if finite(&e) {
+            return Some(e);
+        }
     }
     // nalgebra's QR iteration has no exceptional shifts and deflates a
     // subdiagonal entry only against its diagonal neighbours, with no
@@ -30,7 +36,7 @@ pub fn try_eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
     // repeats each block's eigenvalues N - 1 times). Those loops were
     // called unstable (radius infinite) although they are not.
     let h = nalgebra::linalg::Hessenberg::new(m.clone()).h();
-    hqr(&h)
+    hqr(&h).filter(finite)
 }
 
 /// Eigenvalues of an upper Hessenberg matrix by the shifted QR iteration of
@@ -384,6 +390,19 @@ mod tests {
         m[(0, 7)] = 0.3;
         let rho = spectral_radius(&m);
         assert!((rho - (0.25f64 + 0.16).sqrt()).abs() < 1e-6, "{rho}");
+    }
+
+    /// nalgebra's issue 655: a symmetric 2 x 2 with close eigenvalues (4
+    /// and 1, as Eigen finds), for which its Schur form gave a NaN
+    /// imaginary part: the eigenvalues are finite and right.
+    #[test]
+    fn eigenvalues_of_nalgebras_issue_655() {
+        let p = DMatrix::from_row_slice(2, 2, &[2.5000002, -1.4999999, -1.4999999, 2.4999998]);
+        let mut e = try_eigenvalues(&p).unwrap();
+        e.sort_by(|a, b| a.re.total_cmp(&b.re));
+        assert!((e[0] - Complex::new(1.0000001, 0.0)).norm() < 1e-6, "{e:?}");
+        assert!((e[1] - Complex::new(3.9999999, 0.0)).norm() < 1e-6, "{e:?}");
+        assert!((spectral_radius(&p) - 3.9999999).abs() < 1e-6);
     }
 
     #[test]
