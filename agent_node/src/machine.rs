@@ -291,7 +291,16 @@ where
     /// The run token a delivery must carry (`-p run_token`: only the
     /// launcher's relay has it); None: any sender.
     run_token: Option<u64>,
+    /// Realtime: when a deadline miss was last logged, and how many have
+    /// not been since. A warning at most every [`MISS_LOG_INTERVAL_NS`]
+    /// (the counter has every miss): at overload every step misses, and a
+    /// line per miss (250 000 in a 256-follower container) took the CPU
+    /// the steps needed.
+    miss_log: (Option<u64>, u64),
 }
+
+/// Realtime: deadline misses are logged at most once a second per agent.
+pub const MISS_LOG_INTERVAL_NS: u64 = 1_000_000_000;
 
 impl<D: Dim + Copy, S: SequenceView> AgentMachine<D, S>
 where
@@ -327,6 +336,7 @@ where
             pending: BTreeMap::new(),
             clock_step: None,
             run_token: None,
+            miss_log: (None, 0),
             run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: AgentCounters::default(),
             send_sequence: sc.control.packet_inputs == ftc_params::PacketInputs::Sequence,
@@ -483,15 +493,26 @@ where
             {
                 if current_step(start_ns, period_ns, now_ns).is_some_and(|c| c > self.run.next) {
                     self.counters.deadline_misses += 1;
-                    let end = step_start_ns(start_ns, period_ns, self.run.next + 1, 0.0);
-                    self.run.out.push_back(AgentOut::Log(
-                        log::Level::Warn,
-                        format!(
-                            "step {}: deadline missed, ran {:.1} ms after the step's period ended",
-                            self.run.next,
-                            now_ns.saturating_sub(end) as f64 * 1e-6
-                        ),
-                    ));
+                    let (last, quiet) = self.miss_log;
+                    if last.is_none_or(|t| now_ns.saturating_sub(t) >= MISS_LOG_INTERVAL_NS) {
+                        let end = step_start_ns(start_ns, period_ns, self.run.next + 1, 0.0);
+                        let more = if quiet > 0 {
+                            format!(" ({quiet} more since the last warning, not logged)")
+                        } else {
+                            String::new()
+                        };
+                        self.run.out.push_back(AgentOut::Log(
+                            log::Level::Warn,
+                            format!(
+                                "step {}: deadline missed, ran {:.1} ms after the step's period ended{more}",
+                                self.run.next,
+                                now_ns.saturating_sub(end) as f64 * 1e-6
+                            ),
+                        ));
+                        self.miss_log = (Some(now_ns), 0);
+                    } else {
+                        self.miss_log.1 += 1;
+                    }
                 }
             }
             self.hand_over();
@@ -904,6 +925,49 @@ mod tests {
         assert_eq!(steps_sent(&mut l), [0, 1, 2]);
         assert_eq!(l.counters().deadline_misses, 2);
         assert_eq!(l.next_wakeup(), Some(T0 + 3 * PERIOD));
+    }
+
+    /// Every deadline miss is counted, but logged at most once a second,
+    /// the next warning saying how many were not.
+    #[test]
+    fn deadline_misses_are_counted_each_and_logged_once_a_second() {
+        let sch = Clocking::Schedule {
+            start_ns: T0,
+            period_ns: PERIOD,
+        };
+        let warnings = |a: &mut AgentMachine<Const<2>, Sequence>| {
+            let mut w = Vec::new();
+            while let Some(o) = a.poll_output() {
+                if let AgentOut::Log(log::Level::Warn, t) = o {
+                    w.push(t);
+                }
+            }
+            w
+        };
+        let mut l = agent(0, sch, None);
+        // 5 steps due at once: 4 misses, one warning.
+        l.handle(AgentIn::Wakeup, T0 + 4 * PERIOD + 1);
+        assert_eq!(l.counters().deadline_misses, 4);
+        let w = warnings(&mut l);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].starts_with("step 0: deadline missed"), "{w:?}");
+        // Later, but within the second: counted, not logged.
+        let behind = 4 * PERIOD;
+        l.handle(AgentIn::Wakeup, T0 + 5 * PERIOD + behind);
+        assert_eq!(l.counters().deadline_misses, 8);
+        assert!(warnings(&mut l).is_empty());
+        // A second after the warning: the next one, with the count between.
+        let t = T0 + 4 * PERIOD + 1 + MISS_LOG_INTERVAL_NS;
+        l.handle(AgentIn::Wakeup, t);
+        let n = l.counters().deadline_misses;
+        let w = warnings(&mut l);
+        assert_eq!(w.len(), 1, "{w:?}");
+        // 8 misses before it, the first of them logged.
+        assert!(
+            w[0].contains("(7 more since the last warning, not logged)"),
+            "{w:?}"
+        );
+        assert!(n > 8);
     }
 
     #[test]
