@@ -36,14 +36,7 @@ use ftc_params::{
     agent_name, parse_overrides, CouplingMode, ParamFile, ParamMap, ParamValue, Scenario,
 };
 
-pub const FAMILIES: [&str; 6] = [
-    "ring",
-    "ring-chords",
-    "star",
-    "grid",
-    "random-geometric",
-    "complete",
-];
+pub use ftc_params::TOPOLOGY_FAMILIES as FAMILIES;
 
 #[derive(Args, Debug, Clone)]
 pub struct ScenarioGenArgs {

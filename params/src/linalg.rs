@@ -301,15 +301,10 @@ pub fn unreachable_followers(adjacency: &DMatrix<f64>, pinning: &[f64]) -> Vec<u
 mod tests {
     use super::*;
 
-    /// Pseudo-random matrices (a 64-bit LCG): entries in [-1, 1).
-    fn lcg_matrix(n: usize, seed: u64) -> DMatrix<f64> {
-        let mut x = seed;
-        DMatrix::from_fn(n, n, |_, _| {
-            x = x
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (x >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        })
+    /// Pseudo-random matrices: entries uniform in [-1, 1).
+    fn random_matrix(n: usize, seed: u64) -> DMatrix<f64> {
+        let mut rng = crate::rng::Rng::new(seed);
+        DMatrix::from_fn(n, n, |_, _| 2.0 * rng.uniform() - 1.0)
     }
 
     /// The fallback agrees with nalgebra where nalgebra converges: on 200
@@ -319,7 +314,7 @@ mod tests {
     fn hqr_agrees_with_nalgebras_schur_on_random_matrices() {
         for seed in 0..200u64 {
             let n = 1 + (seed as usize * 7) % 40;
-            let m = lcg_matrix(n, seed);
+            let m = random_matrix(n, seed);
             let key = |z: &Complex<f64>| (z.norm(), z.im);
             let sorted = |mut v: Vec<Complex<f64>>| {
                 v.sort_by(|a, b| key(a).partial_cmp(&key(b)).unwrap());

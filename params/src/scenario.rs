@@ -1517,6 +1517,16 @@ impl Scenario {
     }
 }
 
+/// The topology families `ftc scenario --topology` generates.
+pub const TOPOLOGY_FAMILIES: [&str; 6] = [
+    "ring",
+    "ring-chords",
+    "star",
+    "grid",
+    "random-geometric",
+    "complete",
+];
+
 /// The ROS namespace of agent i: `/leader` or `/follower_<i>`.
 pub fn agent_namespace(i: usize) -> String {
     if i == 0 {

@@ -55,22 +55,8 @@ fn generated_scenarios_are_sim_byte_for_byte_in_every_grouping() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(20_261_216);
-    // A 64-bit LCG (Knuth's MMIX constants): enough to draw the cases.
-    let mut x = seed;
-    let mut draw = |n: u64| {
-        x = x
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        (x >> 33) % n
-    };
-    const FAMILIES: [&str; 6] = [
-        "ring",
-        "ring-chords",
-        "star",
-        "grid",
-        "random-geometric",
-        "complete",
-    ];
+    let mut rng = ftc_params::rng::Rng::new(seed);
+    let mut draw = |n: u64| rng.next_u64() % n;
     const PINNING: [&str; 3] = ["first:1", "every:2", "all"];
     let t = temp_dir("group-generated");
     let base = repo().join("params/paper_tuned.yaml");
@@ -79,7 +65,8 @@ fn generated_scenarios_are_sim_byte_for_byte_in_every_grouping() {
     while case < 2 {
         draws += 1;
         assert!(draws <= 20, "FTC_TEST_SEED={seed}: 20 draws, {case} usable");
-        let family = FAMILIES[draw(6) as usize];
+        let family = ftc_params::TOPOLOGY_FAMILIES
+            [draw(ftc_params::TOPOLOGY_FAMILIES.len() as u64) as usize];
         let n = (3 + draw(4)).to_string();
         let pinning = PINNING[draw(3) as usize];
         let s = draw(1_000_000).to_string();
