@@ -488,6 +488,7 @@ fn read_coupling_mode(r: &Reader) -> Result<CouplingMode, ParamError> {
 fn check_radii(
     radii: &Radii,
     coupling: f64,
+    mode: CouplingMode,
     lbar_name: &str,
     net_loop: &NetLoop,
     pairs: &[DelayPair],
@@ -505,10 +506,16 @@ fn check_radii(
         ));
     }
     if radii.consensus >= 1.0 {
+        // With `coupling: auto` the c is already the search's best: telling
+        // the user to use 'auto' would send them in a circle.
+        let hint = match mode {
+            CouplingMode::Fixed(_) => "use 'auto', or set allow_unstable: true".to_string(),
+            CouplingMode::Auto => "'auto' searched c in (0, 1] and found none below 1: redesign K for this graph (ftc design --network), or set allow_unstable: true".to_string(),
+        };
         return Err(err(
             "gains.coupling",
             format!(
-                "c = {coupling} gives consensus spectral radius rho(I (x) A - c L_s (x) B K) = {:.4} >= 1: the closed loop diverges (use 'auto', or set allow_unstable: true)", radii.consensus
+                "c = {coupling} gives consensus spectral radius rho(I (x) A - c L_s (x) B K) = {:.4} >= 1: the closed loop diverges ({hint})", radii.consensus
             ),
         ));
     }
@@ -1377,7 +1384,7 @@ impl Scenario {
             &sys, &gains, &topo, &network, &control, mode, rho_obs, certify,
         );
         if !run.allow_unstable {
-            check_radii(&radii, coupling, gains.lbar_name, &net_loop, &pairs)?;
+            check_radii(&radii, coupling, mode, gains.lbar_name, &net_loop, &pairs)?;
         }
 
         let dims = Dims {

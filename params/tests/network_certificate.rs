@@ -65,3 +65,26 @@ fn a_certified_coupling_is_taken_without_certifying_again() {
     let e = load(&["certified_coupling:=auto"]).unwrap_err();
     assert!(e.contains("certified_coupling"), "{e}");
 }
+
+/// When no c works, the refusal says so: with `coupling: auto` it must not
+/// tell the user to "use 'auto'" (it did), with a fixed c it still does.
+/// The paper's system with A scaled by 1.5 (eigenvalues 1.2 and -0.15):
+/// the observer and A - B K stay stable, but the spread of the paper
+/// graph's L_s eigenvalues leaves no c in (0, 1] with a consensus radius
+/// below 1 (the best is about 1.18).
+#[test]
+fn auto_that_finds_no_c_does_not_point_to_auto() {
+    let a = "system.A:=[0.3, 0.45, 0.9, 0.75]";
+    for cert in ["network_certificate:=true", "network_certificate:=false"] {
+        let e = load(&[a, cert]).unwrap_err();
+        assert!(e.contains("consensus spectral radius"), "{e}");
+        assert!(!e.contains("use 'auto'"), "{e}");
+        assert!(e.contains("found none below 1"), "{e}");
+        assert!(e.contains("ftc design --network"), "{e}");
+    }
+    let e = load(&[a, "gains.coupling:=0.5"]).unwrap_err();
+    assert!(e.contains("consensus spectral radius"), "{e}");
+    assert!(e.contains("use 'auto'"), "{e}");
+    // Loaded anyway when asked to.
+    assert!(load(&[a, "allow_unstable:=true"]).is_ok());
+}
