@@ -387,8 +387,13 @@ fn random_systems_with_sequence_packets_grow_at_the_random_rate() {
     assert_no_failures(&r);
 }
 
+/// Not a check: a helper that prints one random system's certificate and
+/// its tracking error step by step, to look into a seed by hand
+/// (`SEED=N [RANDOM=1] cargo test --release -p ftc_tests --test
+/// network_stability -- --ignored debug_seed --nocapture`). It asserts
+/// nothing, so it never runs with the suite.
 #[test]
-#[ignore]
+#[ignore = "a debugging helper, not a check: SEED=N ... -- --ignored debug_seed --nocapture"]
 fn debug_seed() {
     let seed: u64 = std::env::var("SEED").unwrap().parse().unwrap();
     let rd = std::env::var("RANDOM").is_ok();
