@@ -509,8 +509,8 @@ fn check_radii(
         // With `coupling: auto` the c is already the search's best: telling
         // the user to use 'auto' would send them in a circle.
         let hint = match mode {
-            CouplingMode::Fixed(_) => "use 'auto', or set allow_unstable: true".to_string(),
-            CouplingMode::Auto => "'auto' searched c in (0, 1] and found none below 1: redesign K for this graph (ftc design --network), or set allow_unstable: true".to_string(),
+            CouplingMode::Fixed(_) => "use 'auto', or set allow_unstable: true",
+            CouplingMode::Auto => "'auto' searched c in (0, 1] and found none below 1: redesign K for this graph (ftc design --network), or set allow_unstable: true",
         };
         return Err(err(
             "gains.coupling",
