@@ -1101,7 +1101,14 @@ impl Launcher {
                 ftc_rosnode::host::suite_node_options().enable_rosout(true),
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
-        let ready = make_sub::<StepDone>(&mut node, topics::READY, QosClass::Step)?;
+        // Every node writes READY: the reader keeps each one's history.
+        let writers = 3 * sc.dims.agents() + 3;
+        let ready = make_sub_keeping::<StepDone>(
+            &mut node,
+            topics::READY,
+            QosClass::Step,
+            QosClass::Step.reader_depth(writers),
+        )?;
         // Realtime: the start time, and the collector's own READY.
         let realtime = mode == Mode::Realtime;
         let start = realtime

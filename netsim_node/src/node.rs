@@ -290,8 +290,13 @@ async fn run_relay(
             controls.push(host.subscription::<ControlSequence>(&name, QosClass::Step)?);
         }
     }
-    let done = host.subscription::<StepDone>(topics::STEP_DONE, QosClass::Step)?;
-    let ready = host.subscription::<StepDone>(topics::READY, QosClass::Step)?;
+    // Many writers each: the reader keeps every writer's history, so a
+    // respawned relay gets each one's step-done of the step it resumes at,
+    // even from a node that has gone past it.
+    let agents = sc.dims.agents();
+    let reporters = agents + sc.dims.followers + 1;
+    let done = host.subscription_of::<StepDone>(topics::STEP_DONE, QosClass::Step, reporters)?;
+    let ready = host.subscription_of::<StepDone>(topics::READY, QosClass::Step, 3 * agents + 3)?;
     let clock = setup
         .use_sim_time
         .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))

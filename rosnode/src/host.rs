@@ -233,6 +233,19 @@ impl NodeHost {
         make_sub(&mut self.node, &full, qos)
     }
 
+    /// A subscription to a topic that `writers` nodes write (e.g.
+    /// /ftc/step_done): its reader keeps every writer's history
+    /// ([`QosClass::reader_depth`]).
+    pub fn subscription_of<M: RosMsg>(
+        &mut self,
+        name: &str,
+        qos: QosClass,
+        writers: usize,
+    ) -> Result<Sub<M>, String> {
+        let full = self.topic_name(name);
+        make_sub_keeping(&mut self.node, &full, qos, qos.reader_depth(writers))
+    }
+
     /// The header of this node's message of step k.
     pub fn header(&self, step: u64) -> Header {
         Header::of_step(step, self.sample_ns, &self.frame_id)
@@ -370,6 +383,15 @@ pub fn create_subscription<M: RosMsg>(
 
 /// A subscription with `qos`'s profile, or one keeping the last `depth`
 /// samples instead.
+pub fn create_subscription_keeping<M: RosMsg>(
+    node: &mut Node,
+    full: &str,
+    qos: QosClass,
+    depth: usize,
+) -> Result<Subscription<M>, String> {
+    subscription_keeping(node, full, qos, Some(depth))
+}
+
 fn subscription_keeping<M: RosMsg>(
     node: &mut Node,
     full: &str,

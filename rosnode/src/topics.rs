@@ -6,6 +6,11 @@ use std::time::Duration;
 
 use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
 
+/// How many acknowledged samples over its depth a RustDDS writer may hold
+/// before it cleans them (third_party/patches/rustdds/06-*): a reader that
+/// matches late gets those too.
+pub const WRITER_HISTORY_SLACK: usize = 32;
+
 /// The QoS classes the suite uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QosClass {
@@ -37,6 +42,18 @@ impl QosClass {
             QosClass::Command => (false, 16),
             QosClass::Diagnostics => (false, 64),
         }
+    }
+
+    /// The depth a reader of this class keeps when `writers` write the
+    /// topic. DDS's keep-last depth is per instance and a suite topic has no
+    /// key, so all its writers' samples share one history: a reader that
+    /// joins late (a respawned relay) gets every writer's transient-local
+    /// history in one burst, and keeping only `depth` of them evicted most
+    /// before the application read any. A RustDDS writer holds up to
+    /// [`WRITER_HISTORY_SLACK`] samples over its depth, and sends them too.
+    pub const fn reader_depth(&self, writers: usize) -> usize {
+        let w = if writers == 0 { 1 } else { writers };
+        (self.spec().1 + WRITER_HISTORY_SLACK) * w
     }
 
     pub fn profile(&self) -> QosProfile {

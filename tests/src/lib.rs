@@ -51,6 +51,8 @@ pub struct Domain {
 /// participant that loses its discovery port to one is never discovered.
 /// 0 is left to whatever else runs on the machine.
 pub fn domain() -> Domain {
+    // The locks live in one directory for the whole machine, whatever
+    // TMPDIR a run has (two runs with different TMPDIRs took the same id).
     let start = (std::process::id() as u64 * 7919
         + std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -59,7 +61,7 @@ pub fn domain() -> Domain {
         % 101;
     for i in 0..101u64 {
         let id = 1 + ((start + i) % 101) as u16;
-        let path = std::env::temp_dir().join(format!("ftc-mas-domain-{id}.lock"));
+        let path = lock_dir().join(format!("ftc-mas-domain-{id}.lock"));
         let Ok(f) = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
@@ -73,6 +75,21 @@ pub fn domain() -> Domain {
         }
     }
     panic!("no free ROS domain id in 1..=101");
+}
+
+/// Where the domain locks are: `FTC_TEST_LOCK_DIR`, else /tmp where it
+/// exists (one place for every run on the machine), else the temporary
+/// directory.
+fn lock_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("FTC_TEST_LOCK_DIR") {
+        return PathBuf::from(d);
+    }
+    let tmp = PathBuf::from("/tmp");
+    if tmp.is_dir() {
+        tmp
+    } else {
+        std::env::temp_dir()
+    }
 }
 
 /// A fresh temporary directory for one test, `ftc-test-PID-N-NAME`. A test

@@ -5,7 +5,7 @@
 use std::time::{Duration, Instant};
 
 use ftc_msgs::ftc_msgs::StepDone;
-use ftc_rosnode::host::{create_publisher, create_subscription};
+use ftc_rosnode::host::{create_publisher, create_subscription, create_subscription_keeping};
 use ftc_rosnode::topics::QosClass;
 use ftc_tests::domain;
 use futures::StreamExt;
@@ -84,5 +84,95 @@ fn samples_of_a_writer_that_has_left_stay_readable() {
             got.push(m.step);
         }
         assert_eq!(got, (0..N).collect::<Vec<_>>());
+    });
+}
+
+/// A reader that joins late gets the transient-local history of every
+/// writer of the topic, not only of the last few. A suite topic has no
+/// key, so all its writers' samples share one instance, and DDS's
+/// keep-last depth is per instance: a reader keeping 64 kept 64 samples of
+/// all writers together, and the history of six writers (64 each) arrived
+/// in one burst, so most of it was evicted before the application read it.
+/// That is how a respawned relay lost the step-done of a step that an
+/// observer had already gone past (it republishes only its last): the run
+/// stalled (`dds_respawn::killed_relay_comes_back_and_the_run_completes`,
+/// about 1 in 15 runs under load). A reader of a topic with `W` writers
+/// keeps `W` times the depth ([`QosClass::reader_depth`]).
+#[test]
+fn a_late_reader_gets_every_writers_history() {
+    const WRITERS: usize = 6;
+    let depth = QosClass::Step.spec().1 as u64;
+    let d = domain();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        // One participant per writer, as one process per node.
+        let mut pubs = Vec::new();
+        let mut wnodes = Vec::new();
+        let mut ctxs = Vec::new();
+        for w in 0..WRITERS {
+            ctxs.push(context(d.id));
+            let mut n = node(&ctxs[w], &format!("writer_{w}"));
+            pubs.push(create_publisher::<StepDone>(&mut n, "/ftc/t", QosClass::Step).unwrap());
+            spin(&mut n);
+            wnodes.push(n);
+        }
+        // Each writer's history is full (and more was written before it).
+        for (w, p) in pubs.iter().enumerate() {
+            for k in 0..depth + 10 {
+                p.publish(StepDone {
+                    node: format!("w{w}"),
+                    step: k,
+                    ..Default::default()
+                })
+                .unwrap();
+            }
+        }
+        let reader_ctx = context(d.id);
+        let mut rnode = node(&reader_ctx, "reader");
+        let sub = create_subscription_keeping::<StepDone>(
+            &mut rnode,
+            "/ftc/t",
+            QosClass::Step,
+            QosClass::Step.reader_depth(WRITERS),
+        )
+        .unwrap();
+        spin(&mut rnode);
+        // Every writer has delivered its history before the application
+        // reads anything (as a relay busy at start-up would).
+        let deadline = Instant::now() + Duration::from_secs(30);
+        for (p, n) in pubs.iter().zip(&wnodes) {
+            while p.get_subscription_count(n) == 0 {
+                assert!(Instant::now() < deadline, "no match within 30 s");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+        for p in &pubs {
+            tokio::time::timeout(Duration::from_secs(20), p.async_wait_for_acknowledgments())
+                .await
+                .expect("acknowledged within 20 s")
+                .unwrap();
+        }
+        let stream = sub.async_stream();
+        futures::pin_mut!(stream);
+        let mut got = std::collections::BTreeMap::<String, Vec<u64>>::new();
+        while let Ok(Some(Ok((m, _)))) =
+            tokio::time::timeout(Duration::from_millis(500), stream.next()).await
+        {
+            got.entry(m.node).or_default().push(m.step);
+        }
+        // At least the last `depth` of each writer, in order, none missing
+        // (a writer may hold and send a few more than its depth).
+        let last = depth + 10 - 1;
+        for w in 0..WRITERS {
+            let steps = got.get(&format!("w{w}")).cloned().unwrap_or_default();
+            let first = steps.first().copied().unwrap_or(last + 1);
+            assert!(
+                first <= last + 1 - depth && steps == (first..=last).collect::<Vec<_>>(),
+                "writer {w}'s history as read: {steps:?}"
+            );
+        }
     });
 }
