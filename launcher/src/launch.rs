@@ -1030,6 +1030,12 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
             }
             None => {}
         }
+    } else if let Some(dir) = &logs {
+        // The launcher's own participant (the collector) logs as a node
+        // does: what its DDS stack saw is in logs/ftc_launch.log.
+        let f = std::fs::File::create(dir.join("ftc_launch.log"))
+            .map_err(|e| format!("cannot create {}/ftc_launch.log: {e}", dir.display()))?;
+        ftc_rosnode::run::init_logging_to(level, Some(f));
     }
     let ctx = match secure_keystore(a)? {
         Some(ks) => {
@@ -1123,8 +1129,12 @@ impl Launcher {
             .transpose()?;
         let closed = make_sub::<StepDone>(&mut node, topics::STEP_CLOSED, QosClass::Step)?;
         let stats = make_sub::<LinkStatsArray>(&mut node, topics::LINK_STATS, QosClass::Step)?;
-        let diag =
-            make_sub::<DiagnosticArray>(&mut node, topics::DIAGNOSTICS, QosClass::Diagnostics)?;
+        let diag = make_sub_keeping::<DiagnosticArray>(
+            &mut node,
+            topics::DIAGNOSTICS,
+            QosClass::Diagnostics,
+            QosClass::Diagnostics.reader_depth(writers),
+        )?;
         let (mut states, mut outputs, mut estimates, mut triggers) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         // The row readers keep REALTIME_ROW_DEPTH samples in realtime (the

@@ -11,6 +11,10 @@ use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
 /// matches late gets those too.
 pub const WRITER_HISTORY_SLACK: usize = 32;
 
+/// What a reader of a volatile topic keeps per writer
+/// ([`QosClass::reader_depth`]).
+pub const VOLATILE_BURST_PER_WRITER: usize = 4;
+
 /// The QoS classes the suite uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QosClass {
@@ -51,9 +55,20 @@ impl QosClass {
     /// history in one burst, and keeping only `depth` of them evicted most
     /// before the application read any. A RustDDS writer holds up to
     /// [`WRITER_HISTORY_SLACK`] samples over its depth, and sends them too.
+    /// A volatile writer sends nothing from before the match: what comes
+    /// at once is what the writers publish together (a node: one
+    /// /diagnostics array per period, one more at its end), so such a reader
+    /// keeps [`VOLATILE_BURST_PER_WRITER`] per writer, at least its depth.
     pub const fn reader_depth(&self, writers: usize) -> usize {
         let w = if writers == 0 { 1 } else { writers };
-        (self.spec().1 + WRITER_HISTORY_SLACK) * w
+        let (transient, depth) = self.spec();
+        if transient {
+            (depth + WRITER_HISTORY_SLACK) * w
+        } else if VOLATILE_BURST_PER_WRITER * w > depth {
+            VOLATILE_BURST_PER_WRITER * w
+        } else {
+            depth
+        }
     }
 
     pub fn profile(&self) -> QosProfile {

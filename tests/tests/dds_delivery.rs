@@ -176,3 +176,85 @@ fn a_late_reader_gets_every_writers_history() {
         }
     });
 }
+
+/// A reader of a volatile topic that many writers write at once keeps
+/// every sample of the burst: the launcher's /diagnostics reader kept 64
+/// in all, and the last arrays of a 195-node graph (one per node, all at
+/// the end) were evicted before it read them: "run finished but 0 rows
+/// are missing (first: final statistics ...)" (`ftc launch` of 64
+/// followers, `--group agent`, lockstep, once in two runs).
+#[test]
+fn a_burst_from_many_volatile_writers_is_read_in_full() {
+    use ftc_msgs::diagnostic_msgs::DiagnosticArray;
+    const WRITERS: usize = 40;
+    const EACH: usize = 2;
+    let d = domain();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let writer_ctx = context(d.id);
+        let mut wnode = node(&writer_ctx, "writers");
+        let pubs: Vec<_> = (0..WRITERS)
+            .map(|_| {
+                create_publisher::<DiagnosticArray>(
+                    &mut wnode,
+                    "/diagnostics",
+                    QosClass::Diagnostics,
+                )
+                .unwrap()
+            })
+            .collect();
+        spin(&mut wnode);
+        // Well into a run: each writer has published 63 arrays before (no
+        // reader gets those), as a node does in its first minute. (RustDDS
+        // trims a reader's cache to its depth when a sample's sequence
+        // number is a multiple of 64.)
+        for p in &pubs {
+            for _ in 0..63 {
+                p.publish(DiagnosticArray::default()).unwrap();
+            }
+        }
+        let reader_ctx = context(d.id);
+        let mut rnode = node(&reader_ctx, "reader");
+        let sub = create_subscription_keeping::<DiagnosticArray>(
+            &mut rnode,
+            "/diagnostics",
+            QosClass::Diagnostics,
+            QosClass::Diagnostics.reader_depth(WRITERS),
+        )
+        .unwrap();
+        spin(&mut rnode);
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while sub.get_publisher_count(&rnode) < WRITERS {
+            assert!(
+                Instant::now() < deadline,
+                "not every writer matched within 30 s"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        for (w, p) in pubs.iter().enumerate() {
+            for k in 0..EACH {
+                let mut m = DiagnosticArray::default();
+                m.header.frame_id = format!("{w}/{k}");
+                p.publish(m).unwrap();
+            }
+        }
+        for p in &pubs {
+            tokio::time::timeout(Duration::from_secs(20), p.async_wait_for_acknowledgments())
+                .await
+                .expect("acknowledged within 20 s")
+                .unwrap();
+        }
+        let stream = sub.async_stream();
+        futures::pin_mut!(stream);
+        let mut got = std::collections::BTreeSet::new();
+        while let Ok(Some(Ok((m, _)))) =
+            tokio::time::timeout(Duration::from_millis(500), stream.next()).await
+        {
+            got.insert(m.header.frame_id);
+        }
+        assert_eq!(got.len(), WRITERS * EACH, "samples read of the burst");
+    });
+}
