@@ -459,21 +459,27 @@ impl Summary {
     pub fn table(&self) -> String {
         let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
         let mut s = String::new();
+        let r = &self.spectral_radii;
+        // Not computed (network_certificate: false): said so, not "NaN".
+        let network = if r.network.is_finite() {
+            format!(
+                "networked loop {:.4} at (tau_s, tau_a) = ({}, {}), under the random network {:.4}",
+                r.network, r.network_pair[0], r.network_pair[1], r.network_random
+            )
+        } else {
+            "networked loop not certified (network_certificate: false)".to_string()
+        };
         s += &format!(
-            "scenario {}: {} steps, {} followers, c = {} ({}), radii: observer {:.4}, A-BK {:.4}, consensus {:.4} (c = 1: {:.4}), networked loop {:.4} at (tau_s, tau_a) = ({}, {}), under the random network {:.4}\n",
+            "scenario {}: {} steps, {} followers, c = {} ({}), radii: observer {:.4}, A-BK {:.4}, consensus {:.4} (c = 1: {:.4}), {network}\n",
             self.scenario,
             self.steps,
             self.followers,
             self.coupling,
             self.coupling_mode,
-            self.spectral_radii.observer,
-            self.spectral_radii.controller,
-            self.spectral_radii.consensus,
-            self.spectral_radii.consensus_at_c_1,
-            self.spectral_radii.network,
-            self.spectral_radii.network_pair[0],
-            self.spectral_radii.network_pair[1],
-            self.spectral_radii.network_random
+            r.observer,
+            r.controller,
+            r.consensus,
+            r.consensus_at_c_1,
         );
         s += "agent        law         tx   rate    rms err  max err  max err k>=settle  stalls\n";
         for a in &self.per_agent {

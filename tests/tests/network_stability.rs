@@ -455,3 +455,26 @@ fn lockstep_graph_ends_at_the_step_the_sim_diverges() {
     assert!(step("sim").is_u64());
     assert_eq!(step("sim"), step("dds"));
 }
+
+/// Without the certificate (`network_certificate: false`, as `ftc
+/// scenario` writes for large graphs) the summary says the networked loop
+/// is not certified; it printed "networked loop NaN ... under the random
+/// network NaN".
+#[test]
+fn an_uncertified_loop_is_said_so_in_the_summary() {
+    let t = ftc_tests::temp_dir("uncertified-summary");
+    let o = std::process::Command::new(ftc_tests::binary("ftc"))
+        .args(["sim", "params/paper_tuned.yaml", "--steps", "20"])
+        .args(["-p", "network_certificate:=false", "--out"])
+        .arg(t.join("sim"))
+        .current_dir(env!("CARGO_MANIFEST_DIR").trim_end_matches("/tests"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("networked loop not certified (network_certificate: false)"),
+        "{out}"
+    );
+    assert!(!out.contains("NaN"), "{out}");
+}
