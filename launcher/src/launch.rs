@@ -1030,16 +1030,24 @@ async fn start(a: &LaunchArgs, sc: &Scenario, plan: &Plan) -> Result<(Launcher, 
             }
             None => {}
         }
-    } else if let Some(dir) = &logs {
+    }
+    // --secure: every enclave's credentials, before anything starts.
+    let keystore = match secure_keystore(a)? {
+        Some(ks) => {
+            check_credentials(&ks, plan, a)?;
+            Some(ks)
+        }
+        None => None,
+    };
+    if let (false, Some(dir)) = (a.container, &logs) {
         // The launcher's own participant (the collector) logs as a node
         // does: what its DDS stack saw is in logs/ftc_launch.log.
         let f = std::fs::File::create(dir.join("ftc_launch.log"))
             .map_err(|e| format!("cannot create {}/ftc_launch.log: {e}", dir.display()))?;
         ftc_rosnode::run::init_logging_to(level, Some(f));
     }
-    let ctx = match secure_keystore(a)? {
+    let ctx = match keystore {
         Some(ks) => {
-            check_credentials(&ks, plan, a)?;
             let vars = ftc_rosnode::security::env_for(&ks, COLLECTOR);
             ftc_rosnode::context_with(&|k| {
                 vars.iter()
