@@ -1116,7 +1116,7 @@ impl Launcher {
             )
             .map_err(|e| format!("cannot create the launcher node: {e:?}"))?;
         // Every node writes READY: the reader keeps each one's history.
-        let writers = 3 * sc.dims.agents() + 3;
+        let writers = topics::graph_nodes_at_most(sc.dims.agents());
         let ready = make_sub_keeping::<StepDone>(
             &mut node,
             topics::READY,

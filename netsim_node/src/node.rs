@@ -296,7 +296,11 @@ async fn run_relay(
     let agents = sc.dims.agents();
     let reporters = agents + sc.dims.followers + 1;
     let done = host.subscription_of::<StepDone>(topics::STEP_DONE, QosClass::Step, reporters)?;
-    let ready = host.subscription_of::<StepDone>(topics::READY, QosClass::Step, 3 * agents + 3)?;
+    let ready = host.subscription_of::<StepDone>(
+        topics::READY,
+        QosClass::Step,
+        topics::graph_nodes_at_most(agents),
+    )?;
     let clock = setup
         .use_sim_time
         .then(|| host.subscription::<Clock>(topics::CLOCK, QosClass::Clock))

@@ -381,8 +381,8 @@ pub fn create_subscription<M: RosMsg>(
     subscription_keeping(node, full, qos, None)
 }
 
-/// A subscription with `qos`'s profile, or one keeping the last `depth`
-/// samples instead.
+/// A subscription whose reader keeps the last `depth` samples instead of
+/// `qos`'s depth.
 pub fn create_subscription_keeping<M: RosMsg>(
     node: &mut Node,
     full: &str,
@@ -392,6 +392,8 @@ pub fn create_subscription_keeping<M: RosMsg>(
     subscription_keeping(node, full, qos, Some(depth))
 }
 
+/// A subscription with `qos`'s profile, or one keeping the last `depth`
+/// samples instead.
 fn subscription_keeping<M: RosMsg>(
     node: &mut Node,
     full: &str,

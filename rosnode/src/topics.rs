@@ -15,6 +15,13 @@ pub const WRITER_HISTORY_SLACK: usize = 32;
 /// ([`QosClass::reader_depth`]).
 pub const VOLATILE_BURST_PER_WRITER: usize = 4;
 
+/// At most how many nodes a graph of `agents` agents has (an agent,
+/// observer and controller each, the relay, the recorder, the live view
+/// and the launcher's collector): every one of them writes READY.
+pub const fn graph_nodes_at_most(agents: usize) -> usize {
+    3 * agents + 3
+}
+
 /// The QoS classes the suite uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QosClass {
