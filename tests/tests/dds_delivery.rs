@@ -9,7 +9,7 @@ use ftc_rosnode::host::{create_publisher, create_subscription, create_subscripti
 use ftc_rosnode::topics::QosClass;
 use ftc_tests::domain;
 use futures::StreamExt;
-use ros2_client::{Context, Node, NodeName, NodeOptions};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Subscription};
 
 fn context(domain: u16) -> Context {
     let dp = ros2_client::dds::rustdds::DomainParticipantBuilder::new(domain)
@@ -30,6 +30,50 @@ fn spin(node: &mut Node) {
     tokio::spawn(sp.spin());
 }
 
+/// Runs a test's body on a current-thread runtime.
+fn run(body: impl std::future::Future<Output = ()>) {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(body)
+}
+
+/// Waits until `done()`, failing with "`what` within 30 s" after 30 s.
+async fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !done() {
+        assert!(Instant::now() < deadline, "{what} within 30 s");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Waits until every writer's samples are acknowledged by its readers.
+async fn acknowledged<M: serde::Serialize>(pubs: &[Publisher<M>], secs: u64) {
+    for p in pubs {
+        tokio::time::timeout(
+            Duration::from_secs(secs),
+            p.async_wait_for_acknowledgments(),
+        )
+        .await
+        .unwrap_or_else(|_| panic!("acknowledged within {secs} s"))
+        .unwrap();
+    }
+}
+
+/// What `sub` has to read, until 500 ms pass without a sample.
+async fn read_all<M: 'static + serde::de::DeserializeOwned>(sub: &Subscription<M>) -> Vec<M> {
+    let stream = sub.async_stream();
+    futures::pin_mut!(stream);
+    let mut got = Vec::new();
+    while let Ok(Some(Ok((m, _)))) =
+        tokio::time::timeout(Duration::from_millis(500), stream.next()).await
+    {
+        got.push(m);
+    }
+    got
+}
+
 /// A reliable reader keeps what it received from a writer that has left:
 /// the application may read it later. (Upstream RustDDS forgot the
 /// writer's reliable-delivery marker when the writer went away, so every
@@ -39,11 +83,7 @@ fn spin(node: &mut Node) {
 #[test]
 fn samples_of_a_writer_that_has_left_stay_readable() {
     let d = domain();
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
+    run(async {
         let reader_ctx = context(d.id);
         let mut rnode = node(&reader_ctx, "reader");
         let sub = create_subscription::<StepDone>(&mut rnode, "/ftc/t", QosClass::Step).unwrap();
@@ -54,11 +94,7 @@ fn samples_of_a_writer_that_has_left_stay_readable() {
             let mut wnode = node(&writer_ctx, "writer");
             let p = create_publisher::<StepDone>(&mut wnode, "/ftc/t", QosClass::Step).unwrap();
             spin(&mut wnode);
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while p.get_subscription_count(&wnode) == 0 {
-                assert!(Instant::now() < deadline, "no match within 30 s");
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
+            wait_until("no match", || p.get_subscription_count(&wnode) > 0).await;
             for k in 0..N {
                 p.publish(StepDone {
                     step: k,
@@ -68,21 +104,11 @@ fn samples_of_a_writer_that_has_left_stay_readable() {
             }
             // Every sample is in the reader's cache (acknowledged) before
             // the writer leaves; the application has read none of them.
-            tokio::time::timeout(Duration::from_secs(10), p.async_wait_for_acknowledgments())
-                .await
-                .expect("acknowledged within 10 s")
-                .unwrap();
+            acknowledged(std::slice::from_ref(&p), 10).await;
         }
         // The writer's participant is gone; give the reader time to notice.
         tokio::time::sleep(Duration::from_millis(1500)).await;
-        let stream = sub.async_stream();
-        futures::pin_mut!(stream);
-        let mut got = Vec::new();
-        while let Ok(Some(Ok((m, _)))) =
-            tokio::time::timeout(Duration::from_millis(500), stream.next()).await
-        {
-            got.push(m.step);
-        }
+        let got: Vec<u64> = read_all(&sub).await.iter().map(|m| m.step).collect();
         assert_eq!(got, (0..N).collect::<Vec<_>>());
     });
 }
@@ -103,11 +129,7 @@ fn a_late_reader_gets_every_writers_history() {
     const WRITERS: usize = 6;
     let depth = QosClass::Step.spec().1 as u64;
     let d = domain();
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
+    run(async {
         // One participant per writer, as one process per node.
         let mut pubs = Vec::new();
         let mut wnodes = Vec::new();
@@ -142,25 +164,15 @@ fn a_late_reader_gets_every_writers_history() {
         spin(&mut rnode);
         // Every writer has delivered its history before the application
         // reads anything (as a relay busy at start-up would).
-        let deadline = Instant::now() + Duration::from_secs(30);
-        for (p, n) in pubs.iter().zip(&wnodes) {
-            while p.get_subscription_count(n) == 0 {
-                assert!(Instant::now() < deadline, "no match within 30 s");
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
-        }
-        for p in &pubs {
-            tokio::time::timeout(Duration::from_secs(20), p.async_wait_for_acknowledgments())
-                .await
-                .expect("acknowledged within 20 s")
-                .unwrap();
-        }
-        let stream = sub.async_stream();
-        futures::pin_mut!(stream);
+        wait_until("no match", || {
+            pubs.iter()
+                .zip(&wnodes)
+                .all(|(p, n)| p.get_subscription_count(n) > 0)
+        })
+        .await;
+        acknowledged(&pubs, 20).await;
         let mut got = std::collections::BTreeMap::<String, Vec<u64>>::new();
-        while let Ok(Some(Ok((m, _)))) =
-            tokio::time::timeout(Duration::from_millis(500), stream.next()).await
-        {
+        for m in read_all(&sub).await {
             got.entry(m.node).or_default().push(m.step);
         }
         // At least the last `depth` of each writer, in order, none missing
@@ -189,11 +201,7 @@ fn a_burst_from_many_volatile_writers_is_read_in_full() {
     const WRITERS: usize = 40;
     const EACH: usize = 2;
     let d = domain();
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
+    run(async {
         let writer_ctx = context(d.id);
         let mut wnode = node(&writer_ctx, "writers");
         let pubs: Vec<_> = (0..WRITERS)
@@ -226,14 +234,10 @@ fn a_burst_from_many_volatile_writers_is_read_in_full() {
         )
         .unwrap();
         spin(&mut rnode);
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while sub.get_publisher_count(&rnode) < WRITERS {
-            assert!(
-                Instant::now() < deadline,
-                "not every writer matched within 30 s"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        wait_until("not every writer matched", || {
+            sub.get_publisher_count(&rnode) >= WRITERS
+        })
+        .await;
         for (w, p) in pubs.iter().enumerate() {
             for k in 0..EACH {
                 let mut m = DiagnosticArray::default();
@@ -241,20 +245,12 @@ fn a_burst_from_many_volatile_writers_is_read_in_full() {
                 p.publish(m).unwrap();
             }
         }
-        for p in &pubs {
-            tokio::time::timeout(Duration::from_secs(20), p.async_wait_for_acknowledgments())
-                .await
-                .expect("acknowledged within 20 s")
-                .unwrap();
-        }
-        let stream = sub.async_stream();
-        futures::pin_mut!(stream);
-        let mut got = std::collections::BTreeSet::new();
-        while let Ok(Some(Ok((m, _)))) =
-            tokio::time::timeout(Duration::from_millis(500), stream.next()).await
-        {
-            got.insert(m.header.frame_id);
-        }
+        acknowledged(&pubs, 20).await;
+        let got: std::collections::BTreeSet<String> = read_all(&sub)
+            .await
+            .into_iter()
+            .map(|m| m.header.frame_id)
+            .collect();
         assert_eq!(got.len(), WRITERS * EACH, "samples read of the burst");
     });
 }
