@@ -25,9 +25,15 @@ done
 [ -x "$BIN/$NODE" ] || { echo "no node binary $NODE" >&2; exit 2; }
 mv "$BIN/$NODE" "$BIN/$NODE.real"
 mkdir -p "$(dirname "$OUT")"
+# heaptrack runs the node as its child, and the launcher signals only the
+# process it started: the wrapper passes SIGINT/SIGTERM on to the node
+# (with a plain exec the node outlived the launch, still in its domain).
 cat > "$BIN/$NODE" <<WRAP
 #!/bin/sh
-exec heaptrack -o "$OUT.\$\$" "$BIN/$NODE.real" "\$@"
+heaptrack -o "$OUT.\$\$" "$BIN/$NODE.real" "\$@" &
+hp=\$!
+trap 'pkill -INT -P \$hp -f "$NODE.real"' INT TERM
+while kill -0 \$hp 2> /dev/null; do wait \$hp; done
 WRAP
 chmod +x "$BIN/$NODE"
 "$BIN/ftc" launch "$@"
