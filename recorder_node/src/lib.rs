@@ -9,10 +9,22 @@
 //! `bag_1.mcap`, ...), each closed after `segment_ns` of receive time and
 //! then listed in a rewritten `metadata.yaml`. A recorder killed with
 //! SIGKILL leaves every closed segment complete and listed; only the open
-//! segment (at most `segment_ns` of data, one chunk) is lost.
+//! segment (at most `segment_ns` of data) is lost.
+//!
+//! Memory: the MCAP writer streams a chunk's messages to the file and keeps
+//! only the chunk's message index (16 bytes per message) until the chunk
+//! closes; chunks close at [`CHUNK_BYTES`], so that index stays near 150 KB
+//! whatever the message rate. (With one chunk per segment, a lockstep run in
+//! a container, about 270 000 messages a second, held a 4 MB index that
+//! came and went with each segment: the process's resident memory swung by
+//! 12% with the segment's phase.)
 
 pub mod node;
 pub mod tap;
+
+/// An MCAP chunk closes once it holds this many bytes (the mcap crate's
+/// default, `WriteOptions::DEFAULT_CHUNK_SIZE`).
+pub const CHUNK_BYTES: u64 = mcap::WriteOptions::DEFAULT_CHUNK_SIZE;
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -223,8 +235,7 @@ impl BagWriter {
             .profile("ros2")
             .library("ftc-mas recorder_node")
             .compression(None)
-            // One chunk per segment: a segment is closed before it reaches this.
-            .chunk_size(Some(64 * 1024 * 1024))
+            .chunk_size(Some(CHUNK_BYTES))
             .create(BufWriter::new(f))
             .map_err(err)?;
         self.segment = Some(Segment {
@@ -418,5 +429,69 @@ impl BagWriter {
         std::fs::write(&tmp, s).map_err(|e| format!("cannot write {}: {e}", tmp.display()))?;
         std::fs::rename(&tmp, self.dir.join("metadata.yaml")).map_err(err)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A segment holding several MB closes its MCAP chunks at
+    /// [`CHUNK_BYTES`] (so the writer's in-memory message index stays
+    /// small), and every message reads back, in order, from the one file.
+    #[test]
+    fn a_large_segment_is_written_in_chunks_of_chunk_bytes() {
+        let dir = std::env::temp_dir().join(format!("ftc-recorder-chunks-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // One segment for the whole test (an hour of receive time).
+        let mut bag = BagWriter::create(&dir, 3_600_000_000_000).unwrap();
+        bag.add_topic(TopicInfo {
+            name: "/t".into(),
+            ros_type: "std_msgs/msg/String".into(),
+            qos: QosProfileInfo {
+                reliable: true,
+                transient_local: false,
+                depth: 64,
+            },
+        });
+        const N: u64 = 40_000;
+        for k in 0..N {
+            // CDR header, then a u32 length and the string (100 bytes).
+            let mut cdr = vec![0, 1, 0, 0];
+            cdr.extend_from_slice(&101u32.to_le_bytes());
+            cdr.extend_from_slice(format!("{k:0100}").as_bytes());
+            cdr.push(0);
+            bag.write("/t", 1_000 + k, k, &cdr).unwrap();
+        }
+        bag.finish().unwrap();
+        let files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        assert_eq!(files.len(), 1, "one segment");
+        let bytes = std::fs::read(files[0].path()).unwrap();
+        let summary = mcap::read::Summary::read(&bytes)
+            .unwrap()
+            .expect("a summary");
+        let written = N * 113;
+        assert!(
+            summary.chunk_indexes.len() as u64 >= written / CHUNK_BYTES,
+            "{} chunks for {written} bytes of messages",
+            summary.chunk_indexes.len()
+        );
+        for c in &summary.chunk_indexes {
+            assert!(
+                c.uncompressed_size <= CHUNK_BYTES + 1024,
+                "a chunk of {} bytes",
+                c.uncompressed_size
+            );
+        }
+        let seqs: Vec<u64> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap().publish_time)
+            .collect();
+        assert_eq!(seqs, (0..N).collect::<Vec<_>>());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
