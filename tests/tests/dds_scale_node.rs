@@ -4,7 +4,7 @@
 //! host) comes up and completes in realtime. Before RustDDS patch 20
 //! (third_party/README.md) each of its processes received 17 000-35 000
 //! SPDP samples while the graph came up and the last nodes were READY
-//! after 39-45 s on a quiet 2-core machine, or never on a busy one; after it
+//! after 39-46 s on a quiet 2-core machine, or never on a busy one; after it
 //! about 20 s. Alone in its test binary, so that no other test's graph
 //! shares the cores with these 100 processes. Not timed: what it checks is
 //! that the graph comes up, steps and loses no row (the launcher fails a
