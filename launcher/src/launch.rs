@@ -104,11 +104,13 @@ pub struct LaunchArgs {
     /// The recorder's topics, as regular expression (default: the suite's topics).
     #[arg(long, value_name = "REGEX")]
     pub record_regex: Option<String>,
-    /// Milliseconds between starting two node processes. Fast DDS
-    /// participants that already exist (`ros2 topic echo`, the ros2 daemon,
-    /// rqt) miss some endpoints of RustDDS participants that all start in
-    /// the same instant; 100 ms apart they see all of them. 0: all at once.
-    #[arg(long, default_value_t = 100)]
+    /// Milliseconds between starting two node processes (default 0: all at
+    /// once). Until 2026-12-17 the default was 100: Fast DDS participants
+    /// that already existed (`ros2 topic echo`, the ros2 daemon, rqt) had
+    /// missed endpoints of RustDDS participants all started in the same
+    /// instant; with the RustDDS patches since, an rclpy node started first
+    /// sees every endpoint of a graph started at once (README, `ftc launch`).
+    #[arg(long, default_value_t = 0)]
     pub stagger_ms: u64,
     /// With --out: also draw the run's figures into OUT/figures (see `ftc plot`).
     #[arg(long)]
