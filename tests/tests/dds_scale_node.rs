@@ -8,7 +8,12 @@
 //! about 20 s. Alone in its test binary, so that no other test's graph
 //! shares the cores with these 100 processes. Not timed: what it checks is
 //! that the graph comes up, steps and loses no row (the launcher fails a
-//! run with a row missing), not how fast.
+//! run with a row missing), not how fast. The period is 50 ms, not the
+//! benchmark's 10 ms: on a 2-core "AMD EPYC" VM of this machine kind
+//! (2026-12-17) these 99 processes need more CPU per 10 ms step than two
+//! cores have (the run fell 8 s behind and lost rows in 4 of 4 runs, as it
+//! must when the writers' 64-sample history runs out); 10 ms belongs to
+//! `ftc bench-dds --scale`, which reports the misses instead of failing.
 
 use ftc_tests::{assert_launched, binary, json, launch, repo, temp_dir};
 
@@ -40,7 +45,7 @@ fn a_32_follower_graph_with_a_process_per_node_comes_up_and_completes_in_realtim
             "--mode",
             "realtime",
             "--period-ms",
-            "10",
+            "50",
             "--steps",
             "300",
             "--no-record",
