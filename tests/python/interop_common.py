@@ -320,6 +320,30 @@ def sample_ns(sc):
     return int(round(float(sc["sample_time"]) * 1e9))
 
 
+class RunClock:
+    """Realtime: the step the run's timers are at now. The relay fixes the
+    wall-clock time t0 of step 0 on /ftc/start_time (transient local) and
+    step k starts at t0 + k * period (`period_ms`, else the sample time).
+    A probe that goes by the newest step it has read lags behind the run
+    whenever it gets less CPU than its streams take (beside a graph at nice
+    -5, CI saw a probe 150 steps behind); this does not."""
+
+    def __init__(self, node, sc):
+        from rosgraph_msgs.msg import Clock as ClockMsg
+        self.t0 = None
+        self.period_ns = float(sc.get("period_ms") or float(sc["sample_time"]) * 1000.0) * 1e6
+        self.sub = node.create_subscription(ClockMsg, "/ftc/start_time", self._on, DEEP)
+
+    def _on(self, m):
+        self.t0 = m.clock.sec * 1_000_000_000 + m.clock.nanosec
+
+    def step(self):
+        """The current step, None before t0 is known."""
+        if self.t0 is None:
+            return None
+        return max(0, int((time.time_ns() - self.t0) // self.period_ns))
+
+
 def suite_nodes(followers):
     nodes = ["/netsim"]
     for i in range(followers + 1):

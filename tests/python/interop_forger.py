@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A forger (issue 13): during a realtime run it learns the current step
-from /<agent>/state and publishes, with the topics' own QoS, well-formed
-deliveries as the relay would: on /<agent>/control_in a ControlDelivery
+from /<agent>/state and the run's clock (/ftc/start_time) and publishes,
+with the topics' own QoS, well-formed deliveries as the relay would: on /<agent>/control_in a ControlDelivery
 for the agent (receiver, one control sequence of the right length, every
 u = --u) and on /<agent>/packets_in a PacketDelivery for its controller
 (one packet from a source agent, finite values of the right lengths). It
@@ -11,7 +11,7 @@ suite would not.
     interop_forger.py --scenario params/paper.yaml --agent 1 --u 5.0 \
         --ahead 2 --from-step 100 --to-step 600 --result FILE
 
-For every step k the agent reports (from --from-step to --to-step) it
+For every step k the run reaches (from --from-step to --to-step) it
 forges the deliveries of step k + --ahead. --result gets JSON: how many of
 each it sent and the steps they were for. Exits 0 once done (1 if its
 publishers never matched the suite's readers).
@@ -57,10 +57,14 @@ def main():
     def on_state(msg):
         last[0] = msg.step if last[0] is None else max(last[0], msg.step)
     sub = node.create_subscription(AgentState, f"{ns}/state", on_state, ic.DEEP)
+    # The current step is the later of the newest one the agent reported and
+    # the run's clock (the reports reach a starved probe late: ic.RunClock).
+    clock = ic.RunClock(node, sc)
     ic.touch(a.up)
     matched = ic.spin_until(ex, lambda: control.get_subscription_count() >= 1
                             and packets.get_subscription_count() >= 1
-                            and sub.get_publisher_count() >= 1, 60, stop)
+                            and sub.get_publisher_count() >= 1
+                            and clock.sub.get_publisher_count() >= 1, 60, stop)
     if not c.check(matched, f"{ns}/control_in and packets_in matched by the suite's readers",
                    f"{control.get_subscription_count()}, {packets.get_subscription_count()}"):
         return c.finish(a.result)
@@ -73,7 +77,7 @@ def main():
     done = -1
     while not stop.requested:
         ex.spin_once(timeout_sec=0.002)
-        k = last[0]
+        k = max((s for s in (last[0], clock.step()) if s is not None), default=None)
         if k is None or k < a.from_step or k <= done:
             if k is not None and k > a.to_step:
                 break

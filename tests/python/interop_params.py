@@ -106,6 +106,10 @@ def main():
     for i in range(1, nf + 1):
         subs.append((node.create_subscription(PacketDelivery, f"{ic.agent_ns(i)}/packets_in",
                                               deliveries.append, ic.DEEP), 1, "packets_in"))
+    # The step the run is at when a set is answered (what the probe has read
+    # may lag behind it: ic.RunClock).
+    clock = ic.RunClock(node, sc)
+    subs.append((clock.sub, 1, "start_time"))
     unmatched = ic.wait_matched(ex, subs, 30)
     c.check(not unmatched, "subscribed to the observer's and the relay's topics", f"{unmatched}")
     live = ic.spin_until(ex, lambda: len(trig) >= 30, 60)
@@ -117,6 +121,13 @@ def main():
 
     def last_delivery():
         return max((d.step for d in deliveries), default=-1)
+
+    def answered_at(read):
+        """The step the run is at as a set is answered (now): the run's clock,
+        or the newest step the probe has read if that is later."""
+        now = clock.step()
+        c.note(f"set answered at step {now} of the run; the probe had read up to step {read}")
+        return read if now is None else max(read, now)
 
     def call(client, req, timeout=None):
         """(response or None, seconds)."""
@@ -211,7 +222,7 @@ def main():
     # ---- trigger.eps := 0.05 takes effect
     before = last_step()
     res, dt = set_(obs, "trigger.eps", a.eps)
-    at = last_step()
+    at = answered_at(last_step())
     c.check(res is not None and res.successful, f"{obs}: set trigger.eps := {a.eps} succeeds",
             "no response" if res is None else f"reason '{res.reason}', {dt:.3f} s")
     vals, _ = get(obs, ["trigger.eps"])
@@ -262,7 +273,7 @@ def main():
     k_before = last_delivery()
     stats_before = [s for s in stats if s.step <= k_before]
     res, dt = set_(net, "network.loss", 1.0)
-    k_set = last_delivery()
+    k_set = answered_at(last_delivery())
     c.check(res is not None and res.successful, f"{net}: set network.loss := 1.0 succeeds",
             "no response" if res is None else f"reason '{res.reason}'")
     vals, _ = get(net, ["network.loss"])
@@ -276,7 +287,8 @@ def main():
     def s_after(k):
         return next((s for s in sorted(stats, key=lambda s: s.step) if s.step >= k), None)
     ic.spin_until(ex, lambda: s_after(k_set + margin) is not None
-                  and s_after(s_after(k_set + margin).step + 100) is not None, 30)
+                  and s_after(s_after(k_set + margin).step + 100) is not None
+                  and sum(1 for d in deliveries if d.step >= k_set + margin) >= 50, 30)
     s0 = stats_before[-1] if stats_before else None
     s1 = s_after(k_set + margin)
     s2 = s_after(s1.step + 100) if s1 else None
