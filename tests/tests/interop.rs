@@ -641,7 +641,12 @@ fn max_abs_diff(a: &Path, b: &Path) -> (usize, f64) {
 /// and follower 2 tracks the leader (max error over k >= 250 below 0.1).
 #[test]
 fn replace_a_node_rclpy_controller_drives_follower_2() {
-    let _g = GRAPHS.beside_others();
+    // Alone: in 1 of 7 runs of the interop binary by hand (2026-12-17) the
+    // lockstep graph did not move for over a diagnostics period, every node
+    // sent its last step again (two republishes each) and each copy was
+    // counted as rejected (stale or duplicate); the likely cause, the rclpy
+    // controller (nice 0) starved beside a realtime graph (nodes at nice -5).
+    let _g = GRAPHS.alone();
     let rig = Rig::new("controller");
     let fqn = "/follower_2/controller";
     let c = check_coupling("paper_tuned");
