@@ -38,10 +38,12 @@ fn with_stall_probe<T>(f: impl FnOnce() -> T) -> (T, Vec<(u64, std::time::Durati
 /// relay's delivery arrives (at the latest half a period in), so it misses
 /// only if its process is not scheduled for half a period; on a shared
 /// 2-core machine that happens now and then whatever the suite does (the
-/// whole VM stalls). A run with misses is repeated, at most 4 times, only
+/// whole VM stalls). A run with misses is repeated, at most 6 times, only
 /// if a probe thread of this test saw the machine stall (a 1 ms sleep
 /// overrunning by 3 ms or more) while the steps ran; a miss without such a
-/// stall fails at once, and so do misses in every attempt.
+/// stall fails at once, and so do misses in every attempt. (4 attempts
+/// until 2026-12-17, when a fresh-clone CI on a 2-core "AMD EPYC" VM had
+/// 1-4 misses in each of 4, each with stalls of 12-24 ms.)
 #[test]
 fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
     let t = temp_dir("rt");
@@ -81,8 +83,8 @@ fn realtime_10ms_has_no_deadline_misses_and_tracks_lockstep() {
         );
         stalls.push(stall);
         assert!(
-            stalls.len() < 4,
-            "deadline misses in 4 runs, each with the machine stalling (longest stalls {stalls:?}): {l}"
+            stalls.len() < 6,
+            "deadline misses in 6 runs, each with the machine stalling (longest stalls {stalls:?}): {l}"
         );
     };
     assert_eq!(l["rejected_messages"], 0, "{l}");
