@@ -331,7 +331,7 @@ class RunClock:
     def __init__(self, node, sc):
         from rosgraph_msgs.msg import Clock as ClockMsg
         self.t0 = None
-        self.period_ns = float(sc.get("period_ms") or float(sc["sample_time"]) * 1000.0) * 1e6
+        self.period_ns = float(sc["period_ms"]) * 1e6 if sc.get("period_ms") else sample_ns(sc)
         self.sub = node.create_subscription(ClockMsg, "/ftc/start_time", self._on, DEEP)
 
     def _on(self, m):

@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""A forger (issue 13): during a realtime run it learns the current step
-from /<agent>/state and the run's clock (/ftc/start_time) and publishes,
-with the topics' own QoS, well-formed deliveries as the relay would: on /<agent>/control_in a ControlDelivery
-for the agent (receiver, one control sequence of the right length, every
-u = --u) and on /<agent>/packets_in a PacketDelivery for its controller
-(one packet from a source agent, finite values of the right lengths). It
-does not know the run's token (run_token stays 0), as a node outside the
-suite would not.
+"""A forger (issue 13): during a realtime run it learns the current step from
+/<agent>/state and the run's clock (/ftc/start_time) and publishes, with
+the topics' own QoS, well-formed deliveries as the relay would: on
+/<agent>/control_in a ControlDelivery for the agent (receiver, one control
+sequence of the right length, every u = --u) and on /<agent>/packets_in a
+PacketDelivery for its controller (one packet from a source agent, finite
+values of the right lengths). It does not know the run's token (run_token
+stays 0), as a node outside the suite would not.
 
     interop_forger.py --scenario params/paper.yaml --agent 1 --u 5.0 \
         --ahead 2 --from-step 100 --to-step 600 --result FILE
