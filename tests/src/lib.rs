@@ -252,6 +252,31 @@ pub fn launch(scenario: &str, out: &Path, extra: &[&str]) -> std::process::Outpu
         .expect("run ftc launch")
 }
 
+/// The scale tests' scenario: `ftc scenario` of `params/paper_tuned.yaml`
+/// with `followers` followers on a ring with chords, every 4th pinned,
+/// the coupling fixed for the graph, no network certificate (the scale
+/// runs measure the graph, not the loop); written to `dir/s<followers>.yaml`.
+/// Panics with `ftc scenario`'s error if it fails.
+pub fn ring_chords_scenario(dir: &Path, followers: usize) -> PathBuf {
+    let file = dir.join(format!("s{followers}.yaml"));
+    let o = std::process::Command::new(binary("ftc"))
+        .arg("scenario")
+        .arg(repo().join("params/paper_tuned.yaml"))
+        .args(["-N", &followers.to_string(), "-t", "ring-chords"])
+        .args(["--pinning", "every:4"])
+        .args(["--fix-coupling", "-p", "network_certificate:=false"])
+        .arg("-o")
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "ftc scenario: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    file
+}
+
 /// Asserts that an `ftc launch` succeeded, showing its output if not.
 pub fn assert_launched(o: &std::process::Output) {
     assert!(

@@ -9,28 +9,14 @@
 //! per 10 ms step) and more on the slower "AMD EPYC" VM of this machine
 //! kind; `ftc bench-dds --scale` reports that case's misses.
 
-use ftc_tests::{assert_launched, binary, json, launch, repo, temp_dir};
+use ftc_tests::{assert_launched, json, launch, ring_chords_scenario, temp_dir};
 
 const PERIOD_MS: &str = "100";
 
 #[test]
 fn a_64_follower_graph_with_a_process_per_agent_comes_up_and_completes_in_realtime() {
     let t = temp_dir("scale-agent-64");
-    let file = t.join("s64.yaml");
-    let o = std::process::Command::new(binary("ftc"))
-        .arg("scenario")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args(["-N", "64", "-t", "ring-chords", "--pinning", "every:4"])
-        .args(["--fix-coupling", "-p", "network_certificate:=false"])
-        .arg("-o")
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "ftc scenario: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let file = ring_chords_scenario(&t, 64);
     let out = t.join("run");
     let o = launch(
         file.to_str().unwrap(),

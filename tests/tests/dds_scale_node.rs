@@ -15,26 +15,12 @@
 //! must when the writers' 64-sample history runs out); 10 ms belongs to
 //! `ftc bench-dds --scale`, which reports the misses instead of failing.
 
-use ftc_tests::{assert_launched, binary, json, launch, repo, temp_dir};
+use ftc_tests::{assert_launched, json, launch, ring_chords_scenario, temp_dir};
 
 #[test]
 fn a_32_follower_graph_with_a_process_per_node_comes_up_and_completes_in_realtime() {
     let t = temp_dir("scale-node-32");
-    let file = t.join("s32.yaml");
-    let o = std::process::Command::new(binary("ftc"))
-        .arg("scenario")
-        .arg(repo().join("params/paper_tuned.yaml"))
-        .args(["-N", "32", "-t", "ring-chords", "--pinning", "every:4"])
-        .args(["--fix-coupling", "-p", "network_certificate:=false"])
-        .arg("-o")
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "ftc scenario: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let file = ring_chords_scenario(&t, 32);
     let out = t.join("run");
     let o = launch(
         file.to_str().unwrap(),
