@@ -573,6 +573,35 @@ mod tests {
         assert_eq!(c.counters().republished, 1);
     }
 
+    /// A copy (the relay's republish after a stall) of the delivery taken
+    /// last is a repeat, not a rejection; a copy refused for another reason,
+    /// or a different stale delivery, keeps its reason.
+    #[test]
+    fn a_copy_of_a_taken_delivery_is_a_repeat_and_nothing_else_is() {
+        let src = sources();
+        let mut c = controller(false, None);
+        c.handle(delivery(0, 1, vec![]), 0);
+        let all: Vec<Packet> = src.iter().map(|&a| packet(a, 0)).collect();
+        c.handle(delivery(1, 1, all.clone()), 0);
+        assert_eq!(done_steps(&mut c), [0, 1]);
+        c.handle_copy(delivery(1, 1, all.clone()), 0);
+        c.handle_copy(delivery(1, 1, all), 0);
+        assert_eq!(c.refusals(), 0);
+        let r = c.counters().rejected;
+        assert_eq!((r.repeats(), r.total()), (2, 0));
+        // Not a copy: a stale delivery from elsewhere stays stale.
+        c.handle(delivery(1, 1, vec![]), 0);
+        c.handle_copy(delivery(1, 2, vec![]), 0);
+        let r = c.counters().rejected;
+        assert_eq!(r.of(Reject::Stale), 1);
+        assert_eq!(r.of(Reject::WrongReceiver), 1);
+        assert_eq!((r.repeats(), r.total(), c.refusals()), (2, 2, 2));
+        let mut keys = Vec::new();
+        c.for_each_counter(&mut |k, v| keys.push((k, v)));
+        assert!(keys.contains(&("repeats", 2)), "{keys:?}");
+        assert!(keys.contains(&("rejected", 2)), "{keys:?}");
+    }
+
     /// `d` with the run token `token`.
     fn signed(d: ControllerIn<Packet>, token: u64) -> ControllerIn<Packet> {
         match d {

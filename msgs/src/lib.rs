@@ -11,7 +11,9 @@
 include!(concat!(env!("OUT_DIR"), "/generated.rs"));
 
 /// What the suite needs to know of a message type.
-pub trait RosMsg: ros2_client::Message + Clone + std::fmt::Debug + Send + Sync + 'static {
+pub trait RosMsg:
+    ros2_client::Message + Clone + PartialEq + std::fmt::Debug + Send + Sync + 'static
+{
     const PACKAGE: &'static str;
     const NAME: &'static str;
     /// The `.msg` text.

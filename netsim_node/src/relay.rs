@@ -236,6 +236,10 @@ pub struct Counters {
     pub replayed_ignored: u64,
     /// Stalls that got the last deliveries again.
     pub republished: u64,
+    /// Copies of a packet or sequence already taken (its sender's
+    /// republish after a stall, [`Machine::handle_copy`]): neither used
+    /// again nor rejected.
+    pub repeats: u64,
     /// Realtime: steps started after their period had passed.
     pub deadline_misses: u64,
     /// The last step closed by this relay (None before the first).
@@ -251,6 +255,7 @@ impl Counters {
             ("rejected", self.refused.total()),
             ("replayed_ignored", self.replayed_ignored),
             ("republished", self.republished),
+            ("repeats", self.repeats),
             ("deadline_misses", self.deadline_misses),
         ]
         .into_iter()
@@ -848,6 +853,19 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Machine for Relay<P, C> {
             }
         }
     }
+
+    fn refusals(&self) -> u64 {
+        self.counters.refused.total()
+    }
+
+    fn handle_copy(&mut self, input: Input<P, C>, now_ns: u64) {
+        let r = &self.counters.refused;
+        let before = (r.stale, r.duplicate);
+        self.handle(input, now_ns);
+        let r = &mut self.counters.refused;
+        self.counters.repeats += (r.stale - before.0) + (r.duplicate - before.1);
+        (r.stale, r.duplicate) = before;
+    }
 }
 
 /// The step the wall clock is in at `now_ns` (realtime on the wall clock;
@@ -1328,6 +1346,38 @@ mod tests {
         assert_eq!(r.relay.counters().refused.from_future, 1);
         assert_eq!(r.relay.counters().refused.unknown_agent, 1);
         assert_eq!(r.relay.closed(), 43);
+    }
+
+    /// The copies of a packet and a sequence taken (their senders'
+    /// republish after a stall: [`Machine::handle_copy`]) are repeats,
+    /// whether the step is still open (duplicate) or closed (stale); a copy
+    /// refused for another reason keeps it.
+    #[test]
+    fn copies_of_what_was_taken_are_repeats_not_rejections() {
+        let sc = scenario(&[]);
+        let mut r = Rig::running(&sc, Config::lockstep());
+        assert!(r.send(packet(pk(1, 0))).is_empty());
+        assert!(r.send(sequence(sq(3, 0))).is_empty());
+        r.relay.handle_copy(packet(pk(1, 0)), 0);
+        r.relay.handle_copy(sequence(sq(3, 0)), 0);
+        let out = r.report_with(0, |n| (n == observer(1) || n == controller(3)) as u32);
+        assert_eq!(closed(&out), vec![0]);
+        r.relay.handle_copy(packet(pk(1, 0)), 0);
+        r.relay.handle_copy(sequence(sq(3, 0)), 0);
+        assert_eq!(r.relay.counters().repeats, 4);
+        assert_eq!(r.relay.refusals(), 0);
+        // Not copies: the same, sent again by hand; and a copy that is
+        // malformed.
+        assert!(r.send(packet(pk(1, 0))).is_empty());
+        let mut p = pk(1, 1);
+        p.u[0] = f64::NAN;
+        r.relay.handle_copy(packet(p), 0);
+        let c = r.relay.counters();
+        assert_eq!((c.refused.stale, c.refused.not_finite), (1, 1));
+        assert_eq!((c.repeats, r.relay.refusals()), (4, 2));
+        let mut keys = Vec::new();
+        r.relay.for_each_counter(&mut |k, v| keys.push((k, v)));
+        assert!(keys.contains(&("repeats", 4)), "{keys:?}");
     }
 
     #[test]

@@ -11,6 +11,21 @@ pub trait Machine {
     type Output;
     /// One input at `now_ns`; what it causes is queued for [`Machine::poll_output`].
     fn handle(&mut self, input: Self::Input, now_ns: u64);
+    /// As [`Machine::handle`], for an input that is a copy of the message
+    /// its writer sent before it on the same topic (the writer's republish
+    /// after a stall, seen by the transport: the same DDS writer, the same
+    /// content; the first was not refused): a machine that refuses it as
+    /// stale or a duplicate counts it as `repeats`, not as rejected. Any
+    /// other refusal keeps its reason.
+    fn handle_copy(&mut self, input: Self::Input, now_ns: u64) {
+        self.handle(input, now_ns)
+    }
+    /// How many inputs it has refused so far (every reason), so that the
+    /// transport knows whether an input was refused (its copies are only
+    /// repeats when it was not).
+    fn refusals(&self) -> u64 {
+        0
+    }
     /// What to send next, in order.
     fn poll_output(&mut self) -> Option<Self::Output>;
     /// When to hand over [`Machine::wakeup`] with no input, if ever.
@@ -34,7 +49,8 @@ pub trait Machine {
 
 /// The [`Machine`] methods of a step-driven machine whose [`Steps`] is
 /// its field `$run` and whose `counters!` struct is its field `$counters`
-/// (`poll_output`, `finished`, `last_step`, `for_each_counter`), and the
+/// (`poll_output`, `finished`, `last_step`, `for_each_counter`,
+/// `refusals`, `handle_copy`), and the
 /// inputs a timer and the diagnostics period give; inside its `impl Machine`.
 #[macro_export]
 macro_rules! steps_machine {
@@ -56,6 +72,14 @@ macro_rules! steps_machine {
         }
         fn for_each_counter(&self, f: &mut dyn FnMut(&'static str, u64)) {
             self.$c.for_each(f)
+        }
+        fn refusals(&self) -> u64 {
+            self.$c.rejected.total()
+        }
+        fn handle_copy(&mut self, input: Self::Input, now_ns: u64) {
+            let before = self.$c.rejected;
+            <Self as $crate::machine::Machine>::handle(self, input, now_ns);
+            self.$c.rejected.repeats_since(&before);
         }
     };
 }

@@ -62,15 +62,34 @@ impl Reject {
 }
 
 /// Refused messages counted by reason: what a state machine reports as
-/// `rejected` (the total) and `rejected:<reason>` on `/diagnostics`.
+/// `rejected` (the total) and `rejected:<reason>` on `/diagnostics`; and
+/// `repeats`, copies of a message already handled that are not rejections.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Rejections {
     counts: [u64; Reject::ALL.len()],
+    repeats: u64,
 }
 
 impl Rejections {
     pub fn count(&mut self, r: Reject) {
         self.counts[r as usize] += 1;
+    }
+
+    /// After a copy was handled ([`crate::machine::Machine::handle_copy`]):
+    /// what it was refused for since `before` as stale or a duplicate is a
+    /// repeat ([`is_repeat`]), not a rejection.
+    pub fn repeats_since(&mut self, before: &Rejections) {
+        for r in [Reject::Stale, Reject::Duplicate] {
+            let i = r as usize;
+            let n = self.counts[i].saturating_sub(before.counts[i]);
+            self.counts[i] -= n;
+            self.repeats += n;
+        }
+    }
+
+    /// Copies refused as stale or duplicate, not counted as rejected.
+    pub fn repeats(&self) -> u64 {
+        self.repeats
     }
 
     pub fn of(&self, r: Reject) -> u64 {
@@ -81,7 +100,7 @@ impl Rejections {
         self.counts.iter().sum()
     }
 
-    /// `rejected` and each `rejected:<reason>` that is not 0.
+    /// `rejected`, each `rejected:<reason>` and `repeats` that is not 0.
     pub fn for_each(&self, f: &mut dyn FnMut(&'static str, u64)) {
         if self.total() > 0 {
             f("rejected", self.total());
@@ -91,7 +110,23 @@ impl Rejections {
                 f(r.key(), self.of(r));
             }
         }
+        if self.repeats > 0 {
+            f("repeats", self.repeats);
+        }
     }
+}
+
+/// Whether a refusal for `r` of a message that is a copy (`copy`) of the
+/// message its writer sent before it, which was not refused, is a repeat
+/// ([`Rejections::repeats_since`]):
+/// the writer's republish after a stall, refused as stale or a duplicate
+/// because the first was taken, is counted as `repeats` and not as
+/// rejected. Any other refusal of a copy keeps its reason, and a copy of a
+/// refused message is no copy here: a forged or malformed message sent
+/// twice is rejected twice, and a copy of the graph's message sent by
+/// another participant comes from another writer.
+pub fn is_repeat(r: Reject, copy: bool) -> bool {
+    copy && matches!(r, Reject::Stale | Reject::Duplicate)
 }
 
 /// A state machine's counters: a struct of `u64` fields named as they
@@ -101,7 +136,11 @@ impl Rejections {
 macro_rules! counters {
     ($(#[$m:meta])* pub struct $name:ident { $($(#[$fm:meta])* $field:ident),* $(,)? }) => {
         $(#[$m])*
+        ///
+        /// `repr(C)`: the fields in this order, `rejected` last (a machine's
+        /// hot counters stay where its layout puts them).
         #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        #[repr(C)]
         pub struct $name {
             $($(#[$fm])* pub $field: u64,)*
             pub rejected: $crate::validate::Rejections,
@@ -204,6 +243,33 @@ mod tests {
         assert_eq!(step(10, 10), Ok(()));
         assert_eq!(step(10 + FUTURE_WINDOW, 10), Err(Reject::FromFuture));
         assert_eq!(step(u64::MAX, 10), Err(Reject::FromFuture));
+    }
+
+    #[test]
+    fn only_a_copy_refused_as_stale_or_duplicate_is_a_repeat() {
+        let mut r = Rejections::default();
+        for x in Reject::ALL {
+            // A copy refused for x, then another message refused for x.
+            let before = r;
+            r.count(x);
+            r.repeats_since(&before);
+            r.count(x);
+            assert_eq!(is_repeat(x, true), r.of(x) == 1, "{x:?}");
+            assert!(!is_repeat(x, false));
+        }
+        assert_eq!(r.repeats(), 2);
+        for x in Reject::ALL {
+            let want = if matches!(x, Reject::Stale | Reject::Duplicate) {
+                1
+            } else {
+                2
+            };
+            assert_eq!(r.of(x), want, "{x:?}");
+        }
+        assert_eq!(r.total(), 2 * Reject::ALL.len() as u64 - 2);
+        let mut got = Vec::new();
+        r.for_each(&mut |k, v| got.push((k, v)));
+        assert_eq!(got.last(), Some(&("repeats", 2)));
     }
 
     #[test]

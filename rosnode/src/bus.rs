@@ -28,16 +28,28 @@ use tokio::sync::mpsc;
 use crate::diag::Counters;
 use crate::topics::QosClass;
 
+/// Who wrote a message: a DDS writer (its GUID) or a publisher on the bus
+/// (its number in the process).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Origin {
+    Dds(u128),
+    Bus(u64),
+}
+
+/// The bus's publishers are numbered in the process, for [`Origin::Bus`].
+static NEXT_PUB: AtomicU64 = AtomicU64::new(0);
+
 struct Channel<M> {
-    subs: Vec<mpsc::UnboundedSender<M>>,
-    /// The last `depth` messages, for late subscribers (transient local).
-    history: VecDeque<M>,
+    subs: Vec<mpsc::UnboundedSender<(M, u64)>>,
+    /// The last `depth` messages and their publishers, for late
+    /// subscribers (transient local).
+    history: VecDeque<(M, u64)>,
     depth: usize,
 }
 
 impl<M> Channel<M> {
     /// Keeps `m` in the history (the oldest goes when it is full).
-    fn keep(&mut self, m: M) {
+    fn keep(&mut self, m: (M, u64)) {
         if self.depth == 0 {
             return;
         }
@@ -213,6 +225,8 @@ fn depth(qos: QosClass) -> usize {
 pub struct Pub<M: RosMsg> {
     pub dds: Arc<Publisher<M>>,
     local: Option<Arc<Mutex<Channel<M>>>>,
+    /// Its number on the bus ([`Origin::Bus`]).
+    id: u64,
     /// Its DDS topic name, for [`has_remote_reader`] at each publish.
     dds_name: String,
     remote: RemoteCache,
@@ -229,6 +243,7 @@ impl<M: RosMsg> Pub<M> {
         Pub {
             dds,
             local,
+            id: NEXT_PUB.fetch_add(1, Ordering::Relaxed),
             dds_name: dds_topic(name),
             remote: RemoteCache::new(),
         }
@@ -243,13 +258,13 @@ impl<M: RosMsg> Pub<M> {
                 || has_remote_reader(&self.dds_name, &self.remote)
                     .unwrap_or_else(|| self.dds.get_subscription_count(node) > 0);
             let mut c = ch.lock().expect("channel lock");
-            c.subs.retain(|s| s.send(m.clone()).is_ok());
+            c.subs.retain(|s| s.send((m.clone(), self.id)).is_ok());
             if !via_dds {
                 // The message itself: DDS does not need it.
-                c.keep(m);
+                c.keep((m, self.id));
                 return;
             }
-            c.keep(m.clone());
+            c.keep((m.clone(), self.id));
         }
         if let Err(e) = self.dds.publish(m) {
             counters.inc("publish_errors");
@@ -278,7 +293,7 @@ impl<M: RosMsg> crate::run::Flush for Writer<M> {
 /// A subscription: DDS, or the bus in a container.
 pub struct Sub<M: RosMsg> {
     dds: Option<Subscription<M>>,
-    local: Mutex<Option<mpsc::UnboundedReceiver<M>>>,
+    local: Mutex<Option<mpsc::UnboundedReceiver<(M, u64)>>>,
 }
 
 impl<M: RosMsg> Sub<M> {
@@ -313,7 +328,7 @@ impl<M: RosMsg> Sub<M> {
     pub fn into_local_stream(self) -> Option<impl Stream<Item = M> + 'static> {
         let rx = self.local.into_inner().expect("sub lock")?;
         Some(futures::stream::unfold(rx, |mut rx| async move {
-            rx.recv().await.map(|m| (m, rx))
+            rx.recv().await.map(|(m, _)| (m, rx))
         }))
     }
 
@@ -326,14 +341,27 @@ impl<M: RosMsg> Sub<M> {
     /// The messages, as the DDS stream gives them: `Ok((message, ()))`.
     /// Call once.
     pub fn stream(&self) -> impl Stream<Item = Result<(M, ()), String>> + '_ {
+        self.stream_from().map(|r| r.map(|(m, _)| (m, ())))
+    }
+
+    /// The messages with their writers. Call once (or [`Sub::stream`]).
+    pub fn stream_from(&self) -> impl Stream<Item = Result<(M, Origin), String>> + '_ {
         let rx = self.local.lock().expect("sub lock").take();
         match (&self.dds, rx) {
             (Some(d), _) => d
                 .async_stream()
-                .map(|r| r.map(|(m, _)| (m, ())).map_err(|e| format!("{e:?}")))
+                .map(|r| {
+                    r.map(|(m, info)| {
+                        let w = u128::from_be_bytes(info.publisher_gid().to_bytes16());
+                        (m, Origin::Dds(w))
+                    })
+                    .map_err(|e| format!("{e:?}"))
+                })
                 .left_stream(),
             (None, Some(rx)) => futures::stream::unfold(rx, |mut rx| async move {
-                rx.recv().await.map(|m| (Ok((m, ())), rx))
+                rx.recv()
+                    .await
+                    .map(|(m, id)| (Ok((m, Origin::Bus(id))), rx))
             })
             .right_stream()
             .right_stream(),

@@ -23,13 +23,15 @@
 //! ([`Wiring`]) and subscriptions, and calls
 //! `runner::run(host, machine, wiring, inputs, stop).await`.
 
+use std::cell::Cell;
+use std::rc::Rc;
 use std::time::Duration;
 
 use ftc_params::ParamValue;
 use futures::stream::{LocalBoxStream, Stream, StreamExt};
 use tokio::sync::watch;
 
-use crate::bus::Sub;
+use crate::bus::{Origin, Sub};
 use crate::diag::Counters;
 use crate::host::{from_ros, NodeHost};
 use crate::run::{linger, stopped};
@@ -52,14 +54,97 @@ pub trait Wiring<M: Machine> {
     fn at_end(&mut self, _host: &mut NodeHost, _machine: &M) {}
 }
 
+/// A machine's input as it arrived: `copy` when it is a copy of the
+/// message its writer sent before it on the same topic and that message
+/// was not refused (a republish after a stall): [`run`] hands it over with
+/// [`Machine::handle_copy`], and tells the [`Copies`] it came from whether
+/// the machine refused the input.
+pub struct Arrival<I> {
+    pub input: I,
+    pub copy: bool,
+    verdict: Option<Rc<Cell<bool>>>,
+}
+
+impl<I> Arrival<I> {
+    /// An input from no topic (a test's, a timer's): never a copy.
+    pub fn new(input: I) -> Arrival<I> {
+        Arrival {
+            input,
+            copy: false,
+            verdict: None,
+        }
+    }
+}
+
+/// Each writer's last message on one topic and whether the machine took
+/// it without refusing it, to tell a copy of it (the writer's republish)
+/// from a new message.
+pub struct Copies<M> {
+    last: Vec<(Origin, M, Rc<Cell<bool>>)>,
+}
+
+impl<M: Clone + PartialEq> Copies<M> {
+    pub fn new() -> Copies<M> {
+        Copies { last: Vec::new() }
+    }
+
+    /// Whether `m` from `w` is a copy of `w`'s message before it, which the
+    /// machine did not refuse; and where to say whether it refuses `m` (set
+    /// it to true when it did not: `m` is now `w`'s last message).
+    pub fn check(&mut self, w: Origin, m: &M) -> (bool, Rc<Cell<bool>>) {
+        match self.last.iter_mut().find(|(x, _, _)| *x == w) {
+            Some((_, last, taken)) if last == m => (taken.get(), taken.clone()),
+            Some((_, last, taken)) => {
+                last.clone_from(m);
+                taken.set(false);
+                (false, taken.clone())
+            }
+            None => {
+                let taken = Rc::new(Cell::new(false));
+                self.last.push((w, m.clone(), taken.clone()));
+                (false, taken)
+            }
+        }
+    }
+
+    fn arrival<I>(&mut self, w: Origin, m: M, f: impl FnOnce(M) -> I) -> Arrival<I> {
+        let (copy, taken) = self.check(w, &m);
+        Arrival {
+            input: f(m),
+            copy,
+            verdict: Some(taken),
+        }
+    }
+}
+
+impl<M: Clone + PartialEq> Default for Copies<M> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Hands `a` to `machine` and tells its [`Copies`] whether it was refused.
+fn hand_over<M: Machine>(machine: &mut M, a: Arrival<M::Input>, now_ns: u64) {
+    let before = machine.refusals();
+    if a.copy {
+        machine.handle_copy(a.input, now_ns);
+    } else {
+        machine.handle(a.input, now_ns);
+    }
+    if let Some(v) = a.verdict {
+        v.set(machine.refusals() == before);
+    }
+}
+
 /// A subscription's messages as a machine's inputs (an undecodable
 /// message as the error, counted by [`run`]).
 pub fn input<'a, M: RosMsg, I: 'a>(
     sub: &'a Sub<M>,
     mut f: impl FnMut(M) -> I + 'a,
-) -> LocalBoxStream<'a, Result<I, String>> {
-    sub.stream()
-        .map(move |r| r.map(|(m, ())| f(m)))
+) -> LocalBoxStream<'a, Result<Arrival<I>, String>> {
+    let mut copies = Copies::new();
+    sub.stream_from()
+        .map(move |r| r.map(|(m, w)| copies.arrival(w, m, &mut f)))
         .boxed_local()
 }
 
@@ -69,9 +154,15 @@ pub fn input_or<'a, M: RosMsg, I: Clone + 'a>(
     sub: &'a Sub<M>,
     bad: I,
     mut f: impl FnMut(M) -> I + 'a,
-) -> LocalBoxStream<'a, Result<I, String>> {
-    sub.stream()
-        .map(move |r| Ok(r.map_or_else(|_| bad.clone(), |(m, ())| f(m))))
+) -> LocalBoxStream<'a, Result<Arrival<I>, String>> {
+    let mut copies = Copies::new();
+    sub.stream_from()
+        .map(move |r| {
+            Ok(match r {
+                Ok((m, w)) => copies.arrival(w, m, &mut f),
+                Err(_) => Arrival::new(bad.clone()),
+            })
+        })
         .boxed_local()
 }
 
@@ -134,7 +225,7 @@ pub async fn run<M: Machine, W: Wiring<M>>(
     mut host: NodeHost,
     mut machine: M,
     mut wiring: W,
-    inputs: impl Stream<Item = Result<M::Input, String>>,
+    inputs: impl Stream<Item = Result<Arrival<M::Input>, String>>,
     mut stop: watch::Receiver<bool>,
 ) -> Result<(), String> {
     futures::pin_mut!(inputs);
@@ -153,7 +244,7 @@ pub async fn run<M: Machine, W: Wiring<M>>(
         let wake = machine.next_wakeup().map(instant_of_wall_ns);
         tokio::select! {
             Some(r) = inputs.next() => match r {
-                Ok(i) => machine.handle(i, wall_ns()),
+                Ok(a) => hand_over(&mut machine, a, wall_ns()),
                 Err(e) => {
                     host.counters.reject("undecodable");
                     log::debug!("[{}] undecodable message: {e}", host.fqn());
@@ -207,4 +298,39 @@ pub fn publish_diagnostics<M: Machine>(host: &mut NodeHost, machine: &M) {
     c.last_step = machine.last_step();
     c.warning = machine.warning().map(str::to_string);
     host.publish_counters(&c);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_copy_is_the_same_writers_last_message_again_once_it_was_taken() {
+        let (a, b, bus) = (Origin::Dds(1), Origin::Dds(2), Origin::Bus(1));
+        let mut c = Copies::<u32>::new();
+        // New writers and messages: none is a copy.
+        let (copy, taken) = c.check(a, &7);
+        assert!(!copy);
+        taken.set(true);
+        // The same message from another writer (a rogue replaying it, or
+        // the bus's publisher 1 and DDS writer 1): not a copy.
+        assert!(!c.check(b, &7).0);
+        assert!(!c.check(bus, &7).0);
+        // From the same writer again, after it was taken: a copy, again
+        // and again (a republish every diagnostics period).
+        let (copy, taken) = c.check(a, &7);
+        assert!(copy);
+        taken.set(true);
+        assert!(c.check(a, &7).0);
+        // A new message is not, nor is an older one after it.
+        let (copy, taken) = c.check(a, &8);
+        assert!(!copy);
+        taken.set(true);
+        assert!(!c.check(a, &7).0);
+        // A message the machine refused: its copy is no copy (a forged or
+        // malformed message sent twice is refused twice).
+        let (_, taken) = c.check(b, &9);
+        taken.set(false);
+        assert!(!c.check(b, &9).0);
+    }
 }

@@ -166,6 +166,26 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
     assert!(err.contains("system.F"));
 }
 
+/// `ftc sim` of `steps` steps of paper_tuned into `t/sim`, and a lockstep
+/// launch of the same without a recorder into `t/dds`, started in a domain
+/// of its own: the domain, the launch and its status file.
+fn simulate_and_launch(
+    t: &std::path::Path,
+    steps: &str,
+) -> (ftc_tests::Domain, std::process::Child, std::path::PathBuf) {
+    sim("paper_tuned", &t.join("sim"), &["--steps", steps]);
+    let d = domain();
+    let status = t.join("status.json");
+    let child = spawn_launch(
+        &d,
+        "paper_tuned",
+        &["--mode", "lockstep", "--no-record", "-q", "--steps", steps],
+        &t.join("dds"),
+        &status,
+    );
+    (d, child, status)
+}
+
 /// Lockstep flow control: the launcher's collector is frozen (SIGSTOP) for
 /// 2 s in the middle of a run, long enough for ~400 steps, while every
 /// writer keeps only the last 64 samples. The relay waits for the collector
@@ -177,16 +197,7 @@ fn node_binaries_refuse_bad_arguments_with_exit_2() {
 fn a_stalled_collector_loses_no_row() {
     use std::time::Duration;
     let t = temp_dir("stalled-collector");
-    sim("paper_tuned", &t.join("sim"), &["--steps", "1000"]);
-    let d = domain();
-    let status = t.join("status.json");
-    let child = spawn_launch(
-        &d,
-        "paper_tuned",
-        &["--mode", "lockstep", "--no-record", "-q", "--steps", "1000"],
-        &t.join("dds"),
-        &status,
-    );
+    let (_d, child, status) = simulate_and_launch(&t, "1000");
     status_when_closed(&status, 100);
     stall(child.id(), Duration::from_secs(2));
     let o = child.wait_with_output().unwrap();
@@ -197,4 +208,30 @@ fn a_stalled_collector_loses_no_row() {
         String::from_utf8_lossy(&o.stderr)
     );
     ftc_tests::assert_same_run(&t.join("sim"), &t.join("dds"));
+}
+
+/// A node process frozen (SIGSTOP) for 3 s in a lockstep run stalls the
+/// graph for about three diagnostics periods: every node sends its last
+/// step again each period (`republished`), and a receiver that had taken
+/// the first counts the copies as `repeats`, not as rejected: the run has
+/// no rejected message and still equals `ftc sim`.
+#[test]
+fn a_stalls_republished_copies_are_repeats_not_rejections() {
+    use std::time::Duration;
+    let t = temp_dir("stall-repeats");
+    let (_d, child, status) = simulate_and_launch(&t, "3000");
+    let fqn = "/follower_2/observer";
+    let pid = status_when_closed(&status, 100)["pids"][fqn]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no pid of {fqn} in the status"));
+    stall(pid as u32, Duration::from_secs(3));
+    let o = child.wait_with_output().unwrap();
+    assert_launched(&o);
+    ftc_tests::assert_same_run(&t.join("sim"), &t.join("dds"));
+    let l = ftc_tests::json(&t.join("dds").join("launch.json"));
+    let nodes = l["node_counters"].as_object().unwrap();
+    let sum = |k: &str| -> u64 { nodes.values().map(|c| c[k].as_u64().unwrap_or(0)).sum() };
+    assert!(sum("republished") > 0, "no node republished: {nodes:?}");
+    assert!(sum("repeats") > 0, "no copy counted as a repeat: {nodes:?}");
+    assert_eq!(l["rejected_messages"], 0, "{nodes:?}");
 }

@@ -646,6 +646,8 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
     // sent its last step again (two republishes each) and each copy was
     // counted as rejected (stale or duplicate); the likely cause, the rclpy
     // controller (nice 0) starved beside a realtime graph (nodes at nice -5).
+    // (Such copies are counted as `repeats` now, not rejected: test
+    // dds_graph::a_stalls_republished_copies_are_repeats_not_rejections.)
     let _g = GRAPHS.alone();
     let rig = Rig::new("controller");
     let fqn = "/follower_2/controller";
