@@ -858,6 +858,9 @@ impl<P: PacketView + Clone, C: SequenceView + Clone> Machine for Relay<P, C> {
         self.counters.refused.total()
     }
 
+    /// As `steps_machine!`'s: what the copy was refused for as stale or a
+    /// duplicate (`validate::REPEAT_REASONS`, the fields of [`Refused`]) is a
+    /// repeat.
     fn handle_copy(&mut self, input: Input<P, C>, now_ns: u64) {
         let r = &self.counters.refused;
         let before = (r.stale, r.duplicate);

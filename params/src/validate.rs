@@ -76,10 +76,10 @@ impl Rejections {
     }
 
     /// After a copy was handled ([`crate::machine::Machine::handle_copy`]):
-    /// what it was refused for since `before` as stale or a duplicate is a
-    /// repeat ([`is_repeat`]), not a rejection.
+    /// what it was refused for since `before` for a reason of
+    /// [`REPEAT_REASONS`] is a repeat, not a rejection.
     pub fn repeats_since(&mut self, before: &Rejections) {
-        for r in [Reject::Stale, Reject::Duplicate] {
+        for r in REPEAT_REASONS {
             let i = r as usize;
             let n = self.counts[i].saturating_sub(before.counts[i]);
             self.counts[i] -= n;
@@ -116,18 +116,15 @@ impl Rejections {
     }
 }
 
-/// Whether a refusal for `r` of a message that is a copy (`copy`) of the
-/// message its writer sent before it, which was not refused, is a repeat
-/// ([`Rejections::repeats_since`]):
+/// The refusals of a copy of the message its writer sent before it, which
+/// was not refused, that make it a repeat ([`Rejections::repeats_since`]):
 /// the writer's republish after a stall, refused as stale or a duplicate
 /// because the first was taken, is counted as `repeats` and not as
 /// rejected. Any other refusal of a copy keeps its reason, and a copy of a
 /// refused message is no copy here: a forged or malformed message sent
 /// twice is rejected twice, and a copy of the graph's message sent by
 /// another participant comes from another writer.
-pub fn is_repeat(r: Reject, copy: bool) -> bool {
-    copy && matches!(r, Reject::Stale | Reject::Duplicate)
-}
+pub const REPEAT_REASONS: [Reject; 2] = [Reject::Stale, Reject::Duplicate];
 
 /// A state machine's counters: a struct of `u64` fields named as they
 /// appear on `/diagnostics`, plus `rejected` ([`Rejections`]), and its
@@ -254,8 +251,7 @@ mod tests {
             r.count(x);
             r.repeats_since(&before);
             r.count(x);
-            assert_eq!(is_repeat(x, true), r.of(x) == 1, "{x:?}");
-            assert!(!is_repeat(x, false));
+            assert_eq!(REPEAT_REASONS.contains(&x), r.of(x) == 1, "{x:?}");
         }
         assert_eq!(r.repeats(), 2);
         for x in Reject::ALL {
