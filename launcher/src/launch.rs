@@ -1626,6 +1626,9 @@ struct Usage {
     step0: Option<Vec<ProcUsage>>,
     settled: Option<Vec<ProcUsage>>,
     end: Option<Vec<ProcUsage>>,
+    /// When `step0` and `end` were taken.
+    step0_at: Option<Instant>,
+    end_at: Option<Instant>,
 }
 
 /// One process's CPU time and memory, from /proc/<pid>/stat and status.
@@ -1783,6 +1786,7 @@ impl<'a> Run<'a> {
             }
             self.watch_divergence();
             if self.done() || self.failure.is_some() || self.interrupted {
+                self.sample_end(nodes);
                 return Ok(());
             }
             tokio::select! {
@@ -1942,18 +1946,28 @@ impl<'a> Run<'a> {
         }
     }
 
-    /// The processes' usage once at step 0, once at step
-    /// [`RSS_SETTLED_STEP`] and once after the last step.
+    /// The processes' usage once at step 0 and once at step
+    /// [`RSS_SETTLED_STEP`] ([`Run::sample_end`]: after the last step).
     fn sample_usage(&mut self, nodes: &Nodes) {
         let u = &mut self.usage;
         if self.k.is_some() && u.step0.is_none() {
             u.step0 = Some(ProcUsage::sample(nodes));
+            u.step0_at = Some(Instant::now());
         }
         if self.k.is_some_and(|k| k >= RSS_SETTLED_STEP) && u.settled.is_none() {
             u.settled = Some(ProcUsage::sample(nodes));
         }
-        if self.finished_steps && u.end.is_none() {
-            u.end = Some(ProcUsage::sample(nodes));
+    }
+
+    /// The processes' usage when the run ends, if its steps have been
+    /// scheduled to the last: the same instant as `run_seconds`' end. Not
+    /// at the last step's scheduled time (realtime), when a graph that
+    /// falls behind still has steps to run: its CPU per step would count
+    /// only what it did until then, at most the cores times the period.
+    fn sample_end(&mut self, nodes: &Nodes) {
+        if self.finished_steps && self.usage.end.is_none() {
+            self.usage.end = Some(ProcUsage::sample(nodes));
+            self.usage.end_at = Some(Instant::now());
         }
     }
 
@@ -2230,8 +2244,10 @@ fn outputs(
 }
 
 /// launch.json's `resources`: CPU time (user + system) of the launcher and
-/// every node process from step 0 to the last step, and each process's
-/// resident memory at step 0, after the last step, and at its peak.
+/// every node process from step 0 until the run is done (every step run,
+/// every row in: the end of `run_seconds`), the wall time between the two
+/// samples (`seconds`), and each process's resident memory at step 0,
+/// after the last step, and at its peak.
 fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
     let (Some(start), Some(end)) = (&usage.step0, &usage.end) else {
         return serde_json::Value::Null;
@@ -2257,7 +2273,12 @@ fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
         .iter()
         .filter_map(|e| Some(e.cpu_s - start.iter().find(|s| s.pid == e.pid)?.cpu_s))
         .sum();
+    let window = match (usage.step0_at, usage.end_at) {
+        (Some(a), Some(b)) => Some(b.saturating_duration_since(a).as_secs_f64()),
+        _ => None,
+    };
     serde_json::json!({
+        "seconds": window,
         "cpu_seconds": cpu,
         "cpu_ms_per_step": if steps > 0 { 1e3 * cpu / steps as f64 } else { 0.0 },
         "max_hwm_kb": end.iter().map(|e| e.hwm_kb).max(),

@@ -59,6 +59,17 @@ fn bench_dds_scale_writes_the_table_the_json_and_the_figure() {
     let procs = l["resources"]["processes"].as_array().expect("processes");
     assert_eq!(procs.len(), 7, "{procs:?}");
     assert!(procs.iter().all(|p| p["hwm_kb"].as_u64().unwrap() > 0));
+    // The CPU is counted over the run: from step 0 (at most the relay's
+    // 0.5 s start margin before it) to its end, as `run_seconds`.
+    let (run, window) = (
+        l["run_seconds"].as_f64(),
+        l["resources"]["seconds"].as_f64(),
+    );
+    let (run, window) = (run.unwrap(), window.expect("resources.seconds"));
+    assert!(
+        window >= run - 0.05 && window <= run + 1.0,
+        "CPU counted over {window} s of a run of {run} s"
+    );
     // The lockstep paper example, without and with the recorder.
     let lock = j["lockstep"].as_array().expect("lockstep rows");
     assert_eq!(lock.len(), 2);
