@@ -172,11 +172,42 @@ fn main() {
                 .map(|l| l.trim_start_matches('#').trim())
                 .collect();
             writeln!(code, "    /// `{}/msg/{}`: {}", pkg, m.name, doc.join(" ")).unwrap();
-            writeln!(code, "    #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]").unwrap();
+            writeln!(
+                code,
+                "    #[derive(Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]"
+            )
+            .unwrap();
             writeln!(code, "    pub struct {} {{", m.name).unwrap();
             for f in &m.fields {
                 writeln!(code, "        pub {}: {},", f.name, f.ty).unwrap();
             }
+            writeln!(code, "    }}").unwrap();
+            // Clone field by field, and clone_from too (the derive's is
+            // `*self = source.clone()`): a copy into a message kept for
+            // reuse (the runner's last message per writer, the bus's
+            // history) reuses its vectors' memory instead of allocating.
+            writeln!(code, "    #[allow(clippy::clone_on_copy)]").unwrap();
+            writeln!(code, "    impl Clone for {} {{", m.name).unwrap();
+            writeln!(code, "        fn clone(&self) -> Self {{").unwrap();
+            writeln!(code, "            Self {{").unwrap();
+            for f in &m.fields {
+                writeln!(code, "                {0}: self.{0}.clone(),", f.name).unwrap();
+            }
+            writeln!(code, "            }}").unwrap();
+            writeln!(code, "        }}").unwrap();
+            writeln!(code, "        fn clone_from(&mut self, source: &Self) {{").unwrap();
+            if m.fields.is_empty() {
+                writeln!(code, "            let _ = source;").unwrap();
+            }
+            for f in &m.fields {
+                writeln!(
+                    code,
+                    "            self.{0}.clone_from(&source.{0});",
+                    f.name
+                )
+                .unwrap();
+            }
+            writeln!(code, "        }}").unwrap();
             writeln!(code, "    }}").unwrap();
             writeln!(code, "    impl {} {{", m.name).unwrap();
             for c in &m.constants {

@@ -134,6 +134,32 @@ impl std_msgs::Header {
 mod tests {
     use super::*;
 
+    /// `clone_from` copies field by field into the vectors the target
+    /// has (the derive's would allocate a new message and drop the old).
+    #[test]
+    fn clone_from_reuses_the_targets_vectors() {
+        let mut a = ftc_msgs::AgentState {
+            step: 7,
+            x: vec![1.0, 2.0, 3.0],
+            f_a: vec![0.5],
+            ..Default::default()
+        };
+        a.header.frame_id = "follower_1".into();
+        let mut b = ftc_msgs::AgentState {
+            x: vec![0.0; 3],
+            f_a: vec![0.0; 2],
+            ..Default::default()
+        };
+        b.header.frame_id = String::with_capacity(16);
+        let (x, f_a, id) = (b.x.as_ptr(), b.f_a.as_ptr(), b.header.frame_id.as_ptr());
+        b.clone_from(&a);
+        assert_eq!(b, a);
+        assert_eq!(b.x.as_ptr(), x);
+        assert_eq!(b.f_a.as_ptr(), f_a);
+        assert_eq!(b.header.frame_id.as_ptr(), id);
+        assert_eq!(a.clone(), a);
+    }
+
     #[test]
     fn generated_layout_follows_the_msg_files() {
         let m = ftc_msgs::AgentOutput::default();

@@ -58,6 +58,15 @@ impl<M> Channel<M> {
         }
         self.history.push_back(m);
     }
+
+    /// The oldest message of a full history, taken out to make room.
+    fn evict(&mut self) -> Option<(M, u64)> {
+        if self.depth > 0 && self.history.len() == self.depth {
+            self.history.pop_front()
+        } else {
+            None
+        }
+    }
 }
 
 #[derive(Default)]
@@ -258,7 +267,19 @@ impl<M: RosMsg> Pub<M> {
                 || has_remote_reader(&self.dds_name, &self.remote)
                     .unwrap_or_else(|| self.dds.get_subscription_count(node) > 0);
             let mut c = ch.lock().expect("channel lock");
-            c.subs.retain(|s| s.send((m.clone(), self.id)).is_ok());
+            // The history's oldest message goes now; its memory takes the
+            // first subscriber's copy (`clone_from` reuses its vectors).
+            let mut spare = c.evict();
+            c.subs.retain(|s| {
+                let copy = match spare.take() {
+                    Some((mut old, _)) => {
+                        old.clone_from(&m);
+                        old
+                    }
+                    None => m.clone(),
+                };
+                s.send((copy, self.id)).is_ok()
+            });
             if !via_dds {
                 // The message itself: DDS does not need it.
                 c.keep((m, self.id));
