@@ -1626,9 +1626,10 @@ struct Usage {
     step0: Option<Vec<ProcUsage>>,
     settled: Option<Vec<ProcUsage>>,
     end: Option<Vec<ProcUsage>>,
-    /// When `step0` and `end` were taken.
-    step0_at: Option<Instant>,
-    end_at: Option<Instant>,
+    /// When `step0` and `end` were taken (and on the wall clock, ns since
+    /// the Unix epoch).
+    step0_at: Option<(Instant, u64)>,
+    end_at: Option<(Instant, u64)>,
 }
 
 /// One process's CPU time and memory, from /proc/<pid>/stat and status.
@@ -1952,7 +1953,7 @@ impl<'a> Run<'a> {
         let u = &mut self.usage;
         if self.k.is_some() && u.step0.is_none() {
             u.step0 = Some(ProcUsage::sample(nodes));
-            u.step0_at = Some(Instant::now());
+            u.step0_at = Some((Instant::now(), ftc_rosnode::time::wall_ns()));
         }
         if self.k.is_some_and(|k| k >= RSS_SETTLED_STEP) && u.settled.is_none() {
             u.settled = Some(ProcUsage::sample(nodes));
@@ -1967,7 +1968,7 @@ impl<'a> Run<'a> {
     fn sample_end(&mut self, nodes: &Nodes) {
         if self.finished_steps && self.usage.end.is_none() {
             self.usage.end = Some(ProcUsage::sample(nodes));
-            self.usage.end_at = Some(Instant::now());
+            self.usage.end_at = Some((Instant::now(), ftc_rosnode::time::wall_ns()));
         }
     }
 
@@ -2246,7 +2247,7 @@ fn outputs(
 /// launch.json's `resources`: CPU time (user + system) of the launcher and
 /// every node process from step 0 until the run is done (every step run,
 /// every row in: the end of `run_seconds`), the wall time between the two
-/// samples (`seconds`), and each process's resident memory at step 0,
+/// samples (`seconds`; `from_ns` and `to_ns` on the wall clock), and each process's resident memory at step 0,
 /// after the last step, and at its peak.
 fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
     let (Some(start), Some(end)) = (&usage.step0, &usage.end) else {
@@ -2274,11 +2275,13 @@ fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
         .filter_map(|e| Some(e.cpu_s - start.iter().find(|s| s.pid == e.pid)?.cpu_s))
         .sum();
     let window = match (usage.step0_at, usage.end_at) {
-        (Some(a), Some(b)) => Some(b.saturating_duration_since(a).as_secs_f64()),
+        (Some(a), Some(b)) => Some(b.0.saturating_duration_since(a.0).as_secs_f64()),
         _ => None,
     };
     serde_json::json!({
         "seconds": window,
+        "from_ns": usage.step0_at.map(|a| a.1),
+        "to_ns": usage.end_at.map(|b| b.1),
         "cpu_seconds": cpu,
         "cpu_ms_per_step": if steps > 0 { 1e3 * cpu / steps as f64 } else { 0.0 },
         "max_hwm_kb": end.iter().map(|e| e.hwm_kb).max(),

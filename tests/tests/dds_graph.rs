@@ -235,3 +235,55 @@ fn a_stalls_republished_copies_are_repeats_not_rejections() {
     assert!(sum("repeats") > 0, "no copy counted as a repeat: {nodes:?}");
     assert_eq!(l["rejected_messages"], 0, "{nodes:?}");
 }
+
+/// Realtime, a graph slower than its period: 64 followers (195 nodes) in
+/// one container thread at 0.2 ms a step, so 1000 steps scheduled over
+/// 0.2 s take longer (every message still arrives: the bus does not drop,
+/// and the leader, alone ahead, stays within the collector's window).
+/// launch.json's CPU time is counted until the run is done, the end of
+/// `run_seconds`: before, it stopped at the last step's scheduled time,
+/// and such a graph showed at most the cores times the period per step.
+#[test]
+fn a_realtime_graph_behind_its_period_has_its_cpu_counted_until_the_end() {
+    let t = temp_dir("rt-behind");
+    let s = ftc_tests::ring_chords_scenario(&t, 64);
+    let d = domain();
+    let out = t.join("run");
+    let o = ftc_tests::launch_cmd(&d, s.to_str().unwrap(), &["--container"])
+        .args([
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "0.2",
+            "--steps",
+            "1000",
+        ])
+        .args(["--no-record", "-q", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_launched(&o);
+    let l = ftc_tests::json(&out.join("launch.json"));
+    let r = &l["resources"];
+    let run_ns = (l["run_seconds"].as_f64().unwrap() * 1e9) as u64;
+    let t0 = l["start_time_ns"].as_u64().unwrap();
+    let scheduled_end = t0 + 1000 * 200_000;
+    let (from, to) = (r["from_ns"].as_u64().unwrap(), r["to_ns"].as_u64().unwrap());
+    // Behind its period: the run ended well after its last scheduled step.
+    assert!(
+        t0 + run_ns > scheduled_end + 200_000_000,
+        "the graph kept up with 0.2 ms steps (run_seconds {}): {r}",
+        l["run_seconds"]
+    );
+    // Sampled from step 0 (the start margin before it at most) to the end.
+    assert!(
+        from <= t0 + 50_000_000 && t0.saturating_sub(from) <= 1_000_000_000,
+        "{r}, t0 {t0}"
+    );
+    assert!(
+        to + 50_000_000 >= t0 + run_ns,
+        "CPU counted until {} ms after step 0, the run ended {} ms after it: {r}",
+        (to as i64 - t0 as i64) / 1_000_000,
+        run_ns / 1_000_000
+    );
+}
