@@ -591,10 +591,16 @@ where
             let s = self.begin_step(self.run.next);
             (s.output_row(), s.state_row())
         };
-        self.run.out.push_back(AgentOut::Output(out.clone()));
-        self.run.out.push_back(AgentOut::State(state.clone()));
         self.plant.advance(&self.model, &self.u);
-        self.run.done((out, state));
+        self.run.done_into(
+            || (out.clone(), state.clone()),
+            |(o, s)| {
+                o.clone_from(&out);
+                s.clone_from(&state);
+            },
+        );
+        self.run.out.push_back(AgentOut::Output(out));
+        self.run.out.push_back(AgentOut::State(state));
     }
 
     /// `ftc sim`'s in-memory transport, lockstep: the relay's delivery of

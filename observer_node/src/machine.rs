@@ -299,20 +299,28 @@ where
         // What the relay waits for first (the step's critical path), then
         // what the collector and the recorder read.
         let sent = u32::from(packet.is_some());
-        if let Some(p) = &packet {
-            self.run.out.push_back(ObserverOut::Packet(p.clone()));
+        self.run.done_into(
+            || Sent {
+                estimate: e.clone(),
+                trigger: t,
+                packet: packet.clone(),
+                sent,
+            },
+            |last| {
+                last.estimate.clone_from(&e);
+                last.trigger = t;
+                last.packet.clone_from(&packet);
+                last.sent = sent;
+            },
+        );
+        if let Some(p) = packet {
+            self.run.out.push_back(ObserverOut::Packet(p));
         }
         self.run
             .out
             .push_back(ObserverOut::StepDone { step: next, sent });
-        self.run.out.push_back(ObserverOut::Estimate(e.clone()));
+        self.run.out.push_back(ObserverOut::Estimate(e));
         self.run.out.push_back(ObserverOut::Trigger(t));
-        self.run.done(Sent {
-            estimate: e,
-            trigger: t,
-            packet,
-            sent,
-        });
     }
 
     /// The counters and the warning of a step's trigger decision.

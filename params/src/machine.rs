@@ -135,7 +135,23 @@ impl<O, S> Steps<O, S> {
 
     /// Step `next` is done, having sent `sent`.
     pub fn done(&mut self, sent: S) {
-        self.last_sent = Some(Box::new(sent));
+        match self.last_sent.as_deref_mut() {
+            Some(last) => *last = sent,
+            None => self.last_sent = Some(Box::new(sent)),
+        }
+        self.last_step = Some(self.next);
+        self.next += 1;
+    }
+
+    /// As [`Steps::done`], rewriting the record of what the step before
+    /// sent in place: `copy` writes what step `next` sent into it (with
+    /// `clone_from`, which keeps its vectors' memory); `first` makes it
+    /// for the first step.
+    pub fn done_into(&mut self, first: impl FnOnce() -> S, copy: impl FnOnce(&mut S)) {
+        match self.last_sent.as_deref_mut() {
+            Some(last) => copy(last),
+            None => self.last_sent = Some(Box::new(first())),
+        }
         self.last_step = Some(self.next);
         self.next += 1;
     }
@@ -191,6 +207,36 @@ mod tests {
         assert!(s.on_tick(|&x, out| out.push_back(x)));
         assert!(s.on_tick(|&x, out| out.push_back(x)));
         assert_eq!((s.poll(), s.poll(), s.poll()), (Some(7), Some(7), None));
+    }
+
+    /// The record of the last step's rows is rewritten in place: its
+    /// vectors keep their memory from step to step (rows clone field by
+    /// field, `crate::view`), and a stall resends the latest.
+    #[test]
+    fn done_into_rewrites_the_last_steps_record_in_place() {
+        use crate::view::StateRow;
+        let row = |step: u64| StateRow {
+            step,
+            x: vec![step as f64; 3],
+            f_a: vec![1.0],
+            f_s: vec![2.0, 3.0],
+        };
+        let mut s: Steps<StateRow, StateRow> = Steps::new(3, None);
+        let first = row(0);
+        s.done_into(|| first.clone(), |l| l.clone_from(&first));
+        let x = s.last_sent.as_ref().unwrap().x.as_ptr();
+        let second = row(1);
+        s.done_into(
+            || unreachable!("a record exists"),
+            |l| l.clone_from(&second),
+        );
+        let last = s.last_sent.as_deref().unwrap();
+        assert_eq!(last, &second);
+        assert_eq!(last.x.as_ptr(), x, "the record's vector was reallocated");
+        assert_eq!((s.next, s.last_step), (2, Some(1)));
+        s.mark = s.next;
+        assert!(s.on_tick(|r, out| out.push_back(r.clone())));
+        assert_eq!(s.poll(), Some(second));
     }
 
     #[test]

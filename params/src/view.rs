@@ -35,7 +35,7 @@ pub trait SequenceView {
 }
 
 /// A trigger packet (ftc_msgs/TriggerPacket without its header).
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct Packet {
     pub agent: u32,
     pub stamp_step: u64,
@@ -47,7 +47,7 @@ pub struct Packet {
 }
 
 /// A control sequence, flat (ftc_msgs/ControlSequence without its header).
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct Sequence {
     pub agent: u32,
     pub generation_step: u64,
@@ -57,7 +57,7 @@ pub struct Sequence {
 }
 
 /// y(k) and u(k) (ftc_msgs/AgentOutput without its header).
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct OutputRow {
     pub step: u64,
     pub y: Vec<f64>,
@@ -72,7 +72,7 @@ pub struct OutputRow {
 }
 
 /// The ground truth of step k (ftc_msgs/AgentState without its header).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, PartialEq)]
 pub struct StateRow {
     pub step: u64,
     pub x: Vec<f64>,
@@ -81,13 +81,37 @@ pub struct StateRow {
 }
 
 /// ftc_msgs/Estimate without its header.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, PartialEq)]
 pub struct EstimateRow {
     pub step: u64,
     pub x_hat: Vec<f64>,
     pub f_a_hat: Vec<f64>,
     pub f_s_hat: Vec<f64>,
     pub residual: Vec<f64>,
+}
+
+/// `Clone` field by field, with a `clone_from` that copies into the
+/// target's vectors (the derive's allocates a new value and drops the old):
+/// a machine's record of what it last sent is rewritten each step in place.
+macro_rules! clone_fields {
+    ($($t:ident { $($f:ident),* $(,)? })*) => {$(
+        impl Clone for $t {
+            fn clone(&self) -> Self {
+                Self { $($f: self.$f.clone()),* }
+            }
+            fn clone_from(&mut self, source: &Self) {
+                $(self.$f.clone_from(&source.$f);)*
+            }
+        }
+    )*};
+}
+
+clone_fields! {
+    Packet { agent, stamp_step, x_hat, f_a_hat, u, control_stamp, control_sequence }
+    Sequence { agent, generation_step, horizon, m, u }
+    OutputRow { step, y, u, control_stamp, control_index, control_sequence }
+    StateRow { step, x, f_a, f_s }
+    EstimateRow { step, x_hat, f_a_hat, f_s_hat, residual }
 }
 
 /// ftc_msgs/TriggerStatus without its header.
