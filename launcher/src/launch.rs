@@ -1623,13 +1623,17 @@ const RSS_SETTLED_STEP: u64 = 1000;
 /// [`ProcUsage`] samples of a run.
 #[derive(Debug, Default)]
 struct Usage {
-    step0: Option<Vec<ProcUsage>>,
-    settled: Option<Vec<ProcUsage>>,
-    end: Option<Vec<ProcUsage>>,
-    /// When `step0` and `end` were taken (and on the wall clock, ns since
-    /// the Unix epoch).
-    step0_at: Option<(Instant, u64)>,
-    end_at: Option<(Instant, u64)>,
+    step0: Option<Sample>,
+    settled: Option<Sample>,
+    end: Option<Sample>,
+}
+
+/// Every process's usage at one instant.
+#[derive(Debug)]
+struct Sample {
+    procs: Vec<ProcUsage>,
+    /// When, on the wall clock (ns since the Unix epoch).
+    wall_ns: u64,
 }
 
 /// One process's CPU time and memory, from /proc/<pid>/stat and status.
@@ -1682,13 +1686,16 @@ impl ProcUsage {
     }
 
     /// The launcher (in a container: with every node) and every node process.
-    fn sample(nodes: &Nodes) -> Vec<ProcUsage> {
+    fn sample(nodes: &Nodes) -> Sample {
         let me = ProcUsage::of("launcher", std::process::id());
         let procs = nodes.procs.iter().filter_map(|p| {
             let pid = p.child.as_ref().and_then(|c| c.id())?;
             ProcUsage::of(&p.spec.name, pid)
         });
-        me.into_iter().chain(procs).collect()
+        Sample {
+            procs: me.into_iter().chain(procs).collect(),
+            wall_ns: ftc_rosnode::time::wall_ns(),
+        }
     }
 }
 
@@ -1953,7 +1960,6 @@ impl<'a> Run<'a> {
         let u = &mut self.usage;
         if self.k.is_some() && u.step0.is_none() {
             u.step0 = Some(ProcUsage::sample(nodes));
-            u.step0_at = Some((Instant::now(), ftc_rosnode::time::wall_ns()));
         }
         if self.k.is_some_and(|k| k >= RSS_SETTLED_STEP) && u.settled.is_none() {
             u.settled = Some(ProcUsage::sample(nodes));
@@ -1968,7 +1974,6 @@ impl<'a> Run<'a> {
     fn sample_end(&mut self, nodes: &Nodes) {
         if self.finished_steps && self.usage.end.is_none() {
             self.usage.end = Some(ProcUsage::sample(nodes));
-            self.usage.end_at = Some((Instant::now(), ftc_rosnode::time::wall_ns()));
         }
     }
 
@@ -2246,18 +2251,24 @@ fn outputs(
 
 /// launch.json's `resources`: CPU time (user + system) of the launcher and
 /// every node process from step 0 until the run is done (every step run,
-/// every row in: the end of `run_seconds`), the wall time between the two
-/// samples (`seconds`; `from_ns` and `to_ns` on the wall clock), and each process's resident memory at step 0,
-/// after the last step, and at its peak.
+/// every row in: the end of `run_seconds`), when the two samples were
+/// taken (`from_ns`, `to_ns`: the wall clock) and the time between them
+/// (`seconds`), and each process's resident memory at step 0, after the
+/// last step, and at its peak.
 fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
     let (Some(start), Some(end)) = (&usage.step0, &usage.end) else {
         return serde_json::Value::Null;
     };
+    let (from_ns, to_ns) = (start.wall_ns, end.wall_ns);
+    let (start, end) = (&start.procs, &end.procs);
     let procs: Vec<serde_json::Value> = end
         .iter()
         .map(|e| {
             let s = start.iter().find(|s| s.pid == e.pid);
-            let settled = usage.settled.iter().flatten().find(|s| s.pid == e.pid);
+            let settled = usage
+                .settled
+                .as_ref()
+                .and_then(|s| s.procs.iter().find(|s| s.pid == e.pid));
             serde_json::json!({
                 "name": e.name,
                 "pid": e.pid,
@@ -2274,14 +2285,10 @@ fn resources_json(usage: &Usage, steps: u64) -> serde_json::Value {
         .iter()
         .filter_map(|e| Some(e.cpu_s - start.iter().find(|s| s.pid == e.pid)?.cpu_s))
         .sum();
-    let window = match (usage.step0_at, usage.end_at) {
-        (Some(a), Some(b)) => Some(b.0.saturating_duration_since(a.0).as_secs_f64()),
-        _ => None,
-    };
     serde_json::json!({
-        "seconds": window,
-        "from_ns": usage.step0_at.map(|a| a.1),
-        "to_ns": usage.end_at.map(|b| b.1),
+        "seconds": to_ns.saturating_sub(from_ns) as f64 * 1e-9,
+        "from_ns": from_ns,
+        "to_ns": to_ns,
         "cpu_seconds": cpu,
         "cpu_ms_per_step": if steps > 0 { 1e3 * cpu / steps as f64 } else { 0.0 },
         "max_hwm_kb": end.iter().map(|e| e.hwm_kb).max(),
