@@ -29,6 +29,7 @@ use std::time::Duration;
 
 use ftc_params::ParamValue;
 use futures::stream::{LocalBoxStream, Stream, StreamExt};
+use futures::FutureExt;
 use tokio::sync::watch;
 
 use crate::bus::{Origin, Sub};
@@ -240,36 +241,65 @@ pub async fn run<M: Machine, W: Wiring<M>>(
     host.ready();
     machine.handle(M::wakeup(), wall_ns());
     drain(&mut host, &mut machine, &mut wiring);
-    while !machine.finished() {
-        let wake = machine.next_wakeup().map(instant_of_wall_ns);
-        tokio::select! {
-            Some(r) = inputs.next() => match r {
-                Ok(a) => hand_over(&mut machine, a, wall_ns()),
-                Err(e) => {
-                    host.counters.reject("undecodable");
-                    log::debug!("[{}] undecodable message: {e}", host.fqn());
+    {
+        // One timer and one stop watch for the whole loop, not one each
+        // per input: the timer is re-armed only when the wake-up changes.
+        let sleep = tokio::time::sleep(Duration::from_secs(3600));
+        futures::pin_mut!(sleep);
+        let mut armed: Option<tokio::time::Instant> = None;
+        let stop_now = stopped(&mut stop);
+        futures::pin_mut!(stop_now);
+        while !machine.finished() {
+            let wake = machine.next_wakeup().map(instant_of_wall_ns);
+            if wake != armed {
+                if let Some(t) = wake {
+                    sleep.as_mut().reset(t);
                 }
-            },
-            Some((name, value)) = host.next_param() => {
-                let value = from_ros(&value);
-                if let Some(i) = wiring.param(&name, &value) {
-                    machine.handle(i, wall_ns());
-                }
-                host.log(log::Level::Info, &format!("parameter {name} set to {value:?}"));
-            },
-            _ = diag.tick() => {
-                // READY again until the first step (a reader that matched
-                // late, or a lost sample, cannot stall the start).
-                if machine.last_step().is_none() {
-                    host.ready();
-                }
-                publish_diagnostics(&mut host, &machine);
-                machine.handle(M::tick(), wall_ns());
-            },
-            _ = sleep_until(wake) => machine.handle(M::wakeup(), wall_ns()),
-            _ = stopped(&mut stop) => break,
+                armed = wake;
+            }
+            tokio::select! {
+                Some(r) = inputs.next() => {
+                    take(&mut host, &mut machine, r);
+                    drain(&mut host, &mut machine, &mut wiring);
+                    // The inputs already queued behind it, without the
+                    // other branches' polls in between (a container's
+                    // relay gets a step's messages from every follower at
+                    // once); the same order, each drained as before.
+                    for _ in 1..INPUT_BATCH {
+                        if machine.finished() {
+                            break;
+                        }
+                        match inputs.next().now_or_never() {
+                            Some(Some(r)) => take(&mut host, &mut machine, r),
+                            _ => break,
+                        }
+                        drain(&mut host, &mut machine, &mut wiring);
+                    }
+                },
+                Some((name, value)) = host.next_param() => {
+                    let value = from_ros(&value);
+                    if let Some(i) = wiring.param(&name, &value) {
+                        machine.handle(i, wall_ns());
+                    }
+                    host.log(log::Level::Info, &format!("parameter {name} set to {value:?}"));
+                },
+                _ = diag.tick() => {
+                    // READY again until the first step (a reader that matched
+                    // late, or a lost sample, cannot stall the start).
+                    if machine.last_step().is_none() {
+                        host.ready();
+                    }
+                    publish_diagnostics(&mut host, &machine);
+                    machine.handle(M::tick(), wall_ns());
+                },
+                _ = &mut sleep, if armed.is_some() => {
+                    armed = None;
+                    machine.handle(M::wakeup(), wall_ns());
+                },
+                _ = &mut stop_now => break,
+            }
+            drain(&mut host, &mut machine, &mut wiring);
         }
-        drain(&mut host, &mut machine, &mut wiring);
     }
     wiring.at_end(&mut host, &machine);
     publish_diagnostics(&mut host, &machine);
@@ -277,16 +307,24 @@ pub async fn run<M: Machine, W: Wiring<M>>(
     Ok(())
 }
 
-fn drain<M: Machine, W: Wiring<M>>(host: &mut NodeHost, machine: &mut M, wiring: &mut W) {
-    while let Some(o) = machine.poll_output() {
-        wiring.publish(host, machine, o);
+/// At most this many inputs handed over in a row before the loop's other
+/// branches (parameters, diagnostics, the timer, stop) are polled again.
+const INPUT_BATCH: usize = 64;
+
+/// One input (or an undecodable message, counted) to `machine`.
+fn take<M: Machine>(host: &mut NodeHost, machine: &mut M, r: Result<Arrival<M::Input>, String>) {
+    match r {
+        Ok(a) => hand_over(machine, a, wall_ns()),
+        Err(e) => {
+            host.counters.reject("undecodable");
+            log::debug!("[{}] undecodable message: {e}", host.fqn());
+        }
     }
 }
 
-async fn sleep_until(at: Option<tokio::time::Instant>) {
-    match at {
-        Some(t) => tokio::time::sleep_until(t).await,
-        None => std::future::pending().await,
+fn drain<M: Machine, W: Wiring<M>>(host: &mut NodeHost, machine: &mut M, wiring: &mut W) {
+    while let Some(o) = machine.poll_output() {
+        wiring.publish(host, machine, o);
     }
 }
 
