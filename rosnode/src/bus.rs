@@ -48,6 +48,18 @@ struct Channel<M> {
 }
 
 impl<M> Channel<M> {
+    fn new(depth: usize) -> Channel<M> {
+        Channel {
+            subs: Vec::new(),
+            // All of it now: grown as it fills, every channel of a
+            // container would move its history at the same step (the
+            // 32nd, the 64th; the deliveries' the 512th), tens of MB
+            // copied and faulted in at once in a graph of hundreds.
+            history: VecDeque::with_capacity(depth),
+            depth,
+        }
+    }
+
     /// Keeps `m` in the history (the oldest goes when it is full).
     fn keep(&mut self, m: (M, u64)) {
         if self.depth == 0 {
@@ -118,9 +130,24 @@ static REMOTE: Mutex<RemoteReaders> = Mutex::new(RemoteReaders {
     topics: std::collections::BTreeSet::new(),
 });
 
-/// Gives the bus the participant every node of the container shares.
+/// Gives the bus the participant every node of the container shares, and
+/// starts the thread that reads its discovery database for
+/// [`has_remote_reader`] every [`REMOTE_REFRESH`].
 pub fn set_participant(dp: ros2_client::dds::rustdds::DomainParticipant) {
-    let _ = PARTICIPANT.set(dp);
+    if PARTICIPANT.set(dp).is_ok() {
+        let started = std::thread::Builder::new()
+            .name("ftc-bus-readers".into())
+            .spawn(|| loop {
+                std::thread::sleep(REMOTE_REFRESH);
+                refresh_remote();
+            });
+        if let Err(e) = started {
+            // Then the publishes read it themselves, when it is due.
+            log::warn!("cannot start the bus's discovery thread: {e}");
+        } else {
+            REFRESHER.store(true, Ordering::Release);
+        }
+    }
 }
 
 /// The DDS topic name of ROS topic `topic` (`/a/b` -> `rt/a/b`).
@@ -128,7 +155,8 @@ fn dds_topic(topic: &str) -> String {
     format!("rt/{}", topic.trim_start_matches('/'))
 }
 
-/// How often [`has_remote_reader`] reads the discovery database again.
+/// How often the discovery database is read again for
+/// [`has_remote_reader`].
 const REMOTE_REFRESH: std::time::Duration = std::time::Duration::from_millis(200);
 
 /// When [`REMOTE`] was last read from the database (ns since [`EPOCH`];
@@ -137,6 +165,35 @@ const REMOTE_REFRESH: std::time::Duration = std::time::Duration::from_millis(200
 /// publish in between needs neither the lock nor a lookup by name.
 static REMOTE_AT_NS: AtomicU64 = AtomicU64::new(u64::MAX);
 static EPOCH: OnceLock<std::time::Instant> = OnceLock::new();
+/// Whether the thread of [`set_participant`] reads the database: then a
+/// publish reads it only if nobody has yet (at a graph of hundreds of
+/// nodes a read takes milliseconds, which a node's step must not wait
+/// for; the set is as fresh as before, at most one refresh old).
+static REFRESHER: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+fn now_ns() -> u64 {
+    EPOCH
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_nanos() as u64
+}
+
+/// Reads the topics of the readers outside this participant into
+/// [`REMOTE`] (outside its lock: only the swap holds it).
+fn refresh_remote() {
+    let Some(dp) = PARTICIPANT.get() else {
+        return;
+    };
+    let topics: std::collections::BTreeSet<String> = dp
+        .discovered_readers()
+        .into_iter()
+        .map(|d| d.subscription_topic_data.topic_name().clone())
+        .collect();
+    let at = now_ns();
+    let mut r = REMOTE.lock().expect("remote readers lock");
+    r.topics = topics;
+    REMOTE_AT_NS.store(at, Ordering::Release);
+}
 
 /// A publisher's last answer of [`has_remote_reader`]: the
 /// [`REMOTE_AT_NS`] of the set it came from (shifted left by one) and the
@@ -150,27 +207,21 @@ impl RemoteCache {
 }
 
 /// Whether a reader outside this participant subscribes to the DDS topic
-/// `dds` ([`dds_topic`]; the participant's discovery database, read at
-/// most every 200 ms, the answer kept per publisher until the next read),
-/// or None if the bus has no participant.
+/// `dds` ([`dds_topic`]; the participant's discovery database, read every
+/// 200 ms by the thread of [`set_participant`], the answer kept per
+/// publisher until the next read), or None if the bus has no participant.
 fn has_remote_reader(dds: &str, cache: &RemoteCache) -> Option<bool> {
-    let dp = PARTICIPANT.get()?;
-    let now_ns = EPOCH
-        .get_or_init(std::time::Instant::now)
-        .elapsed()
-        .as_nanos() as u64;
+    PARTICIPANT.get()?;
     let refresh_ns = REMOTE_REFRESH.as_nanos() as u64;
-    let due = |at: u64| at == u64::MAX || now_ns.saturating_sub(at) > refresh_ns;
+    let due = |at: u64| {
+        at == u64::MAX
+            || (!REFRESHER.load(Ordering::Acquire) && now_ns().saturating_sub(at) > refresh_ns)
+    };
     if due(REMOTE_AT_NS.load(Ordering::Acquire)) {
-        let mut r = REMOTE.lock().expect("remote readers lock");
+        let _one = REFRESHING.lock().expect("refresh lock");
         // Another publisher may have read it meanwhile.
         if due(REMOTE_AT_NS.load(Ordering::Acquire)) {
-            r.topics = dp
-                .discovered_readers()
-                .into_iter()
-                .map(|d| d.subscription_topic_data.topic_name().clone())
-                .collect();
-            REMOTE_AT_NS.store(now_ns, Ordering::Release);
+            refresh_remote();
         }
     }
     // The set's time before the lookup: an answer from a newer set under
@@ -185,6 +236,9 @@ fn has_remote_reader(dds: &str, cache: &RemoteCache) -> Option<bool> {
     cache.0.store(set_at << 1 | v as u64, Ordering::Relaxed);
     Some(v)
 }
+
+/// One read of the database at a time from the publishes.
+static REFRESHING: Mutex<()> = Mutex::new(());
 
 pub fn enabled() -> bool {
     BUS.get().is_some()
@@ -209,11 +263,7 @@ fn channel<M: RosMsg>(name: &str, depth: usize) -> Arc<Mutex<Channel<M>>> {
     let entry = t
         .entry((name.to_string(), TypeId::of::<M>()))
         .or_insert_with(|| {
-            Arc::new(Mutex::new(Channel::<M> {
-                subs: Vec::new(),
-                history: VecDeque::new(),
-                depth,
-            })) as Arc<dyn Any + Send + Sync>
+            Arc::new(Mutex::new(Channel::<M>::new(depth))) as Arc<dyn Any + Send + Sync>
         })
         .clone();
     entry
@@ -393,9 +443,50 @@ impl<M: RosMsg> Sub<M> {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn a_ros_topic_is_its_dds_topic_under_rt() {
         assert_eq!(super::dds_topic("/follower_1/state"), "rt/follower_1/state");
         assert_eq!(super::dds_topic("/clock"), "rt/clock");
+    }
+
+    /// A history never grows while the run goes: it has its depth from
+    /// the start, and keeps to it.
+    #[test]
+    fn a_channels_history_has_its_whole_depth_from_the_start() {
+        let mut c = Channel::<(u64, [f64; 8])>::new(1024);
+        let cap = c.history.capacity();
+        assert!(cap >= 1024, "capacity {cap}");
+        for k in 0..3000u64 {
+            c.keep(((k, [0.0; 8]), 0));
+        }
+        assert_eq!(c.history.len(), 1024);
+        assert_eq!(c.history.capacity(), cap);
+        assert_eq!(c.history.front().map(|m| m.0 .0), Some(3000 - 1024));
+    }
+
+    /// Once the bus has its participant, a thread of its own reads the
+    /// discovery database, again every refresh, without a publish asking.
+    #[test]
+    fn the_participants_readers_are_read_by_a_thread_of_their_own() {
+        // A domain of its own (the integration tests take 1..=101).
+        let dp = ros2_client::dds::rustdds::DomainParticipant::new(213).expect("participant");
+        set_participant(dp);
+        assert!(REFRESHER.load(Ordering::Acquire));
+        let wait = |f: &dyn Fn(u64) -> bool| {
+            let t0 = std::time::Instant::now();
+            loop {
+                let at = REMOTE_AT_NS.load(Ordering::Acquire);
+                if f(at) {
+                    return at;
+                }
+                assert!(t0.elapsed().as_secs() < 30, "no read in 30 s");
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+        };
+        let first = wait(&|at| at != u64::MAX);
+        let second = wait(&|at| at != first);
+        assert!(second > first);
     }
 }
