@@ -18,12 +18,13 @@
 use std::any::{Any, TypeId};
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock, Weak};
+use std::task::Poll;
 
 use ftc_msgs::RosMsg;
 use futures::stream::{Stream, StreamExt};
+use futures::task::AtomicWaker;
 use ros2_client::{Node, Publisher, Subscription};
-use tokio::sync::mpsc;
 
 use crate::diag::Counters;
 use crate::topics::QosClass;
@@ -39,8 +40,70 @@ pub enum Origin {
 /// The bus's publishers are numbered in the process, for [`Origin::Bus`].
 static NEXT_PUB: AtomicU64 = AtomicU64::new(0);
 
+/// One subscriber's queue of messages and their publishers: a queue with
+/// room for [`INBOX_ROOM`] from the start, so that no subscriber allocates
+/// while the run goes unless it falls behind (tokio's unbounded channel
+/// took a new block of 32 at its 33rd message: every channel of a container
+/// at the same step).
+struct Inbox<M> {
+    queue: Mutex<VecDeque<(M, u64)>>,
+    waker: AtomicWaker,
+}
+
+/// Room in a subscriber's queue from the start.
+const INBOX_ROOM: usize = 16;
+
+impl<M> Inbox<M> {
+    fn new() -> Arc<Inbox<M>> {
+        Arc::new(Inbox {
+            queue: Mutex::new(VecDeque::with_capacity(INBOX_ROOM)),
+            waker: AtomicWaker::new(),
+        })
+    }
+
+    fn push(&self, m: (M, u64)) {
+        self.queue.lock().expect("inbox lock").push_back(m);
+        self.waker.wake();
+    }
+
+    fn pop(&self) -> Option<(M, u64)> {
+        self.queue.lock().expect("inbox lock").pop_front()
+    }
+}
+
+/// The receiving end of an [`Inbox`]; dropped, its publishers forget it.
+pub(crate) struct Receiver<M> {
+    inbox: Arc<Inbox<M>>,
+}
+
+impl<M> Receiver<M> {
+    /// The next message (never None: the bus's publishers live as long as
+    /// the process). Takes from tokio's budget as tokio's channels do, so
+    /// that a node whose queue never empties still lets the others run.
+    async fn recv(&mut self) -> Option<(M, u64)> {
+        std::future::poll_fn(|cx| {
+            let coop = std::task::ready!(tokio::task::coop::poll_proceed(cx));
+            let m = match self.inbox.pop() {
+                Some(m) => Some(m),
+                None => {
+                    self.inbox.waker.register(cx.waker());
+                    self.inbox.pop()
+                }
+            };
+            match m {
+                Some(m) => {
+                    coop.made_progress();
+                    Poll::Ready(Some(m))
+                }
+                None => Poll::Pending,
+            }
+        })
+        .await
+    }
+}
+
 struct Channel<M> {
-    subs: Vec<mpsc::UnboundedSender<(M, u64)>>,
+    subs: Vec<Weak<Inbox<M>>>,
     /// The last `depth` messages and their publishers, for late
     /// subscribers (transient local).
     history: VecDeque<(M, u64)>,
@@ -321,6 +384,9 @@ impl<M: RosMsg> Pub<M> {
             // first subscriber's copy (`clone_from` reuses its vectors).
             let mut spare = c.evict();
             c.subs.retain(|s| {
+                let Some(inbox) = s.upgrade() else {
+                    return false;
+                };
                 let copy = match spare.take() {
                     Some((mut old, _)) => {
                         old.clone_from(&m);
@@ -328,7 +394,8 @@ impl<M: RosMsg> Pub<M> {
                     }
                     None => m.clone(),
                 };
-                s.send((copy, self.id)).is_ok()
+                inbox.push((copy, self.id));
+                true
             });
             if !via_dds {
                 // The message itself: DDS does not need it.
@@ -364,7 +431,7 @@ impl<M: RosMsg> crate::run::Flush for Writer<M> {
 /// A subscription: DDS, or the bus in a container.
 pub struct Sub<M: RosMsg> {
     dds: Option<Subscription<M>>,
-    local: Mutex<Option<mpsc::UnboundedReceiver<(M, u64)>>>,
+    local: Mutex<Option<Receiver<M>>>,
 }
 
 impl<M: RosMsg> Sub<M> {
@@ -376,15 +443,15 @@ impl<M: RosMsg> Sub<M> {
     ) -> Result<Sub<M>, String> {
         if local(name, qos) {
             let ch = channel::<M>(name, depth(qos));
-            let (tx, rx) = mpsc::unbounded_channel();
+            let inbox = Inbox::new();
             let mut c = ch.lock().expect("channel lock");
             for m in &c.history {
-                let _ = tx.send(m.clone());
+                inbox.push(m.clone());
             }
-            c.subs.push(tx);
+            c.subs.push(Arc::downgrade(&inbox));
             Ok(Sub {
                 dds: None,
-                local: Mutex::new(Some(rx)),
+                local: Mutex::new(Some(Receiver { inbox })),
             })
         } else {
             Ok(Sub {
@@ -464,6 +531,61 @@ mod tests {
         assert_eq!(c.history.len(), 1024);
         assert_eq!(c.history.capacity(), cap);
         assert_eq!(c.history.front().map(|m| m.0 .0), Some(3000 - 1024));
+    }
+
+    /// A subscriber that keeps up never grows its queue (tokio's channel
+    /// took a new block at every 32nd message until it could reuse one);
+    /// one that falls behind keeps every message, in order.
+    #[test]
+    fn an_inbox_that_keeps_up_keeps_its_room_and_one_behind_loses_nothing() {
+        let inbox = Inbox::<Vec<f64>>::new();
+        let room = inbox.queue.lock().unwrap().capacity();
+        assert!(room >= INBOX_ROOM);
+        for k in 0..1000u64 {
+            inbox.push((vec![k as f64; 4], k));
+            assert_eq!(inbox.pop().map(|m| m.1), Some(k));
+        }
+        assert_eq!(inbox.queue.lock().unwrap().capacity(), room);
+        for k in 0..100u64 {
+            inbox.push((vec![], k));
+        }
+        let got: Vec<u64> = std::iter::from_fn(|| inbox.pop().map(|m| m.1)).collect();
+        assert_eq!(got, (0..100).collect::<Vec<_>>());
+    }
+
+    /// A receiver waits for its publisher on another thread and is woken;
+    /// dropped, its publishers can no longer reach it.
+    #[test]
+    fn a_receiver_is_woken_by_a_publish_from_another_thread() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let inbox = Inbox::<u32>::new();
+        let weak = Arc::downgrade(&inbox);
+        let mut rx = Receiver { inbox };
+        let sender = weak.clone();
+        let t = std::thread::spawn(move || {
+            for i in 0..500u32 {
+                if i % 50 == 0 {
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
+                sender.upgrade().expect("receiver alive").push((i, 7));
+            }
+        });
+        let got = rt.block_on(async {
+            let mut got = Vec::new();
+            while got.len() < 500 {
+                let (m, from) = rx.recv().await.expect("a message");
+                assert_eq!(from, 7);
+                got.push(m);
+            }
+            got
+        });
+        t.join().unwrap();
+        assert_eq!(got, (0..500).collect::<Vec<_>>());
+        drop(rx);
+        assert!(weak.upgrade().is_none());
     }
 
     /// Once the bus has its participant, a thread of its own reads the
