@@ -150,27 +150,52 @@ impl Topics {
         deliveries: Vec<relay::Delivery<TriggerPacket, ControlSequence>>,
     ) {
         let header = host.header(k);
-        self.last = deliveries
-            .into_iter()
-            .map(|d| {
-                let receiver = d.receiver as u32;
-                let p = PacketDelivery {
-                    header: header.clone(),
-                    step: k,
-                    receiver,
-                    packets: d.packets,
-                    run_token: self.token,
-                };
-                let c = ControlDelivery {
-                    header: header.clone(),
-                    step: k,
-                    receiver,
-                    sequences: d.sequences,
-                    run_token: self.token,
-                };
-                (p, c)
-            })
-            .collect();
+        // The last step's messages take this step's (their headers' and
+        // vectors' memory reused), unless the number of receivers changed.
+        if self.last.len() != deliveries.len() {
+            self.last.clear();
+        }
+        for (i, d) in deliveries.into_iter().enumerate() {
+            let receiver = d.receiver as u32;
+            match self.last.get_mut(i) {
+                Some((p, c)) => {
+                    let mut h = std::mem::take(&mut p.header);
+                    h.clone_from(&header);
+                    *p = PacketDelivery {
+                        header: h,
+                        step: k,
+                        receiver,
+                        packets: d.packets,
+                        run_token: self.token,
+                    };
+                    let mut h = std::mem::take(&mut c.header);
+                    h.clone_from(&header);
+                    *c = ControlDelivery {
+                        header: h,
+                        step: k,
+                        receiver,
+                        sequences: d.sequences,
+                        run_token: self.token,
+                    };
+                }
+                None => self.last.push((
+                    PacketDelivery {
+                        header: header.clone(),
+                        step: k,
+                        receiver,
+                        packets: d.packets,
+                        run_token: self.token,
+                    },
+                    ControlDelivery {
+                        header: header.clone(),
+                        step: k,
+                        receiver,
+                        sequences: d.sequences,
+                        run_token: self.token,
+                    },
+                )),
+            }
+        }
         for (i, (_, c)) in self.last.iter().enumerate() {
             host.publish(&self.control[i], c.clone());
         }
