@@ -237,7 +237,14 @@ pub async fn run<M: Machine, W: Wiring<M>>(
             _ = stopped(&mut stop) => return Ok(()),
         }
     }
-    let mut diag = tokio::time::interval(host.setup.diagnostics_period());
+    // Each node at its own phase of the period (from its name): the nodes
+    // of a graph enter this loop together at step 0, and in step their
+    // diagnostics (hundreds of messages in a container) came all at once.
+    let period = host.setup.diagnostics_period();
+    let mut diag = tokio::time::interval_at(
+        tokio::time::Instant::now() + phase(host.fqn(), period),
+        period,
+    );
     host.ready();
     machine.handle(M::wakeup(), wall_ns());
     drain(&mut host, &mut machine, &mut wiring);
@@ -307,6 +314,16 @@ pub async fn run<M: Machine, W: Wiring<M>>(
     Ok(())
 }
 
+/// Where in `period` the node `fqn` publishes its diagnostics: a hash of
+/// its name (FNV-1a), the same at every run.
+fn phase(fqn: &str, period: Duration) -> Duration {
+    let h = fqn.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    });
+    let ns = period.as_nanos() as u64;
+    Duration::from_nanos(if ns == 0 { 0 } else { h % ns })
+}
+
 /// At most this many inputs handed over in a row before the loop's other
 /// branches (parameters, diagnostics, the timer, stop) are polled again.
 const INPUT_BATCH: usize = 64;
@@ -341,6 +358,31 @@ pub fn publish_diagnostics<M: Machine>(host: &mut NodeHost, machine: &M) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The nodes of a graph spread their diagnostics over the period,
+    /// each at a phase of its own that does not change between runs.
+    #[test]
+    fn nodes_publish_their_diagnostics_at_phases_spread_over_the_period() {
+        let period = Duration::from_millis(1000);
+        let phases: Vec<Duration> = (1..=256)
+            .flat_map(|i| {
+                ["agent", "observer", "controller"]
+                    .map(|n| phase(&format!("/follower_{i}/{n}"), period))
+            })
+            .collect();
+        assert!(phases.iter().all(|p| *p < period));
+        assert_eq!(phase("/follower_7/agent", period), phases[18]);
+        // Every tenth of the period has some, none has a fifth of them.
+        let mut tenths = [0usize; 10];
+        for p in &phases {
+            tenths[(p.as_millis() / 100) as usize] += 1;
+        }
+        assert!(
+            tenths.iter().all(|&n| n > 0 && n < phases.len() / 5),
+            "{tenths:?}"
+        );
+        assert_eq!(phase("/netsim", Duration::ZERO), Duration::ZERO);
+    }
 
     #[test]
     fn a_copy_is_the_same_writers_last_message_again_once_it_was_taken() {
