@@ -150,51 +150,29 @@ impl Topics {
         deliveries: Vec<relay::Delivery<TriggerPacket, ControlSequence>>,
     ) {
         let header = host.header(k);
-        // The last step's messages take this step's (their headers' and
-        // vectors' memory reused), unless the number of receivers changed.
-        if self.last.len() != deliveries.len() {
-            self.last.clear();
-        }
-        for (i, d) in deliveries.into_iter().enumerate() {
+        // The last step's messages take this step's in place (their
+        // headers' memory reused); one entry per receiver.
+        self.last.resize_with(deliveries.len(), Default::default);
+        for ((p, c), d) in self.last.iter_mut().zip(deliveries) {
             let receiver = d.receiver as u32;
-            match self.last.get_mut(i) {
-                Some((p, c)) => {
-                    let mut h = std::mem::take(&mut p.header);
-                    h.clone_from(&header);
-                    *p = PacketDelivery {
-                        header: h,
-                        step: k,
-                        receiver,
-                        packets: d.packets,
-                        run_token: self.token,
-                    };
-                    let mut h = std::mem::take(&mut c.header);
-                    h.clone_from(&header);
-                    *c = ControlDelivery {
-                        header: h,
-                        step: k,
-                        receiver,
-                        sequences: d.sequences,
-                        run_token: self.token,
-                    };
-                }
-                None => self.last.push((
-                    PacketDelivery {
-                        header: header.clone(),
-                        step: k,
-                        receiver,
-                        packets: d.packets,
-                        run_token: self.token,
-                    },
-                    ControlDelivery {
-                        header: header.clone(),
-                        step: k,
-                        receiver,
-                        sequences: d.sequences,
-                        run_token: self.token,
-                    },
-                )),
-            }
+            let mut h = std::mem::take(&mut p.header);
+            h.clone_from(&header);
+            *p = PacketDelivery {
+                header: h,
+                step: k,
+                receiver,
+                packets: d.packets,
+                run_token: self.token,
+            };
+            let mut h = std::mem::take(&mut c.header);
+            h.clone_from(&header);
+            *c = ControlDelivery {
+                header: h,
+                step: k,
+                receiver,
+                sequences: d.sequences,
+                run_token: self.token,
+            };
         }
         for (i, (_, c)) in self.last.iter().enumerate() {
             host.publish(&self.control[i], c.clone());
