@@ -242,6 +242,41 @@ impl Collector {
         .unwrap_or_default()
     }
 
+    /// The resume arguments of every node of one process (`nodes`: role and
+    /// agent of each, in order): as [`Collector::resume_args`], except that
+    /// an agent and its observer in the same process resume together
+    /// ([`ftc_sim::collect::Rows::process_resume`]): the observer gets the
+    /// agent's outputs it had not used yet, which died with the process.
+    pub fn process_resume_args(
+        &self,
+        nodes: &[(ftc_rosnode::Role, Option<usize>)],
+        closed: Option<u64>,
+    ) -> Vec<Vec<String>> {
+        use ftc_rosnode::resume::encode;
+        use ftc_rosnode::Role;
+        nodes
+            .iter()
+            .map(|&(role, agent)| {
+                let other = match role {
+                    Role::Agent => Role::Observer,
+                    Role::Observer => Role::Agent,
+                    _ => return self.resume_args(role, agent, closed),
+                };
+                match agent {
+                    Some(i) if nodes.contains(&(other, agent)) => self
+                        .rows
+                        .process_resume(i)
+                        .map(|(a, o)| match role {
+                            Role::Agent => encode(&a),
+                            _ => encode(&o),
+                        })
+                        .unwrap_or_default(),
+                    _ => self.resume_args(role, agent, closed),
+                }
+            })
+            .collect()
+    }
+
     /// Which agents' nodes have not delivered their rows of step k.
     pub fn late_nodes(&self, k: u64) -> Vec<String> {
         self.rows.late_nodes(k)
@@ -295,5 +330,146 @@ impl Collector {
             Some(e) => Err(format!("cannot write trajectory.csv: {e}")),
             None => Ok(summary),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ftc_params::machine::Machine;
+    use ftc_params::view::{EstimateRow, OutputRow, StateRow, TriggerRow};
+    use ftc_params::{Model, ParamMap};
+    use ftc_rosnode::Role;
+    use nalgebra::Dyn;
+    use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut};
+
+    fn output(sc: &Scenario, k: u64) -> OutputRow {
+        let d = sc.dims;
+        OutputRow {
+            step: k,
+            y: (0..d.p)
+                .map(|j| (k as f64 * 0.37 + j as f64).sin())
+                .collect(),
+            u: (0..d.m)
+                .map(|j| (k as f64 * 0.11 - j as f64).cos())
+                .collect(),
+            control_stamp: -1,
+            control_index: -1,
+            control_sequence: vec![],
+        }
+    }
+
+    fn observer(
+        sc: &Scenario,
+        resume: Option<&observer_node::machine::Resume>,
+    ) -> ObserverMachine<Dyn> {
+        ObserverMachine::new(sc, Model::new(sc, Dyn(sc.dims.n)), 1, true, resume)
+    }
+
+    /// Estimate and trigger rows of what the observer sent.
+    fn rows(o: &mut ObserverMachine<Dyn>) -> Vec<(EstimateRow, TriggerRow)> {
+        let mut est = Vec::new();
+        let mut out = Vec::new();
+        while let Some(m) = o.poll_output() {
+            match m {
+                ObserverOut::Estimate(e) => est.push(e),
+                ObserverOut::Trigger(t) => out.push((est.pop().unwrap(), t)),
+                _ => {}
+            }
+        }
+        out
+    }
+
+    fn decoded<T: serde::de::DeserializeOwned>(args: &[String]) -> Option<T> {
+        let mut argv = vec!["--ros-args".to_string()];
+        argv.extend(args.iter().cloned());
+        let ros = ftc_rosnode::RosArgs::parse(argv).unwrap();
+        let params: ParamMap = ros.params.into_iter().collect();
+        ftc_rosnode::resume::decode(&params).unwrap()
+    }
+
+    /// `--group agent`: the process of follower 1 dies after the collector
+    /// has its agent's rows of step 10 but its observer's only up to step
+    /// 8 (the estimates of 9 and 10 were on their way). The agent resumes
+    /// after 10 and sends its outputs from 11 on; the observer resumes
+    /// after 8 with the outputs of 9 and 10 queued, and its rows of 9, 10
+    /// and 11 are those of an observer that never died. Resumed one node at
+    /// a time (as with `--group node`, where the live agent's history
+    /// resends them), the observer would get nothing for 9 and 10.
+    #[test]
+    fn an_agent_and_its_observer_killed_between_their_rows_resume_without_a_gap() {
+        let mut sc = ftc_params::testing::shipped("paper.yaml");
+        sc.steps = 20;
+        let d = sc.dims;
+        let mut full = observer(&sc, None);
+        for k in 0..=11 {
+            full.handle(ObserverIn::Output(output(&sc, k)), 0);
+        }
+        let want = rows(&mut full);
+        assert_eq!(want.len(), 12);
+        let mut c = Collector::new(&sc, Csv::Discard, ftc_sim::collect::LAUNCH_AHEAD);
+        for k in 0..=10 {
+            let x = vec![k as f64; d.n];
+            let (f_a, f_s) = (vec![0.0; d.qa], vec![0.0; d.qs]);
+            c.rows.state(
+                1,
+                StateRow {
+                    step: k,
+                    x,
+                    f_a,
+                    f_s,
+                },
+            );
+            c.rows.output(1, output(&sc, k));
+        }
+        for (e, t) in &want[..=8] {
+            c.rows.estimate(1, e.clone());
+            c.rows.trigger(1, *t);
+        }
+        let process = [
+            (Role::Agent, Some(1)),
+            (Role::Observer, Some(1)),
+            (Role::Controller, Some(1)),
+        ];
+        let args = c.process_resume_args(&process, Some(9));
+        assert_eq!(args.len(), 3);
+        let a: agent_node::machine::Resume = decoded(&args[0]).unwrap();
+        assert_eq!(a.step, 10);
+        let r: observer_node::machine::Resume = decoded(&args[1]).unwrap();
+        assert_eq!((r.step, r.queued.len()), (8, 2));
+        let ctl: controller_node::machine::Resume = decoded(&args[2]).unwrap();
+        assert_eq!(ctl.step, 9);
+        let mut resumed = observer(&sc, Some(&r));
+        resumed.handle(ObserverIn::Wakeup, 0);
+        resumed.handle(ObserverIn::Output(output(&sc, 11)), 0);
+        assert_eq!(rows(&mut resumed), want[9..]);
+        // One node at a time: nothing queued, the observer skips 9 and 10.
+        let alone: observer_node::machine::Resume =
+            decoded(&c.resume_args(Role::Observer, Some(1), Some(9))).unwrap();
+        assert!(alone.queued.is_empty());
+        let mut gap = observer(&sc, Some(&alone));
+        gap.handle(ObserverIn::Output(output(&sc, 11)), 0);
+        let got = rows(&mut gap);
+        assert_eq!(got.iter().map(|(e, _)| e.step).collect::<Vec<_>>(), [11]);
+        // Separate processes (`--group node`): each node on its own.
+        let apart = c.process_resume_args(&process[1..2], Some(9));
+        assert_eq!(apart[0], c.resume_args(Role::Observer, Some(1), Some(9)));
+        // Either without a completed step: both start afresh.
+        let mut fresh = Collector::new(&sc, Csv::Discard, ftc_sim::collect::LAUNCH_AHEAD);
+        fresh.rows.output(1, output(&sc, 0));
+        let (f_a, f_s) = (vec![0.0; d.qa], vec![0.0; d.qs]);
+        let x = vec![0.0; d.n];
+        fresh.rows.state(
+            1,
+            StateRow {
+                step: 0,
+                x,
+                f_a,
+                f_s,
+            },
+        );
+        assert!(!fresh.resume_args(Role::Agent, Some(1), None).is_empty());
+        let both = fresh.process_resume_args(&process[..2], None);
+        assert!(both.iter().all(|a| a.is_empty()), "{both:?}");
     }
 }

@@ -1451,8 +1451,9 @@ impl Nodes {
                 // Continue exactly where the dead process stopped: every
                 // node of it (an agent's three with --group agent).
                 let mut again = p.spec.clone();
-                for n in &mut again.nodes {
-                    let resume = collector.resume_args(n.role, n.agent, closed);
+                let who: Vec<_> = again.nodes.iter().map(|n| (n.role, n.agent)).collect();
+                let resumes = collector.process_resume_args(&who, closed);
+                for (n, resume) in again.nodes.iter_mut().zip(resumes) {
                     if !a.quiet && !resume.is_empty() {
                         eprintln!(
                             "{} resumes after step {}",

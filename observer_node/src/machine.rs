@@ -86,6 +86,120 @@ pub struct Resume {
     pub ref_u: Vec<f64>,
     #[serde(default)]
     pub in_stall: bool,
+    /// The agent's outputs of the steps after `step`, oldest first, that
+    /// the observer runs before any other input.
+    #[serde(flatten)]
+    pub queued: Queued,
+}
+
+/// The agent's outputs of steps `step + 1`, `step + 2`, ... that a
+/// respawned observer runs first (`-p resume.queued_*`). With `--group
+/// agent` the agent and the observer die together: the agent resumes after
+/// its last step the collector has, and the observer, which may have been a
+/// step or two behind, would wait for outputs the new agent never sends
+/// again (the dead process held them). The launcher hands them over from
+/// the collector's rows. One entry per step in every vector but
+/// `control_sequence`, which holds the sequences of the steps whose
+/// `has_sequence` is true, (tau_bar + 1) * m numbers each.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Queued {
+    #[serde(default, rename = "queued_y", skip_serializing_if = "Vec::is_empty")]
+    pub y: Vec<f64>,
+    #[serde(default, rename = "queued_u", skip_serializing_if = "Vec::is_empty")]
+    pub u: Vec<f64>,
+    #[serde(
+        default,
+        rename = "queued_control_stamp",
+        skip_serializing_if = "Vec::is_empty"
+    )]
+    pub control_stamp: Vec<i64>,
+    #[serde(
+        default,
+        rename = "queued_control_index",
+        skip_serializing_if = "Vec::is_empty"
+    )]
+    pub control_index: Vec<i64>,
+    #[serde(
+        default,
+        rename = "queued_has_sequence",
+        skip_serializing_if = "Vec::is_empty"
+    )]
+    pub has_sequence: Vec<bool>,
+    #[serde(
+        default,
+        rename = "queued_control_sequence",
+        skip_serializing_if = "Vec::is_empty"
+    )]
+    pub control_sequence: Vec<f64>,
+}
+
+impl Queued {
+    /// Steps queued.
+    pub fn len(&self) -> usize {
+        self.control_stamp.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.control_stamp.is_empty()
+    }
+
+    /// Appends the output of the next step.
+    pub fn push(&mut self, o: &OutputRow) {
+        self.y.extend_from_slice(&o.y);
+        self.u.extend_from_slice(&o.u);
+        self.control_stamp.push(o.control_stamp);
+        self.control_index.push(i64::from(o.control_index));
+        self.has_sequence.push(!o.control_sequence.is_empty());
+        self.control_sequence.extend_from_slice(&o.control_sequence);
+    }
+
+    /// The queued outputs as rows of steps `after + 1, ...`, each checked as
+    /// an output from the agent would be; an error names what is wrong.
+    pub fn rows(&self, after: u64, dims: &Dims, tau_bar: usize) -> Result<Vec<OutputRow>, String> {
+        let n = self.len();
+        let (p, m, l) = (dims.p, dims.m, (tau_bar + 1) * dims.m);
+        let with_seq = self.has_sequence.iter().filter(|b| **b).count();
+        if self.y.len() != n * p
+            || self.u.len() != n * m
+            || self.control_index.len() != n
+            || self.has_sequence.len() != n
+            || self.control_sequence.len() != with_seq * l
+        {
+            return Err(format!(
+                "resume.queued_*: lengths do not fit {n} steps of y ({p}), u ({m}) and sequences ({l})"
+            ));
+        }
+        let mut seq = self.control_sequence.chunks(l.max(1));
+        (0..n)
+            .map(|j| {
+                let step = after + 1 + j as u64;
+                let o = OutputRow {
+                    step,
+                    y: self.y[j * p..(j + 1) * p].to_vec(),
+                    u: self.u[j * m..(j + 1) * m].to_vec(),
+                    control_stamp: self.control_stamp[j],
+                    control_index: i32::try_from(self.control_index[j]).map_err(|_| {
+                        format!(
+                            "resume.queued_control_index: {} out of range",
+                            self.control_index[j]
+                        )
+                    })?,
+                    control_sequence: if self.has_sequence[j] {
+                        seq.next().unwrap_or_default().to_vec()
+                    } else {
+                        Vec::new()
+                    },
+                };
+                validate::vector(&o.y, p)
+                    .and_then(|_| validate::vector(&o.u, m))
+                    .and_then(|_| {
+                        validate::control_sequence(&o.control_sequence, o.control_stamp, step, l)
+                    })
+                    .map_err(|r| format!("resume.queued_*: the output of step {step}: {r:?}"))?;
+                Ok(o)
+            })
+            .collect()
+    }
 }
 
 fn set_number(p: &mut ftc_params::TriggerParams, name: &str, x: f64) {
@@ -173,6 +287,14 @@ where
             };
             trigger.resume(&model, &t);
         }
+        // The agent's outputs the dead process held (checked by the node:
+        // `Queued::rows`), run first.
+        let pending = resume
+            .and_then(|r| r.queued.rows(r.step, &sc.dims, model.tau_bar).ok())
+            .unwrap_or_default()
+            .into_iter()
+            .map(|o| (o.step, o))
+            .collect();
         ObserverMachine {
             dims: sc.dims,
             i,
@@ -181,7 +303,7 @@ where
             trigger,
             y,
             u,
-            pending: BTreeMap::new(),
+            pending,
             run: Steps::new(sc.steps, resume.map(|r| r.step)),
             counters: ObserverCounters::default(),
             warning: None,
@@ -629,6 +751,7 @@ mod tests {
             ref_f_a_hat: et.f_a_hat,
             ref_u: vec![0.0],
             in_stall: false,
+            queued: Queued::default(),
         };
         let mut b = observer(false, Some(&r));
         assert_eq!(b.next_step(), 4);
@@ -641,6 +764,49 @@ mod tests {
         for k in 4..6 {
             assert_eq!(rows(&resumed, k), rows(&full, k), "step {k}");
         }
+    }
+
+    #[test]
+    fn queued_outputs_read_back_as_rows_and_bad_lengths_are_named() {
+        let sc = scenario();
+        let tau = sc.network.tau_bar as usize;
+        let l = (tau + 1) * sc.dims.m;
+        let rows = [
+            OutputRow {
+                step: 8,
+                y: vec![0.5, -0.25],
+                u: vec![1.5],
+                control_stamp: -1,
+                control_index: -1,
+                control_sequence: vec![],
+            },
+            OutputRow {
+                step: 9,
+                y: vec![0.75, 0.125],
+                u: vec![-2.0],
+                control_stamp: 7,
+                control_index: 2,
+                control_sequence: (0..l).map(|j| j as f64 * 0.5).collect(),
+            },
+        ];
+        let mut q = Queued::default();
+        for r in &rows {
+            q.push(r);
+        }
+        assert_eq!(q.len(), 2);
+        assert_eq!(q.rows(7, &sc.dims, tau).unwrap(), rows);
+        let mut short = q.clone();
+        short.y.pop();
+        let e = short.rows(7, &sc.dims, tau).unwrap_err();
+        assert!(e.contains("lengths do not fit 2 steps"), "{e}");
+        let mut nan = q.clone();
+        nan.u[1] = f64::NAN;
+        let e = nan.rows(7, &sc.dims, tau).unwrap_err();
+        assert!(e.contains("step 9") && e.contains("NotFinite"), "{e}");
+        // A sequence stamped after its step.
+        let mut late = q;
+        late.control_stamp[1] = 10;
+        assert!(late.rows(7, &sc.dims, tau).is_err());
     }
 
     #[test]

@@ -103,6 +103,10 @@ ftc_rosnode::dim_node! {
         };
         let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
         let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
+        if let Some(r) = &resume {
+            r.queued
+                .rows(r.step, &setup.scenario.dims, setup.scenario.network.tau_bar as usize)?;
+        }
         let machine = ObserverMachine::new(
             &setup.scenario,
             Model::new(&setup.scenario, d),

@@ -552,7 +552,30 @@ impl Rows {
             ref_f_a_hat: et.f_a_hat.clone(),
             ref_u: ot.u.clone(),
             in_stall,
+            queued: Default::default(),
         })
+    }
+
+    /// Agent i's agent and observer resumed together, when one process held
+    /// both (`--group agent`) and died: the agent after its last step with
+    /// both rows, the observer after its own (which may be a step or two
+    /// behind, its estimate not yet in when the process died) with the
+    /// agent's outputs in between queued, since the new agent will not send
+    /// them again. None if either had completed no step: both start afresh.
+    pub fn process_resume(
+        &self,
+        i: usize,
+    ) -> Option<(agent_node::machine::Resume, observer_node::machine::Resume)> {
+        let a = self.agent_resume(i)?;
+        let mut o = self.observer_resume(i)?;
+        // Steps after the observer's are not complete: in the window.
+        for k in o.step + 1..=a.step {
+            let Some(out) = self.cell(k, i).and_then(|c| c.output.as_ref()) else {
+                break;
+            };
+            o.queued.push(out);
+        }
+        Some((a, o))
     }
 
     /// Which agents' nodes have not delivered their rows of step k.
