@@ -272,16 +272,11 @@ pub async fn run<M: Machine, W: Wiring<M>>(
                     // other branches' polls in between (a container's
                     // relay gets a step's messages from every follower at
                     // once); the same order, each drained as before.
-                    for _ in 1..INPUT_BATCH {
-                        if machine.finished() {
-                            break;
-                        }
-                        match inputs.next().now_or_never() {
-                            Some(Some(r)) => take(&mut host, &mut machine, r),
-                            _ => break,
-                        }
+                    take_queued(inputs.as_mut(), INPUT_BATCH - 1, |r| {
+                        take(&mut host, &mut machine, r);
                         drain(&mut host, &mut machine, &mut wiring);
-                    }
+                        !machine.finished()
+                    });
                 },
                 Some((name, value)) = host.next_param() => {
                     let value = from_ros(&value);
@@ -301,7 +296,21 @@ pub async fn run<M: Machine, W: Wiring<M>>(
                 },
                 _ = &mut sleep, if armed.is_some() => {
                     armed = None;
-                    machine.handle(M::wakeup(), wall_ns());
+                    // What came in before the wake-up is handled before
+                    // it: select! picks among ready branches at random, so
+                    // an agent polled late (its worker busy with other
+                    // nodes) often took its deadline first and counted the
+                    // delivery waiting in its queue as late.
+                    if !machine.finished() {
+                        take_queued(inputs.as_mut(), INPUT_BATCH, |r| {
+                            take(&mut host, &mut machine, r);
+                            drain(&mut host, &mut machine, &mut wiring);
+                            !machine.finished()
+                        });
+                    }
+                    if !machine.finished() {
+                        machine.handle(M::wakeup(), wall_ns());
+                    }
                 },
                 _ = &mut stop_now => break,
             }
@@ -327,6 +336,27 @@ fn phase(fqn: &str, period: Duration) -> Duration {
 /// At most this many inputs handed over in a row before the loop's other
 /// branches (parameters, diagnostics, the timer, stop) are polled again.
 const INPUT_BATCH: usize = 64;
+
+/// Hands the inputs already queued in `inputs` to `each`, oldest first,
+/// without waiting: at most `n`, until one is not ready or `each` says
+/// stop (false). Returns how many were handed over.
+fn take_queued<S: Stream + ?Sized>(
+    mut inputs: std::pin::Pin<&mut S>,
+    n: usize,
+    mut each: impl FnMut(S::Item) -> bool,
+) -> usize {
+    for taken in 0..n {
+        match inputs.next().now_or_never() {
+            Some(Some(r)) => {
+                if !each(r) {
+                    return taken + 1;
+                }
+            }
+            _ => return taken,
+        }
+    }
+    n
+}
 
 /// One input (or an undecodable message, counted) to `machine`.
 fn take<M: Machine>(host: &mut NodeHost, machine: &mut M, r: Result<Arrival<M::Input>, String>) {
@@ -382,6 +412,40 @@ mod tests {
             "{tenths:?}"
         );
         assert_eq!(phase("/netsim", Duration::ZERO), Duration::ZERO);
+    }
+
+    /// What is queued is taken at once, in order, up to the bound and
+    /// never past the first input that is not there yet (no wait); the
+    /// taker can stop it.
+    #[test]
+    fn queued_inputs_are_taken_in_order_without_waiting() {
+        let (tx, rx) = futures::channel::mpsc::unbounded::<u32>();
+        for k in 0..5 {
+            tx.unbounded_send(k).unwrap();
+        }
+        futures::pin_mut!(rx);
+        let mut got = Vec::new();
+        assert_eq!(
+            take_queued(rx.as_mut(), 3, |k| {
+                got.push(k);
+                true
+            }),
+            3
+        );
+        assert_eq!(
+            take_queued(rx.as_mut(), 10, |k| {
+                got.push(k);
+                true
+            }),
+            2
+        );
+        assert_eq!(got, [0, 1, 2, 3, 4]);
+        // Nothing queued: returns at once (the sender is still open).
+        assert_eq!(take_queued(rx.as_mut(), 10, |_| true), 0);
+        tx.unbounded_send(5).unwrap();
+        tx.unbounded_send(6).unwrap();
+        assert_eq!(take_queued(rx.as_mut(), 10, |k| k != 5), 1);
+        assert_eq!(take_queued(rx.as_mut(), 10, |k| k == 6), 1);
     }
 
     #[test]
