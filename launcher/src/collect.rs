@@ -473,3 +473,122 @@ mod tests {
         assert!(both.iter().all(|a| a.is_empty()), "{both:?}");
     }
 }
+
+#[cfg(test)]
+mod cuts {
+    //! Every place a `--group agent` process can die between its agent's
+    //! and its observer's rows, on several systems.
+    use super::*;
+    use ftc_params::machine::Machine;
+    use ftc_params::view::{OutputRow, StateRow};
+    use ftc_params::{Model, ParamMap};
+    use ftc_rosnode::Role;
+    use nalgebra::Dyn;
+    use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut, Resume};
+    use std::sync::Arc;
+
+    fn output(sc: &Scenario, k: u64, salt: f64) -> OutputRow {
+        let d = sc.dims;
+        OutputRow {
+            step: k,
+            y: (0..d.p)
+                .map(|j| (k as f64 * 0.29 + j as f64 + salt).sin())
+                .collect(),
+            u: (0..d.m)
+                .map(|j| (k as f64 * 0.13 - j as f64 * salt).cos())
+                .collect(),
+            control_stamp: -1,
+            control_index: -1,
+            control_sequence: vec![],
+        }
+    }
+
+    fn outs(o: &mut ObserverMachine<Dyn>) -> Vec<ObserverOut> {
+        std::iter::from_fn(|| o.poll_output())
+            .filter(|m| matches!(m, ObserverOut::Estimate(_) | ObserverOut::Trigger(_)))
+            .collect()
+    }
+
+    fn file(c: &mut Collector, i: usize, m: &ObserverOut) {
+        match m {
+            ObserverOut::Estimate(e) => c.rows.estimate(i, e.clone()),
+            ObserverOut::Trigger(t) => c.rows.trigger(i, *t),
+            _ => {}
+        }
+    }
+
+    /// For each system, agent and cut (the collector has the observer's
+    /// rows up to `so`, its agent's up to `sa >= so`, the rows of each
+    /// step in any order): the resumed observer's estimate and trigger
+    /// rows from `so + 1` on equal those of an observer that never died,
+    /// and it needs no output the new agent does not send (those after
+    /// `sa`).
+    #[test]
+    fn every_cut_between_an_agents_and_its_observers_rows_resumes_exactly() {
+        let mut cases = 0;
+        for (file_name, salt) in [
+            ("paper.yaml", 0.1),
+            ("general.yaml", 0.7),
+            ("paper_tuned.yaml", 1.3),
+        ] {
+            let mut sc = ftc_params::testing::shipped(file_name);
+            sc.steps = 40;
+            let d = sc.dims;
+            let model = Arc::new(Model::new(&sc, Dyn(d.n)));
+            for i in [1, d.agents() - 1] {
+                let mut full = ObserverMachine::new(&sc, model.clone(), i, true, None);
+                let mut want = Vec::new();
+                for k in 0..30 {
+                    full.handle(ObserverIn::Output(output(&sc, k, salt)), 0);
+                    want.push(outs(&mut full));
+                }
+                for so in [0u64, 3, 11, 17] {
+                    for ahead in 0..=4u64 {
+                        let sa = so + ahead;
+                        let mut c =
+                            Collector::new(&sc, Csv::Discard, ftc_sim::collect::LAUNCH_AHEAD);
+                        for k in 0..=sa {
+                            let st = StateRow {
+                                step: k,
+                                x: vec![0.5; d.n],
+                                f_a: vec![0.0; d.qa],
+                                f_s: vec![0.0; d.qs],
+                            };
+                            // Observer's rows first for even steps.
+                            if k <= so && k % 2 == 0 {
+                                want[k as usize].iter().for_each(|m| file(&mut c, i, m));
+                            }
+                            c.rows.output(i, output(&sc, k, salt));
+                            c.rows.state(i, st);
+                            if k <= so && k % 2 == 1 {
+                                want[k as usize].iter().for_each(|m| file(&mut c, i, m));
+                            }
+                        }
+                        let process = [(Role::Agent, Some(i)), (Role::Observer, Some(i))];
+                        let args = c.process_resume_args(&process, None);
+                        let mut argv = vec!["--ros-args".to_string()];
+                        argv.extend(args[1].iter().cloned());
+                        let params: ParamMap = ftc_rosnode::RosArgs::parse(argv)
+                            .unwrap()
+                            .params
+                            .into_iter()
+                            .collect();
+                        let r: Resume = ftc_rosnode::resume::decode(&params).unwrap().unwrap();
+                        assert_eq!((r.step, r.queued.len() as u64), (so, ahead));
+                        let mut o = ObserverMachine::new(&sc, model.clone(), i, true, Some(&r));
+                        o.handle(ObserverIn::Wakeup, 0);
+                        let mut got = outs(&mut o);
+                        for k in sa + 1..30 {
+                            o.handle(ObserverIn::Output(output(&sc, k, salt)), 0);
+                            got.extend(outs(&mut o));
+                        }
+                        let expect: Vec<_> = want[so as usize + 1..].concat();
+                        assert_eq!(got, expect, "{file_name} agent {i} so {so} sa {sa}");
+                        cases += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(cases, 3 * 2 * 4 * 5);
+    }
+}
