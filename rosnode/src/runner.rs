@@ -272,11 +272,8 @@ pub async fn run<M: Machine, W: Wiring<M>>(
                     // other branches' polls in between (a container's
                     // relay gets a step's messages from every follower at
                     // once); the same order, each drained as before.
-                    take_queued(inputs.as_mut(), INPUT_BATCH - 1, |r| {
-                        take(&mut host, &mut machine, r);
-                        drain(&mut host, &mut machine, &mut wiring);
-                        !machine.finished()
-                    });
+                    let n = INPUT_BATCH - 1;
+                    take_batch(inputs.as_mut(), n, &mut host, &mut machine, &mut wiring);
                 },
                 Some((name, value)) = host.next_param() => {
                     let value = from_ros(&value);
@@ -301,13 +298,8 @@ pub async fn run<M: Machine, W: Wiring<M>>(
                     // an agent polled late (its worker busy with other
                     // nodes) often took its deadline first and counted the
                     // delivery waiting in its queue as late.
-                    if !machine.finished() {
-                        take_queued(inputs.as_mut(), INPUT_BATCH, |r| {
-                            take(&mut host, &mut machine, r);
-                            drain(&mut host, &mut machine, &mut wiring);
-                            !machine.finished()
-                        });
-                    }
+                    let n = INPUT_BATCH;
+                    take_batch(inputs.as_mut(), n, &mut host, &mut machine, &mut wiring);
                     if !machine.finished() {
                         machine.handle(M::wakeup(), wall_ns());
                     }
@@ -356,6 +348,27 @@ fn take_queued<S: Stream + ?Sized>(
         }
     }
     n
+}
+
+/// Up to `n` inputs already queued to an unfinished `machine`, each
+/// drained, until it finishes.
+fn take_batch<M: Machine, W: Wiring<M>, S>(
+    inputs: std::pin::Pin<&mut S>,
+    n: usize,
+    host: &mut NodeHost,
+    machine: &mut M,
+    wiring: &mut W,
+) where
+    S: Stream<Item = Result<Arrival<M::Input>, String>> + ?Sized,
+{
+    if machine.finished() {
+        return;
+    }
+    take_queued(inputs, n, |r| {
+        take(host, machine, r);
+        drain(host, machine, wiring);
+        !machine.finished()
+    });
 }
 
 /// One input (or an undecodable message, counted) to `machine`.
