@@ -341,17 +341,19 @@ mod tests {
     use ftc_params::{Model, ParamMap};
     use ftc_rosnode::Role;
     use nalgebra::Dyn;
-    use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut};
+    use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut, Resume};
+    use std::sync::Arc;
 
-    fn output(sc: &Scenario, k: u64) -> OutputRow {
+    /// An agent's output of step k, made up (`salt` varies it).
+    fn output(sc: &Scenario, k: u64, salt: f64) -> OutputRow {
         let d = sc.dims;
         OutputRow {
             step: k,
             y: (0..d.p)
-                .map(|j| (k as f64 * 0.37 + j as f64).sin())
+                .map(|j| (k as f64 * 0.29 + j as f64 + salt).sin())
                 .collect(),
             u: (0..d.m)
-                .map(|j| (k as f64 * 0.11 - j as f64).cos())
+                .map(|j| (k as f64 * 0.13 - j as f64 * salt).cos())
                 .collect(),
             control_stamp: -1,
             control_index: -1,
@@ -403,7 +405,7 @@ mod tests {
         let d = sc.dims;
         let mut full = observer(&sc, None);
         for k in 0..=11 {
-            full.handle(ObserverIn::Output(output(&sc, k)), 0);
+            full.handle(ObserverIn::Output(output(&sc, k, 0.3)), 0);
         }
         let want = rows(&mut full);
         assert_eq!(want.len(), 12);
@@ -420,7 +422,7 @@ mod tests {
                     f_s,
                 },
             );
-            c.rows.output(1, output(&sc, k));
+            c.rows.output(1, output(&sc, k, 0.3));
         }
         for (e, t) in &want[..=8] {
             c.rows.estimate(1, e.clone());
@@ -441,14 +443,14 @@ mod tests {
         assert_eq!(ctl.step, 9);
         let mut resumed = observer(&sc, Some(&r));
         resumed.handle(ObserverIn::Wakeup, 0);
-        resumed.handle(ObserverIn::Output(output(&sc, 11)), 0);
+        resumed.handle(ObserverIn::Output(output(&sc, 11, 0.3)), 0);
         assert_eq!(rows(&mut resumed), want[9..]);
         // One node at a time: nothing queued, the observer skips 9 and 10.
         let alone: observer_node::machine::Resume =
             decoded(&c.resume_args(Role::Observer, Some(1), Some(9))).unwrap();
         assert!(alone.queued.is_empty());
         let mut gap = observer(&sc, Some(&alone));
-        gap.handle(ObserverIn::Output(output(&sc, 11)), 0);
+        gap.handle(ObserverIn::Output(output(&sc, 11, 0.3)), 0);
         let got = rows(&mut gap);
         assert_eq!(got.iter().map(|(e, _)| e.step).collect::<Vec<_>>(), [11]);
         // Separate processes (`--group node`): each node on its own.
@@ -456,7 +458,7 @@ mod tests {
         assert_eq!(apart[0], c.resume_args(Role::Observer, Some(1), Some(9)));
         // Either without a completed step: both start afresh.
         let mut fresh = Collector::new(&sc, Csv::Discard, ftc_sim::collect::LAUNCH_AHEAD);
-        fresh.rows.output(1, output(&sc, 0));
+        fresh.rows.output(1, output(&sc, 0, 0.3));
         let (f_a, f_s) = (vec![0.0; d.qa], vec![0.0; d.qs]);
         let x = vec![0.0; d.n];
         fresh.rows.state(
@@ -472,36 +474,9 @@ mod tests {
         let both = fresh.process_resume_args(&process[..2], None);
         assert!(both.iter().all(|a| a.is_empty()), "{both:?}");
     }
-}
 
-#[cfg(test)]
-mod cuts {
-    //! Every place a `--group agent` process can die between its agent's
-    //! and its observer's rows, on several systems.
-    use super::*;
-    use ftc_params::machine::Machine;
-    use ftc_params::view::{OutputRow, StateRow};
-    use ftc_params::{Model, ParamMap};
-    use ftc_rosnode::Role;
-    use nalgebra::Dyn;
-    use observer_node::machine::{ObserverIn, ObserverMachine, ObserverOut, Resume};
-    use std::sync::Arc;
-
-    fn output(sc: &Scenario, k: u64, salt: f64) -> OutputRow {
-        let d = sc.dims;
-        OutputRow {
-            step: k,
-            y: (0..d.p)
-                .map(|j| (k as f64 * 0.29 + j as f64 + salt).sin())
-                .collect(),
-            u: (0..d.m)
-                .map(|j| (k as f64 * 0.13 - j as f64 * salt).cos())
-                .collect(),
-            control_stamp: -1,
-            control_index: -1,
-            control_sequence: vec![],
-        }
-    }
+    // Every place a `--group agent` process can die between its agent's
+    // and its observer's rows, on several systems.
 
     fn outs(o: &mut ObserverMachine<Dyn>) -> Vec<ObserverOut> {
         std::iter::from_fn(|| o.poll_output())
@@ -566,14 +541,7 @@ mod cuts {
                         }
                         let process = [(Role::Agent, Some(i)), (Role::Observer, Some(i))];
                         let args = c.process_resume_args(&process, None);
-                        let mut argv = vec!["--ros-args".to_string()];
-                        argv.extend(args[1].iter().cloned());
-                        let params: ParamMap = ftc_rosnode::RosArgs::parse(argv)
-                            .unwrap()
-                            .params
-                            .into_iter()
-                            .collect();
-                        let r: Resume = ftc_rosnode::resume::decode(&params).unwrap().unwrap();
+                        let r: Resume = decoded(&args[1]).unwrap();
                         assert_eq!((r.step, r.queued.len() as u64), (so, ahead));
                         let mut o = ObserverMachine::new(&sc, model.clone(), i, true, Some(&r));
                         o.handle(ObserverIn::Wakeup, 0);
