@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# A run needs about 4 GB of disk (target/, build/); one CI run failed with
+# A run needs about 3.5 GB of disk (target/, build/; README "Tests"); one CI run failed with
 # ENOSPC half-way, so say what is free at the start and on any failure.
 disk() { df -h --output=avail,target . 2>/dev/null | tail -n 1 | awk '{print $1" free on "$2}'; }
 echo "== disk: $(disk)"
@@ -26,7 +26,7 @@ bash scripts/security-deps.sh
 # dependencies (about 4 minutes from scratch on 2 cores, release 6).
 # rustdds's with its `security` feature (DDS Security's unit tests too).
 # Without debug info (CARGO_PROFILE_DEV_DEBUG=0, no incremental state): it
-# changes no test and it was 2 of this directory's 2.4 GB.
+# changes no test, and the directory is 1.0 GB instead of 2.4.
 export CARGO_PROFILE_DEV_DEBUG=0 CARGO_INCREMENTAL=0
 echo "== cargo test: rustdds's unit tests (third_party/rustdds)"
 cargo test --manifest-path third_party/rustdds/Cargo.toml --target-dir target/third_party \
