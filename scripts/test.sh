@@ -5,7 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# A run needs about 3.5 GB of disk (target/, build/; README "Tests"); one CI run failed with
+# A run needs about 3.5 GB of disk (target/, build/), 1.5 GB with FTC_TEST_PRUNE
+# (README "Tests"); one CI run failed with
 # ENOSPC half-way, so say what is free at the start and on any failure.
 disk() { df -h --output=avail,target . 2>/dev/null | tail -n 1 | awk '{print $1" free on "$2}'; }
 echo "== disk: $(disk)"
