@@ -37,16 +37,16 @@ bash scripts/security-deps.sh
 # patched rustdds. Debug builds, as upstream runs them: they share most
 # dependencies (about 4 minutes from scratch on 2 cores, release 6).
 # rustdds's with its `security` feature (DDS Security's unit tests too).
-# Without debug info (CARGO_PROFILE_DEV_DEBUG=0, no incremental state): it
-# changes no test, and the directory is 1.0 GB instead of 2.4.
-export CARGO_PROFILE_DEV_DEBUG=0 CARGO_INCREMENTAL=0
+# Without debug info (CARGO_PROFILE_DEV_DEBUG=0, no incremental state), for
+# these two commands only: it changes no test, and the directory is 1.0 GB
+# instead of 2.4.
+lean=(env CARGO_PROFILE_DEV_DEBUG=0 CARGO_INCREMENTAL=0)
 echo "== cargo test: rustdds's unit tests (third_party/rustdds)"
-cargo test --manifest-path third_party/rustdds/Cargo.toml --target-dir target/third_party \
+"${lean[@]}" cargo test --manifest-path third_party/rustdds/Cargo.toml --target-dir target/third_party \
   --locked --lib --features security
 echo "== cargo test: ros2-client's unit tests (third_party/ros2-client)"
-cargo test --manifest-path third_party/ros2-client/Cargo.toml --target-dir target/third_party \
+"${lean[@]}" cargo test --manifest-path third_party/ros2-client/Cargo.toml --target-dir target/third_party \
   --config 'patch.crates-io.rustdds.path="third_party/rustdds"' --locked --lib
-unset CARGO_PROFILE_DEV_DEBUG CARGO_INCREMENTAL
 prune target/third_party
 echo "== ip and iptables-legacy (the several-hosts tests, a lossy link): scripts/net-deps.sh"
 bash scripts/net-deps.sh
