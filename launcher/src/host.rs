@@ -163,8 +163,12 @@ pub fn run(a: HostArgs) -> ExitCode {
 /// signal.
 async fn host(setups: Vec<NodeSetup>) -> Result<(), String> {
     ftc_rosnode::bus::enable_only(own_topics(&setups));
+    // No `bus::set_participant` here: with `enable_only` every message
+    // also goes out on DDS, so no publish asks the discovery database
+    // which readers are remote, and the thread that reads it every 200 ms
+    // (all the graph's readers, cloned) would be work for nothing: about
+    // a tenth of the CPU of a 32-follower `--group agent` graph.
     let ctx = ftc_rosnode::context()?;
-    ftc_rosnode::bus::set_participant(ctx.domain_participant());
     let (tx, rx) = watch::channel(false);
     let tx = std::rc::Rc::new(tx);
     let on_signal = tx.clone();

@@ -20,7 +20,7 @@ use tokio::sync::mpsc;
 use crate::bus::{Pub, Sub};
 use crate::diag::Counters;
 use crate::names;
-use crate::setup::NodeSetup;
+use crate::setup::{Mode, NodeSetup};
 use crate::topics::{QosClass, DIAGNOSTICS, READY, STEP_DONE};
 
 /// `to_ros` and `from_ros` from one table of the variants that match.
@@ -258,14 +258,18 @@ impl NodeHost {
 
     /// Lockstep: this node is done with step k, having sent `sent`
     /// messages on the relay's inputs (observers and controllers).
+    /// In realtime nobody waits for it (the relay closes each step on its
+    /// timer), so it is not sent: a third of a follower's messages per
+    /// step, and two per follower per step that the relay would read.
+    /// The progress stays on `/diagnostics` (`last_step`).
     pub fn step_done(&mut self, step: u64, sent: u32) {
-        let m = StepDone {
-            header: self.header(step),
-            node: self.fqn.clone(),
-            step,
-            sent,
-        };
-        if let Some(p) = &self.done_pub {
+        if let (Some(p), false) = (&self.done_pub, self.setup.mode == Mode::Realtime) {
+            let m = StepDone {
+                header: self.header(step),
+                node: self.fqn.clone(),
+                step,
+                sent,
+            };
             p.publish(&self.node, &mut self.counters, m);
         }
         self.counters.last_step = Some(step);

@@ -221,9 +221,9 @@ pub const TOPICS: &[TopicSpec] = &[
         name: STEP_DONE,
         ros_type: "ftc_msgs/msg/StepDone",
         qos: QosClass::Step,
-        publishers: "observers, controllers; launcher (lockstep)",
+        publishers: "observers, controllers, launcher (lockstep only)",
         subscribers: "netsim",
-        what: "lockstep: node finished step k, with the packets it sent; the launcher: it has every row up to k",
+        what: "lockstep: node finished step k, with the packets it sent; the launcher: it has every row up to k (realtime: not sent, the relay closes steps on its timer)",
     },
     TopicSpec {
         name: STEP_CLOSED,
