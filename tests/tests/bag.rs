@@ -196,6 +196,48 @@ fn other_types_are_recorded_too() {
     );
 }
 
+/// In realtime nobody waits for `/ftc/step_done` (the relay closes each
+/// step on its timer): the observers and controllers do not send it, and
+/// every step is still recorded and reported done (`last_step`).
+#[test]
+fn realtime_observers_and_controllers_send_no_step_done() {
+    let d = domain();
+    let t = temp_dir("bag-rt-done");
+    let out = t.join("run");
+    let o = launch_cmd(
+        &d,
+        "paper",
+        &[
+            "--mode",
+            "realtime",
+            "--period-ms",
+            "10",
+            "--steps",
+            "200",
+            "-q",
+            "--out",
+        ],
+    )
+    .arg(&out)
+    .output()
+    .unwrap();
+    assert_ok(&o);
+    let v = check_bag(&out.join("bag"));
+    let counts = &v["metadata_counts"];
+    assert_eq!(counts["/leader/state"], 200, "{counts}");
+    assert_eq!(counts["/follower_1/estimate"], 200, "{counts}");
+    assert!(
+        counts.get("/ftc/step_done").is_none_or(|n| n == 0),
+        "{counts}"
+    );
+    let l = json(&out.join("launch.json"));
+    for (fqn, c) in l["node_counters"].as_object().unwrap() {
+        if fqn.ends_with("/observer") || fqn.ends_with("/controller") {
+            assert_eq!(c["last_step"], 199, "{fqn}: {c}");
+        }
+    }
+}
+
 #[test]
 fn recorder_killed_with_sigkill_leaves_a_readable_bag_and_comes_back() {
     let RunDirs { d, t, out, status } = run_dirs("bag-kill");
