@@ -221,9 +221,9 @@ pub const TOPICS: &[TopicSpec] = &[
         name: STEP_DONE,
         ros_type: "ftc_msgs/msg/StepDone",
         qos: QosClass::Step,
-        publishers: "observers, controllers, launcher (lockstep only)",
+        publishers: "observers, controllers; launcher (lockstep)",
         subscribers: "netsim",
-        what: "lockstep: node finished step k, with the packets it sent; the launcher: it has every row up to k (realtime: not sent, the relay closes steps on its timer)",
+        what: "lockstep: node finished step k, with the packets it sent; the launcher: it has every row up to k (realtime: the writers stay, nothing is sent: the relay closes steps on its timer)",
     },
     TopicSpec {
         name: STEP_CLOSED,
