@@ -263,7 +263,8 @@ impl NodeHost {
     /// step, and two per follower per step that the relay would read.
     /// The progress stays on `/diagnostics` (`last_step`).
     pub fn step_done(&mut self, step: u64, sent: u32) {
-        if let (Some(p), false) = (&self.done_pub, self.setup.mode == Mode::Realtime) {
+        let lockstep = self.setup.mode != Mode::Realtime;
+        if let Some(p) = self.done_pub.as_ref().filter(|_| lockstep) {
             let m = StepDone {
                 header: self.header(step),
                 node: self.fqn.clone(),

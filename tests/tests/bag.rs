@@ -9,8 +9,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use ftc_tests::{
-    assert_ok, binary, check_bag, domain, json, kill9, launch_cmd, repo, ros_env, ros_python,
-    run_dirs, spawn_launch, stall, status_when_closed, temp_dir, RunDirs,
+    assert_ok, binary, check_bag, domain, json, kill9, launch, launch_cmd, repo, ros_env,
+    ros_python, run_dirs, spawn_launch, stall, status_when_closed, temp_dir, RunDirs,
 };
 
 /// Every suite topic in the bag has one message per step (packets: one
@@ -201,26 +201,12 @@ fn other_types_are_recorded_too() {
 /// every step is still recorded and reported done (`last_step`).
 #[test]
 fn realtime_observers_and_controllers_send_no_step_done() {
-    let d = domain();
-    let t = temp_dir("bag-rt-done");
-    let out = t.join("run");
-    let o = launch_cmd(
-        &d,
+    let out = temp_dir("bag-rt-done").join("run");
+    let o = launch(
         "paper",
-        &[
-            "--mode",
-            "realtime",
-            "--period-ms",
-            "10",
-            "--steps",
-            "200",
-            "-q",
-            "--out",
-        ],
-    )
-    .arg(&out)
-    .output()
-    .unwrap();
+        &out,
+        &["--mode", "realtime", "--period-ms", "10", "--steps", "200"],
+    );
     assert_ok(&o);
     let v = check_bag(&out.join("bag"));
     let counts = &v["metadata_counts"];
