@@ -254,6 +254,10 @@ impl Collector {
     ) -> Vec<Vec<String>> {
         use ftc_rosnode::resume::encode;
         use ftc_rosnode::Role;
+        // Per agent whose agent and observer are both here: the two
+        // resumes' arguments, computed once for the pair.
+        type Pair = Option<(Vec<String>, Vec<String>)>;
+        let mut together: BTreeMap<usize, Pair> = BTreeMap::new();
         nodes
             .iter()
             .map(|&(role, agent)| {
@@ -263,12 +267,17 @@ impl Collector {
                     _ => return self.resume_args(role, agent, closed),
                 };
                 match agent {
-                    Some(i) if nodes.contains(&(other, agent)) => self
-                        .rows
-                        .process_resume(i)
+                    Some(i) if nodes.contains(&(other, agent)) => together
+                        .entry(i)
+                        .or_insert_with(|| {
+                            self.rows
+                                .process_resume(i)
+                                .map(|(a, o)| (encode(&a), encode(&o)))
+                        })
+                        .as_ref()
                         .map(|(a, o)| match role {
-                            Role::Agent => encode(&a),
-                            _ => encode(&o),
+                            Role::Agent => a.clone(),
+                            _ => o.clone(),
                         })
                         .unwrap_or_default(),
                     _ => self.resume_args(role, agent, closed),

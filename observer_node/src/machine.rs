@@ -249,7 +249,9 @@ impl<D: Dim + Copy> ObserverMachine<D>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
-    /// The observer of agent `i`, from step 0 or after `resume`.
+    /// The observer of agent `i`, from step 0 or after `resume` (whose
+    /// queued outputs, if they do not read back as rows, are left out: see
+    /// [`ObserverMachine::checked`]).
     pub fn new(
         sc: &Scenario,
         model: impl Into<Arc<Model<D>>>,
@@ -258,6 +260,38 @@ where
         resume: Option<&Resume>,
     ) -> ObserverMachine<D> {
         let model: Arc<Model<D>> = model.into();
+        let queued = resume
+            .and_then(|r| r.queued.rows(r.step, &sc.dims, model.tau_bar).ok())
+            .unwrap_or_default();
+        Self::with_queued(sc, model, i, realtime, resume, queued)
+    }
+
+    /// As [`ObserverMachine::new`], but queued outputs of `resume` that do
+    /// not read back as rows are an error that names what is wrong (what a
+    /// node given `-p resume.queued_*` says).
+    pub fn checked(
+        sc: &Scenario,
+        model: impl Into<Arc<Model<D>>>,
+        i: usize,
+        realtime: bool,
+        resume: Option<&Resume>,
+    ) -> Result<ObserverMachine<D>, String> {
+        let model: Arc<Model<D>> = model.into();
+        let queued = match resume {
+            Some(r) => r.queued.rows(r.step, &sc.dims, model.tau_bar)?,
+            None => Vec::new(),
+        };
+        Ok(Self::with_queued(sc, model, i, realtime, resume, queued))
+    }
+
+    fn with_queued(
+        sc: &Scenario,
+        model: Arc<Model<D>>,
+        i: usize,
+        realtime: bool,
+        resume: Option<&Resume>,
+        queued: Vec<OutputRow>,
+    ) -> ObserverMachine<D> {
         let mut observer = Observer::new(&model, &sc.x_hat0[i], &sc.f_a_hat0[i]);
         let mut trigger = Trigger::new(&model, sc.trigger[i].clone());
         let mut y = model.zeros();
@@ -287,14 +321,9 @@ where
             };
             trigger.resume(&model, &t);
         }
-        // The agent's outputs the dead process held (checked by the node:
-        // `Queued::rows`), run first.
-        let pending = resume
-            .and_then(|r| r.queued.rows(r.step, &sc.dims, model.tau_bar).ok())
-            .unwrap_or_default()
-            .into_iter()
-            .map(|o| (o.step, o))
-            .collect();
+        // The agent's outputs the dead process held (`Queued::rows`), run
+        // first.
+        let pending = queued.into_iter().map(|o| (o.step, o)).collect();
         ObserverMachine {
             dims: sc.dims,
             i,

@@ -103,17 +103,13 @@ ftc_rosnode::dim_node! {
         };
         let out_sub = host.subscription(topics::OUTPUT, QosClass::Step)?;
         let resume = ftc_rosnode::resume::decode::<Resume>(&setup.params)?;
-        if let Some(r) = &resume {
-            r.queued
-                .rows(r.step, &setup.scenario.dims, setup.scenario.network.tau_bar as usize)?;
-        }
-        let machine = ObserverMachine::new(
+        let machine = ObserverMachine::checked(
             &setup.scenario,
             Model::new(&setup.scenario, d),
             i,
             setup.mode == Mode::Realtime,
             resume.as_ref(),
-        );
+        )?;
         let inputs = runner::input(&out_sub, |o: AgentOutput| ObserverIn::Output(o.into_row()));
         runner::run(host, machine, topics, inputs, stop).await
     }
