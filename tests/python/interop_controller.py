@@ -240,14 +240,26 @@ def main():
     member = ic.Member(node, fqn, hardware_id=ic.agent_name(me), announce=False)
     cnt = member.counters
     for k in ("messages_in", "messages_out", "sequences", "arrivals_accepted", "arrivals_stale",
-              "arrivals_duplicate", "arrivals_refused", "rejected"):
+              "arrivals_duplicate", "arrivals_refused", "rejected", "repeats"):
         cnt[k] = 0
     pending = {}
-    state = {"next": 0, "order": [], "late": []}
+    # "last": the relay's last delivery and whether it was taken. A lockstep
+    # graph that does not move for a diagnostics period gets the relay's last
+    # deliveries again (its republish after a stall); the same delivery again,
+    # after it was taken, is such a copy: a repeat, not a refusal (as the
+    # suite's controller_node counts it: rosnode's runner, `Copies`).
+    state = {"next": 0, "order": [], "late": [], "last": None}
 
     def on_delivery(m):
         cnt["messages_in"] += 1
-        if m.receiver != me or m.step < state["next"] or m.step in pending or m.step >= steps:
+        last = state["last"]
+        if last is not None and last[1] and m == last[0]:
+            cnt["repeats"] += 1
+            return
+        taken = not (m.receiver != me or m.step < state["next"] or m.step in pending
+                     or m.step >= steps)
+        state["last"] = (m, taken)
+        if not taken:
             cnt["rejected"] += 1
             state["late"].append((m.receiver, m.step))
             return

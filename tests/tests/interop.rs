@@ -647,7 +647,12 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
     // counted as rejected (stale or duplicate); the likely cause, the rclpy
     // controller (nice 0) starved beside a realtime graph (nodes at nice -5).
     // (Such copies are counted as `repeats` now, not rejected: test
-    // dds_graph::a_stalls_republished_copies_are_repeats_not_rejections.)
+    // dds_graph::a_stalls_republished_copies_are_repeats_not_rejections;
+    // and by the rclpy controller of this test too since 2026-12-18, after
+    // a CI run where the graph stalled alone: the relay's copies of its
+    // last delivery were counted as rejected by interop_controller.py.
+    // Shown by stopping /follower_1/agent for 2.5 s mid-run: the old
+    // script fails as that CI run did, the new one counts one repeat.)
     let _g = GRAPHS.alone();
     let rig = Rig::new("controller");
     let fqn = "/follower_2/controller";
