@@ -501,6 +501,15 @@ impl<P: Clone, C: Clone> Relay<P, C> {
         if self.progress_mark == mark && !self.realtime && self.delivered_any {
             out.push(Output::Republish);
             self.counters.republished += 1;
+            // Whom the stalled step waits for: what a stall's cause is
+            // found from afterwards (a lost sample, a starved node).
+            log::warn!(
+                "lockstep step {} has not moved for a diagnostics period: the last deliveries \
+                 again (republish {}); it waits for {:?}",
+                self.closed,
+                self.counters.republished,
+                self.waiting_for()
+            );
         }
         self.progress_mark = mark;
     }

@@ -700,6 +700,12 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
         s["settle_step"], f2["max_tracking_error_settled"], f2["rms_tracking_error_settled"],
         agent["arrivals_accepted"], l["rejected_messages"]
     );
+    // For a failure's reader: the relay's stall warnings (what a stalled
+    // step waited for).
+    let relay_log = std::fs::read_to_string(run.join("logs/netsim.log")).unwrap_or_default();
+    for line in relay_log.lines().filter(|l| l.contains("has not moved")) {
+        println!("relay: {line}");
+    }
     // For information: how far the run is from the suite's own controller.
     let sim = rig.path("sim");
     ftc_tests::sim("paper_tuned", &sim, &[]);
