@@ -221,11 +221,12 @@ class Law:
 def main():
     ap = ic.probe_parser()
     ap.add_argument("--agent", type=int, default=2)
+    ap.add_argument("--steps", type=int, help="the run's steps (`ftc launch --steps`; default the scenario's)")
     ap.add_argument("--coupling-check", type=float, help="c as `ftc check` prints it")
     ap.add_argument("--bpe-check", type=float, help="B^+ E[0][0] as `ftc export` writes it")
     a = ap.parse_args()
     sc = ic.load_scenario(a.scenario)
-    steps = int(sc["steps"])
+    steps = a.steps if a.steps is not None else int(sc["steps"])
     sns = ic.sample_ns(sc)
     me = a.agent
     ns = ic.agent_ns(me)

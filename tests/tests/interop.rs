@@ -737,6 +737,68 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
     assert!(ok, "the rclpy controller:\n{}", fails(&out));
 }
 
+/// A lockstep graph with the rclpy controller in it stalls (a suite node,
+/// `/follower_1/agent`, frozen for 2.5 s mid-run): the relay sends its last
+/// deliveries again each diagnostics period, and the rclpy controller, like
+/// the suite's nodes, takes the copy of a delivery it already took as a
+/// repeat, not as a refusal: nothing rejected, every step run once. (A CI
+/// run of 2026-12-18 stalled on its own and the rclpy controller counted
+/// the relay's copies as rejected.)
+#[test]
+fn replace_a_node_rclpy_controller_takes_a_stalls_republish_as_a_repeat() {
+    let _g = GRAPHS.alone();
+    let rig = Rig::new("controller-stall");
+    let fqn = "/follower_2/controller";
+    // 3000 steps: the run is still going when the freeze comes.
+    let run = rig.path("run");
+    let mut launch = rig.start(
+        "paper_tuned",
+        "lockstep",
+        &[
+            "--external",
+            fqn,
+            "--steps",
+            "3000",
+            "--out",
+            run.to_str().unwrap(),
+        ],
+        1,
+    );
+    let mut ctl = rig.python(
+        "controller",
+        "interop_controller.py",
+        &opts(&[
+            ("--scenario", &scenario_path("paper_tuned")),
+            ("--agent", "2"),
+            ("--steps", "3000"),
+            ("--up", &rig.s("controller.up")),
+            ("--result", &rig.s("controller.json")),
+        ]),
+    );
+    let st = ftc_tests::status_when_closed(&rig.path("status.json"), 100);
+    let pid = st["pids"]["/follower_1/agent"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no pid of /follower_1/agent in the status: {st}"));
+    ftc_tests::stall(pid as u32, Duration::from_millis(2500));
+    let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 240, &mut ctl, 60);
+    assert!(launched, "ftc launch --external {fqn} failed:\n{lout}");
+    let l = rig.json("run/launch.json");
+    let relay = &l["node_counters"]["/netsim"];
+    let ctl_counters = &l["node_counters"][fqn];
+    println!("relay {relay}\nrclpy controller {ctl_counters}");
+    assert!(
+        relay["republished"].as_u64().unwrap_or(0) >= 1,
+        "the graph did not stall (no republish): {relay}"
+    );
+    assert!(
+        ctl_counters["repeats"].as_u64().unwrap_or(0) >= 1,
+        "the rclpy controller counted no repeat: {ctl_counters}"
+    );
+    assert_eq!(ctl_counters["rejected"], 0, "{ctl_counters}");
+    assert_eq!(l["rejected_messages"], 0, "{l}");
+    assert!(ok, "the rclpy controller:\n{}", fails(&out));
+}
+
 // ------------------------------------------------------------------ 7. diagnostics and logs
 
 /// rclpy receives /diagnostics (a DiagnosticArray with a status named after
