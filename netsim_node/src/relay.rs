@@ -437,8 +437,27 @@ impl<P: Clone, C: Clone> Relay<P, C> {
                 .map(|n| format!("{n}: no READY"))
                 .collect();
         }
-        if self.realtime || self.closed >= self.network.next_step() {
+        if self.realtime {
             return Vec::new();
+        }
+        let k = self.network.next_step();
+        if self.closed >= k {
+            // Every started step closed: the next waits for the collector's
+            // rows (flow control, `may_start`), or for nothing.
+            return match &self.config.collector {
+                Some(c)
+                    if k < self.steps
+                        && k >= COLLECTOR_WINDOW
+                        && self.collected.is_none_or(|r| r + COLLECTOR_WINDOW < k) =>
+                {
+                    vec![format!(
+                        "{c}: no rows of step {} yet (step {k} starts within {COLLECTOR_WINDOW} \
+                         steps of them)",
+                        k - COLLECTOR_WINDOW
+                    )]
+                }
+                _ => Vec::new(),
+            };
         }
         let book = self.books.get(&self.closed);
         self.names
@@ -1341,6 +1360,11 @@ mod tests {
         let out = r.report(COLLECTOR_WINDOW - 1);
         assert_eq!((started(&out), closed(&out)), (vec![], vec![31]));
         assert!(r.send(Input::Wake).is_empty());
+        // What the held step waits for names the collector (the stall's log).
+        assert_eq!(
+            r.relay.waiting_for(),
+            vec!["/ftc_launch: no rows of step 0 yet (step 32 starts within 32 steps of them)"]
+        );
         // Another node's report does not count as the collector's.
         assert!(r.send(done("/someone", 0, 0)).is_empty());
         // The collector has row 0: step 32 may start, not 33.
@@ -1353,6 +1377,10 @@ mod tests {
             assert_eq!(started(&r.report(k)), vec![k + 1]);
         }
         assert!(started(&r.report(42)).is_empty());
+        assert_eq!(
+            r.relay.waiting_for(),
+            vec!["/ftc_launch: no rows of step 11 yet (step 43 starts within 32 steps of them)"]
+        );
         // Rows from the far future are refused.
         assert!(r.send(done("/ftc_launch", 43 + 64, 0)).is_empty());
         assert_eq!(r.relay.counters().refused.from_future, 1);
