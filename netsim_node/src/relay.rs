@@ -445,11 +445,7 @@ impl<P: Clone, C: Clone> Relay<P, C> {
             // Every started step closed: the next waits for the collector's
             // rows (flow control, `may_start`), or for nothing.
             return match &self.config.collector {
-                Some(c)
-                    if k < self.steps
-                        && k >= COLLECTOR_WINDOW
-                        && self.collected.is_none_or(|r| r + COLLECTOR_WINDOW < k) =>
-                {
+                Some(c) if k < self.steps && self.held_by_collector(k) => {
                     vec![format!(
                         "{c}: no rows of step {} yet (step {k} starts within {COLLECTOR_WINDOW} \
                          steps of them)",
@@ -602,13 +598,17 @@ impl<P: Clone, C: Clone> Relay<P, C> {
             }
             Pace::RealtimeOnReady { .. } => false,
             Pace::Lockstep => {
-                self.waiting.is_empty()
-                    && self.closed == k
-                    && (self.config.collector.is_none()
-                        || k < COLLECTOR_WINDOW
-                        || self.collected.is_some_and(|c| c + COLLECTOR_WINDOW >= k))
+                self.waiting.is_empty() && self.closed == k && !self.held_by_collector(k)
             }
         }
+    }
+
+    /// Lockstep flow control: step `k` waits for the collector's rows of
+    /// step `k - COLLECTOR_WINDOW` (none without a collector).
+    fn held_by_collector(&self, k: u64) -> bool {
+        self.config.collector.is_some()
+            && k >= COLLECTOR_WINDOW
+            && self.collected.is_none_or(|c| c + COLLECTOR_WINDOW < k)
     }
 
     /// Step k starts: /clock (unless it follows someone else's), then what
