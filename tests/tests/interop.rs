@@ -373,6 +373,45 @@ fn opts(pairs: &[(&str, &str)]) -> Vec<String> {
         .collect()
 }
 
+/// The rclpy controller of follower 2 (`interop_controller.py`) in place
+/// of the suite's: `ftc launch paper_tuned --mode lockstep --external
+/// /follower_2/controller --out RUN LAUNCH_EXTRA` and the script with
+/// `PY_EXTRA`; (launch, controller).
+fn rclpy_controller_run(
+    rig: &Rig,
+    run: &Path,
+    launch_extra: &[&str],
+    py_extra: &[(&str, &str)],
+) -> (Proc, Proc) {
+    let mut args = vec![
+        "--external",
+        RCLPY_CONTROLLER,
+        "--out",
+        run.to_str().unwrap(),
+    ];
+    args.extend_from_slice(launch_extra);
+    let launch = rig.start("paper_tuned", "lockstep", &args, 1);
+    let scenario = scenario_path("paper_tuned");
+    let (up, result) = (rig.s("controller.up"), rig.s("controller.json"));
+    let mut py = vec![("--scenario", scenario.as_str()), ("--agent", "2")];
+    py.extend_from_slice(py_extra);
+    py.extend([("--up", up.as_str()), ("--result", result.as_str())]);
+    let ctl = rig.python("controller", "interop_controller.py", &opts(&py));
+    (launch, ctl)
+}
+
+/// The node `rclpy_controller_run` replaces.
+const RCLPY_CONTROLLER: &str = "/follower_2/controller";
+
+/// Prints the relay's stall warnings of a run (what a stalled step waited
+/// for), for a failure's reader.
+fn print_stall_warnings(run: &Path) {
+    let relay_log = std::fs::read_to_string(run.join("logs/netsim.log")).unwrap_or_default();
+    for line in relay_log.lines().filter(|l| l.contains("has not moved")) {
+        println!("relay: {line}");
+    }
+}
+
 /// The FAIL lines of a probe's output (for the assertion message).
 fn fails(out: &str) -> String {
     let f: Vec<&str> = out.lines().filter(|l| l.starts_with("FAIL")).collect();
@@ -655,7 +694,7 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
     // script fails as that CI run did, the new one counts one repeat.)
     let _g = GRAPHS.alone();
     let rig = Rig::new("controller");
-    let fqn = "/follower_2/controller";
+    let fqn = RCLPY_CONTROLLER;
     let c = check_coupling("paper_tuned");
     let export = rig.path("export.json");
     assert!(Command::new(binary("ftc"))
@@ -670,23 +709,12 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
         .as_f64()
         .expect("BpE in ftc export");
     let run = rig.path("run");
-    let mut launch = rig.start(
-        "paper_tuned",
-        "lockstep",
-        &["--external", fqn, "--out", run.to_str().unwrap()],
-        1,
-    );
-    let mut ctl = rig.python(
-        "controller",
-        "interop_controller.py",
-        &opts(&[
-            ("--scenario", &scenario_path("paper_tuned")),
-            ("--agent", "2"),
-            ("--coupling-check", &format!("{c:?}")),
-            ("--bpe-check", &format!("{bpe:?}")),
-            ("--up", &rig.s("controller.up")),
-            ("--result", &rig.s("controller.json")),
-        ]),
+    let (c, bpe) = (format!("{c:?}"), format!("{bpe:?}"));
+    let (mut launch, mut ctl) = rclpy_controller_run(
+        &rig,
+        &run,
+        &[],
+        &[("--coupling-check", &c), ("--bpe-check", &bpe)],
     );
     let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 240, &mut ctl, 60);
     assert!(launched, "ftc launch --external {fqn} failed:\n{lout}");
@@ -700,12 +728,7 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
         s["settle_step"], f2["max_tracking_error_settled"], f2["rms_tracking_error_settled"],
         agent["arrivals_accepted"], l["rejected_messages"]
     );
-    // For a failure's reader: the relay's stall warnings (what a stalled
-    // step waited for).
-    let relay_log = std::fs::read_to_string(run.join("logs/netsim.log")).unwrap_or_default();
-    for line in relay_log.lines().filter(|l| l.contains("has not moved")) {
-        println!("relay: {line}");
-    }
+    print_stall_warnings(&run);
     // For information: how far the run is from the suite's own controller.
     let sim = rig.path("sim");
     ftc_tests::sim("paper_tuned", &sim, &[]);
@@ -748,33 +771,11 @@ fn replace_a_node_rclpy_controller_drives_follower_2() {
 fn replace_a_node_rclpy_controller_takes_a_stalls_republish_as_a_repeat() {
     let _g = GRAPHS.alone();
     let rig = Rig::new("controller-stall");
-    let fqn = "/follower_2/controller";
+    let fqn = RCLPY_CONTROLLER;
     // 3000 steps: the run is still going when the freeze comes.
     let run = rig.path("run");
-    let mut launch = rig.start(
-        "paper_tuned",
-        "lockstep",
-        &[
-            "--external",
-            fqn,
-            "--steps",
-            "3000",
-            "--out",
-            run.to_str().unwrap(),
-        ],
-        1,
-    );
-    let mut ctl = rig.python(
-        "controller",
-        "interop_controller.py",
-        &opts(&[
-            ("--scenario", &scenario_path("paper_tuned")),
-            ("--agent", "2"),
-            ("--steps", "3000"),
-            ("--up", &rig.s("controller.up")),
-            ("--result", &rig.s("controller.json")),
-        ]),
-    );
+    let (mut launch, mut ctl) =
+        rclpy_controller_run(&rig, &run, &["--steps", "3000"], &[("--steps", "3000")]);
     let st = ftc_tests::status_when_closed(&rig.path("status.json"), 100);
     let pid = st["pids"]["/follower_1/agent"]
         .as_u64()
@@ -782,6 +783,7 @@ fn replace_a_node_rclpy_controller_takes_a_stalls_republish_as_a_repeat() {
     ftc_tests::stall(pid as u32, Duration::from_millis(2500));
     let ((launched, lout), (ok, out)) = rig.finish(&mut launch, 240, &mut ctl, 60);
     assert!(launched, "ftc launch --external {fqn} failed:\n{lout}");
+    print_stall_warnings(&run);
     let l = rig.json("run/launch.json");
     let relay = &l["node_counters"]["/netsim"];
     let ctl_counters = &l["node_counters"][fqn];
