@@ -29,6 +29,9 @@
 # client's, user + sys (GNU time), so the cost is also seen where other
 # work on the host moves the wall-clock rates.
 #
+# FTC=path/to/ftc: another build (default target/release/ftc; e.g.
+# target/dist/ftc, README "Builds").
+#
 # Needs the release build (cargo build --release --workspace),
 # scripts/node-deps.sh and /usr/bin/time.
 set -euo pipefail
@@ -37,7 +40,7 @@ SCENARIO="${1:-$REPO/params/paper_tuned.yaml}"
 STEPS="${2:-2000}"
 REPEAT="${3:-3}"
 PAIRS="${FTC_BENCH_PAIRS:-record no-record}"
-FTC="$REPO/target/release/ftc"
+FTC="${FTC:-$REPO/target/release/ftc}"
 NODE_DIR="${FTC_NODE_DIR:-$REPO/build/node}"
 bash "$REPO/scripts/node-deps.sh" -q
 cp "$REPO/tests/node/live_client.mjs" "$NODE_DIR/"

@@ -9,14 +9,15 @@
 # machine.
 #
 #   scripts/bench-secure.sh [SCENARIO] [STEPS] [PAIRS] [PINGS]
-#   (params/paper.yaml, 2000, 3, 1000; ROS_DOMAIN_ID: 90 unless set)
+#   (params/paper.yaml, 2000, 3, 1000; ROS_DOMAIN_ID: 90 unless set;
+#   FTC=path/to/ftc for another build than target/release/ftc)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SCENARIO="${1:-params/paper.yaml}"
 STEPS="${2:-2000}"
 PAIRS="${3:-3}"
 PINGS="${4:-1000}"
-FTC=target/release/ftc
+FTC="${FTC:-target/release/ftc}"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-90}"
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT

@@ -60,6 +60,11 @@ bash scripts/node-deps.sh -q
 # node binaries without it.
 echo "== cargo build (the DDS tests start the node binaries)"
 cargo build --workspace --release --features ftc_rosnode/security
+# The build the graph benchmarks use (README "Benchmarks", "Builds"): it
+# must build, and a lockstep run of it must equal `ftc sim` byte for byte.
+echo "== dist build (fat LTO) and one lockstep run of it equal to ftc sim: scripts/check-dist.sh"
+bash scripts/check-dist.sh
+prune target/dist
 echo "== cargo test (release build: the DDS tests need the speed)"
 cargo test --workspace --release --features ftc_rosnode/security
 echo "== all tests passed; disk: $(disk)"
